@@ -1,0 +1,414 @@
+//! Object detection on single frames: the [`Detector`] trait and [`YoloxDetector`], YOLOX run
+//! through ONNX Runtime.
+//!
+//! ONNX Runtime is loaded at run time from a shared library whose path the caller gives (the
+//! `ort` crate's `load-dynamic`); this module never reads environment variables. One process
+//! can load only one ONNX Runtime library, and `ort` allows only one environment per process,
+//! so the first [`YoloxDetector::new`] fixes the library for the life of the process and later
+//! detectors share it.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, PoisonError};
+
+use opencv::core::{CV_8UC3, Mat, MatTraitConst, MatTraitConstManual, Size};
+use opencv::imgproc;
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::value::TensorRef;
+
+use crate::error::{IngestError, Result};
+
+/// The road-user classes the COCO-trained detector reports; all other COCO classes are dropped.
+///
+/// Local to this module until the schema crate has its own road-user class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum CocoRoadUser {
+    /// COCO `person` (0).
+    Pedestrian,
+    /// COCO `bicycle` (1) and `motorcycle` (3).
+    Cyclist,
+    /// COCO `car` (2).
+    Vehicle,
+    /// COCO `bus` (5) and `truck` (7).
+    HeavyVehicle,
+}
+
+impl CocoRoadUser {
+    /// Maps a COCO class id (0-based, 80 classes) to a road-user class, `None` for the others.
+    pub fn from_coco_id(coco_id: usize) -> Option<CocoRoadUser> {
+        match coco_id {
+            0 => Some(CocoRoadUser::Pedestrian),
+            1 | 3 => Some(CocoRoadUser::Cyclist),
+            2 => Some(CocoRoadUser::Vehicle),
+            5 | 7 => Some(CocoRoadUser::HeavyVehicle),
+            _ => None,
+        }
+    }
+}
+
+/// One detected object, its box in pixels of the original frame, clipped to the frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// What the object is.
+    pub class: CocoRoadUser,
+    /// Confidence in [0, 1]: objectness × class score.
+    pub score: f32,
+    /// Left edge of the box, pixels from the frame's left edge.
+    pub left_px: f32,
+    /// Top edge of the box, pixels from the frame's top edge.
+    pub top_px: f32,
+    /// Width of the box in pixels.
+    pub width_px: f32,
+    /// Height of the box in pixels.
+    pub height_px: f32,
+}
+
+impl Detection {
+    /// Intersection over union of two boxes, in [0, 1].
+    pub fn iou(&self, other: &Detection) -> f32 {
+        iou_ltwh(
+            [self.left_px, self.top_px, self.width_px, self.height_px],
+            [other.left_px, other.top_px, other.width_px, other.height_px],
+        )
+    }
+}
+
+/// Intersection over union of two boxes given as `[left, top, width, height]`, in [0, 1].
+pub fn iou_ltwh(a: [f32; 4], b: [f32; 4]) -> f32 {
+    let inter_w = ((a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0])).max(0.0);
+    let inter_h = ((a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = inter_w * inter_h;
+    let union = a[2] * a[3] + b[2] * b[3] - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
+}
+
+/// Anything that finds road users in a frame.
+pub trait Detector {
+    /// Detects objects in `frame`, an 8-bit BGR image (`CV_8UC3`). Boxes are in `frame`'s pixels.
+    fn detect(&mut self, frame: &Mat) -> Result<Vec<Detection>>;
+}
+
+/// Side of the square network input, pixels.
+const INPUT_SIDE_PX: usize = 416;
+/// Value of the letterbox padding, per channel.
+const PAD_VALUE: f32 = 114.0;
+/// Strides of the three output heads, pixels of network input per grid cell.
+const STRIDES_PX: [usize; 3] = [8, 16, 32];
+/// Values per output cell: cx, cy, w, h, objectness, then the class scores.
+const CELL_LEN: usize = 85;
+/// Number of COCO classes.
+const CLASS_COUNT: usize = CELL_LEN - 5;
+const INPUT_NAME: &str = "images";
+const OUTPUT_NAME: &str = "output";
+
+/// The ONNX Runtime environment of the process, with the library it was loaded from.
+static ORT_RUNTIME: Mutex<Option<(PathBuf, Environment)>> = Mutex::new(None);
+
+/// Loads ONNX Runtime from `lib` on the first call and returns the process's environment.
+fn ort_environment(lib: &Path) -> Result<Environment> {
+    let runtime_error = |reason: String| IngestError::Runtime {
+        path: lib.to_path_buf(),
+        reason,
+    };
+    let canonical = lib.canonicalize().map_err(|e| {
+        runtime_error(format!(
+            "cannot find the ONNX Runtime shared library (libonnxruntime.so): {e}"
+        ))
+    })?;
+    let mut guard = ORT_RUNTIME.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some((loaded, env)) = guard.as_ref() {
+        if *loaded != canonical {
+            return Err(runtime_error(format!(
+                "ONNX Runtime is already loaded from {}; a process can load only one",
+                loaded.display()
+            )));
+        }
+        return Ok(env.clone());
+    }
+    let env = ort::init_from(&canonical)
+        .map_err(|e| runtime_error(e.to_string()))?
+        .with_name("crosswatch")
+        .build()
+        .map_err(|e| runtime_error(format!("cannot create the environment: {e}")))?;
+    *guard = Some((canonical, env.clone()));
+    Ok(env)
+}
+
+/// YOLOX (as exported by the YOLOX ONNX samples: `images` [1, 3, 416, 416] in, `output`
+/// [1, 3549, 85] out, scores already sigmoided) run with ONNX Runtime on the CPU.
+///
+/// Pre-processing: the frame is scaled by r = min(416 / w, 416 / h), placed at the top-left
+/// of a 416 × 416 image padded with 114, and fed as BGR 0–255 floats, planar. Post-processing:
+/// each grid cell's box is decoded and divided by r, its score is objectness × its best class
+/// score, cells under the score threshold or whose best class is not a road user are dropped,
+/// then non-maximum suppression runs per COCO class.
+pub struct YoloxDetector {
+    model_path: PathBuf,
+    session: Session,
+    score_threshold: f32,
+    nms_iou: f32,
+    /// (grid_x, grid_y, stride_px) of every output cell, in output order.
+    grid: Vec<(f32, f32, f32)>,
+    /// The letterboxed input tensor, planar BGR, reused across frames.
+    input: Vec<f32>,
+    /// The resized frame, reused across frames.
+    resized: Mat,
+}
+
+impl std::fmt::Debug for YoloxDetector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("YoloxDetector")
+            .field("model_path", &self.model_path)
+            .field("score_threshold", &self.score_threshold)
+            .field("nms_iou", &self.nms_iou)
+            .finish_non_exhaustive()
+    }
+}
+
+impl YoloxDetector {
+    /// Loads ONNX Runtime from the shared library `ort_lib` (e.g. `libonnxruntime.so.1.32.0`;
+    /// the first detector of the process decides, see the module docs) and the YOLOX model
+    /// `model`.
+    ///
+    /// `score_threshold` (in [0, 1]) is the minimum objectness × class score kept; `nms_iou`
+    /// (in [0, 1]) is the IoU above which a lower-scored box of the same class is suppressed.
+    ///
+    /// Errors: [`IngestError::Runtime`] naming `ort_lib` when the library is missing or cannot
+    /// be loaded; [`IngestError::Model`] naming `model` when the model is missing, is not a
+    /// valid ONNX model, or does not have YOLOX's input and output; [`IngestError::Internal`]
+    /// for thresholds outside [0, 1].
+    pub fn new(
+        ort_lib: &Path,
+        model: &Path,
+        score_threshold: f32,
+        nms_iou: f32,
+    ) -> Result<YoloxDetector> {
+        for (name, value) in [("score_threshold", score_threshold), ("nms_iou", nms_iou)] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(IngestError::Internal(format!(
+                    "YoloxDetector::new: {name} = {value} is outside [0, 1]"
+                )));
+            }
+        }
+        let model_error = |reason: String| IngestError::Model {
+            path: model.to_path_buf(),
+            reason,
+        };
+        if !model.is_file() {
+            return Err(model_error("file does not exist".to_string()));
+        }
+        let env = ort_environment(ort_lib)?;
+        let session = Session::builder(&env)
+            .map_err(|e| model_error(format!("cannot create an ONNX Runtime session: {e}")))?
+            .commit_from_file(model)
+            .map_err(|e| model_error(format!("not a loadable ONNX model: {e}")))?;
+        if !session.inputs().iter().any(|i| i.name() == INPUT_NAME) {
+            return Err(model_error(format!(
+                "has no input `{INPUT_NAME}`; not a YOLOX export"
+            )));
+        }
+        if !session.outputs().iter().any(|o| o.name() == OUTPUT_NAME) {
+            return Err(model_error(format!(
+                "has no output `{OUTPUT_NAME}`; not a YOLOX export"
+            )));
+        }
+
+        let grid = STRIDES_PX
+            .iter()
+            .flat_map(|&stride| {
+                let side = INPUT_SIDE_PX / stride;
+                (0..side)
+                    .flat_map(move |y| (0..side).map(move |x| (x as f32, y as f32, stride as f32)))
+            })
+            .collect();
+        Ok(YoloxDetector {
+            model_path: model.to_path_buf(),
+            session,
+            score_threshold,
+            nms_iou,
+            grid,
+            input: vec![PAD_VALUE; 3 * INPUT_SIDE_PX * INPUT_SIDE_PX],
+            resized: Mat::default(),
+        })
+    }
+
+    /// The model file this detector runs.
+    pub fn model_path(&self) -> &Path {
+        &self.model_path
+    }
+
+    fn model_error(&self, reason: String) -> IngestError {
+        IngestError::Model {
+            path: self.model_path.clone(),
+            reason,
+        }
+    }
+
+    /// Letterboxes `frame` into `self.input`; returns the scale factor r.
+    fn preprocess(&mut self, frame: &Mat) -> Result<f32> {
+        if frame.typ() != CV_8UC3 {
+            return Err(IngestError::InvalidFrame(format!(
+                "detector needs 8-bit BGR (CV_8UC3), got OpenCV type {}",
+                frame.typ()
+            )));
+        }
+        let size = frame.size()?;
+        if size.width <= 0 || size.height <= 0 {
+            return Err(IngestError::InvalidFrame(format!(
+                "empty frame ({} × {} px)",
+                size.width, size.height
+            )));
+        }
+        let side = INPUT_SIDE_PX as f32;
+        let r = (side / size.width as f32).min(side / size.height as f32);
+        let resized_w = ((size.width as f32 * r) as usize).clamp(1, INPUT_SIDE_PX);
+        let resized_h = ((size.height as f32 * r) as usize).clamp(1, INPUT_SIDE_PX);
+        imgproc::resize(
+            frame,
+            &mut self.resized,
+            Size::new(resized_w as i32, resized_h as i32),
+            0.0,
+            0.0,
+            imgproc::INTER_LINEAR,
+        )?;
+        let pixels = self.resized.data_bytes()?;
+        if pixels.len() != resized_w * resized_h * 3 {
+            return Err(IngestError::Internal(format!(
+                "resized frame has {} bytes, expected {resized_w} × {resized_h} × 3",
+                pixels.len()
+            )));
+        }
+
+        let plane = INPUT_SIDE_PX * INPUT_SIDE_PX;
+        self.input.fill(PAD_VALUE);
+        for (y, row) in pixels.chunks_exact(resized_w * 3).enumerate() {
+            for (x, bgr) in row.chunks_exact(3).enumerate() {
+                let at = y * INPUT_SIDE_PX + x;
+                self.input[at] = f32::from(bgr[0]);
+                self.input[plane + at] = f32::from(bgr[1]);
+                self.input[2 * plane + at] = f32::from(bgr[2]);
+            }
+        }
+        Ok(r)
+    }
+}
+
+/// A detection candidate before NMS, corners in original-frame pixels.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    coco_id: usize,
+    class: CocoRoadUser,
+    score: f32,
+    /// `[left, top, width, height]`, not yet clipped.
+    ltwh: [f32; 4],
+}
+
+impl Detector for YoloxDetector {
+    fn detect(&mut self, frame: &Mat) -> Result<Vec<Detection>> {
+        let r = self.preprocess(frame)?;
+        let size = frame.size()?;
+        let (frame_w_px, frame_h_px) = (size.width as f32, size.height as f32);
+
+        let shape = [1, 3, INPUT_SIDE_PX, INPUT_SIDE_PX];
+        let tensor = TensorRef::from_array_view((shape, self.input.as_slice()))
+            .map_err(|e| self.model_error(format!("cannot build the input tensor: {e}")))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![INPUT_NAME => tensor])
+            .map_err(|e| IngestError::Model {
+                path: self.model_path.clone(),
+                reason: format!("inference failed: {e}"),
+            })?;
+        let output = outputs.get(OUTPUT_NAME).ok_or_else(|| IngestError::Model {
+            path: self.model_path.clone(),
+            reason: format!("no output `{OUTPUT_NAME}`"),
+        })?;
+        let (out_shape, values) =
+            output
+                .try_extract_tensor::<f32>()
+                .map_err(|e| IngestError::Model {
+                    path: self.model_path.clone(),
+                    reason: format!("output `{OUTPUT_NAME}` is not a float32 tensor: {e}"),
+                })?;
+        let expected_shape = [1, self.grid.len() as i64, CELL_LEN as i64];
+        if **out_shape != expected_shape || values.len() != self.grid.len() * CELL_LEN {
+            return Err(IngestError::Model {
+                path: self.model_path.clone(),
+                reason: format!(
+                    "output `{OUTPUT_NAME}` has shape {:?}, expected {expected_shape:?}",
+                    &**out_shape
+                ),
+            });
+        }
+
+        let mut candidates = Vec::new();
+        for (cell, &(grid_x, grid_y, stride_px)) in values.chunks_exact(CELL_LEN).zip(&self.grid) {
+            let objectness = cell[4];
+            if objectness < self.score_threshold {
+                continue; // score = objectness × class score ≤ objectness
+            }
+            let (coco_id, class_score) = cell[5..5 + CLASS_COUNT].iter().enumerate().fold(
+                (0, f32::NEG_INFINITY),
+                |best, (id, &s)| {
+                    if s > best.1 { (id, s) } else { best }
+                },
+            );
+            let score = objectness * class_score;
+            if score < self.score_threshold {
+                continue;
+            }
+            let Some(class) = CocoRoadUser::from_coco_id(coco_id) else {
+                continue;
+            };
+            let cx_px = (cell[0] + grid_x) * stride_px / r;
+            let cy_px = (cell[1] + grid_y) * stride_px / r;
+            let w_px = cell[2].exp() * stride_px / r;
+            let h_px = cell[3].exp() * stride_px / r;
+            candidates.push(Candidate {
+                coco_id,
+                class,
+                score,
+                ltwh: [cx_px - w_px / 2.0, cy_px - h_px / 2.0, w_px, h_px],
+            });
+        }
+
+        let kept = nms_per_class(candidates, self.nms_iou);
+        Ok(kept
+            .into_iter()
+            .filter_map(|c| clip(c, frame_w_px, frame_h_px))
+            .collect())
+    }
+}
+
+/// Greedy non-maximum suppression within each COCO class; returns survivors, best first.
+fn nms_per_class(mut candidates: Vec<Candidate>, nms_iou: f32) -> Vec<Candidate> {
+    candidates.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut kept: Vec<Candidate> = Vec::new();
+    for candidate in candidates {
+        let suppressed = kept
+            .iter()
+            .any(|k| k.coco_id == candidate.coco_id && iou_ltwh(k.ltwh, candidate.ltwh) > nms_iou);
+        if !suppressed {
+            kept.push(candidate);
+        }
+    }
+    kept
+}
+
+/// Clips a candidate's box to the frame; `None` when nothing of it is inside.
+fn clip(c: Candidate, frame_w_px: f32, frame_h_px: f32) -> Option<Detection> {
+    let [left, top, width, height] = c.ltwh;
+    let left_px = left.clamp(0.0, frame_w_px);
+    let top_px = top.clamp(0.0, frame_h_px);
+    let right_px = (left + width).clamp(0.0, frame_w_px);
+    let bottom_px = (top + height).clamp(0.0, frame_h_px);
+    let (width_px, height_px) = (right_px - left_px, bottom_px - top_px);
+    (width_px > 0.0 && height_px > 0.0).then_some(Detection {
+        class: c.class,
+        score: c.score,
+        left_px,
+        top_px,
+        width_px,
+        height_px,
+    })
+}

@@ -1,0 +1,239 @@
+//! Materialising every derived view for one formula version into Parquet.
+//!
+//! A derivation reads only the sealed log (never video), writes each view's file
+//! atomically, and lists all of them in the `derivations` manifest in one
+//! transaction: a crash leaves either every view of the derivation or none listed.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use arrow::array::{Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use crosswatch_schema::{FormulaParams, layout};
+use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
+use datafusion::prelude::{DataFrame, SessionContext};
+use futures::StreamExt;
+
+use crate::pet::{PetEvent, Trajectory, observed_pet};
+use crate::session::{new_context, register_files, register_inputs};
+use crate::views::{self, DERIVED_VIEWS};
+use crate::{QueryError, Result};
+
+/// What a derivation did.
+#[derive(Debug, Clone)]
+pub struct DeriveReport {
+    pub formula_version: i64,
+    /// The formula set was new to the log.
+    pub new_formula_set: bool,
+    /// Every view of this version was already derived from the same segments.
+    pub up_to_date: bool,
+    pub input_rows: u64,
+    /// (view, rows, seconds)
+    pub views: Vec<(String, u64, f64)>,
+    pub elapsed_s: f64,
+}
+
+/// Derives every view for `params` (appending the formula set if it is new).
+/// `progress` is told the name of each view as it starts.
+pub async fn derive(
+    store: &mut Store,
+    params: &FormulaParams,
+    progress: &mut dyn FnMut(&str),
+) -> Result<DeriveReport> {
+    let started = Instant::now();
+    let (version, new_formula_set) = store.append_formula_set(params)?;
+    let watermark = store.segment_watermark()?;
+    let done: Vec<DerivationRecord> = store
+        .derivations()?
+        .into_iter()
+        .filter(|d| d.formula_version == version && d.input_watermark == watermark)
+        .collect();
+    if DERIVED_VIEWS
+        .iter()
+        .all(|v| done.iter().any(|d| d.view_name == *v))
+    {
+        return Ok(DeriveReport {
+            formula_version: version,
+            new_formula_set,
+            up_to_date: true,
+            input_rows: done.first().map_or(0, |d| d.input_rows),
+            views: done
+                .iter()
+                .map(|d| (d.view_name.clone(), d.rows, 0.0))
+                .collect(),
+            elapsed_s: started.elapsed().as_secs_f64(),
+        });
+    }
+
+    let ctx = new_context();
+    register_inputs(&ctx, store).await?;
+    let input_rows = count(&ctx, "positions").await?;
+    let mut records = Vec::new();
+    let mut timings = Vec::new();
+    for view in DERIVED_VIEWS {
+        progress(view);
+        let t0 = Instant::now();
+        let relative = layout::derived_path(view, version, watermark);
+        let path = store.dir().join(&relative);
+        let info = match view {
+            "pet" => write_pet(&ctx, params, version, &path).await?,
+            _ => {
+                let sql = match view {
+                    "speeds" => views::speeds_sql(params, version),
+                    "interactions" => views::interactions_sql(params, version),
+                    "risk" => views::risk_sql(params, version),
+                    "occupancy_grid" => views::occupancy_grid_sql(params, version),
+                    "counts" => views::counts_sql(params, version),
+                    other => return Err(QueryError::Internal(format!("no SQL for view {other}"))),
+                };
+                write_df(ctx.sql(&sql).await?, &path).await?
+            }
+        };
+        if matches!(view, "speeds" | "interactions") {
+            let schema = crate::session::parquet_schema(&path)?;
+            let files = [path.to_string_lossy().into_owned()];
+            register_files(&ctx, &format!("{view}_v"), &files, schema).await?;
+        }
+        timings.push((view.to_owned(), info.rows, t0.elapsed().as_secs_f64()));
+        records.push(DerivationRecord {
+            formula_version: version,
+            view_name: view.to_owned(),
+            input_watermark: watermark,
+            path: relative,
+            rows: info.rows,
+            bytes: info.bytes,
+            sha256: info.sha256,
+            input_rows,
+        });
+    }
+    store.append_derivations(&records)?;
+    Ok(DeriveReport {
+        formula_version: version,
+        new_formula_set,
+        up_to_date: false,
+        input_rows,
+        views: timings,
+        elapsed_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+async fn count(ctx: &SessionContext, table: &str) -> Result<u64> {
+    Ok(ctx.table(table).await?.count().await? as u64)
+}
+
+/// Streams a query result into one Parquet file.
+pub async fn write_df(df: DataFrame, path: &Path) -> Result<FileInfo> {
+    let mut stream = df.execute_stream().await?;
+    let mut writer = AtomicParquetWriter::create(path, stream.schema())?;
+    while let Some(batch) = stream.next().await {
+        writer.write(&batch?)?;
+    }
+    Ok(writer.finish()?)
+}
+
+/// Reads `positions` as trajectories, one per (site, object), samples in time order.
+pub async fn load_trajectories(ctx: &SessionContext) -> Result<Vec<Trajectory>> {
+    let batches = ctx
+        .sql("SELECT site, object_id, class, t_s, x_m, y_m FROM positions ORDER BY site, object_id, t_s")
+        .await?
+        .collect()
+        .await?;
+    let mut out: Vec<Trajectory> = Vec::new();
+    for b in &batches {
+        let col = |i: usize| b.column(i);
+        let site = downcast::<StringArray>(col(0))?;
+        let object = downcast::<Int64Array>(col(1))?;
+        let class = downcast::<StringArray>(col(2))?;
+        let (t, x, y) = (
+            downcast::<Float64Array>(col(3))?,
+            downcast::<Float64Array>(col(4))?,
+            downcast::<Float64Array>(col(5))?,
+        );
+        for i in 0..b.num_rows() {
+            let same = out
+                .last()
+                .is_some_and(|tr| tr.object_id == object.value(i) && tr.site == site.value(i));
+            if !same {
+                out.push(Trajectory {
+                    site: site.value(i).to_owned(),
+                    object_id: object.value(i),
+                    class: class.value(i).to_owned(),
+                    t_s: Vec::new(),
+                    x_m: Vec::new(),
+                    y_m: Vec::new(),
+                });
+            }
+            let tr = out.last_mut().expect("pushed above");
+            tr.t_s.push(t.value(i));
+            tr.x_m.push(x.value(i));
+            tr.y_m.push(y.value(i));
+        }
+    }
+    Ok(out)
+}
+
+fn downcast<T: 'static>(a: &arrow::array::ArrayRef) -> Result<&T> {
+    a.as_any()
+        .downcast_ref::<T>()
+        .ok_or_else(|| QueryError::Internal(format!("unexpected column type {}", a.data_type())))
+}
+
+/// Schema of the `pet` view.
+pub fn pet_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("site", DataType::Utf8, false),
+        Field::new("object_a", DataType::Int64, false),
+        Field::new("object_b", DataType::Int64, false),
+        Field::new("class_a", DataType::Utf8, false),
+        Field::new("class_b", DataType::Utf8, false),
+        Field::new("pet_s", DataType::Float64, false),
+        Field::new("x_m", DataType::Float64, false),
+        Field::new("y_m", DataType::Float64, false),
+        Field::new("t_a_s", DataType::Float64, false),
+        Field::new("t_b_s", DataType::Float64, false),
+        Field::new("min_distance_m", DataType::Float64, false),
+        Field::new("first_object", DataType::Int64, false),
+        Field::new("formula_version", DataType::Int64, false),
+    ]))
+}
+
+/// PET events as one record batch of [`pet_schema`].
+pub fn pet_batch(events: &[PetEvent], version: i64) -> Result<RecordBatch> {
+    let f =
+        |g: fn(&PetEvent) -> f64| Arc::new(Float64Array::from_iter_values(events.iter().map(g)));
+    let i = |g: fn(&PetEvent) -> i64| Arc::new(Int64Array::from_iter_values(events.iter().map(g)));
+    let s =
+        |g: fn(&PetEvent) -> &str| Arc::new(StringArray::from_iter_values(events.iter().map(g)));
+    Ok(RecordBatch::try_new(
+        pet_schema(),
+        vec![
+            s(|e| &e.site),
+            i(|e| e.object_a),
+            i(|e| e.object_b),
+            s(|e| &e.class_a),
+            s(|e| &e.class_b),
+            f(|e| e.pet_s),
+            f(|e| e.x_m),
+            f(|e| e.y_m),
+            f(|e| e.t_a_s),
+            f(|e| e.t_b_s),
+            f(|e| e.min_distance_m),
+            i(|e| e.first_object),
+            Arc::new(Int64Array::from_value(version, events.len())),
+        ],
+    )?)
+}
+
+async fn write_pet(
+    ctx: &SessionContext,
+    params: &FormulaParams,
+    version: i64,
+    path: &Path,
+) -> Result<FileInfo> {
+    let trajectories = load_trajectories(ctx).await?;
+    let events = observed_pet(&trajectories, &params.pet);
+    let mut writer = AtomicParquetWriter::create(path, pet_schema())?;
+    writer.write(&pet_batch(&events, version)?)?;
+    Ok(writer.finish()?)
+}

@@ -1,0 +1,16 @@
+//! The query side: a DataFusion session over the sealed log, SQL views with Rust
+//! UDFs, formula-versioned derivation into Parquet, and export. This crate never
+//! decodes video and never writes the log except through `crosswatch-store`.
+
+pub mod derive;
+pub mod error;
+pub mod export;
+pub mod kinematics;
+pub mod pet;
+pub mod session;
+pub mod udf;
+pub mod views;
+
+pub use derive::{DeriveReport, derive};
+pub use error::{QueryError, Result};
+pub use session::{Session, open, run_sql};

@@ -1,0 +1,187 @@
+//! A DataFusion session over a store: the sealed segments as tables, `positions`
+//! as a view over them, each derived view's materialised files, and the UDFs.
+//!
+//! | name | what |
+//! |---|---|
+//! | `trajectory_points`, `world_points` | sealed log segments |
+//! | `positions` | view: every ground-plane position |
+//! | `formula_sets` | formula_version, params_sha256, params_json |
+//! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
+//! | `VIEW` | the selected formula version (default: the newest derived) |
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{Int64Array, RecordBatch, StringArray};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use crosswatch_schema::layout;
+use crosswatch_store::{DerivationRecord, Store};
+use datafusion::datasource::MemTable;
+use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
+
+use crate::views::{DERIVED_VIEWS, POSITIONS_VIEW};
+use crate::{QueryError, Result, udf};
+
+/// An open query session.
+pub struct Session {
+    pub ctx: SessionContext,
+    /// The formula version the unsuffixed view names show (None: nothing derived yet).
+    pub formula_version: Option<i64>,
+}
+
+/// A bare context with crosswatch's UDFs and configuration.
+pub fn new_context() -> SessionContext {
+    let config = SessionConfig::new()
+        .with_target_partitions(std::thread::available_parallelism().map_or(2, |n| n.get()))
+        .with_information_schema(true);
+    let ctx = SessionContext::new_with_config(config);
+    udf::register(&ctx);
+    ctx
+}
+
+/// Registers Parquet files (absolute paths) as a table; an empty table when none.
+pub async fn register_files(
+    ctx: &SessionContext,
+    name: &str,
+    files: &[String],
+    schema: SchemaRef,
+) -> Result<()> {
+    for f in files {
+        if !Path::new(f).is_file() {
+            return Err(QueryError::Request(format!(
+                "{f}: listed in the store's manifest but missing (run `crosswatch check`)"
+            )));
+        }
+    }
+    if files.is_empty() {
+        let empty = MemTable::try_new(schema, vec![vec![]])?;
+        ctx.register_table(name, Arc::new(empty))?;
+    } else {
+        let options = ParquetReadOptions::default()
+            .schema(&schema)
+            .skip_metadata(true);
+        let df = ctx.read_parquet(files.to_vec(), options).await?;
+        ctx.register_table(name, df.into_view())?;
+    }
+    Ok(())
+}
+
+/// Registers the sealed tables and the `positions` view.
+pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> {
+    for table in layout::SEALED_TABLES {
+        let schema = layout::sealed_schema(table)
+            .ok_or_else(|| QueryError::Internal(format!("no schema for {table}")))?;
+        let files: Vec<String> = store
+            .segments(table)?
+            .iter()
+            .map(|s| store.dir().join(&s.path).to_string_lossy().into_owned())
+            .collect();
+        register_files(ctx, table, &files, schema).await?;
+    }
+    ctx.sql(POSITIONS_VIEW).await?;
+    Ok(())
+}
+
+/// The newest materialisation of each (view, formula version).
+pub fn newest_derivations(
+    records: &[DerivationRecord],
+) -> BTreeMap<(String, i64), &DerivationRecord> {
+    let mut newest: BTreeMap<(String, i64), &DerivationRecord> = BTreeMap::new();
+    for r in records {
+        let key = (r.view_name.clone(), r.formula_version);
+        match newest.get(&key) {
+            Some(old) if old.input_watermark >= r.input_watermark => {}
+            _ => {
+                newest.insert(key, r);
+            }
+        }
+    }
+    newest
+}
+
+/// Opens a session with every table and view. `formula_version` picks what the
+/// unsuffixed view names show; by default the newest version that was derived.
+pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session> {
+    let ctx = new_context();
+    register_inputs(&ctx, store).await?;
+
+    let sets = store.formula_sets()?;
+    let schema = Arc::new(Schema::new(vec![
+        Field::new("formula_version", DataType::Int64, false),
+        Field::new("params_sha256", DataType::Utf8, false),
+        Field::new("params_json", DataType::Utf8, false),
+    ]));
+    let batch = RecordBatch::try_new(
+        schema.clone(),
+        vec![
+            Arc::new(Int64Array::from_iter_values(sets.iter().map(|s| s.0))),
+            Arc::new(StringArray::from_iter_values(
+                sets.iter().map(|s| s.1.sha256()),
+            )),
+            Arc::new(StringArray::from_iter_values(
+                sets.iter().map(|s| s.1.canonical_json()),
+            )),
+        ],
+    )?;
+    ctx.register_table(
+        "formula_sets",
+        Arc::new(MemTable::try_new(schema, vec![vec![batch]])?),
+    )?;
+
+    let records = store.derivations()?;
+    let newest = newest_derivations(&records);
+    let derived_versions: Vec<i64> = newest.keys().map(|(_, v)| *v).collect();
+    let selected = match formula_version {
+        Some(v) if derived_versions.contains(&v) => Some(v),
+        Some(v) => {
+            return Err(QueryError::Request(format!(
+                "formula version {v} has not been derived (derived: {derived_versions:?}); run `crosswatch derive`"
+            )));
+        }
+        None => derived_versions.iter().copied().max(),
+    };
+    for view in DERIVED_VIEWS {
+        let files: Vec<String> = newest
+            .iter()
+            .filter(|((name, _), _)| name == view)
+            .map(|(_, r)| store.dir().join(&r.path).to_string_lossy().into_owned())
+            .collect();
+        if files.is_empty() {
+            continue;
+        }
+        let schema = parquet_schema(Path::new(&files[0]))?;
+        register_files(&ctx, &format!("{view}_all"), &files, schema).await?;
+        if let Some(v) = selected {
+            ctx.sql(&format!(
+                "CREATE VIEW {view} AS SELECT * FROM {view}_all WHERE formula_version = {v}"
+            ))
+            .await?;
+        }
+    }
+    Ok(Session {
+        ctx,
+        formula_version: selected,
+    })
+}
+
+/// The Arrow schema stored in a Parquet file.
+pub fn parquet_schema(path: &Path) -> Result<SchemaRef> {
+    let file = std::fs::File::open(path).map_err(|source| QueryError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| {
+            QueryError::Request(format!(
+                "{}: not a readable Parquet file: {e}",
+                path.display()
+            ))
+        })?;
+    Ok(builder.schema().clone())
+}
+
+/// Runs one SQL statement and collects its result.
+pub async fn run_sql(ctx: &SessionContext, sql: &str) -> Result<Vec<RecordBatch>> {
+    Ok(ctx.sql(sql).await?.collect().await?)
+}

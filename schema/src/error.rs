@@ -1,0 +1,20 @@
+//! The one error type of the schema crate.
+
+/// Result alias for the schema crate.
+pub type Result<T, E = SchemaError> = std::result::Result<T, E>;
+
+/// Invalid values for the shared types (classes, formula parameters).
+#[derive(Debug, thiserror::Error)]
+pub enum SchemaError {
+    /// A road-user class name that is not one of the four.
+    #[error("unknown class {0:?} (expected pedestrian, cyclist, vehicle or heavy_vehicle)")]
+    UnknownClass(String),
+
+    /// A formula parameter key that does not exist.
+    #[error("unknown formula parameter {key:?}; known: {known}")]
+    UnknownParameter { key: String, known: String },
+
+    /// A formula parameter value that does not parse or is out of range.
+    #[error("formula parameter {key}: {reason}")]
+    BadParameter { key: String, reason: String },
+}

@@ -1,0 +1,354 @@
+//! Formula parameters: the versioned knobs of every derived view.
+//!
+//! A formula set is stored in the log as canonical JSON; its sha256 identifies it.
+//! Changing one value (`risk.theta_s = 0.7`) makes a new formula version, and
+//! deriving it never touches video. Keys are dotted paths into this struct.
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::{RoadUserClass, SchemaError};
+
+/// Every parameter of the derived views. Defaults are the thesis's (formula version 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FormulaParams {
+    pub speed: SpeedParams,
+    pub ttc: TtcParams,
+    pub interactions: InteractionParams,
+    pub pet: PetParams,
+    pub risk: RiskParams,
+    pub grid: GridParams,
+    pub counts: CountParams,
+}
+
+/// Speed S = Δd/Δt over a backward window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedParams {
+    /// Velocity at t is (p(t) − p(t₀)) / (t − t₀), t₀ the earliest sample in [t − window_s, t].
+    pub window_s: f64,
+}
+
+/// Classical constant-velocity time to collision.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TtcParams {
+    /// Two users closer than this have collided.
+    pub collision_distance_m: f64,
+    /// Predictions further ahead than this are not conflicts (TTC null; time to crossing null).
+    pub horizon_s: f64,
+}
+
+/// The pruned pair search of `interactions`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InteractionParams {
+    /// Pairs further apart than this at an instant are not interactions.
+    pub radius_m: f64,
+}
+
+/// Observed post-encroachment time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PetParams {
+    /// Paths whose closest approach is further than this do not encroach.
+    pub distance_m: f64,
+    /// Encroachments with a larger time gap are not conflicts.
+    pub max_s: f64,
+}
+
+/// The thesis's risk factor Φ (eqs 5.6–5.8) and pyramid (Table 5.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskParams {
+    /// θ_s, applied to speed in km/h.
+    pub theta_s: f64,
+    /// θ_d, applied to the weighted distance d in m.
+    pub theta_d: f64,
+    /// θ_ω, applied to the class weight.
+    pub theta_w: f64,
+    /// θ_τ, applied to the time to the conflict point in s.
+    pub theta_tau: f64,
+    /// θ_p, applied to the predicted PET in s.
+    pub theta_p: f64,
+    /// Class weights ω.
+    pub weight: PerClass<f64>,
+    /// Pyramid thresholds per class: [moderate, high, fatal_injury] lower bounds on Φ.
+    pub levels: PerClass<[f64; 3]>,
+}
+
+/// The occupancy grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridParams {
+    pub cell_m: f64,
+}
+
+/// Counts per interval.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CountParams {
+    pub interval_s: f64,
+}
+
+/// One value per road-user class.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerClass<T> {
+    pub pedestrian: T,
+    pub cyclist: T,
+    pub vehicle: T,
+    pub heavy_vehicle: T,
+}
+
+impl<T> PerClass<T> {
+    pub fn get(&self, class: RoadUserClass) -> &T {
+        match class {
+            RoadUserClass::Pedestrian => &self.pedestrian,
+            RoadUserClass::Cyclist => &self.cyclist,
+            RoadUserClass::Vehicle => &self.vehicle,
+            RoadUserClass::HeavyVehicle => &self.heavy_vehicle,
+        }
+    }
+}
+
+impl Default for FormulaParams {
+    fn default() -> Self {
+        let vehicle_levels = [9.0, 12.0, 16.0];
+        FormulaParams {
+            speed: SpeedParams { window_s: 1.0 },
+            ttc: TtcParams {
+                collision_distance_m: 1.5,
+                horizon_s: 10.0,
+            },
+            interactions: InteractionParams { radius_m: 30.0 },
+            pet: PetParams {
+                distance_m: 1.0,
+                max_s: 10.0,
+            },
+            risk: RiskParams {
+                theta_s: 0.5,
+                theta_d: 1.0,
+                theta_w: 1.0,
+                theta_tau: 1.0,
+                theta_p: 1.0,
+                weight: PerClass {
+                    pedestrian: 4.0,
+                    cyclist: 3.0,
+                    vehicle: 2.0,
+                    heavy_vehicle: 1.0,
+                },
+                levels: PerClass {
+                    pedestrian: [7.0, 10.0, 14.0],
+                    cyclist: vehicle_levels,
+                    vehicle: vehicle_levels,
+                    heavy_vehicle: vehicle_levels,
+                },
+            },
+            grid: GridParams { cell_m: 1.0 },
+            counts: CountParams { interval_s: 900.0 },
+        }
+    }
+}
+
+impl FormulaParams {
+    /// Canonical JSON (struct field order, no whitespace): what is stored and hashed.
+    pub fn canonical_json(&self) -> String {
+        serde_json::to_string(self).expect("formula parameters always serialise")
+    }
+
+    /// sha256 of the canonical JSON.
+    pub fn sha256(&self) -> String {
+        crate::sha256_hex(self.canonical_json().as_bytes())
+    }
+
+    /// Parses stored canonical JSON and validates it.
+    pub fn from_json(json: &str) -> Result<Self, SchemaError> {
+        let params: FormulaParams =
+            serde_json::from_str(json).map_err(|e| SchemaError::BadParameter {
+                key: "<formula set>".into(),
+                reason: e.to_string(),
+            })?;
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Every settable dotted key with its current value, in order.
+    pub fn entries(&self) -> Vec<(String, String)> {
+        let mut out = Vec::new();
+        flatten(
+            "",
+            &serde_json::to_value(self).expect("serialises"),
+            &mut out,
+        );
+        out
+    }
+
+    /// Sets one dotted key (`risk.theta_s`) from its text form. Arrays are comma-separated
+    /// (`risk.levels.pedestrian=7,10,14`). The result is validated.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SchemaError> {
+        let mut tree = serde_json::to_value(&*self).expect("serialises");
+        let known = || {
+            self.entries()
+                .into_iter()
+                .map(|(k, _)| k)
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let mut slot = &mut tree;
+        for part in key.split('.') {
+            slot = match slot.get_mut(part) {
+                Some(next) => next,
+                None => {
+                    return Err(SchemaError::UnknownParameter {
+                        key: key.into(),
+                        known: known(),
+                    });
+                }
+            };
+        }
+        let bad = |reason: String| SchemaError::BadParameter {
+            key: key.into(),
+            reason,
+        };
+        let parse = |text: &str| -> Result<Value, SchemaError> {
+            let v: f64 = text
+                .trim()
+                .parse()
+                .map_err(|_| bad(format!("{text:?} is not a number")))?;
+            serde_json::Number::from_f64(v)
+                .map(Value::Number)
+                .ok_or_else(|| bad(format!("{text:?} is not finite")))
+        };
+        *slot = match slot {
+            Value::Number(_) => parse(value)?,
+            Value::Array(old) => {
+                let items = value.split(',').map(parse).collect::<Result<Vec<_>, _>>()?;
+                if items.len() != old.len() {
+                    return Err(bad(format!(
+                        "expected {} comma-separated numbers",
+                        old.len()
+                    )));
+                }
+                Value::Array(items)
+            }
+            _ => {
+                return Err(SchemaError::UnknownParameter {
+                    key: key.into(),
+                    known: known(),
+                });
+            }
+        };
+        let updated: FormulaParams =
+            serde_json::from_value(tree).map_err(|e| bad(e.to_string()))?;
+        updated.validate()?;
+        *self = updated;
+        Ok(())
+    }
+
+    /// Rejects values for which a formula is undefined.
+    pub fn validate(&self) -> Result<(), SchemaError> {
+        let positive = [
+            ("speed.window_s", self.speed.window_s),
+            ("ttc.collision_distance_m", self.ttc.collision_distance_m),
+            ("ttc.horizon_s", self.ttc.horizon_s),
+            ("interactions.radius_m", self.interactions.radius_m),
+            ("pet.distance_m", self.pet.distance_m),
+            ("pet.max_s", self.pet.max_s),
+            ("grid.cell_m", self.grid.cell_m),
+            ("counts.interval_s", self.counts.interval_s),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SchemaError::BadParameter {
+                    key: key.into(),
+                    reason: format!("must be a positive number, got {v}"),
+                });
+            }
+        }
+        for class in RoadUserClass::ALL {
+            let w = *self.risk.weight.get(class);
+            if !w.is_finite() || (w - 5.0).abs() < 1e-12 {
+                return Err(SchemaError::BadParameter {
+                    key: format!("risk.weight.{class}"),
+                    reason: format!("must be finite and not 5 (d divides by |5 − ω|), got {w}"),
+                });
+            }
+            let l = self.risk.levels.get(class);
+            if !(l.iter().all(|v| v.is_finite()) && l[0] < l[1] && l[1] < l[2]) {
+                return Err(SchemaError::BadParameter {
+                    key: format!("risk.levels.{class}"),
+                    reason: format!("must be three increasing numbers, got {l:?}"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn flatten(prefix: &str, value: &Value, out: &mut Vec<(String, String)>) {
+    match value {
+        Value::Object(map) => {
+            for (k, v) in map {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        Value::Array(items) => out.push((
+            prefix.to_owned(),
+            items
+                .iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        )),
+        other => out.push((prefix.to_owned(), other.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_changes_value_and_hash() {
+        let mut p = FormulaParams::default();
+        let before = p.sha256();
+        p.set("risk.theta_s", "0.7").unwrap();
+        assert_eq!(p.risk.theta_s, 0.7);
+        assert_ne!(p.sha256(), before);
+        p.set("risk.levels.pedestrian", "6,9,13").unwrap();
+        assert_eq!(p.risk.levels.pedestrian, [6.0, 9.0, 13.0]);
+    }
+
+    #[test]
+    fn set_rejects_unknown_and_invalid() {
+        let mut p = FormulaParams::default();
+        assert!(matches!(
+            p.set("risk.theta_x", "1"),
+            Err(SchemaError::UnknownParameter { .. })
+        ));
+        assert!(p.set("speed.window_s", "-1").is_err());
+        assert!(p.set("speed.window_s", "abc").is_err());
+        assert!(p.set("risk.levels.pedestrian", "10,7,14").is_err());
+        assert!(p.set("risk.weight.cyclist", "5").is_err());
+        assert_eq!(p, FormulaParams::default(), "failed sets change nothing");
+    }
+
+    #[test]
+    fn canonical_json_round_trips() {
+        let p = FormulaParams::default();
+        let back = FormulaParams::from_json(&p.canonical_json()).unwrap();
+        assert_eq!(back, p);
+        assert!(
+            p.entries()
+                .iter()
+                .any(|(k, v)| k == "risk.theta_s" && v == "0.5")
+        );
+    }
+}

@@ -1,0 +1,199 @@
+//! The on-disk layout of a store and the Arrow schemas of its Parquet files.
+//!
+//! ```text
+//! STORE/log.sqlite                                   the event log (SQLite, WAL)
+//! STORE/segments/TABLE/site=S/date=D/part-F-L.parquet sealed rows F..=L of TABLE
+//! STORE/derived/VIEW/formula_version=N/part-W.parquet  a view materialised at watermark W
+//! ```
+//! Partition values are also columns inside each file, so a file copied on its own
+//! still says which site it belongs to.
+
+use std::sync::Arc;
+
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+
+use crate::SchemaError;
+
+/// File name of the SQLite event log inside a store directory.
+pub const LOG_FILE: &str = "log.sqlite";
+
+/// Fact tables that are sealed into Parquet segments.
+pub const SEALED_TABLES: [&str; 2] = ["trajectory_points", "world_points"];
+
+/// Relative path of a sealed segment holding rows `first_row_id..=last_row_id`.
+pub fn segment_path(
+    table: &str,
+    site: &str,
+    date: &str,
+    first_row_id: i64,
+    last_row_id: i64,
+) -> String {
+    format!(
+        "segments/{table}/site={site}/date={date}/part-{first_row_id:012}-{last_row_id:012}.parquet"
+    )
+}
+
+/// Relative path of a view materialised for one formula version from the segments up
+/// to `input_watermark`.
+pub fn derived_path(view: &str, formula_version: i64, input_watermark: i64) -> String {
+    format!("derived/{view}/formula_version={formula_version}/part-{input_watermark:012}.parquet")
+}
+
+/// A site name is a path component and a partition value: letters, digits, `-`, `_`, `.`.
+pub fn validate_site_name(site: &str) -> Result<(), SchemaError> {
+    let ok = !site.is_empty()
+        && site.len() <= 64
+        && !site.starts_with('.')
+        && site
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(SchemaError::BadParameter {
+            key: "site".into(),
+            reason: format!(
+                "{site:?} is not a valid site name (1–64 of A–Z a–z 0–9 - _ ., not starting with .)"
+            ),
+        })
+    }
+}
+
+/// UTC calendar date (YYYY-MM-DD) of a Unix time in seconds: the `date=` partition.
+pub fn utc_date(t_s: f64) -> String {
+    let days = (t_s / 86_400.0).floor() as i64;
+    let (y, m, d) = civil_from_days(days);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+/// Parses a UTC time: Unix seconds (`1238500800.5`) or RFC 3339 in UTC
+/// (`2009-03-31T12:00:00Z`, fractional seconds allowed). None when malformed.
+pub fn parse_utc_s(text: &str) -> Option<f64> {
+    if let Ok(v) = text.parse::<f64>() {
+        return v.is_finite().then_some(v);
+    }
+    let text = text
+        .strip_suffix('Z')
+        .or_else(|| text.strip_suffix("+00:00"))?;
+    let (date, time) = text.split_once('T')?;
+    let mut d = date.splitn(3, '-');
+    let y: i64 = d.next()?.parse().ok()?;
+    let m: u32 = d.next()?.parse().ok()?;
+    let day: u32 = d.next()?.parse().ok()?;
+    let mut t = time.splitn(3, ':');
+    let hh: u32 = t.next()?.parse().ok()?;
+    let mm: u32 = t.next()?.parse().ok()?;
+    let ss: f64 = t.next()?.parse().ok()?;
+    let valid = (1..=12).contains(&m)
+        && (1..=31).contains(&day)
+        && hh < 24
+        && mm < 60
+        && (0.0..61.0).contains(&ss);
+    if !valid {
+        return None;
+    }
+    let days = days_from_civil(y, m, day);
+    if civil_from_days(days) != (y, m, day) {
+        return None; // e.g. 31 February
+    }
+    Some(days as f64 * 86_400.0 + f64::from(hh * 3600 + mm * 60) + ss)
+}
+
+/// Howard Hinnant's civil-to-days algorithm (proleptic Gregorian, UTC).
+fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y.rem_euclid(400);
+    let mp = i64::from((m + 9) % 12);
+    let doy = (153 * mp + 2) / 5 + i64::from(d) - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// Howard Hinnant's days-to-civil algorithm (proleptic Gregorian, UTC).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (if m <= 2 { y + 1 } else { y }, m, d)
+}
+
+/// Schema of sealed `trajectory_points` segments (imported ground-plane tracks).
+pub fn trajectory_points_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("point_id", DataType::Int64, false),
+        Field::new("run_id", DataType::Int64, false),
+        Field::new("site", DataType::Utf8, false),
+        Field::new("object_id", DataType::Int64, false),
+        Field::new("class", DataType::Utf8, false),
+        Field::new("t_s", DataType::Float64, false),
+        Field::new("x_m", DataType::Float64, false),
+        Field::new("y_m", DataType::Float64, false),
+    ]))
+}
+
+/// Schema of sealed `world_points` segments (fused ground-plane positions).
+pub fn world_points_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("world_point_id", DataType::Int64, false),
+        Field::new("run_id", DataType::Int64, false),
+        Field::new("site", DataType::Utf8, false),
+        Field::new("object_id", DataType::Int64, false),
+        Field::new("class", DataType::Utf8, false),
+        Field::new("t_s", DataType::Float64, false),
+        Field::new("x_m", DataType::Float64, false),
+        Field::new("y_m", DataType::Float64, false),
+        Field::new("sigma", DataType::Float64, false),
+        Field::new("cameras", DataType::Utf8, false),
+    ]))
+}
+
+/// Schema of a sealed table by name.
+pub fn sealed_schema(table: &str) -> Option<SchemaRef> {
+    match table {
+        "trajectory_points" => Some(trajectory_points_schema()),
+        "world_points" => Some(world_points_schema()),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(utc_date(0.0), "1970-01-01");
+        assert_eq!(utc_date(86_399.9), "1970-01-01");
+        assert_eq!(utc_date(951_782_400.0), "2000-02-29");
+        assert_eq!(utc_date(1_796_256_000.0), "2026-12-03");
+        assert_eq!(utc_date(-1.0), "1969-12-31");
+    }
+
+    #[test]
+    fn utc_parsing() {
+        assert_eq!(parse_utc_s("0"), Some(0.0));
+        assert_eq!(parse_utc_s("2000-02-29T00:00:00Z"), Some(951_782_400.0));
+        assert_eq!(
+            parse_utc_s("2026-12-03T01:02:03.5Z"),
+            Some(1_796_256_000.0 + 3723.5)
+        );
+        assert_eq!(parse_utc_s("2026-02-31T00:00:00Z"), None);
+        assert_eq!(parse_utc_s("2026-12-03 00:00:00"), None);
+        assert_eq!(parse_utc_s("NaN"), None);
+    }
+
+    #[test]
+    fn site_names() {
+        assert!(validate_site_name("pets-2009_s2.l1").is_ok());
+        for bad in ["", "../x", "a/b", ".hidden", "a b", "é"] {
+            assert!(validate_site_name(bad).is_err(), "{bad:?}");
+        }
+    }
+}

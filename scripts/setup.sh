@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Idempotent set-up for Debian 12: system packages, the Python venv that provides
+# ONNX Runtime's shared library (and pyarrow/DuckDB for the interoperability tests),
+# and the environment the other scripts use. Quick when everything is present.
+# Source it (`. scripts/setup.sh`) to get the exported variables.
+set -euo pipefail
+
+CROSSWATCH_CACHE="${CROSSWATCH_CACHE:-$HOME/.cache/crosswatch}"
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config ffmpeg python3-venv)
+PY_REQUIREMENTS="onnxruntime==1.32.0 pyarrow==26.0.1 duckdb==2.0.1"
+
+missing=()
+for pkg in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "setup: installing ${missing[*]}" >&2
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO=sudo
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
+fi
+
+VENV="$CROSSWATCH_CACHE/venv"
+if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
+  echo "setup: creating $VENV ($PY_REQUIREMENTS)" >&2
+  mkdir -p "$CROSSWATCH_CACHE"
+  python3 -m venv "$VENV"
+  # shellcheck disable=SC2086
+  "$VENV/bin/pip" install -q --disable-pip-version-check $PY_REQUIREMENTS
+  echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
+fi
+
+ORT_LIB="$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.1* 2>/dev/null | head -n 1)"
+if [ -z "$ORT_LIB" ]; then
+  echo "setup: ONNX Runtime's shared library is missing from $VENV" >&2
+  exit 1
+fi
+
+export CROSSWATCH_ORT_LIB="$ORT_LIB"
+export CROSSWATCH_PYTHON="$VENV/bin/python"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CROSSWATCH_CACHE/target}"
+export CROSSWATCH_SHARED="${CROSSWATCH_SHARED:-$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/../shared}"

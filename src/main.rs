@@ -1,0 +1,290 @@
+//! The `crosswatch` command: composes ingest, the store and the query side.
+
+mod bench;
+mod output;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use crosswatch_ingest::trajectory_csv::read_trajectory_csv;
+use crosswatch_schema::{FormulaParams, NewRun, RunKind, SOFTWARE_VERSION, layout};
+use crosswatch_store::{AppendOutcome, Store};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "crosswatch",
+    version,
+    about = "Traffic-camera safety analysis: an append-only event log and derived safety metrics"
+)]
+struct Cli {
+    /// The store folder (SQLite log + Parquet segments).
+    #[arg(
+        long,
+        global = true,
+        env = "CROSSWATCH_STORE",
+        default_value = "./crosswatch-store"
+    )]
+    store: PathBuf,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Create the store (or migrate an existing one) and print its state.
+    Init,
+    /// Import data into the log.
+    #[command(subcommand)]
+    Import(ImportCommand),
+    /// Materialise every derived view for a formula version (new with --set).
+    Derive(DeriveArgs),
+    /// Run SQL over the log and the derived views.
+    Query(QueryArgs),
+    /// Export for BI tools and notebooks.
+    #[command(subcommand)]
+    Export(ExportCommand),
+    /// List the formula parameters (of the newest formula set, or the defaults).
+    Formula,
+    /// Measure derive throughput and the log's append rate (no store needed).
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum ImportCommand {
+    /// Ground-plane trajectories from a CSV `track_id,class,t,x,y` (t s, x y m).
+    Trajectories(ImportTrajectoriesArgs),
+}
+
+#[derive(Args, Debug)]
+struct ImportTrajectoriesArgs {
+    /// The CSV file.
+    file: PathBuf,
+    /// The site the trajectories belong to (becomes the `site=` partition).
+    #[arg(long)]
+    site: String,
+    /// UTC time of t = 0: Unix seconds or RFC 3339 (`2009-03-31T12:00:00Z`).
+    #[arg(long, default_value = "0")]
+    start: String,
+}
+
+#[derive(Args, Debug)]
+struct DeriveArgs {
+    /// Change a formula parameter, e.g. `--set risk.theta_s=0.7` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Start from the thesis defaults instead of the newest formula set.
+    #[arg(long)]
+    from_defaults: bool,
+}
+
+#[derive(Args, Debug)]
+struct QueryArgs {
+    /// The SQL statement.
+    sql: String,
+    #[arg(long, value_enum, default_value_t = output::Format::Table)]
+    format: output::Format,
+    /// Formula version the view names show (default: the newest derived).
+    #[arg(long)]
+    formula_version: Option<i64>,
+}
+
+#[derive(Subcommand, Debug)]
+enum ExportCommand {
+    /// Write positions, formula sets and every derived view as Parquet files.
+    Parquet {
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+fn open_store(dir: &Path) -> Result<Store> {
+    Store::open(dir).with_context(|| format!("opening store {}", dir.display()))
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Init => {
+            let store = open_store(&cli.store)?;
+            println!(
+                "store {} ready (schema version {}, {} runs, {} segments)",
+                cli.store.display(),
+                store.schema_version()?,
+                store.count_rows("runs")?,
+                store.count_rows("segments")?
+            );
+            Ok(())
+        }
+        Command::Import(ImportCommand::Trajectories(args)) => {
+            import_trajectories(&cli.store, &args)
+        }
+        Command::Derive(args) => derive(&cli.store, &args),
+        Command::Query(args) => {
+            let store = open_store(&cli.store)?;
+            let rt = runtime()?;
+            let batches = rt.block_on(async {
+                let session = crosswatch_query::open(&store, args.formula_version).await?;
+                crosswatch_query::run_sql(&session.ctx, &args.sql).await
+            })?;
+            output::print(&batches, args.format)
+        }
+        Command::Export(ExportCommand::Parquet { out }) => {
+            let store = open_store(&cli.store)?;
+            let written =
+                runtime()?.block_on(crosswatch_query::export::export_parquet(&store, &out))?;
+            for (path, info) in written {
+                println!(
+                    "{}  {} rows  {} bytes",
+                    path.display(),
+                    info.rows,
+                    info.bytes
+                );
+            }
+            Ok(())
+        }
+        Command::Formula => {
+            let store = open_store(&cli.store)?;
+            let (version, params) = newest_formula_set(&store)?;
+            match version {
+                Some(v) => println!("# formula version {v}"),
+                None => println!("# defaults (no formula set in the log yet)"),
+            }
+            for (k, v) in params.entries() {
+                println!("{k} = {v}");
+            }
+            Ok(())
+        }
+        Command::Bench(args) => bench::run(&args),
+    }
+}
+
+fn newest_formula_set(store: &Store) -> Result<(Option<i64>, FormulaParams)> {
+    Ok(match store.formula_sets()?.pop() {
+        Some((v, p)) => (Some(v), p),
+        None => (None, FormulaParams::default()),
+    })
+}
+
+fn import_trajectories(store_dir: &Path, args: &ImportTrajectoriesArgs) -> Result<()> {
+    layout::validate_site_name(&args.site)?;
+    let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
+        format!(
+            "--start {:?}: expected Unix seconds or RFC 3339 UTC (2009-03-31T12:00:00Z)",
+            args.start
+        )
+    })?;
+    let spinner = spinner(&format!("reading {}", args.file.display()));
+    let file = read_trajectory_csv(&args.file, start_unix_s)?;
+    spinner.set_message(format!(
+        "appending {} tracks, {} points",
+        file.tracks.len(),
+        file.rows
+    ));
+    let mut store = open_store(store_dir)?;
+    let run = NewRun {
+        kind: RunKind::ImportTrajectories,
+        site: args.site.clone(),
+        camera: None,
+        source_path: args.file.display().to_string(),
+        content_sha256: file.content_sha256.clone(),
+        params_json: serde_json::json!({ "start_unix_s": start_unix_s }).to_string(),
+        software_version: SOFTWARE_VERSION.to_owned(),
+    };
+    let outcome = store.append_trajectory_import(&run, &file.tracks)?;
+    spinner.set_message("sealing Parquet segments");
+    let sealed = store.seal()?;
+    spinner.finish_and_clear();
+    match outcome {
+        AppendOutcome::Added {
+            run_id,
+            objects,
+            points,
+        } => println!(
+            "imported {} as run {run_id}: {objects} tracks, {points} points; sealed {} segment(s)",
+            args.file.display(),
+            sealed.len()
+        ),
+        AppendOutcome::AlreadyPresent { run_id } => println!(
+            "{} with these parameters is already run {run_id}: nothing added",
+            args.file.display()
+        ),
+    }
+    Ok(())
+}
+
+fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
+    let mut store = open_store(store_dir)?;
+    let mut params = if args.from_defaults {
+        FormulaParams::default()
+    } else {
+        newest_formula_set(&store)?.1
+    };
+    for kv in &args.set {
+        let Some((k, v)) = kv.split_once('=') else {
+            bail!("--set {kv:?}: expected KEY=VALUE (see `crosswatch formula` for the keys)");
+        };
+        params.set(k.trim(), v.trim())?;
+    }
+    let bar = ProgressBar::new(crosswatch_query::views::DERIVED_VIEWS.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} deriving [{bar:20}] {pos}/{len} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let report =
+        runtime()?.block_on(crosswatch_query::derive(&mut store, &params, &mut |view| {
+            bar.set_message(view.to_owned());
+            bar.inc(1);
+        }))?;
+    bar.finish_and_clear();
+    if report.up_to_date {
+        println!(
+            "formula version {} is already derived from the current log: nothing to do",
+            report.formula_version
+        );
+        return Ok(());
+    }
+    println!(
+        "derived formula version {}{} from {} positions in {:.2} s:",
+        report.formula_version,
+        if report.new_formula_set {
+            " (new formula set)"
+        } else {
+            ""
+        },
+        report.input_rows,
+        report.elapsed_s
+    );
+    for (view, rows, secs) in &report.views {
+        println!("  {view:<15} {rows:>10} rows  {secs:>7.2} s");
+    }
+    Ok(())
+}
+
+fn spinner(msg: &str) -> ProgressBar {
+    let bar = ProgressBar::new_spinner();
+    bar.set_message(msg.to_owned());
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    bar
+}

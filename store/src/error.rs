@@ -1,0 +1,43 @@
+//! The one error type of the store crate.
+
+use std::path::PathBuf;
+
+/// Result alias for the store crate.
+pub type Result<T, E = StoreError> = std::result::Result<T, E>;
+
+/// Everything that can go wrong reading or appending to a store. Each names its file.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Sqlite {
+        path: PathBuf,
+        #[source]
+        source: rusqlite::Error,
+    },
+
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("{path}: parquet: {source}")]
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
+
+    /// The store is from a newer crosswatch, or its files disagree with its manifest.
+    #[error("{path}: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+
+    /// A value the store refuses (bad site name, invalid formula set).
+    #[error("{0}")]
+    Invalid(#[from] crosswatch_schema::SchemaError),
+
+    /// A bug in crosswatch, not in the input or the store.
+    #[error("internal error (a bug in crosswatch): {0}")]
+    Internal(String),
+}

@@ -1,0 +1,404 @@
+//! The append-only event log. This is the only crate that opens SQL: SQLite (WAL)
+//! holds the facts, sealed immutable Parquet segments are their analytic copy, and
+//! two manifests (`segments`, `derivations`) say which Parquet files are durable.
+//!
+//! Invariants: facts are only ever inserted (triggers reject UPDATE and DELETE);
+//! a run is identified by its content hash plus parameters, so appending the same
+//! input twice adds nothing; a Parquet file is listed only after it is fsynced and
+//! renamed into place.
+
+pub mod error;
+mod migrations;
+pub mod parquet_file;
+mod seal;
+
+use std::path::{Path, PathBuf};
+
+use crosswatch_schema::{FormulaParams, ImportedTrack, NewRun, layout};
+use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
+
+pub use error::{Result, StoreError};
+pub use migrations::{MIGRATIONS, latest_version};
+pub use parquet_file::{AtomicParquetWriter, FileInfo};
+pub use seal::SegmentRecord;
+
+/// SQL fragment for "now" in the log's timestamp format (RFC 3339, UTC, ms).
+const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
+
+/// An open store: a folder with the SQLite log and its Parquet files.
+pub struct Store {
+    dir: PathBuf,
+    log_path: PathBuf,
+    conn: Connection,
+}
+
+/// A run as recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunRecord {
+    pub run_id: i64,
+    pub run_key: String,
+    pub kind: String,
+    pub site: String,
+    pub source_path: String,
+    pub content_sha256: String,
+    pub params_json: String,
+    pub software_version: String,
+    pub created_at: String,
+}
+
+/// What appending an import did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum AppendOutcome {
+    /// A new run with this many objects and points.
+    Added {
+        run_id: i64,
+        objects: u64,
+        points: u64,
+    },
+    /// The same input with the same parameters was already in the log: nothing added.
+    AlreadyPresent { run_id: i64 },
+}
+
+/// A materialised view file for one formula version, as listed in the manifest.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DerivationRecord {
+    pub formula_version: i64,
+    pub view_name: String,
+    /// The newest `segments.segment_id` the derivation read (0: none).
+    pub input_watermark: i64,
+    /// Relative to the store folder.
+    pub path: String,
+    pub rows: u64,
+    pub bytes: u64,
+    pub sha256: String,
+    /// Positions the derivation read.
+    pub input_rows: u64,
+}
+
+impl Store {
+    /// Opens (creating if needed) the store in `dir` and applies pending migrations.
+    pub fn open(dir: &Path) -> Result<Store> {
+        std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
+            path: dir.to_owned(),
+            source,
+        })?;
+        let log_path = dir.join(layout::LOG_FILE);
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let mut conn = Connection::open(&log_path).map_err(sql)?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))
+            .map_err(sql)?;
+        let mode: String = conn
+            .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
+            .map_err(sql)?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(StoreError::Corrupt {
+                path: log_path,
+                reason: format!("cannot switch to WAL journal mode (got {mode})"),
+            });
+        }
+        conn.execute_batch("PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON;")
+            .map_err(sql)?;
+        migrations::apply(&mut conn).map_err(|e| match e {
+            migrations::MigrationError::Sqlite(source) => StoreError::Sqlite {
+                path: log_path.clone(),
+                source,
+            },
+            migrations::MigrationError::Newer { found, known } => StoreError::Corrupt {
+                path: log_path.clone(),
+                reason: format!(
+                    "schema version {found} is newer than this crosswatch knows ({known}); upgrade crosswatch"
+                ),
+            },
+        })?;
+        Ok(Store {
+            dir: dir.to_owned(),
+            log_path,
+            conn,
+        })
+    }
+
+    /// The store's folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The SQLite log file.
+    pub fn log_path(&self) -> &Path {
+        &self.log_path
+    }
+
+    pub(crate) fn sql_err(&self, source: rusqlite::Error) -> StoreError {
+        StoreError::Sqlite {
+            path: self.log_path.clone(),
+            source,
+        }
+    }
+
+    /// The database's schema version (`PRAGMA user_version`).
+    pub fn schema_version(&self) -> Result<u32> {
+        self.conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// Appends an imported trajectory file as one run, atomically: either the run
+    /// with all its objects and points is committed, or nothing is.
+    pub fn append_trajectory_import(
+        &mut self,
+        run: &NewRun,
+        tracks: &[ImportedTrack],
+    ) -> Result<AppendOutcome> {
+        layout::validate_site_name(&run.site)?;
+        let run_key = run.run_key();
+        let log_path = self.log_path.clone();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+        let existing: Option<i64> = tx
+            .query_row(
+                "SELECT run_id FROM runs WHERE run_key = ?1",
+                [&run_key],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(sql)?;
+        if let Some(run_id) = existing {
+            return Ok(AppendOutcome::AlreadyPresent { run_id });
+        }
+        tx.execute(
+            &format!(
+                "INSERT INTO runs (run_key, kind, site, camera, source_path, content_sha256, \
+                 params_json, software_version, created_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+            ),
+            params![
+                run_key,
+                run.kind.as_str(),
+                run.site,
+                run.camera,
+                run.source_path,
+                run.content_sha256,
+                run.params_json,
+                run.software_version
+            ],
+        )
+        .map_err(sql)?;
+        let run_id = tx.last_insert_rowid();
+        let mut points = 0u64;
+        {
+            let mut insert_object = tx
+                .prepare("INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)")
+                .map_err(sql)?;
+            let mut insert_point = tx
+                .prepare(
+                    "INSERT INTO trajectory_points (object_id, t_s, x_m, y_m) VALUES (?1, ?2, ?3, ?4)",
+                )
+                .map_err(sql)?;
+            for track in tracks {
+                insert_object
+                    .execute(params![run_id, track.source_track_id, track.class.as_str()])
+                    .map_err(sql)?;
+                let object_id = tx.last_insert_rowid();
+                for p in &track.points {
+                    insert_point
+                        .execute(params![object_id, p.t_s, p.x_m, p.y_m])
+                        .map_err(sql)?;
+                    points += 1;
+                }
+            }
+        }
+        tx.commit().map_err(sql)?;
+        Ok(AppendOutcome::Added {
+            run_id,
+            objects: tracks.len() as u64,
+            points,
+        })
+    }
+
+    /// All runs, oldest first.
+    pub fn runs(&self) -> Result<Vec<RunRecord>> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT run_id, run_key, kind, site, source_path, content_sha256, params_json, \
+                 software_version, created_at FROM runs ORDER BY run_id",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok(RunRecord {
+                    run_id: r.get(0)?,
+                    run_key: r.get(1)?,
+                    kind: r.get(2)?,
+                    site: r.get(3)?,
+                    source_path: r.get(4)?,
+                    content_sha256: r.get(5)?,
+                    params_json: r.get(6)?,
+                    software_version: r.get(7)?,
+                    created_at: r.get(8)?,
+                })
+            })
+            .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+            .map_err(|e| self.sql_err(e))?;
+        Ok(rows)
+    }
+
+    /// Number of rows in a log table (for reports and tests).
+    pub fn count_rows(&self, table: &str) -> Result<u64> {
+        if !table.chars().all(|c| c.is_ascii_lowercase() || c == '_') {
+            return Err(StoreError::Internal(format!("bad table name {table:?}")));
+        }
+        self.conn
+            .query_row(&format!("SELECT count(*) FROM {table}"), [], |r| {
+                r.get::<_, i64>(0)
+            })
+            .map(|n| n as u64)
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// Appends a formula set unless an identical one exists. Returns its version and
+    /// whether it is new.
+    pub fn append_formula_set(&mut self, params: &FormulaParams) -> Result<(i64, bool)> {
+        params.validate()?;
+        let hash = params.sha256();
+        let log_path = self.log_path.clone();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+        let existing: Option<i64> = tx
+            .query_row(
+                "SELECT formula_version FROM formula_sets WHERE params_sha256 = ?1",
+                [&hash],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(sql)?;
+        if let Some(v) = existing {
+            return Ok((v, false));
+        }
+        tx.execute(
+            &format!(
+                "INSERT INTO formula_sets (params_sha256, params_json, created_at) VALUES (?1, ?2, {NOW})"
+            ),
+            params![hash, params.canonical_json()],
+        )
+        .map_err(sql)?;
+        let version = tx.last_insert_rowid();
+        tx.commit().map_err(sql)?;
+        Ok((version, true))
+    }
+
+    /// Every formula set, oldest first.
+    pub fn formula_sets(&self) -> Result<Vec<(i64, FormulaParams)>> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT formula_version, params_json FROM formula_sets ORDER BY formula_version",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        let rows: Vec<(i64, String)> = stmt
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+            .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+            .map_err(|e| self.sql_err(e))?;
+        rows.into_iter()
+            .map(|(v, json)| {
+                FormulaParams::from_json(&json)
+                    .map(|p| (v, p))
+                    .map_err(|e| StoreError::Corrupt {
+                        path: self.log_path.clone(),
+                        reason: format!("formula set {v}: {e}"),
+                    })
+            })
+            .collect()
+    }
+
+    /// Records materialised view files (already durable) for a formula version, in one
+    /// transaction.
+    pub fn append_derivations(&mut self, records: &[DerivationRecord]) -> Result<()> {
+        let log_path = self.log_path.clone();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self.conn.transaction().map_err(sql)?;
+        {
+            let mut stmt = tx
+                .prepare(&format!(
+                    "INSERT INTO derivations (formula_version, view_name, input_watermark, path, rows, \
+                     bytes, sha256, input_rows, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+                ))
+                .map_err(sql)?;
+            for d in records {
+                stmt.execute(params![
+                    d.formula_version,
+                    d.view_name,
+                    d.input_watermark,
+                    d.path,
+                    d.rows as i64,
+                    d.bytes as i64,
+                    d.sha256,
+                    d.input_rows as i64
+                ])
+                .map_err(sql)?;
+            }
+        }
+        tx.commit().map_err(sql)
+    }
+
+    /// The newest segment id: what a derivation made now would have read.
+    pub fn segment_watermark(&self) -> Result<i64> {
+        self.conn
+            .query_row(
+                "SELECT coalesce(max(segment_id), 0) FROM segments",
+                [],
+                |r| r.get(0),
+            )
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// Every materialised view file, by formula version then view.
+    pub fn derivations(&self) -> Result<Vec<DerivationRecord>> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT formula_version, view_name, input_watermark, path, rows, bytes, sha256, \
+                 input_rows FROM derivations ORDER BY formula_version, view_name, input_watermark",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([], |r| {
+            Ok(DerivationRecord {
+                formula_version: r.get(0)?,
+                view_name: r.get(1)?,
+                input_watermark: r.get(2)?,
+                path: r.get(3)?,
+                rows: r.get::<_, i64>(4)? as u64,
+                bytes: r.get::<_, i64>(5)? as u64,
+                sha256: r.get(6)?,
+                input_rows: r.get::<_, i64>(7)? as u64,
+            })
+        })
+        .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| self.sql_err(e))
+    }
+
+    pub(crate) fn conn_mut(&mut self) -> &mut Connection {
+        &mut self.conn
+    }
+
+    pub(crate) fn conn_ref(&self) -> &Connection {
+        &self.conn
+    }
+}

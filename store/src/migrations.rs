@@ -1,0 +1,50 @@
+//! Numbered, append-only migrations from the workspace's `migrations/` folder,
+//! tracked by `PRAGMA user_version`. PRAGMAs that configure a connection (WAL,
+//! foreign keys) are set per connection in `Store::open`, never in a migration.
+
+use rusqlite::Connection;
+
+/// `(version, file name, SQL)`; version N is the N-th entry. Append only.
+pub const MIGRATIONS: &[(u32, &str, &str)] = &[(
+    1,
+    "0001_event_log.sql",
+    include_str!("../../migrations/0001_event_log.sql"),
+)];
+
+/// The schema version a store has after all migrations.
+pub fn latest_version() -> u32 {
+    MIGRATIONS.last().map(|m| m.0).unwrap_or(0)
+}
+
+/// Applies every migration newer than the database's `user_version`, each in its own
+/// transaction together with the version bump. Returns the versions applied.
+pub(crate) fn apply(conn: &mut Connection) -> Result<Vec<u32>, MigrationError> {
+    let current: u32 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+    if current > latest_version() {
+        return Err(MigrationError::Newer {
+            found: current,
+            known: latest_version(),
+        });
+    }
+    let mut applied = Vec::new();
+    for &(version, _name, sql) in MIGRATIONS.iter().filter(|m| m.0 > current) {
+        let tx = conn.transaction()?;
+        tx.execute_batch(sql)?;
+        tx.pragma_update(None, "user_version", version)?;
+        tx.commit()?;
+        applied.push(version);
+    }
+    Ok(applied)
+}
+
+#[derive(Debug)]
+pub(crate) enum MigrationError {
+    Sqlite(rusqlite::Error),
+    Newer { found: u32, known: u32 },
+}
+
+impl From<rusqlite::Error> for MigrationError {
+    fn from(e: rusqlite::Error) -> Self {
+        MigrationError::Sqlite(e)
+    }
+}

@@ -1,0 +1,338 @@
+//! Sealing: copying log rows not yet sealed into immutable Parquet segments,
+//! partitioned by site and UTC date, and listing them in the `segments` manifest.
+//!
+//! A seal holds the log's write lock from start to end. It first deletes files
+//! under the table's segment folder that the manifest does not list (left by a
+//! seal that crashed after its rename and before its commit), then writes the rows
+//! above the table's high-water mark, then lists the new files and commits.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, Float64Builder, Int64Builder, StringBuilder};
+use arrow::datatypes::{DataType, SchemaRef};
+use arrow::record_batch::RecordBatch;
+use crosswatch_schema::layout;
+use rusqlite::{TransactionBehavior, params};
+
+use crate::parquet_file::{AtomicParquetWriter, sync_dir};
+use crate::{Result, Store, StoreError};
+
+/// Rows per Arrow batch written into a segment.
+const BATCH_ROWS: usize = 65_536;
+
+/// A sealed segment as listed in the manifest.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SegmentRecord {
+    pub table_name: String,
+    pub site: String,
+    pub date: String,
+    /// Relative to the store folder.
+    pub path: String,
+    /// The seal covered log rows `first_row_id..=last_row_id` of the table.
+    pub first_row_id: i64,
+    pub last_row_id: i64,
+    pub rows: u64,
+    pub bytes: u64,
+    pub sha256: String,
+}
+
+/// How to read one sealed table out of the log. Column order = the Arrow schema's;
+/// column 0 is the row id, `site_col` the site, `t_col` the time in Unix seconds.
+struct SealSpec {
+    table: &'static str,
+    id_column: &'static str,
+    select: &'static str,
+    site_col: usize,
+    t_col: usize,
+}
+
+const SPECS: [SealSpec; 2] = [
+    SealSpec {
+        table: "trajectory_points",
+        id_column: "point_id",
+        select: "SELECT p.point_id, o.run_id, r.site, p.object_id, o.class, p.t_s, p.x_m, p.y_m \
+                 FROM trajectory_points p JOIN objects o ON o.object_id = p.object_id \
+                 JOIN runs r ON r.run_id = o.run_id \
+                 WHERE p.point_id > ?1 AND p.point_id <= ?2 ORDER BY p.point_id",
+        site_col: 2,
+        t_col: 5,
+    },
+    SealSpec {
+        table: "world_points",
+        id_column: "world_point_id",
+        select: "SELECT w.world_point_id, o.run_id, r.site, w.object_id, o.class, w.t_s, w.x_m, \
+                 w.y_m, w.sigma, w.cameras \
+                 FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                 JOIN runs r ON r.run_id = o.run_id \
+                 WHERE w.world_point_id > ?1 AND w.world_point_id <= ?2 ORDER BY w.world_point_id",
+        site_col: 2,
+        t_col: 5,
+    },
+];
+
+enum Column {
+    I64(Int64Builder),
+    F64(Float64Builder),
+    Str(StringBuilder),
+}
+
+impl Column {
+    fn new(dt: &DataType) -> Result<Column> {
+        Ok(match dt {
+            DataType::Int64 => Column::I64(Int64Builder::new()),
+            DataType::Float64 => Column::F64(Float64Builder::new()),
+            DataType::Utf8 => Column::Str(StringBuilder::new()),
+            other => return Err(StoreError::Internal(format!("unsealable type {other}"))),
+        })
+    }
+
+    fn push(&mut self, row: &rusqlite::Row<'_>, i: usize) -> rusqlite::Result<()> {
+        match self {
+            Column::I64(b) => b.append_value(row.get::<_, i64>(i)?),
+            Column::F64(b) => b.append_value(row.get::<_, f64>(i)?),
+            Column::Str(b) => b.append_value(row.get::<_, String>(i)?),
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self) -> ArrayRef {
+        match self {
+            Column::I64(b) => Arc::new(b.finish()),
+            Column::F64(b) => Arc::new(b.finish()),
+            Column::Str(b) => Arc::new(b.finish()),
+        }
+    }
+}
+
+struct Partition {
+    relative_path: String,
+    writer: AtomicParquetWriter,
+    columns: Vec<Column>,
+    pending: usize,
+}
+
+impl Partition {
+    fn flush(&mut self, schema: &SchemaRef) -> Result<()> {
+        if self.pending == 0 {
+            return Ok(());
+        }
+        let arrays = self.columns.iter_mut().map(Column::finish).collect();
+        let batch = RecordBatch::try_new(schema.clone(), arrays)
+            .map_err(|e| StoreError::Internal(format!("segment batch: {e}")))?;
+        self.pending = 0;
+        self.writer.write(&batch)
+    }
+}
+
+impl Store {
+    /// Seals every table's unsealed rows. Returns the segments written.
+    pub fn seal(&mut self) -> Result<Vec<SegmentRecord>> {
+        let mut written = Vec::new();
+        for spec in &SPECS {
+            written.extend(self.seal_table(spec)?);
+        }
+        Ok(written)
+    }
+
+    /// Segments of one table, in the order they were sealed.
+    pub fn segments(&self, table: &str) -> Result<Vec<SegmentRecord>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare(
+                "SELECT table_name, site, date, path, first_row_id, last_row_id, rows, bytes, sha256 \
+                 FROM segments WHERE table_name = ?1 ORDER BY segment_id",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([table], |r| {
+            Ok(SegmentRecord {
+                table_name: r.get(0)?,
+                site: r.get(1)?,
+                date: r.get(2)?,
+                path: r.get(3)?,
+                first_row_id: r.get(4)?,
+                last_row_id: r.get(5)?,
+                rows: r.get::<_, i64>(6)? as u64,
+                bytes: r.get::<_, i64>(7)? as u64,
+                sha256: r.get(8)?,
+            })
+        })
+        .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| self.sql_err(e))
+    }
+
+    fn seal_table(&mut self, spec: &SealSpec) -> Result<Vec<SegmentRecord>> {
+        let schema = layout::sealed_schema(spec.table)
+            .ok_or_else(|| StoreError::Internal(format!("no schema for {}", spec.table)))?;
+        let store_dir = self.dir().to_owned();
+        let log_path = self.log_path().to_owned();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn_mut()
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+
+        let listed: Vec<String> = tx
+            .prepare("SELECT path FROM segments WHERE table_name = ?1")
+            .and_then(|mut s| {
+                s.query_map([spec.table], |r| r.get(0))?
+                    .collect::<Result<Vec<String>, _>>()
+            })
+            .map_err(sql)?;
+        remove_unlisted(
+            &store_dir,
+            &store_dir.join("segments").join(spec.table),
+            &listed,
+        )?;
+
+        let high_water: i64 = tx
+            .query_row(
+                "SELECT coalesce(max(last_row_id), 0) FROM segments WHERE table_name = ?1",
+                [spec.table],
+                |r| r.get(0),
+            )
+            .map_err(sql)?;
+        let newest: i64 = tx
+            .query_row(
+                &format!(
+                    "SELECT coalesce(max({}), 0) FROM {}",
+                    spec.id_column, spec.table
+                ),
+                [],
+                |r| r.get(0),
+            )
+            .map_err(sql)?;
+        if newest <= high_water {
+            return Ok(Vec::new());
+        }
+        let (first, last) = (high_water + 1, newest);
+
+        let mut parts: BTreeMap<(String, String), Partition> = BTreeMap::new();
+        {
+            let mut stmt = tx.prepare(spec.select).map_err(sql)?;
+            let mut rows = stmt.query(params![high_water, newest]).map_err(sql)?;
+            while let Some(row) = rows.next().map_err(sql)? {
+                let site: String = row.get(spec.site_col).map_err(sql)?;
+                let t_s: f64 = row.get(spec.t_col).map_err(sql)?;
+                let key = (site, layout::utc_date(t_s));
+                if !parts.contains_key(&key) {
+                    let relative_path =
+                        layout::segment_path(spec.table, &key.0, &key.1, first, last);
+                    let writer = AtomicParquetWriter::create(
+                        &store_dir.join(&relative_path),
+                        schema.clone(),
+                    )?;
+                    let columns = schema
+                        .fields()
+                        .iter()
+                        .map(|f| Column::new(f.data_type()))
+                        .collect::<Result<Vec<_>>>()?;
+                    parts.insert(
+                        key.clone(),
+                        Partition {
+                            relative_path,
+                            writer,
+                            columns,
+                            pending: 0,
+                        },
+                    );
+                }
+                let part = parts.get_mut(&key).expect("inserted above");
+                for (i, col) in part.columns.iter_mut().enumerate() {
+                    col.push(row, i).map_err(sql)?;
+                }
+                part.pending += 1;
+                if part.pending >= BATCH_ROWS {
+                    part.flush(&schema)?;
+                }
+            }
+        }
+
+        let mut records = Vec::new();
+        for ((site, date), mut part) in parts {
+            part.flush(&schema)?;
+            let info = part.writer.finish()?;
+            records.push(SegmentRecord {
+                table_name: spec.table.to_owned(),
+                site,
+                date,
+                path: part.relative_path,
+                first_row_id: first,
+                last_row_id: last,
+                rows: info.rows,
+                bytes: info.bytes,
+                sha256: info.sha256,
+            });
+        }
+        {
+            let mut insert = tx
+                .prepare(&format!(
+                    "INSERT INTO segments (table_name, site, date, path, first_row_id, last_row_id, \
+                     rows, bytes, sha256, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, {})",
+                    crate::NOW
+                ))
+                .map_err(sql)?;
+            for r in &records {
+                insert
+                    .execute(params![
+                        r.table_name,
+                        r.site,
+                        r.date,
+                        r.path,
+                        r.first_row_id,
+                        r.last_row_id,
+                        r.rows as i64,
+                        r.bytes as i64,
+                        r.sha256
+                    ])
+                    .map_err(sql)?;
+            }
+        }
+        tx.commit().map_err(sql)?;
+        Ok(records)
+    }
+}
+
+/// Deletes `.parquet` and temporary files under `root` that `listed` (paths relative
+/// to `store_dir`) does not name.
+fn remove_unlisted(store_dir: &Path, root: &Path, listed: &[String]) -> Result<()> {
+    let listed: std::collections::HashSet<PathBuf> =
+        listed.iter().map(|p| store_dir.join(p)).collect();
+    let mut stack = vec![root.to_owned()];
+    while let Some(dir) = stack.pop() {
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(source) => return Err(StoreError::Io { path: dir, source }),
+        };
+        let mut removed = false;
+        for entry in entries {
+            let entry = entry.map_err(|source| StoreError::Io {
+                path: dir.clone(),
+                source,
+            })?;
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let ours = name.ends_with(".parquet") || name.ends_with(".tmp");
+            if ours && !listed.contains(&path) {
+                std::fs::remove_file(&path).map_err(|source| StoreError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+                removed = true;
+            }
+        }
+        if removed {
+            sync_dir(&dir)?;
+        }
+    }
+    Ok(())
+}

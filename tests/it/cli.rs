@@ -1,0 +1,216 @@
+//! Import, idempotency, atomicity and derivation through the command line.
+
+use crate::*;
+
+#[test]
+fn import_pets_trajectories_derive_and_query() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    let csv = csv.to_str().unwrap();
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            csv,
+            "--site",
+            "pets2009",
+            "--start",
+            "2009-03-31T12:00:00Z",
+        ],
+    ));
+    assert!(
+        out.contains("imported") && out.contains("19 tracks"),
+        "{out}"
+    );
+    let rows = std::fs::read_to_string(shared_data("pets2009/s2l1_world_gt.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+
+    let again = ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            csv,
+            "--site",
+            "pets2009",
+            "--start",
+            "2009-03-31T12:00:00Z",
+        ],
+    ));
+    assert!(again.contains("nothing added"), "{again}");
+    let n = query_json(
+        &store,
+        "SELECT count(*) AS n, count(DISTINCT object_id) AS users FROM positions",
+    );
+    assert_eq!(n[0]["n"], rows as i64, "the second import added nothing");
+    assert_eq!(n[0]["users"], 19);
+
+    let derived = ok(&crosswatch(&store, &["derive"]));
+    assert!(derived.contains("derived formula version 1"), "{derived}");
+    let nothing = ok(&crosswatch(&store, &["derive"]));
+    assert!(nothing.contains("nothing to do"), "{nothing}");
+
+    // Real walking speeds: the median of pedestrians on the PETS ground truth is
+    // about 1 m/s (the data README gives 0.97 m/s for step speeds).
+    let med = query_json(
+        &store,
+        "SELECT median(speed_mps) AS m FROM speeds WHERE speed_mps IS NOT NULL",
+    );
+    let m = med[0]["m"].as_f64().unwrap();
+    assert!((0.7..1.3).contains(&m), "median walking speed {m} m/s");
+    // Counts are per 15 min in UTC from the given start.
+    let counts = query_json(
+        &store,
+        "SELECT CAST(interval_start AS VARCHAR) AS i, users FROM counts ORDER BY i",
+    );
+    assert_eq!(counts[0]["i"], "2009-03-31T12:00:00");
+    assert!(counts[0]["users"].as_i64().unwrap() >= 10);
+
+    let v2 = ok(&crosswatch(
+        &store,
+        &["derive", "--set", "risk.theta_s=0.7"],
+    ));
+    assert!(
+        v2.contains("derived formula version 2 (new formula set)"),
+        "{v2}"
+    );
+    let versions = query_json(
+        &store,
+        "SELECT formula_version, avg(phi) AS phi FROM risk_all GROUP BY formula_version ORDER BY formula_version",
+    );
+    assert_eq!(versions.len(), 2);
+    assert!(versions[1]["phi"].as_f64().unwrap() > versions[0]["phi"].as_f64().unwrap());
+    let csv_out = ok(&crosswatch(
+        &store,
+        &[
+            "query",
+            "--format",
+            "csv",
+            "SELECT formula_version FROM formula_sets ORDER BY 1",
+        ],
+    ));
+    assert_eq!(csv_out.trim(), "formula_version\n1\n2");
+}
+
+#[test]
+fn a_malformed_file_is_rejected_with_its_line_and_commits_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let good = dir.path().join("good.csv");
+    std::fs::write(
+        &good,
+        "track_id,class,t,x,y\n1,pedestrian,0,0,0\n1,pedestrian,0.5,0.5,0\n",
+    )
+    .unwrap();
+    ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            good.to_str().unwrap(),
+            "--site",
+            "s",
+        ],
+    ));
+    let cases = [
+        (
+            "missing.csv",
+            "track_id,class,t,x\n1,pedestrian,0,0\n",
+            "missing column \"y\"",
+        ),
+        (
+            "nan.csv",
+            "track_id,class,t,x,y\n7,vehicle,0,1,1\n7,vehicle,1,NaN,1\n",
+            "bad/nan.csv:3: column \"x\"",
+        ),
+        (
+            "class.csv",
+            "track_id,class,t,x,y\n7,vehicle,0,1,1\n8,tram,0,1,1\n",
+            "bad/class.csv:3: unknown class \"tram\"",
+        ),
+        (
+            "back.csv",
+            "track_id,class,t,x,y\n7,vehicle,1,1,1\n7,vehicle,0.5,1,1\n",
+            "bad/back.csv:3: time goes backwards",
+        ),
+        (
+            "text.csv",
+            "track_id,class,t,x,y\n7,vehicle,zero,1,1\n",
+            "bad/text.csv:2: column \"t\": \"zero\" is not a number",
+        ),
+    ];
+    std::fs::create_dir_all(dir.path().join("bad")).unwrap();
+    for (name, text, want) in cases {
+        let path = dir.path().join("bad").join(name);
+        std::fs::write(&path, text).unwrap();
+        let out = crosswatch(
+            &store,
+            &[
+                "import",
+                "trajectories",
+                path.to_str().unwrap(),
+                "--site",
+                "s",
+            ],
+        );
+        assert!(!out.status.success(), "{name} must be rejected");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{name}: {err}");
+    }
+    let n = query_json(&store, "SELECT count(*) AS n FROM positions");
+    assert_eq!(n[0]["n"], 2, "only the good file is in the log");
+    let runs = query_json(&store, "SELECT count(DISTINCT run_id) AS n FROM positions");
+    assert_eq!(runs[0]["n"], 1);
+    let missing = crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            "/nonexistent/x.csv",
+            "--site",
+            "s",
+        ],
+    );
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/x.csv"));
+}
+
+#[test]
+fn bad_requests_fail_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["derive", "--set", "risk.theta_q=1"],
+            "unknown formula parameter \"risk.theta_q\"",
+        ),
+        (&["derive", "--set", "speed.window_s"], "expected KEY=VALUE"),
+        (&["query", "SELECT * FROM no_such_table"], "no_such_table"),
+        (
+            &["query", "--formula-version", "9", "SELECT 1"],
+            "formula version 9 has not been derived",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = crosswatch(&store, args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    for sub in [
+        &["--help"][..],
+        &["import", "trajectories", "--help"],
+        &["derive", "--help"],
+        &["query", "--help"],
+        &["export", "parquet", "--help"],
+        &["bench", "--help"],
+    ] {
+        let out = ok(&crosswatch(&store, sub));
+        assert!(out.contains("Usage"), "{sub:?}");
+    }
+}

@@ -1,0 +1,97 @@
+//! Exported Parquet and the sealed segments are read unchanged by pyarrow and DuckDB.
+
+use std::process::Command;
+
+use crate::*;
+
+fn python() -> String {
+    std::env::var("CROSSWATCH_PYTHON").unwrap_or_else(|_| {
+        panic!(
+            "CROSSWATCH_PYTHON is not set: run the tests through scripts/test.sh, which creates \
+             the Python venv with pyarrow and duckdb"
+        )
+    })
+}
+
+#[test]
+fn exported_parquet_reads_in_pyarrow_and_duckdb() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            csv.to_str().unwrap(),
+            "--site",
+            "pets2009",
+        ],
+    ));
+    ok(&crosswatch(&store, &["derive"]));
+    let out = dir.path().join("export");
+    let listing = ok(&crosswatch(
+        &store,
+        &["export", "parquet", "--out", out.to_str().unwrap()],
+    ));
+    let mut expected = serde_json::Map::new();
+    for line in listing.lines() {
+        let mut parts = line.split_whitespace();
+        let path = parts.next().unwrap();
+        let rows: i64 = parts.next().unwrap().parse().unwrap();
+        let name = std::path::Path::new(path)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        expected.insert(name, rows.into());
+    }
+    for name in [
+        "positions",
+        "speeds",
+        "interactions",
+        "pet",
+        "risk",
+        "occupancy_grid",
+        "counts",
+        "formula_sets",
+    ] {
+        assert!(expected.contains_key(name), "{name} exported: {listing}");
+    }
+    let script = r#"
+import json, sys, pyarrow.parquet as pq, duckdb
+out, segments, expected = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+for name, rows in expected.items():
+    path = f"{out}/{name}.parquet"
+    table = pq.read_table(path)
+    assert table.num_rows == rows, (name, table.num_rows, rows)
+    n = duckdb.sql(f"SELECT count(*) FROM read_parquet('{path}')").fetchall()[0][0]
+    assert n == rows, (name, n, rows)
+speeds = duckdb.sql(f"SELECT median(speed_mps) FROM read_parquet('{out}/speeds.parquet')").fetchall()[0][0]
+assert 0.7 < speeds < 1.3, speeds
+cols = pq.read_schema(f"{out}/interactions.parquet").names
+for c in ["site", "object_a", "object_b", "t_s", "distance_m", "ttc_s", "ttcp_a_s", "ttcp_b_s", "pet_pred_s", "severity"]:
+    assert c in cols, (c, cols)
+# The sealed segments as a Hive-partitioned dataset.
+seg = duckdb.sql(
+    f"SELECT site, date, count(*) FROM read_parquet('{segments}/**/*.parquet', hive_partitioning=true) GROUP BY ALL"
+).fetchall()
+assert [(s, str(d)) for s, d, _ in seg] == [("pets2009", "1970-01-01")], seg
+assert seg[0][2] == expected["positions"], seg
+print("ok")
+"#;
+    let run = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .arg(&out)
+        .arg(store.join("segments/trajectory_points"))
+        .arg(serde_json::Value::Object(expected).to_string())
+        .output()
+        .expect("python runs");
+    assert!(
+        run.status.success() && String::from_utf8_lossy(&run.stdout).trim() == "ok",
+        "python check failed:\n{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+}

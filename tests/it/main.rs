@@ -1,0 +1,49 @@
+//! End-to-end tests of the `crosswatch` binary on the shared sample data.
+
+mod cli;
+mod export;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// `../shared/data` beside the repository; a test that needs it fails clearly without it.
+pub fn shared_data(relative: &str) -> PathBuf {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(relative);
+    assert!(
+        path.exists(),
+        "{} is missing: the tests need the shared data folder beside the repository",
+        path.display()
+    );
+    path
+}
+
+/// Runs the binary against a store folder.
+pub fn crosswatch(store: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+        .arg("--store")
+        .arg(store)
+        .args(args)
+        .env_remove("CROSSWATCH_STORE")
+        .output()
+        .expect("the crosswatch binary runs")
+}
+
+pub fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "crosswatch failed ({}):\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+pub fn query_json(store: &Path, sql: &str) -> Vec<serde_json::Value> {
+    let out = ok(&crosswatch(store, &["query", "--format", "json", sql]));
+    out.lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect()
+}
