@@ -23,3 +23,5 @@ cw query "SELECT object_a, object_b, round(pet_s, 2) AS pet_s, round(x_m, 1) AS 
 echo "== risk pyramid"
 cw query "SELECT level, count(*) AS user_instants FROM risk GROUP BY level ORDER BY user_instants DESC"
 cw export parquet --out crosswatch-export
+echo "== the detector on real video (YOLOX-nano through ONNX Runtime)"
+cw detect "$DATA/video/vtest.avi" --model "$DATA/models/yolox_nano_416.onnx" --frames 25

@@ -48,8 +48,31 @@ enum Command {
     Export(ExportCommand),
     /// List the formula parameters (of the newest formula set, or the defaults).
     Formula,
+    /// Run the detector over a video and print what it finds (no store needed).
+    Detect(DetectArgs),
     /// Measure derive throughput and the log's append rate (no store needed).
     Bench(bench::BenchArgs),
+}
+
+#[derive(Args, Debug)]
+struct DetectArgs {
+    /// The video file (anything OpenCV's FFmpeg backend decodes).
+    video: PathBuf,
+    /// The ONNX detector (YOLOX export, input `images`, output `output`).
+    #[arg(long, env = "CROSSWATCH_MODEL")]
+    model: PathBuf,
+    /// ONNX Runtime's shared library (libonnxruntime.so).
+    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
+    ort_lib: PathBuf,
+    /// Frames to process from the start.
+    #[arg(long, default_value_t = 25)]
+    frames: u64,
+    /// Minimum detection score.
+    #[arg(long, default_value_t = 0.3)]
+    score: f32,
+    /// IoU above which overlapping boxes of a class are suppressed.
+    #[arg(long, default_value_t = 0.45)]
+    nms_iou: f32,
 }
 
 #[derive(Subcommand, Debug)]
@@ -175,6 +198,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
     }
 }
@@ -278,6 +302,56 @@ fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
     );
     for (view, rows, secs) in &report.views {
         println!("  {view:<15} {rows:>10} rows  {secs:>7.2} s");
+    }
+    Ok(())
+}
+
+fn detect(args: &DetectArgs) -> Result<()> {
+    use crosswatch_ingest::detect::{Detector, YoloxDetector};
+    let mut detector = YoloxDetector::new(&args.ort_lib, &args.model, args.score, args.nms_iou)?;
+    let video = crosswatch_ingest::video::VideoSource::open(&args.video)?;
+    println!(
+        "{}: {}x{} px, {:.2} fps, {} frames",
+        args.video.display(),
+        video.width_px(),
+        video.height_px(),
+        video.fps(),
+        video
+            .frame_count()
+            .map_or("?".to_owned(), |n| n.to_string())
+    );
+    let total = video
+        .frame_count()
+        .map_or(args.frames, |n| n.min(args.frames));
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} detecting [{bar:20}] {pos}/{len} frames {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let mut per_class: std::collections::BTreeMap<String, u64> = Default::default();
+    let (mut frames, mut busy_s) = (0u64, 0.0f64);
+    for frame in video.take(args.frames as usize) {
+        let frame = frame?;
+        let t = std::time::Instant::now();
+        let found = detector.detect(&frame.image)?;
+        busy_s += t.elapsed().as_secs_f64();
+        for d in &found {
+            *per_class.entry(d.class.to_string()).or_default() += 1;
+        }
+        frames += 1;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    println!(
+        "{frames} frames, {:.1} ms per frame in the detector",
+        1000.0 * busy_s / frames.max(1) as f64
+    );
+    for (class, n) in per_class {
+        println!(
+            "  {class:<14} {n:>6} detections ({:.1} per frame)",
+            n as f64 / frames.max(1) as f64
+        );
     }
     Ok(())
 }

@@ -16,33 +16,20 @@ use ort::environment::Environment;
 use ort::session::Session;
 use ort::value::TensorRef;
 
+use crosswatch_schema::RoadUserClass;
+
 use crate::error::{IngestError, Result};
 
-/// The road-user classes the COCO-trained detector reports; all other COCO classes are dropped.
-///
-/// Local to this module until the schema crate has its own road-user class.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum CocoRoadUser {
-    /// COCO `person` (0).
-    Pedestrian,
-    /// COCO `bicycle` (1) and `motorcycle` (3).
-    Cyclist,
-    /// COCO `car` (2).
-    Vehicle,
-    /// COCO `bus` (5) and `truck` (7).
-    HeavyVehicle,
-}
-
-impl CocoRoadUser {
-    /// Maps a COCO class id (0-based, 80 classes) to a road-user class, `None` for the others.
-    pub fn from_coco_id(coco_id: usize) -> Option<CocoRoadUser> {
-        match coco_id {
-            0 => Some(CocoRoadUser::Pedestrian),
-            1 | 3 => Some(CocoRoadUser::Cyclist),
-            2 => Some(CocoRoadUser::Vehicle),
-            5 | 7 => Some(CocoRoadUser::HeavyVehicle),
-            _ => None,
-        }
+/// Maps a COCO class id (0-based, 80 classes) to a road-user class, `None` for the
+/// others: person → pedestrian; bicycle, motorcycle → cyclist; car → vehicle; bus,
+/// truck → heavy vehicle.
+pub fn road_user_from_coco(coco_id: usize) -> Option<RoadUserClass> {
+    match coco_id {
+        0 => Some(RoadUserClass::Pedestrian),
+        1 | 3 => Some(RoadUserClass::Cyclist),
+        2 => Some(RoadUserClass::Vehicle),
+        5 | 7 => Some(RoadUserClass::HeavyVehicle),
+        _ => None,
     }
 }
 
@@ -50,7 +37,7 @@ impl CocoRoadUser {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Detection {
     /// What the object is.
-    pub class: CocoRoadUser,
+    pub class: RoadUserClass,
     /// Confidence in [0, 1]: objectness × class score.
     pub score: f32,
     /// Left edge of the box, pixels from the frame's left edge.
@@ -297,7 +284,7 @@ impl YoloxDetector {
 #[derive(Debug, Clone, Copy)]
 struct Candidate {
     coco_id: usize,
-    class: CocoRoadUser,
+    class: RoadUserClass,
     score: f32,
     /// `[left, top, width, height]`, not yet clipped.
     ltwh: [f32; 4],
@@ -357,7 +344,7 @@ impl Detector for YoloxDetector {
             if score < self.score_threshold {
                 continue;
             }
-            let Some(class) = CocoRoadUser::from_coco_id(coco_id) else {
+            let Some(class) = road_user_from_coco(coco_id) else {
                 continue;
             };
             let cx_px = (cell[0] + grid_x) * stride_px / r;

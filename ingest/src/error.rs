@@ -10,7 +10,7 @@ pub type Result<T, E = IngestError> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
     /// The file could not be opened or read.
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read")]
     Io {
         path: PathBuf,
         #[source]
@@ -46,7 +46,7 @@ pub enum IngestError {
     InvalidFrame(String),
 
     /// An OpenCV call failed outside the context of one file.
-    #[error("opencv: {0}")]
+    #[error("opencv")]
     OpenCv(#[from] opencv::Error),
 
     /// A bug in crosswatch, not in the input.

@@ -8,20 +8,20 @@ pub type Result<T, E = QueryError> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum QueryError {
     /// A query failed to plan or run (SQL errors land here).
-    #[error("query: {0}")]
+    #[error("query failed")]
     DataFusion(#[from] datafusion::error::DataFusionError),
 
     #[error(transparent)]
     Store(#[from] crosswatch_store::StoreError),
 
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
 
-    #[error("arrow: {0}")]
+    #[error("arrow")]
     Arrow(#[from] arrow::error::ArrowError),
 
     /// A request that cannot be answered (unknown formula version, nothing derived yet).

@@ -8,21 +8,21 @@ pub type Result<T, E = StoreError> = std::result::Result<T, E>;
 /// Everything that can go wrong reading or appending to a store. Each names its file.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Sqlite {
         path: PathBuf,
         #[source]
         source: rusqlite::Error,
     },
 
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
 
-    #[error("{path}: parquet: {source}")]
+    #[error("{path}: parquet")]
     Parquet {
         path: PathBuf,
         #[source]
@@ -34,7 +34,7 @@ pub enum StoreError {
     Corrupt { path: PathBuf, reason: String },
 
     /// A value the store refuses (bad site name, invalid formula set).
-    #[error("{0}")]
+    #[error(transparent)]
     Invalid(#[from] crosswatch_schema::SchemaError),
 
     /// A bug in crosswatch, not in the input or the store.

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crosswatch_ingest::IngestError;
-use crosswatch_ingest::detect::{CocoRoadUser, Detection, Detector, YoloxDetector, iou_ltwh};
+use crosswatch_ingest::detect::{Detection, Detector, YoloxDetector, iou_ltwh};
 use crosswatch_ingest::video::{Frame, VideoSource};
+use crosswatch_schema::RoadUserClass;
 use opencv::core::{CV_8UC3, Mat, MatTraitConst, Scalar};
 
 const SHARED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
@@ -256,7 +257,7 @@ fn check_pedestrians_found(index: u64) {
     let pedestrians: Vec<Detection> = detections
         .iter()
         .copied()
-        .filter(|d| d.class == CocoRoadUser::Pedestrian)
+        .filter(|d| d.class == RoadUserClass::Pedestrian)
         .collect();
     let gt = pets_gt_boxes(index + 1);
     assert!(
