@@ -49,6 +49,25 @@ pub enum IngestError {
     #[error("opencv")]
     OpenCv(#[from] opencv::Error),
 
+    /// A frame of a video has a size other than that of its first frame.
+    #[error("{path}: video: frame {frame} is {got_width_px}×{got_height_px} px, but the stream started at {width_px}×{height_px} px")]
+    FrameSizeChanged {
+        path: PathBuf,
+        frame: u64,
+        width_px: u32,
+        height_px: u32,
+        got_width_px: u32,
+        got_height_px: u32,
+    },
+
+    /// The decoding thread of a video could not be started or died.
+    #[error("{path}: video: decode thread: {reason}")]
+    DecodeThread { path: PathBuf, reason: String },
+
+    /// A pipeline, decode, refine or track parameter is out of its range.
+    #[error("invalid parameter: {0}")]
+    InvalidParams(String),
+
     /// A bug in crosswatch, not in the input.
     #[error("internal error (a bug in crosswatch): {0}")]
     Internal(String),

@@ -72,3 +72,111 @@ pub struct GroundSample {
     pub x_m: f64,
     pub y_m: f64,
 }
+
+/// Which stage of the detector a logged detection comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectionStage {
+    /// As the CNN (or motion detector) produced it.
+    Raw,
+    /// After background-subtraction refinement.
+    Refined,
+}
+
+impl DetectionStage {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DetectionStage::Raw => "raw",
+            DetectionStage::Refined => "refined",
+        }
+    }
+}
+
+/// How a track point was obtained (thesis Algorithm 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PointSource {
+    /// A detection frame: the (refined) detector box.
+    Cnn,
+    /// Between detections: KLT-tracked feature points.
+    Klt,
+    /// A lost object found again by template matching.
+    Redetect,
+}
+
+impl PointSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PointSource::Cnn => "cnn",
+            PointSource::Klt => "klt",
+            PointSource::Redetect => "redetect",
+        }
+    }
+}
+
+/// An axis-aligned image box in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelBox {
+    pub left_px: f64,
+    pub top_px: f64,
+    pub width_px: f64,
+    pub height_px: f64,
+}
+
+/// A decoded frame of a video run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameEvent {
+    pub frame_index: u64,
+    /// Seconds since the Unix epoch (the run's start plus the container timestamp).
+    pub t_s: f64,
+}
+
+/// One detector output on one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectionEvent {
+    pub frame_index: u64,
+    pub stage: DetectionStage,
+    pub class: RoadUserClass,
+    pub score: f64,
+    pub bbox: PixelBox,
+}
+
+/// One per-camera track observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackPointEvent {
+    /// The tracker's id, unique within the run.
+    pub track_id: String,
+    /// The track's class (confirmed by majority); the object takes its first one.
+    pub class: RoadUserClass,
+    pub frame_index: u64,
+    pub t_s: f64,
+    pub bbox: PixelBox,
+    /// The decision point (bottom centre of the box) in pixels.
+    pub foot_u_px: f64,
+    pub foot_v_px: f64,
+    pub source: PointSource,
+}
+
+/// A ground-plane position of a tracked object.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldPointEvent {
+    pub track_id: String,
+    pub t_s: f64,
+    pub x_m: f64,
+    pub y_m: f64,
+    /// 1 when seen by several cameras, 0 by one.
+    pub sigma: f64,
+    /// Contributing cameras, comma-separated.
+    pub cameras: String,
+    /// The calibration version used to map it, when logged.
+    pub calibration_id: Option<i64>,
+}
+
+/// One checkpointed batch of a video run: committed in one transaction, or not at all.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct VideoBatch {
+    pub frames: Vec<FrameEvent>,
+    pub detections: Vec<DetectionEvent>,
+    pub track_points: Vec<TrackPointEvent>,
+    pub world_points: Vec<WorldPointEvent>,
+}

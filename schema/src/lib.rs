@@ -10,7 +10,10 @@ pub mod layout;
 
 pub use class::RoadUserClass;
 pub use error::{Result, SchemaError};
-pub use events::{GroundSample, ImportedTrack, NewRun, RunKind};
+pub use events::{
+    DetectionEvent, DetectionStage, FrameEvent, GroundSample, ImportedTrack, NewRun, PixelBox,
+    PointSource, RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
+};
 pub use formula::FormulaParams;
 
 /// The crate version recorded in every run.

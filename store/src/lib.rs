@@ -11,6 +11,7 @@ pub mod error;
 mod migrations;
 pub mod parquet_file;
 mod seal;
+mod video_run;
 
 use std::path::{Path, PathBuf};
 
@@ -21,6 +22,7 @@ pub use error::{Result, StoreError};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{AtomicParquetWriter, FileInfo};
 pub use seal::SegmentRecord;
+pub use video_run::{BatchCounts, RunOutcome, RunState};
 
 /// SQL fragment for "now" in the log's timestamp format (RFC 3339, UTC, ms).
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";

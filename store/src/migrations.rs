@@ -5,11 +5,18 @@
 use rusqlite::Connection;
 
 /// `(version, file name, SQL)`; version N is the N-th entry. Append only.
-pub const MIGRATIONS: &[(u32, &str, &str)] = &[(
-    1,
-    "0001_event_log.sql",
-    include_str!("../../migrations/0001_event_log.sql"),
-)];
+pub const MIGRATIONS: &[(u32, &str, &str)] = &[
+    (
+        1,
+        "0001_event_log.sql",
+        include_str!("../../migrations/0001_event_log.sql"),
+    ),
+    (
+        2,
+        "0002_video_runs.sql",
+        include_str!("../../migrations/0002_video_runs.sql"),
+    ),
+];
 
 /// The schema version a store has after all migrations.
 pub fn latest_version() -> u32 {

@@ -1,0 +1,63 @@
+//! The crate's single error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in this crate. Every variant that concerns a
+/// file names the file, and every variant that concerns a line names the
+/// (1-based) line number.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The file could not be opened for reading.
+    #[error("cannot open {}: {source}", path.display())]
+    Open {
+        /// The file.
+        path: PathBuf,
+        /// The underlying I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Reading a line failed (an I/O error, or the line is not valid UTF-8).
+    #[error("{}:{line}: cannot read line: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// The underlying I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A line of a MOTChallenge file is malformed.
+    #[error("{}:{line}: {reason}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong with the line.
+        reason: String,
+    },
+    /// A box handed to [`crate::write_mot`] cannot be written because
+    /// [`crate::read_mot`] would reject it (NaN, infinite or negative size).
+    #[error("{}:{line}: refusing to write invalid box: {reason}", path.display())]
+    InvalidBox {
+        /// The file being written.
+        path: PathBuf,
+        /// 1-based line the box would have been written to (its index + 1).
+        line: usize,
+        /// What is wrong with the box.
+        reason: String,
+    },
+    /// Creating or writing the file failed.
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The underlying I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// `Result` with [`EvalError`] as the error type.
+pub type Result<T, E = EvalError> = std::result::Result<T, E>;

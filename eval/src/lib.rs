@@ -1,0 +1,41 @@
+//! Tracking evaluation for crosswatch: MOTChallenge files and CLEAR MOT /
+//! identity metrics.
+//!
+//! * [`read_mot`] / [`write_mot`] read and write MOTChallenge text files
+//!   (`frame,id,left,top,width,height,conf,x,y,z`) as [`MotBox`]es.
+//! * [`evaluate`] compares predicted tracks to ground truth and returns
+//!   [`MotMetrics`]: MOTA, MOTP, precision, recall, ID switches,
+//!   fragmentations, mostly tracked / lost, IDF1, IDP, IDR.
+//! * [`min_cost_assignment`] is the Hungarian (Kuhn–Munkres) solver used
+//!   for both per-frame matching and the global id assignment of IDF1.
+//!
+//! Boxes are in continuous pixel coordinates; [`iou`] uses
+//! `right = left + width` with no "+1".
+//!
+//! Conventions (see [`evaluate`] and [`MotMetrics`]): a pair matches when
+//! IoU ≥ the threshold (equality matches); `motp` is the mean IoU of matched
+//! pairs (higher is better, as the MOTChallenge devkit reports it), and
+//! `motp_distance` = 1 − `motp` is py-motmetrics' `motp`.
+//!
+//! ```
+//! use crosswatch_eval::{MotBox, evaluate};
+//!
+//! let b = |frame, id| MotBox {
+//!     frame, id, left_px: 10.0, top_px: 20.0, width_px: 30.0, height_px: 60.0, score: 1.0,
+//! };
+//! let gt = [b(1, 1), b(2, 1)];
+//! let pred = [b(1, 5), b(2, 5)];
+//! let m = evaluate(&gt, &pred, 0.5);
+//! assert_eq!(m.mota, 1.0);
+//! assert_eq!(m.idf1, 1.0);
+//! ```
+
+mod assignment;
+mod error;
+mod metrics;
+mod mot;
+
+pub use assignment::min_cost_assignment;
+pub use error::{EvalError, Result};
+pub use metrics::{MotMetrics, evaluate};
+pub use mot::{MotBox, iou, read_mot, write_mot};

@@ -1,0 +1,296 @@
+//! Video runs: appended in checkpointed batches, resumable after a crash.
+//!
+//! Each batch (frames, raw and refined detections, track points, world points) is
+//! one transaction that also appends its `run_checkpoints` row, so the newest
+//! checkpoint says exactly which frames are in the log. A batch that does not
+//! start after the newest checkpoint is refused: a resumed ingest cannot duplicate.
+
+use std::collections::HashMap;
+
+use crosswatch_schema::{NewRun, VideoBatch, layout};
+use rusqlite::{OptionalExtension, TransactionBehavior, params};
+
+use crate::{NOW, Result, Store, StoreError};
+
+/// Where a run stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunState {
+    /// Just appended: nothing of it is in the log yet.
+    New { run_id: i64 },
+    /// Started before and not completed: resume after `last_frame_index`
+    /// (None: no batch was committed).
+    Incomplete {
+        run_id: i64,
+        last_frame_index: Option<u64>,
+        batches: u64,
+    },
+    /// Completed: ingesting it again adds nothing.
+    Completed { run_id: i64 },
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunOutcome {
+    Completed,
+    Failed,
+}
+
+/// What one batch appended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BatchCounts {
+    pub frames: u64,
+    pub detections: u64,
+    pub track_points: u64,
+    pub world_points: u64,
+}
+
+impl Store {
+    /// Appends the run if its key is new; otherwise says how far it got.
+    pub fn begin_run(&mut self, run: &NewRun) -> Result<RunState> {
+        layout::validate_site_name(&run.site)?;
+        let run_key = run.run_key();
+        let log_path = self.log_path().to_owned();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn_mut()
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+        let existing: Option<i64> = tx
+            .query_row("SELECT run_id FROM runs WHERE run_key = ?1", [&run_key], |r| {
+                r.get(0)
+            })
+            .optional()
+            .map_err(sql)?;
+        let state = match existing {
+            None => {
+                tx.execute(
+                    &format!(
+                        "INSERT INTO runs (run_key, kind, site, camera, source_path, content_sha256, \
+                         params_json, software_version, created_at) \
+                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+                    ),
+                    params![
+                        run_key,
+                        run.kind.as_str(),
+                        run.site,
+                        run.camera,
+                        run.source_path,
+                        run.content_sha256,
+                        run.params_json,
+                        run.software_version
+                    ],
+                )
+                .map_err(sql)?;
+                RunState::New {
+                    run_id: tx.last_insert_rowid(),
+                }
+            }
+            Some(run_id) => {
+                let completed: bool = tx
+                    .query_row(
+                        "SELECT count(*) > 0 FROM run_outcomes WHERE run_id = ?1 AND outcome = 'completed'",
+                        [run_id],
+                        |r| r.get(0),
+                    )
+                    .map_err(sql)?;
+                if completed {
+                    RunState::Completed { run_id }
+                } else {
+                    let (batches, last): (i64, Option<i64>) = tx
+                        .query_row(
+                            "SELECT count(*), max(last_frame_index) FROM run_checkpoints WHERE run_id = ?1",
+                            [run_id],
+                            |r| Ok((r.get(0)?, r.get(1)?)),
+                        )
+                        .map_err(sql)?;
+                    RunState::Incomplete {
+                        run_id,
+                        last_frame_index: last.map(|v| v as u64),
+                        batches: batches as u64,
+                    }
+                }
+            }
+        };
+        tx.commit().map_err(sql)?;
+        Ok(state)
+    }
+
+    /// Appends one batch of a video run and its checkpoint, atomically.
+    pub fn append_video_batch(&mut self, run_id: i64, batch: &VideoBatch) -> Result<BatchCounts> {
+        let (Some(first), Some(last)) = (
+            batch.frames.iter().map(|f| f.frame_index).min(),
+            batch.frames.iter().map(|f| f.frame_index).max(),
+        ) else {
+            return Ok(BatchCounts::default());
+        };
+        let log_path = self.log_path().to_owned();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn_mut()
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+        let (batches, checkpoint): (i64, Option<i64>) = tx
+            .query_row(
+                "SELECT count(*), max(last_frame_index) FROM run_checkpoints WHERE run_id = ?1",
+                [run_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .map_err(sql)?;
+        if let Some(done) = checkpoint
+            && first as i64 <= done
+        {
+            return Err(StoreError::Internal(format!(
+                "run {run_id}: batch starts at frame {first}, but frames up to {done} are already committed"
+            )));
+        }
+        let mut counts = BatchCounts::default();
+        {
+            let mut frame = tx
+                .prepare_cached("INSERT INTO frames (run_id, frame_index, t_s) VALUES (?1, ?2, ?3)")
+                .map_err(sql)?;
+            for f in &batch.frames {
+                frame
+                    .execute(params![run_id, f.frame_index as i64, f.t_s])
+                    .map_err(sql)?;
+                counts.frames += 1;
+            }
+            let mut det = tx
+                .prepare_cached(
+                    "INSERT INTO detections (run_id, frame_index, stage, class, score, left_px, top_px, \
+                     width_px, height_px) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                )
+                .map_err(sql)?;
+            for d in &batch.detections {
+                det.execute(params![
+                    run_id,
+                    d.frame_index as i64,
+                    d.stage.as_str(),
+                    d.class.as_str(),
+                    d.score,
+                    d.bbox.left_px,
+                    d.bbox.top_px,
+                    d.bbox.width_px,
+                    d.bbox.height_px
+                ])
+                .map_err(sql)?;
+                counts.detections += 1;
+            }
+            let mut objects: HashMap<String, i64> = HashMap::new();
+            let mut find_object = tx
+                .prepare_cached("SELECT object_id FROM objects WHERE run_id = ?1 AND source_track_id = ?2")
+                .map_err(sql)?;
+            let mut insert_object = tx
+                .prepare_cached("INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)")
+                .map_err(sql)?;
+            // The object of a track id: found, or created with the track's class. World
+            // points name a track that must already have an object.
+            let mut object_id = |track_id: &str, class: Option<&str>| -> Result<i64> {
+                if let Some(id) = objects.get(track_id) {
+                    return Ok(*id);
+                }
+                let found: Option<i64> = find_object
+                    .query_row(params![run_id, track_id], |r| r.get(0))
+                    .optional()
+                    .map_err(sql)?;
+                let id = match (found, class) {
+                    (Some(id), _) => id,
+                    (None, Some(class)) => {
+                        insert_object
+                            .execute(params![run_id, track_id, class])
+                            .map_err(sql)?;
+                        tx.last_insert_rowid()
+                    }
+                    (None, None) => {
+                        return Err(StoreError::Internal(format!(
+                            "run {run_id}: world point of track {track_id:?}, which has no track point"
+                        )));
+                    }
+                };
+                objects.insert(track_id.to_owned(), id);
+                Ok(id)
+            };
+            let mut point = tx
+                .prepare_cached(
+                    "INSERT INTO track_points (run_id, object_id, frame_index, t_s, left_px, top_px, \
+                     width_px, height_px, foot_u_px, foot_v_px, source) \
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                )
+                .map_err(sql)?;
+            for p in &batch.track_points {
+                let id = object_id(&p.track_id, Some(p.class.as_str()))?;
+                point
+                    .execute(params![
+                        run_id,
+                        id,
+                        p.frame_index as i64,
+                        p.t_s,
+                        p.bbox.left_px,
+                        p.bbox.top_px,
+                        p.bbox.width_px,
+                        p.bbox.height_px,
+                        p.foot_u_px,
+                        p.foot_v_px,
+                        p.source.as_str()
+                    ])
+                    .map_err(sql)?;
+                counts.track_points += 1;
+            }
+            let mut world = tx
+                .prepare_cached(
+                    "INSERT INTO world_points (object_id, t_s, x_m, y_m, sigma, cameras, calibration_id) \
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                )
+                .map_err(sql)?;
+            for w in &batch.world_points {
+                let id = object_id(&w.track_id, None)?;
+                world
+                    .execute(params![id, w.t_s, w.x_m, w.y_m, w.sigma, w.cameras, w.calibration_id])
+                    .map_err(sql)?;
+                counts.world_points += 1;
+            }
+        }
+        tx.execute(
+            &format!(
+                "INSERT INTO run_checkpoints (run_id, batch_index, first_frame_index, last_frame_index, \
+                 frames, detections, track_points, world_points, created_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+            ),
+            params![
+                run_id,
+                batches,
+                first as i64,
+                last as i64,
+                counts.frames as i64,
+                counts.detections as i64,
+                counts.track_points as i64,
+                counts.world_points as i64
+            ],
+        )
+        .map_err(sql)?;
+        tx.commit().map_err(sql)?;
+        Ok(counts)
+    }
+
+    /// Records how a run ended (a run may fail, be resumed, then complete).
+    pub fn finish_run(&mut self, run_id: i64, outcome: RunOutcome, detail: &str) -> Result<()> {
+        let outcome = match outcome {
+            RunOutcome::Completed => "completed",
+            RunOutcome::Failed => "failed",
+        };
+        self.conn_ref()
+            .execute(
+                &format!(
+                    "INSERT INTO run_outcomes (run_id, outcome, detail, created_at) VALUES (?1, ?2, ?3, {NOW})"
+                ),
+                params![run_id, outcome, detail],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sql_err(e))
+    }
+}
