@@ -59,9 +59,11 @@ impl Store {
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(sql)?;
         let existing: Option<i64> = tx
-            .query_row("SELECT run_id FROM runs WHERE run_key = ?1", [&run_key], |r| {
-                r.get(0)
-            })
+            .query_row(
+                "SELECT run_id FROM runs WHERE run_key = ?1",
+                [&run_key],
+                |r| r.get(0),
+            )
             .optional()
             .map_err(sql)?;
         let state = match existing {
@@ -183,10 +185,14 @@ impl Store {
             }
             let mut objects: HashMap<String, i64> = HashMap::new();
             let mut find_object = tx
-                .prepare_cached("SELECT object_id FROM objects WHERE run_id = ?1 AND source_track_id = ?2")
+                .prepare_cached(
+                    "SELECT object_id FROM objects WHERE run_id = ?1 AND source_track_id = ?2",
+                )
                 .map_err(sql)?;
             let mut insert_object = tx
-                .prepare_cached("INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)")
+                .prepare_cached(
+                    "INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)",
+                )
                 .map_err(sql)?;
             // The object of a track id: found, or created with the track's class. World
             // points name a track that must already have an object.
@@ -250,7 +256,15 @@ impl Store {
             for w in &batch.world_points {
                 let id = object_id(&w.track_id, None)?;
                 world
-                    .execute(params![id, w.t_s, w.x_m, w.y_m, w.sigma, w.cameras, w.calibration_id])
+                    .execute(params![
+                        id,
+                        w.t_s,
+                        w.x_m,
+                        w.y_m,
+                        w.sigma,
+                        w.cameras,
+                        w.calibration_id
+                    ])
                     .map_err(sql)?;
                 counts.world_points += 1;
             }

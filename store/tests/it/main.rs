@@ -241,3 +241,178 @@ fn a_seal_that_crashed_before_its_commit_is_redone_without_duplicates() {
         .collect();
     assert_eq!(on_disk.len(), 1, "exactly the listed segment remains");
 }
+
+mod video_runs {
+    use crosswatch_schema::{
+        DetectionEvent, DetectionStage, FrameEvent, NewRun, PixelBox, PointSource, RoadUserClass,
+        RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
+    };
+    use crosswatch_store::{RunOutcome, RunState, Store};
+
+    fn video_run() -> NewRun {
+        NewRun {
+            kind: RunKind::IngestVideo,
+            site: "s".into(),
+            camera: Some("cam1".into()),
+            source_path: "v.avi".into(),
+            content_sha256: "abc".into(),
+            params_json: "{\"detect_every\":4}".into(),
+            software_version: "test".into(),
+        }
+    }
+
+    fn batch(frames: std::ops::Range<u64>) -> VideoBatch {
+        let bbox = PixelBox {
+            left_px: 10.0,
+            top_px: 20.0,
+            width_px: 5.0,
+            height_px: 15.0,
+        };
+        let mut b = VideoBatch::default();
+        for f in frames {
+            b.frames.push(FrameEvent {
+                frame_index: f,
+                t_s: f as f64 / 7.0,
+            });
+            for stage in [DetectionStage::Raw, DetectionStage::Refined] {
+                b.detections.push(DetectionEvent {
+                    frame_index: f,
+                    stage,
+                    class: RoadUserClass::Pedestrian,
+                    score: 0.9,
+                    bbox,
+                });
+            }
+            b.track_points.push(TrackPointEvent {
+                track_id: "1".into(),
+                class: RoadUserClass::Pedestrian,
+                frame_index: f,
+                t_s: f as f64 / 7.0,
+                bbox,
+                foot_u_px: 12.5,
+                foot_v_px: 35.0,
+                source: if f % 4 == 0 {
+                    PointSource::Cnn
+                } else {
+                    PointSource::Klt
+                },
+            });
+            b.world_points.push(WorldPointEvent {
+                track_id: "1".into(),
+                t_s: f as f64 / 7.0,
+                x_m: f as f64,
+                y_m: 0.0,
+                sigma: 0.0,
+                cameras: "cam1".into(),
+                calibration_id: None,
+            });
+        }
+        b
+    }
+
+    #[test]
+    fn batches_are_checkpoints_and_a_resume_cannot_duplicate() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut store = Store::open(dir.path()).unwrap();
+        let RunState::New { run_id } = store.begin_run(&video_run()).unwrap() else {
+            panic!()
+        };
+        let counts = store.append_video_batch(run_id, &batch(0..10)).unwrap();
+        assert_eq!(
+            (
+                counts.frames,
+                counts.detections,
+                counts.track_points,
+                counts.world_points
+            ),
+            (10, 20, 10, 10)
+        );
+        store.append_video_batch(run_id, &batch(10..20)).unwrap();
+        // Killed here: the same input again is an incomplete run to resume after frame 19.
+        assert_eq!(
+            store.begin_run(&video_run()).unwrap(),
+            RunState::Incomplete {
+                run_id,
+                last_frame_index: Some(19),
+                batches: 2
+            }
+        );
+        let err = store
+            .append_video_batch(run_id, &batch(15..25))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("already committed"), "{err}");
+        store.append_video_batch(run_id, &batch(20..25)).unwrap();
+        store
+            .finish_run(run_id, RunOutcome::Completed, "25 frames")
+            .unwrap();
+        assert_eq!(
+            store.begin_run(&video_run()).unwrap(),
+            RunState::Completed { run_id }
+        );
+        assert_eq!(store.count_rows("frames").unwrap(), 25);
+        assert_eq!(store.count_rows("track_points").unwrap(), 25);
+        assert_eq!(
+            store.count_rows("objects").unwrap(),
+            1,
+            "one object per track across batches"
+        );
+        assert_eq!(store.count_rows("run_checkpoints").unwrap(), 3);
+        let sealed = store.seal().unwrap();
+        assert_eq!(
+            sealed
+                .iter()
+                .filter(|s| s.table_name == "world_points")
+                .map(|s| s.rows)
+                .sum::<u64>(),
+            25
+        );
+    }
+
+    #[test]
+    fn a_world_point_needs_its_track() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut store = Store::open(dir.path()).unwrap();
+        let RunState::New { run_id } = store.begin_run(&video_run()).unwrap() else {
+            panic!()
+        };
+        let mut b = batch(0..3);
+        b.world_points[1].track_id = "ghost".into();
+        assert!(store.append_video_batch(run_id, &b).is_err());
+        assert_eq!(
+            store.count_rows("frames").unwrap(),
+            0,
+            "a failed batch commits nothing"
+        );
+        assert_eq!(store.count_rows("run_checkpoints").unwrap(), 0);
+    }
+}
+
+#[test]
+fn a_version_1_store_is_migrated_with_its_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let conn = rusqlite::Connection::open(dir.path().join("log.sqlite")).unwrap();
+    conn.execute_batch(MIGRATIONS[0].2).unwrap();
+    conn.pragma_update(None, "user_version", 1).unwrap();
+    conn.execute(
+        "INSERT INTO runs (run_key, kind, site, source_path, content_sha256, params_json, software_version, created_at) \
+         VALUES ('k', 'ingest_video', 's', 'v.avi', 'h', '{}', 'old', 'then')",
+        [],
+    )
+    .unwrap();
+    conn.execute(
+        "INSERT INTO detections (run_id, frame_index, class, score, left_px, top_px, width_px, height_px) \
+         VALUES (1, 0, 'pedestrian', 0.5, 0, 0, 1, 1)",
+        [],
+    )
+    .unwrap();
+    drop(conn);
+    let store = Store::open(dir.path()).unwrap();
+    assert_eq!(store.schema_version().unwrap(), latest_version());
+    assert_eq!(store.runs().unwrap().len(), 1);
+    let stage: String = rusqlite::Connection::open(store.log_path())
+        .unwrap()
+        .query_row("SELECT stage FROM detections", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(stage, "raw", "old detections are raw");
+}
