@@ -173,10 +173,11 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
         let overlaps = |a: usize, b: usize| ious[a * np + b] >= iou_threshold;
 
         let mut seen: HashSet<(i64, i64)> = HashSet::new();
-        for a in 0..g.len() {
-            for b in 0..np {
-                if overlaps(a, b) && seen.insert((g[a].id, p[b].id)) {
-                    *pair_frames.entry((g[a].id, p[b].id)).or_default() += 1;
+        for (a, gt_box) in g.iter().enumerate() {
+            for (b, pred_box) in p.iter().enumerate() {
+                let key = (gt_box.id, pred_box.id);
+                if overlaps(a, b) && seen.insert(key) {
+                    *pair_frames.entry(key).or_default() += 1;
                 }
             }
         }

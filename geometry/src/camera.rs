@@ -115,13 +115,7 @@ impl Intrinsics {
 
     /// `K⁻¹` in closed form (exists because validated focal lengths are positive).
     pub fn inverse_matrix(&self) -> Matrix3<f64> {
-        let (fx, fy, s, cx, cy) = (
-            self.fx_px,
-            self.fy_px,
-            self.skew_px,
-            self.cx_px,
-            self.cy_px,
-        );
+        let (fx, fy, s, cx, cy) = (self.fx_px, self.fy_px, self.skew_px, self.cx_px, self.cy_px);
         Matrix3::new(
             1.0 / fx,
             -s / (fx * fy),

@@ -92,9 +92,9 @@ impl Homography {
     pub fn new(world_from_image: Matrix3<f64>) -> Result<Self> {
         ensure_finite("homography", world_from_image.as_slice())?;
         let h = normalise_scale(world_from_image);
-        let svd = h
-            .try_svd(false, false, f64::EPSILON, 1000)
-            .ok_or_else(|| GeometryError::Internal("SVD of a 3×3 homography did not converge".into()))?;
+        let svd = h.try_svd(false, false, f64::EPSILON, 1000).ok_or_else(|| {
+            GeometryError::Internal("SVD of a 3×3 homography did not converge".into())
+        })?;
         let s = svd.singular_values;
         let (largest, smallest) = (s.max(), s.min());
         if largest == 0.0 || smallest / largest < MIN_SINGULAR_RATIO {
@@ -146,7 +146,8 @@ impl Homography {
     /// infinity).
     pub fn apply(&self, pixel_px: [f64; 2]) -> Result<[f64; 2]> {
         ensure_finite("pixel", &pixel_px)?;
-        map_point(&self.world_from_image, pixel_px).ok_or_else(|| GeometryError::ParallelToGround(fmt_px(pixel_px)))
+        map_point(&self.world_from_image, pixel_px)
+            .ok_or_else(|| GeometryError::ParallelToGround(fmt_px(pixel_px)))
     }
 
     /// Maps a ground point in metres back to a pixel (through the inverse).
@@ -166,7 +167,8 @@ impl Homography {
     pub fn from_camera_ground(camera: &CameraModel) -> Result<Self> {
         let r = camera.rotation_camera_from_world().matrix();
         let t = camera.translation_camera_from_world_m();
-        let plane = Matrix3::from_columns(&[r.column(0).into_owned(), r.column(1).into_owned(), *t]);
+        let plane =
+            Matrix3::from_columns(&[r.column(0).into_owned(), r.column(1).into_owned(), *t]);
         let image_from_world = camera.intrinsics().matrix() * plane;
         let world_from_image = image_from_world.try_inverse().ok_or_else(|| {
             GeometryError::NotInvertible(
@@ -227,7 +229,9 @@ impl Homography {
         }
         let svd = a
             .try_svd(false, true, f64::EPSILON, 10_000)
-            .ok_or_else(|| GeometryError::Internal("SVD of the DLT system did not converge".into()))?;
+            .ok_or_else(|| {
+                GeometryError::Internal("SVD of the DLT system did not converge".into())
+            })?;
         let s = &svd.singular_values;
         if s[0] == 0.0 || s[7] / s[0] < MIN_DLT_RANK_RATIO {
             return Err(GeometryError::Degenerate(
@@ -241,9 +245,9 @@ impl Homography {
             .ok_or_else(|| GeometryError::Internal("SVD without V".into()))?;
         let h = v_t.row(8);
         let normalised = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
-        let t_world_inverse = t_world.try_inverse().ok_or_else(|| {
-            GeometryError::Internal("normalising transform is singular".into())
-        })?;
+        let t_world_inverse = t_world
+            .try_inverse()
+            .ok_or_else(|| GeometryError::Internal("normalising transform is singular".into()))?;
         Self::new(t_world_inverse * normalised * t_image)
     }
 
@@ -275,12 +279,14 @@ impl Homography {
         } else {
             ransac(pixels_px, points_on_ground_m, options)?
         };
-        let mut inliers = homography.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
+        let mut inliers =
+            homography.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
         if n > 4 {
             for _ in 0..10 {
                 let (p, w) = select(pixels_px, points_on_ground_m, &inliers);
                 let refit = Self::fit_dlt(&p, &w)?;
-                let refit_inliers = refit.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
+                let refit_inliers =
+                    refit.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
                 if refit_inliers.iter().filter(|i| **i).count() < 4 {
                     break;
                 }
@@ -302,7 +308,12 @@ impl Homography {
         })
     }
 
-    fn inlier_mask(&self, pixels_px: &[[f64; 2]], points_on_ground_m: &[[f64; 2]], threshold_m: f64) -> Vec<bool> {
+    fn inlier_mask(
+        &self,
+        pixels_px: &[[f64; 2]],
+        points_on_ground_m: &[[f64; 2]],
+        threshold_m: f64,
+    ) -> Vec<bool> {
         pixels_px
             .iter()
             .zip(points_on_ground_m)
@@ -311,7 +322,11 @@ impl Homography {
     }
 }
 
-fn ransac(pixels_px: &[[f64; 2]], points_on_ground_m: &[[f64; 2]], options: &RansacOptions) -> Result<Homography> {
+fn ransac(
+    pixels_px: &[[f64; 2]],
+    points_on_ground_m: &[[f64; 2]],
+    options: &RansacOptions,
+) -> Result<Homography> {
     let n = pixels_px.len();
     let mut rng = StdRng::seed_from_u64(options.seed);
     let mut best: Option<(usize, f64, Homography)> = None;
@@ -364,10 +379,18 @@ fn iterations_needed(inlier_fraction: f64, confidence: f64, max_iterations: usiz
         return max_iterations;
     }
     let k = (1.0 - confidence).ln() / (1.0 - all_inliers).ln();
-    if k.is_finite() { (k.ceil() as usize).clamp(1, max_iterations) } else { max_iterations }
+    if k.is_finite() {
+        (k.ceil() as usize).clamp(1, max_iterations)
+    } else {
+        max_iterations
+    }
 }
 
-fn select(pixels_px: &[[f64; 2]], points_on_ground_m: &[[f64; 2]], mask: &[bool]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+fn select(
+    pixels_px: &[[f64; 2]],
+    points_on_ground_m: &[[f64; 2]],
+    mask: &[bool],
+) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
     pixels_px
         .iter()
         .zip(points_on_ground_m)
@@ -377,7 +400,11 @@ fn select(pixels_px: &[[f64; 2]], points_on_ground_m: &[[f64; 2]], mask: &[bool]
         .unzip()
 }
 
-fn check_correspondences(pixels_px: &[[f64; 2]], points_on_ground_m: &[[f64; 2]], need: usize) -> Result<()> {
+fn check_correspondences(
+    pixels_px: &[[f64; 2]],
+    points_on_ground_m: &[[f64; 2]],
+    need: usize,
+) -> Result<()> {
     if pixels_px.len() != points_on_ground_m.len() {
         return Err(GeometryError::LengthMismatch {
             what: "pixels and ground points".into(),
@@ -409,7 +436,7 @@ fn normalising_transform(points: &[[f64; 2]], which: &str) -> Result<Matrix3<f64
         .map(|p| (p[0] - cx).hypot(p[1] - cy))
         .sum::<f64>()
         / n;
-    if !(mean_distance > 1e-12 * (1.0 + cx.abs().max(cy.abs()))) {
+    if mean_distance <= 1e-12 * (1.0 + cx.abs().max(cy.abs())) {
         return Err(GeometryError::Degenerate(format!(
             "the {which} points all coincide"
         )));
@@ -432,7 +459,17 @@ fn normalising_transform(points: &[[f64; 2]], which: &str) -> Result<Matrix3<f64
             "the {which} points are collinear"
         )));
     }
-    Ok(Matrix3::new(s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0))
+    Ok(Matrix3::new(
+        s,
+        0.0,
+        -s * cx,
+        0.0,
+        s,
+        -s * cy,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 fn transform(m: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
@@ -443,7 +480,10 @@ fn transform(m: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
 /// `m · [p, 1]` dehomogenised; `None` when it maps to (numerically) infinity.
 fn map_point(m: &Matrix3<f64>, p: [f64; 2]) -> Option<[f64; 2]> {
     let q = m * Vector3::new(p[0], p[1], 1.0);
-    let scale = m.row(2).abs().dot(&Vector3::new(p[0].abs(), p[1].abs(), 1.0).transpose());
+    let scale = m
+        .row(2)
+        .abs()
+        .dot(&Vector3::new(p[0].abs(), p[1].abs(), 1.0).transpose());
     if q[2].abs() <= 1e-14 * scale || q[2] == 0.0 {
         return None;
     }

@@ -1,1 +1,44 @@
-//! Camera geometry (being written).
+//! Camera geometry for crosswatch (DESIGN.md §2 steps 5–6, §5): pure Rust on nalgebra.
+//!
+//! - [`CameraModel`]: pinhole camera with OpenCV radial/tangential distortion and
+//!   `camera_from_world` extrinsics; projection, undistortion, viewing rays, pixel → ground.
+//! - Two-view geometry: [`essential_matrix`], [`fundamental_matrix`], [`epipolar_line`],
+//!   [`point_line_distance_px`], DLT triangulation ([`triangulate_dlt`]).
+//! - [`Homography`] (`world_from_image`, pixels → ground metres): normalised DLT, RANSAC,
+//!   residuals, and the ground homography of a pinhole camera.
+//! - [`TsaiModel`]: the PETS 2009 Tsai calibrations.
+//! - [`GroundMapper`]: one pixel ↔ ground interface over all three calibration kinds.
+//! - Readers: PETS Tsai XML ([`TsaiModel::from_xml_file`]), OpenCV XML / Wildtrack
+//!   ([`read_opencv_intrinsics`], [`load_wildtrack_cameras`]) and the camera TOML file
+//!   ([`CameraFile`]).
+//!
+//! Conventions: the world frame is metric with the ground plane at z = 0; pixel coordinates
+//! are used as given (x right, y down, OpenCV's convention; the crate never shifts by half a
+//! pixel); names carry units (`_m`, `_px`, `_s`) and frames (`camera_from_world`,
+//! `world_from_image`, `point_in_world`).
+
+mod camera;
+mod camera_file;
+mod error;
+mod homography;
+mod mapper;
+mod opencv_xml;
+mod tsai;
+mod two_view;
+mod wildtrack;
+
+pub use camera::{CameraModel, Distortion, Intrinsics, Ray};
+pub use camera_file::{CameraFile, CameraFileSpec, PinholeSpec};
+pub use error::{GeometryError, Result};
+pub use homography::{Homography, HomographyFit, RansacOptions, Residual};
+pub use mapper::{GroundMapper, bottom_centre_px};
+pub use opencv_xml::{read_opencv_extrinsics, read_opencv_intrinsics};
+pub use tsai::{TsaiModel, TsaiParametersMm};
+pub use two_view::{
+    epipolar_line, essential_matrix, fundamental_matrix, point_line_distance_px, relative_pose,
+    triangulate_dlt, triangulate_dlt_views,
+};
+pub use wildtrack::{
+    WILDTRACK_CAMERAS, WILDTRACK_METRES_PER_UNIT, WildtrackIntrinsics, load_wildtrack_camera,
+    load_wildtrack_cameras, wildtrack_position_to_ground,
+};

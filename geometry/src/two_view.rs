@@ -102,8 +102,7 @@ pub fn triangulate_dlt_views(views: &[(&CameraModel, [f64; 2])]) -> Result<[f64;
         .map(|(camera, _)| Vector3::from(camera.centre_in_world()))
         .collect();
     let centroid = centres.iter().sum::<Vector3<f64>>() / centres.len() as f64;
-    let spread =
-        centres.iter().map(|c| (c - centroid).norm()).sum::<f64>() / centres.len() as f64;
+    let spread = centres.iter().map(|c| (c - centroid).norm()).sum::<f64>() / centres.len() as f64;
     let scale = if spread > 1e-9 { spread } else { 1.0 };
 
     let mut a = nalgebra::DMatrix::<f64>::zeros(2 * views.len().max(2), 4);
@@ -113,7 +112,14 @@ pub fn triangulate_dlt_views(views: &[(&CameraModel, [f64; 2])]) -> Result<[f64;
         let t = camera.rotation_camera_from_world() * centroid
             + camera.translation_camera_from_world_m();
         // P_local = [scale·R | R·centroid + t]
-        let row = |k: usize| Vector4::new(scale * r[(k, 0)], scale * r[(k, 1)], scale * r[(k, 2)], t[k]);
+        let row = |k: usize| {
+            Vector4::new(
+                scale * r[(k, 0)],
+                scale * r[(k, 1)],
+                scale * r[(k, 2)],
+                t[k],
+            )
+        };
         let (p1, p2, p3) = (row(0), row(1), row(2));
         for (j, v) in [x * p3 - p1, y * p3 - p2].into_iter().enumerate() {
             let n = v.norm();
@@ -121,9 +127,9 @@ pub fn triangulate_dlt_views(views: &[(&CameraModel, [f64; 2])]) -> Result<[f64;
             a.row_mut(2 * i + j).copy_from(&v.transpose());
         }
     }
-    let svd = a
-        .try_svd(false, true, f64::EPSILON, 1000)
-        .ok_or_else(|| GeometryError::Internal("SVD of the triangulation system did not converge".into()))?;
+    let svd = a.try_svd(false, true, f64::EPSILON, 1000).ok_or_else(|| {
+        GeometryError::Internal("SVD of the triangulation system did not converge".into())
+    })?;
     let v_t = svd
         .v_t
         .ok_or_else(|| GeometryError::Internal("SVD without V".into()))?;

@@ -2,8 +2,12 @@
 //! events from `crosswatch-schema`; it never opens the store: the binary hands its
 //! events to `crosswatch-store`'s log API.
 
+pub mod decode;
 pub mod detect;
 pub mod error;
+pub mod pipeline;
+pub mod refine;
+pub mod track;
 pub mod trajectory_csv;
 pub mod video;
 

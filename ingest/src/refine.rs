@@ -121,7 +121,7 @@ impl RefineParams {
         if self.history < 1 {
             return bad("history must be ≥ 1");
         }
-        if !(self.var_threshold > 0.0) {
+        if self.var_threshold.is_nan() || self.var_threshold <= 0.0 {
             return bad("var_threshold must be > 0");
         }
         if !(0.0..=1.0).contains(&self.shadow_threshold) {
@@ -263,7 +263,6 @@ pub struct Refiner {
     close_kernel: Mat,
     // Scratch buffers.
     work: Mat,
-    gray: Mat,
 }
 
 impl std::fmt::Debug for Refiner {
@@ -326,7 +325,6 @@ impl Refiner {
             regions: None,
             clean_mask: Mat::default(),
             work: Mat::default(),
-            gray: Mat::default(),
         })
     }
 
