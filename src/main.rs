@@ -48,6 +48,8 @@ enum Command {
     Export(ExportCommand),
     /// List the formula parameters (of the newest formula set, or the defaults).
     Formula,
+    /// Verify the store: the SQLite log, and every listed Parquet file's size and hash.
+    Check,
     /// Run the detector over a video and print what it finds (no store needed).
     Detect(DetectArgs),
     /// Measure derive throughput and the log's append rate (no store needed).
@@ -196,6 +198,27 @@ fn run(cli: Cli) -> Result<()> {
             for (k, v) in params.entries() {
                 println!("{k} = {v}");
             }
+            Ok(())
+        }
+        Command::Check => {
+            let store = open_store(&cli.store)?;
+            let report = store.check()?;
+            for p in &report.problems {
+                eprintln!("{}: {}", cli.store.join(&p.path).display(), p.what);
+            }
+            if !report.problems.is_empty() {
+                bail!(
+                    "store {} has {} problem(s)",
+                    cli.store.display(),
+                    report.problems.len()
+                );
+            }
+            println!(
+                "store {} is consistent: log ok, {} segments and {} derived files match the manifest",
+                cli.store.display(),
+                report.segments,
+                report.derived_files
+            );
             Ok(())
         }
         Command::Detect(args) => detect(&args),

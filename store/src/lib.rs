@@ -7,6 +7,7 @@
 //! input twice adds nothing; a Parquet file is listed only after it is fsynced and
 //! renamed into place.
 
+mod check;
 pub mod error;
 mod migrations;
 pub mod parquet_file;
@@ -18,6 +19,7 @@ use std::path::{Path, PathBuf};
 use crosswatch_schema::{FormulaParams, ImportedTrack, NewRun, layout};
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
+pub use check::{CheckReport, Problem};
 pub use error::{Result, StoreError};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{AtomicParquetWriter, FileInfo};

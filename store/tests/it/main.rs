@@ -416,3 +416,44 @@ fn a_version_1_store_is_migrated_with_its_data() {
         .unwrap();
     assert_eq!(stage, "raw", "old detections are raw");
 }
+
+#[test]
+fn check_finds_missing_truncated_and_altered_segments() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path()).unwrap();
+    store
+        .append_trajectory_import(&run("a", "h1"), &[track("1", 0.0, 3)])
+        .unwrap();
+    store
+        .append_trajectory_import(&run("b", "h2"), &[track("1", 0.0, 3)])
+        .unwrap();
+    store
+        .append_trajectory_import(&run("c", "h3"), &[track("1", 0.0, 3)])
+        .unwrap();
+    let sealed = store.seal().unwrap();
+    assert_eq!(sealed.len(), 3);
+    let clean = store.check().unwrap();
+    assert_eq!((clean.segments, clean.problems.len()), (3, 0));
+
+    std::fs::remove_file(dir.path().join(&sealed[0].path)).unwrap();
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(dir.path().join(&sealed[1].path))
+        .unwrap();
+    f.set_len(sealed[1].bytes / 2).unwrap();
+    let mut bytes = std::fs::read(dir.path().join(&sealed[2].path)).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xff;
+    std::fs::write(dir.path().join(&sealed[2].path), bytes).unwrap();
+
+    let report = store.check().unwrap();
+    let what: Vec<(&str, &str)> = report
+        .problems
+        .iter()
+        .map(|p| (p.path.as_str(), p.what.as_str()))
+        .collect();
+    assert_eq!(what.len(), 3, "{what:?}");
+    assert!(what[0].0 == sealed[0].path && what[0].1.contains("missing"));
+    assert!(what[1].0 == sealed[1].path && what[1].1.contains("truncated"));
+    assert!(what[2].0 == sealed[2].path && what[2].1.contains("sha256"));
+}
