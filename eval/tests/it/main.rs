@@ -3,7 +3,6 @@
 
 mod assignment;
 mod clear;
-mod crosscheck;
 mod files;
 mod pets;
 

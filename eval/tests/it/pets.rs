@@ -61,8 +61,23 @@ fn pets_shifted_by_half_a_width() {
     assert_eq!(shifted.len(), 4650);
 
     let m = evaluate(&gt, &shifted, 0.5);
-    println!("{m}");
     assert!(m.mota <= 0.0, "MOTA {} should be ≤ 0:\n{m}", m.mota);
-    assert!(m.true_positives * 2 <= m.num_gt, "{m}");
-    assert!(m.idf1 < 0.5, "{m}");
+    // Exact values, cross-checked with py-motmetrics 1.4.0
+    // (`compare_to_groundtruth(gt, pred, "iou", distth=0.5)` on the same
+    // shifted boxes): 58 matches + 26 switches = 84 TP, 4566 FP, 4566 FN,
+    // 27 fragmentations, MOTA −0.969462, motp (distance) 0.400441, IDTP 43,
+    // all 19 GT ids mostly lost.
+    assert_eq!(
+        (m.true_positives, m.false_positives, m.false_negatives),
+        (84, 4566, 4566)
+    );
+    assert_eq!(
+        (m.id_switches, m.fragmentations, m.idtp, m.mostly_lost),
+        (26, 27, 43, 19)
+    );
+    // MOTA = 1 − (4566 + 4566 + 26) / 4650 = −4508/4650.
+    assert!((m.mota - (-4508.0 / 4650.0)).abs() < 1e-12, "{m}");
+    assert!((m.motp_distance - 0.400441).abs() < 1e-6, "{m}");
+    // IDF1 = 2·43 / (2·4650) = 43/4650.
+    assert!((m.idf1 - 43.0 / 4650.0).abs() < 1e-12, "{m}");
 }
