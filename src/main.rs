@@ -50,6 +50,9 @@ enum Command {
     Formula,
     /// Verify the store: the SQLite log, and every listed Parquet file's size and hash.
     Check,
+    /// Evaluate tracking results.
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Run the detector over a video and print what it finds (no store needed).
     Detect(DetectArgs),
     /// Measure derive throughput and the log's append rate (no store needed).
@@ -114,6 +117,25 @@ struct QueryArgs {
     /// Formula version the view names show (default: the newest derived).
     #[arg(long)]
     formula_version: Option<i64>,
+}
+
+#[derive(Subcommand, Debug)]
+enum EvalCommand {
+    /// CLEAR MOT and identity metrics of a MOTChallenge prediction against ground truth.
+    Mot {
+        /// Ground truth, MOTChallenge CSV (frame,id,left,top,w,h,…).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Predictions, same format.
+        #[arg(long)]
+        pred: PathBuf,
+        /// IoU at or above which a prediction matches a ground-truth box.
+        #[arg(long, default_value_t = 0.5)]
+        iou: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -219,6 +241,25 @@ fn run(cli: Cli) -> Result<()> {
                 report.segments,
                 report.derived_files
             );
+            Ok(())
+        }
+        Command::Eval(EvalCommand::Mot {
+            gt,
+            pred,
+            iou,
+            json,
+        }) => {
+            if !(0.0..=1.0).contains(&iou) {
+                bail!("--iou {iou}: must be in [0, 1]");
+            }
+            let gt = crosswatch_eval::read_mot(&gt)?;
+            let pred = crosswatch_eval::read_mot(&pred)?;
+            let metrics = crosswatch_eval::evaluate(&gt, &pred, iou);
+            if json {
+                println!("{}", metrics.to_json());
+            } else {
+                println!("{metrics}");
+            }
             Ok(())
         }
         Command::Detect(args) => detect(&args),

@@ -214,3 +214,68 @@ fn bad_requests_fail_clearly() {
         assert!(out.contains("Usage"), "{sub:?}");
     }
 }
+
+#[test]
+fn eval_mot_scores_a_prediction_against_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let gt = shared_data("pets2009/gt.txt");
+    // The ground truth against itself is perfect.
+    let out = ok(&crosswatch(
+        dir.path(),
+        &[
+            "eval",
+            "mot",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--pred",
+            gt.to_str().unwrap(),
+            "--json",
+        ],
+    ));
+    let m: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(m["mota"], 1.0);
+    assert_eq!(m["idf1"], 1.0);
+    // Drop every other frame of the prediction: recall 1/2 with no false positives.
+    let text = std::fs::read_to_string(&gt).unwrap();
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| l.split(',').next().unwrap().parse::<u32>().unwrap() % 2 == 0)
+        .collect();
+    let half = dir.path().join("half.txt");
+    std::fs::write(&half, kept.join("\n")).unwrap();
+    let out = ok(&crosswatch(
+        dir.path(),
+        &[
+            "eval",
+            "mot",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--pred",
+            half.to_str().unwrap(),
+            "--json",
+        ],
+    ));
+    let m: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let expected_recall = kept.len() as f64 / text.lines().count() as f64;
+    assert!((m["recall"].as_f64().unwrap() - expected_recall).abs() < 1e-12);
+    assert_eq!(m["precision"], 1.0);
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "1,1,10,10,5\n").unwrap();
+    let out = crosswatch(
+        dir.path(),
+        &[
+            "eval",
+            "mot",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--pred",
+            bad.to_str().unwrap(),
+        ],
+    );
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("bad.txt:1"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
