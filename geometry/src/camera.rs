@@ -254,7 +254,7 @@ impl Distortion {
     }
 
     /// Inverts the distortion by Newton's method (starting from the distorted point), to
-    /// [`UNDISTORT_TOLERANCE`] in normalised units.
+    /// 1e-14 in normalised units (≈ 1e-11 px at a 1000 px focal length).
     ///
     /// Errors with [`GeometryError::NoConvergence`] when Newton fails, or when the solution
     /// lies where the distortion polynomial folds back (Jacobian determinant ≤ 0), i.e. far

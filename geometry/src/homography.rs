@@ -141,6 +141,28 @@ impl Homography {
         }
     }
 
+    /// The composition "first `self`, then `next`": `next · self`. For the camera
+    /// correspondence of fusion, the pixel of camera 1 seen by camera p is
+    /// `h1.followed_by(&hp.inverse())` (`H_p⁻¹ · H_1`).
+    pub fn followed_by(&self, next: &Homography) -> Result<Homography> {
+        Self::new(next.world_from_image * self.world_from_image)
+    }
+
+    /// Maps a line `(a, b, c)` (`a·u + b·v + c = 0`) through the homography: `H⁻ᵀ · l`,
+    /// normalised so that `a² + b² = 1` when possible (e.g. an epipolar line warped to the
+    /// ground plane).
+    pub fn map_line(&self, line: [f64; 3]) -> Result<[f64; 3]> {
+        ensure_finite("line", &line)?;
+        let l = self.image_from_world.transpose() * Vector3::from(line);
+        let ab = l[0].hypot(l[1]);
+        if ab == 0.0 {
+            return Err(GeometryError::Degenerate(
+                "the line maps to the line at infinity".into(),
+            ));
+        }
+        Ok([l[0] / ab, l[1] / ab, l[2] / ab])
+    }
+
     /// Maps a pixel to the ground, in metres. Errors with
     /// [`GeometryError::ParallelToGround`] when the pixel is on the horizon line (maps to
     /// infinity).
@@ -274,14 +296,13 @@ impl Homography {
         normalising_transform(pixels_px, "image")?;
         normalising_transform(points_on_ground_m, "world")?;
         let n = pixels_px.len();
-        let mut homography = if n == 4 {
-            Self::fit_dlt(pixels_px, points_on_ground_m)?
+        let (homography, inliers) = if n == 4 {
+            (Self::fit_dlt(pixels_px, points_on_ground_m)?, vec![true; 4])
         } else {
-            ransac(pixels_px, points_on_ground_m, options)?
-        };
-        let mut inliers =
-            homography.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
-        if n > 4 {
+            let mut homography = ransac(pixels_px, points_on_ground_m, options)?;
+            let mut inliers =
+                homography.inlier_mask(pixels_px, points_on_ground_m, options.threshold_m);
+            // Refit on the inliers until the inlier set is stable (usually 1–2 rounds).
             for _ in 0..10 {
                 let (p, w) = select(pixels_px, points_on_ground_m, &inliers);
                 let refit = Self::fit_dlt(&p, &w)?;
@@ -297,9 +318,8 @@ impl Homography {
                     break;
                 }
             }
-        } else {
-            inliers = vec![true; 4];
-        }
+            (homography, inliers)
+        };
         let residuals = homography.residuals(pixels_px, points_on_ground_m)?;
         Ok(HomographyFit {
             homography,
@@ -501,5 +521,28 @@ fn normalise_scale(h: Matrix3<f64>) -> Matrix3<f64> {
         h / h[(2, 2)]
     } else {
         h / norm
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_and_compositions_map_consistently() {
+        let h = Homography::new(Matrix3::new(
+            0.05, 0.01, -10.0, 0.0, 0.04, -5.0, 0.0, 2e-4, 1.0,
+        ))
+        .unwrap();
+        let (a, b) = ([100.0, 200.0], [400.0, 250.0]);
+        // The line through a and b maps to the line through H·a and H·b.
+        let line = Vector3::new(a[0], a[1], 1.0).cross(&Vector3::new(b[0], b[1], 1.0));
+        let mapped = h.map_line([line[0], line[1], line[2]]).unwrap();
+        for p in [h.apply(a).unwrap(), h.apply(b).unwrap()] {
+            assert!((mapped[0] * p[0] + mapped[1] * p[1] + mapped[2]).abs() < 1e-9);
+        }
+        let identity = h.followed_by(&h.inverse()).unwrap();
+        let q = identity.apply(a).unwrap();
+        assert!((q[0] - a[0]).abs() < 1e-9 && (q[1] - a[1]).abs() < 1e-9);
     }
 }

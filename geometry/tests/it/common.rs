@@ -23,7 +23,9 @@ pub fn shared_data(relative: &str) -> PathBuf {
 
 /// A file of the workspace (relative to the workspace root).
 pub fn workspace_file(relative: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(relative);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(relative);
     assert!(path.exists(), "missing workspace file {}", path.display());
     path
 }
@@ -36,7 +38,11 @@ pub fn median(values: &mut [f64]) -> f64 {
     assert!(!values.is_empty(), "median of nothing");
     values.sort_by(f64::total_cmp);
     let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
 }
 
 pub fn distance2(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -64,11 +70,24 @@ pub fn random_camera(
     distortion: Distortion,
 ) -> (CameraModel, [f64; 2]) {
     let height_m = rng.random_range(3.0..30.0);
-    let centre = Vector3::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), height_m);
+    let centre = Vector3::new(
+        rng.random_range(-20.0..20.0),
+        rng.random_range(-20.0..20.0),
+        height_m,
+    );
     let azimuth = rng.random_range(0.0..std::f64::consts::TAU);
     let reach_m = height_m * rng.random_range(0.3..3.0);
-    let target = [centre[0] + reach_m * azimuth.cos(), centre[1] + reach_m * azimuth.sin()];
-    random_camera_looking_at(rng, min_focal_px, distortion, centre, Vector3::new(target[0], target[1], 0.0))
+    let target = [
+        centre[0] + reach_m * azimuth.cos(),
+        centre[1] + reach_m * azimuth.sin(),
+    ];
+    random_camera_looking_at(
+        rng,
+        min_focal_px,
+        distortion,
+        centre,
+        Vector3::new(target[0], target[1], 0.0),
+    )
 }
 
 /// A random camera at `centre` looking at `target` (world, metres).
@@ -94,7 +113,8 @@ pub fn random_camera_looking_at(
         cy_px: HEIGHT_PX / 2.0 + rng.random_range(-20.0..20.0),
         skew_px: rng.random_range(-0.5..0.5),
     };
-    let camera = CameraModel::new(intrinsics, distortion, rotation, translation).expect("valid random camera");
+    let camera = CameraModel::new(intrinsics, distortion, rotation, translation)
+        .expect("valid random camera");
     (camera, [target[0], target[1]])
 }
 
