@@ -7,6 +7,7 @@
 //! input twice adds nothing; a Parquet file is listed only after it is fsynced and
 //! renamed into place.
 
+mod calibrations;
 mod check;
 pub mod error;
 mod migrations;
@@ -19,6 +20,7 @@ use std::path::{Path, PathBuf};
 use crosswatch_schema::{FormulaParams, ImportedTrack, NewRun, layout};
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
+pub use calibrations::CalibrationRecord;
 pub use check::{CheckReport, Problem};
 pub use error::{Result, StoreError};
 pub use migrations::{MIGRATIONS, latest_version};

@@ -457,3 +457,25 @@ fn check_finds_missing_truncated_and_altered_segments() {
     assert!(what[1].0 == sealed[1].path && what[1].1.contains("truncated"));
     assert!(what[2].0 == sealed[2].path && what[2].1.contains("sha256"));
 }
+
+#[test]
+fn calibrations_are_versions_never_overwrites() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path()).unwrap();
+    let (v1, new1) = store.append_calibration("s", "cam1", "{\"h\":1}").unwrap();
+    let (same, new_same) = store.append_calibration("s", "cam1", "{\"h\":1}").unwrap();
+    let (v2, new2) = store.append_calibration("s", "cam1", "{\"h\":2}").unwrap();
+    let (other, _) = store.append_calibration("s", "cam2", "{\"h\":2}").unwrap();
+    assert!(new1 && !new_same && new2);
+    assert_eq!(
+        (v1.version, same.calibration_id, v2.version, other.version),
+        (1, v1.calibration_id, 2, 1)
+    );
+    let all = store.calibrations("s", "cam1").unwrap();
+    assert_eq!(
+        all.iter()
+            .map(|c| c.model_json.as_str())
+            .collect::<Vec<_>>(),
+        ["{\"h\":1}", "{\"h\":2}"]
+    );
+}
