@@ -1,6 +1,8 @@
 //! The `crosswatch` command: composes ingest, the store and the query side.
 
 mod bench;
+mod calibrate_cmd;
+mod ingest_cmd;
 mod output;
 
 use std::path::{Path, PathBuf};
@@ -39,6 +41,11 @@ enum Command {
     /// Import data into the log.
     #[command(subcommand)]
     Import(ImportCommand),
+    /// Calibrate cameras: chessboard intrinsics, stereo pairs, homographies.
+    #[command(subcommand)]
+    Calibrate(calibrate_cmd::CalibrateCommand),
+    /// Ingest one camera's video: detect, refine, track, map to the ground, log.
+    Ingest(ingest_cmd::IngestArgs),
     /// Materialise every derived view for a formula version (new with --set).
     Derive(DeriveArgs),
     /// Run SQL over the log and the derived views.
@@ -146,6 +153,17 @@ enum ExportCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write a video run's track points in MOTChallenge format (frame from 1, id = object).
+    Mot {
+        /// The run id (see `crosswatch query "SELECT * FROM runs"` or the ingest summary).
+        #[arg(long)]
+        run: i64,
+        /// Only this class (e.g. pedestrian).
+        #[arg(long)]
+        class: Option<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> std::process::ExitCode {
@@ -185,6 +203,11 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Import(ImportCommand::Trajectories(args)) => {
             import_trajectories(&cli.store, &args)
+        }
+        Command::Ingest(args) => ingest_cmd::run(&cli.store, &args),
+        Command::Calibrate(cmd) => calibrate_cmd::run(&cmd),
+        Command::Export(ExportCommand::Mot { run, class, out }) => {
+            export_mot(&cli.store, run, class, &out)
         }
         Command::Derive(args) => derive(&cli.store, &args),
         Command::Query(args) => {
@@ -265,6 +288,30 @@ fn run(cli: Cli) -> Result<()> {
         Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
     }
+}
+
+fn export_mot(store_dir: &Path, run: i64, class: Option<String>, out: &Path) -> Result<()> {
+    let store = open_store(store_dir)?;
+    if !store.runs()?.iter().any(|r| r.run_id == run) {
+        bail!("store {} has no run {run}", store_dir.display());
+    }
+    let boxes: Vec<crosswatch_eval::MotBox> = store
+        .track_points_of_run(run)?
+        .into_iter()
+        .filter(|p| class.as_ref().is_none_or(|c| &p.class == c))
+        .map(|p| crosswatch_eval::MotBox {
+            frame: p.frame_index as u32 + 1,
+            id: p.object_id,
+            left_px: p.left_px,
+            top_px: p.top_px,
+            width_px: p.width_px,
+            height_px: p.height_px,
+            score: 1.0,
+        })
+        .collect();
+    crosswatch_eval::write_mot(out, &boxes)?;
+    println!("{}: {} boxes of run {run}", out.display(), boxes.len());
+    Ok(())
 }
 
 fn newest_formula_set(store: &Store) -> Result<(Option<i64>, FormulaParams)> {

@@ -26,7 +26,7 @@ pub use error::{Result, StoreError};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{AtomicParquetWriter, FileInfo};
 pub use seal::SegmentRecord;
-pub use video_run::{BatchCounts, RunOutcome, RunState};
+pub use video_run::{BatchCounts, LoggedTrackPoint, RunDigest, RunOutcome, RunState};
 
 /// SQL fragment for "now" in the log's timestamp format (RFC 3339, UTC, ms).
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";

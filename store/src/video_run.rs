@@ -308,3 +308,115 @@ impl Store {
             .map_err(|e| self.sql_err(e))
     }
 }
+
+/// One logged track point, for export (MOTChallenge) and re-projection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedTrackPoint {
+    pub object_id: i64,
+    pub class: String,
+    pub frame_index: u64,
+    pub t_s: f64,
+    pub left_px: f64,
+    pub top_px: f64,
+    pub width_px: f64,
+    pub height_px: f64,
+    pub foot_u_px: f64,
+    pub foot_v_px: f64,
+    pub source: String,
+}
+
+/// Row counts and a content digest of everything a run logged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDigest {
+    pub frames: u64,
+    pub detections: u64,
+    pub track_points: u64,
+    pub world_points: u64,
+    /// sha256 over every event's content in a canonical order, surrogate keys
+    /// replaced by the tracker's own ids: equal for equal event sets in any store.
+    pub sha256: String,
+}
+
+impl Store {
+    /// Every track point of a run, by frame then object.
+    pub fn track_points_of_run(&self, run_id: i64) -> Result<Vec<LoggedTrackPoint>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare(
+                "SELECT p.object_id, o.class, p.frame_index, p.t_s, p.left_px, p.top_px, p.width_px, \
+                 p.height_px, p.foot_u_px, p.foot_v_px, p.source FROM track_points p \
+                 JOIN objects o ON o.object_id = p.object_id WHERE p.run_id = ?1 \
+                 ORDER BY p.frame_index, p.object_id",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([run_id], |r| {
+            Ok(LoggedTrackPoint {
+                object_id: r.get(0)?,
+                class: r.get(1)?,
+                frame_index: r.get::<_, i64>(2)? as u64,
+                t_s: r.get(3)?,
+                left_px: r.get(4)?,
+                top_px: r.get(5)?,
+                width_px: r.get(6)?,
+                height_px: r.get(7)?,
+                foot_u_px: r.get(8)?,
+                foot_v_px: r.get(9)?,
+                source: r.get(10)?,
+            })
+        })
+        .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| self.sql_err(e))
+    }
+
+    /// Counts and content digest of a run's events (see [`RunDigest`]).
+    pub fn run_digest(&self, run_id: i64) -> Result<RunDigest> {
+        use sha2::{Digest, Sha256};
+        let queries: [(&str, &str); 4] = [
+            (
+                "frames",
+                "SELECT frame_index, t_s FROM frames WHERE run_id = ?1 ORDER BY frame_index",
+            ),
+            (
+                "detections",
+                "SELECT frame_index, stage, class, score, left_px, top_px, width_px, height_px \
+                 FROM detections WHERE run_id = ?1 ORDER BY detection_id",
+            ),
+            (
+                "track_points",
+                "SELECT o.source_track_id, o.class, p.frame_index, p.t_s, p.left_px, p.top_px, \
+                 p.width_px, p.height_px, p.foot_u_px, p.foot_v_px, p.source FROM track_points p \
+                 JOIN objects o ON o.object_id = p.object_id WHERE p.run_id = ?1 \
+                 ORDER BY p.track_point_id",
+            ),
+            (
+                "world_points",
+                "SELECT o.source_track_id, w.t_s, w.x_m, w.y_m, w.sigma, w.cameras, w.calibration_id \
+                 FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                 WHERE o.run_id = ?1 ORDER BY w.world_point_id",
+            ),
+        ];
+        let mut hasher = Sha256::new();
+        let mut counts = [0u64; 4];
+        for (k, (name, sql)) in queries.iter().enumerate() {
+            hasher.update(name.as_bytes());
+            let mut stmt = self.conn_ref().prepare(sql).map_err(|e| self.sql_err(e))?;
+            let mut rows = stmt.query([run_id]).map_err(|e| self.sql_err(e))?;
+            while let Some(row) = rows.next().map_err(|e| self.sql_err(e))? {
+                let n = row.as_ref().column_count();
+                for i in 0..n {
+                    let v = row.get_ref(i).map_err(|e| self.sql_err(e))?;
+                    hasher.update(format!("{v:?}\u{1f}").as_bytes());
+                }
+                hasher.update(b"\n");
+                counts[k] += 1;
+            }
+        }
+        Ok(RunDigest {
+            frames: counts[0],
+            detections: counts[1],
+            track_points: counts[2],
+            world_points: counts[3],
+            sha256: hex::encode(hasher.finalize()),
+        })
+    }
+}

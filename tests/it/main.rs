@@ -2,6 +2,7 @@
 
 mod cli;
 mod export;
+mod ingest;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

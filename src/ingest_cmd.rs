@@ -1,0 +1,356 @@
+//! `crosswatch ingest`: one camera's video → checkpointed batches in the event log.
+//!
+//! The pipeline is deterministic, so a resumed run replays the video from its
+//! first frame and writes only the frames after the newest checkpoint: the final
+//! event set equals that of an uninterrupted run.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use crosswatch_geometry::CameraFile;
+use crosswatch_ingest::decode::DecodedStream;
+use crosswatch_ingest::detect::{Detection, Detector};
+use crosswatch_ingest::pipeline::{FrameOutput, Pipeline, PipelineParams};
+use crosswatch_schema::{
+    DetectionEvent, DetectionStage, FrameEvent, NewRun, PixelBox, RunKind, SOFTWARE_VERSION,
+    TrackPointEvent, VideoBatch, WorldPointEvent, layout,
+};
+use crosswatch_store::{RunOutcome, RunState, Store};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Args, Debug)]
+pub struct IngestArgs {
+    /// The video file.
+    pub video: PathBuf,
+    /// The camera file (TOML: id, site, frame size, fps override, calibration).
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// The ONNX detector; without it (and with --motion-only) detection is by motion.
+    #[arg(long, env = "CROSSWATCH_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Detect by background subtraction only, even when a model is configured.
+    #[arg(long)]
+    pub motion_only: bool,
+    /// ONNX Runtime's shared library (libonnxruntime.so).
+    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
+    pub ort_lib: Option<PathBuf>,
+    /// Detect every k frames, KLT tracking in between.
+    #[arg(long, default_value_t = 4)]
+    pub detect_every: u32,
+    /// Decimate to about this many frames per second.
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// UTC time of the video's first frame: Unix seconds or RFC 3339.
+    #[arg(long, default_value = "0")]
+    pub start: String,
+    /// Frames per committed batch (a checkpoint).
+    #[arg(long, default_value_t = 200)]
+    pub batch_frames: usize,
+    /// Process at most this many frames (part of the run's parameters).
+    #[arg(long)]
+    pub max_frames: Option<u64>,
+    /// Print a JSON summary at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// sha256 of a file, streamed.
+fn file_sha256(path: &Path) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    let mut file =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = file
+            .read(&mut buf)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(hex::encode(hasher.finalize()))
+}
+
+fn pixel_box(d: &Detection) -> PixelBox {
+    PixelBox {
+        left_px: f64::from(d.left_px),
+        top_px: f64::from(d.top_px),
+        width_px: f64::from(d.width_px),
+        height_px: f64::from(d.height_px),
+    }
+}
+
+pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
+    let camera = CameraFile::load(&args.camera)?;
+    layout::validate_site_name(&camera.site)
+        .with_context(|| format!("{}: site", args.camera.display()))?;
+    let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
+        format!(
+            "--start {:?}: expected Unix seconds or RFC 3339 UTC",
+            args.start
+        )
+    })?;
+    if args.batch_frames == 0 {
+        bail!("--batch-frames must be at least 1");
+    }
+
+    let mut params = PipelineParams {
+        detect_every: args.detect_every,
+        ..PipelineParams::default()
+    };
+    params.decode.fps_override = camera.fps_override;
+    params.decode.target_fps = args.fps;
+    params.validate()?;
+
+    let detector: Option<Box<dyn Detector + Send>> = match (&args.model, args.motion_only) {
+        (Some(model), false) => {
+            let ort_lib = args
+                .ort_lib
+                .as_ref()
+                .context("--ort-lib (or CROSSWATCH_ORT_LIB) is needed to run the ONNX detector")?;
+            Some(Box::new(params.yolox_detector(ort_lib, model)?))
+        }
+        _ => None,
+    };
+    let model_sha256 = match (&args.model, args.motion_only) {
+        (Some(model), false) => Some(file_sha256(model)?),
+        _ => None,
+    };
+
+    // The calibration as a self-contained model: the camera file, plus the Tsai XML it
+    // references, so the log alone can re-project.
+    let tsai_xml = match &camera.tsai_path {
+        Some(p) => Some(
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+        ),
+        None => None,
+    };
+    let calibration_json =
+        serde_json::json!({ "camera_file": camera.spec, "tsai_xml": tsai_xml }).to_string();
+
+    let content_sha256 = file_sha256(&args.video)?;
+    let mut store =
+        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
+    let run_params = serde_json::json!({
+        "pipeline": params,
+        "model_sha256": model_sha256,
+        "calibration_id": calibration.calibration_id,
+        "start_unix_s": start_unix_s,
+        "max_frames": args.max_frames,
+    });
+    let run = NewRun {
+        kind: RunKind::IngestVideo,
+        site: camera.site.clone(),
+        camera: Some(camera.id.clone()),
+        source_path: args.video.display().to_string(),
+        content_sha256,
+        params_json: run_params.to_string(),
+        software_version: SOFTWARE_VERSION.to_owned(),
+    };
+    let (run_id, resume_after) = match store.begin_run(&run)? {
+        RunState::Completed { run_id } => {
+            report(
+                args,
+                run_id,
+                "already ingested with these parameters: nothing added",
+                &store,
+            )?;
+            return Ok(());
+        }
+        RunState::New { run_id } => (run_id, None),
+        RunState::Incomplete {
+            run_id,
+            last_frame_index,
+            ..
+        } => (run_id, last_frame_index),
+    };
+
+    let mut stream = DecodedStream::spawn(&args.video, &params.decode)?;
+    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
+        bail!(
+            "{}: frames are {}×{} px but {} says {}×{}",
+            args.video.display(),
+            stream.width_px(),
+            stream.height_px(),
+            args.camera.display(),
+            camera.width_px,
+            camera.height_px
+        );
+    }
+    let total = match (stream.frame_count(), args.max_frames) {
+        (Some(n), Some(m)) => Some(n.min(m)),
+        (n, m) => n.or(m),
+    };
+    let bar = ProgressBar::new(total.unwrap_or(0));
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} ingesting [{bar:25}] {pos}/{len} frames {per_sec} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    if let Some(after) = resume_after {
+        bar.set_message(format!("(resuming after frame {after})"));
+    }
+
+    let mut pipeline = Pipeline::new(detector, params)?;
+    let mut batch = VideoBatch::default();
+    let started = Instant::now();
+    let mut processed = 0u64;
+    let outcome: Result<()> = (|| {
+        while let Some(frame) = stream.recv()? {
+            if args.max_frames.is_some_and(|m| processed >= m) {
+                break;
+            }
+            let out = pipeline.process(&frame)?;
+            processed += 1;
+            bar.inc(1);
+            if resume_after.is_some_and(|after| out.frame_index <= after) {
+                continue; // replayed: already in the log
+            }
+            add_frame(
+                &mut batch,
+                &out,
+                start_unix_s,
+                &camera,
+                calibration.calibration_id,
+            )?;
+            if batch.frames.len() >= args.batch_frames {
+                store.append_video_batch(run_id, &std::mem::take(&mut batch))?;
+            }
+        }
+        Ok(())
+    })();
+    bar.finish_and_clear();
+    // Whatever was processed before a failure is committed; the run stays incomplete.
+    let flushed = store.append_video_batch(run_id, &std::mem::take(&mut batch));
+    match (outcome, flushed) {
+        (Ok(()), Ok(_)) => {
+            store.finish_run(
+                run_id,
+                RunOutcome::Completed,
+                &format!("{processed} frames"),
+            )?;
+            store.seal()?;
+            let fps = processed as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            report(
+                args,
+                run_id,
+                &format!("ingested ({fps:.1} frames/s)"),
+                &store,
+            )
+        }
+        (Err(e), flushed) => {
+            flushed?;
+            store.finish_run(run_id, RunOutcome::Failed, &format!("{e:#}"))?;
+            store.seal()?;
+            Err(e.context(format!(
+                "run {run_id} is incomplete: the frames before the failure are committed"
+            )))
+        }
+        (Ok(()), Err(e)) => Err(e.into()),
+    }
+}
+
+fn add_frame(
+    batch: &mut VideoBatch,
+    out: &FrameOutput,
+    start_unix_s: f64,
+    camera: &CameraFile,
+    calibration_id: i64,
+) -> Result<()> {
+    let t_s = start_unix_s + out.t_s;
+    batch.frames.push(FrameEvent {
+        frame_index: out.frame_index,
+        t_s,
+    });
+    for (stage, list) in [
+        (DetectionStage::Raw, &out.detections),
+        (DetectionStage::Refined, &out.refined),
+    ] {
+        for d in list {
+            batch.detections.push(DetectionEvent {
+                frame_index: out.frame_index,
+                stage,
+                class: d.class,
+                score: f64::from(d.score),
+                bbox: pixel_box(d),
+            });
+        }
+    }
+    for p in &out.track_points {
+        let bbox = PixelBox {
+            left_px: f64::from(p.left_px),
+            top_px: f64::from(p.top_px),
+            width_px: f64::from(p.width_px),
+            height_px: f64::from(p.height_px),
+        };
+        let track_id = p.track_id.to_string();
+        let (foot_u_px, foot_v_px) = (f64::from(p.foot_u_px), f64::from(p.foot_v_px));
+        let [x_m, y_m] = camera.mapper.pixel_to_ground([foot_u_px, foot_v_px]).with_context(|| {
+            format!(
+                "{}: the decision point ({foot_u_px:.1}, {foot_v_px:.1}) px of track {track_id} at frame {} does not map to the ground",
+                camera.path.display(),
+                out.frame_index
+            )
+        })?;
+        batch.track_points.push(TrackPointEvent {
+            track_id: track_id.clone(),
+            class: p.class,
+            frame_index: out.frame_index,
+            t_s,
+            bbox,
+            foot_u_px,
+            foot_v_px,
+            source: point_source(p.source),
+        });
+        batch.world_points.push(WorldPointEvent {
+            track_id,
+            t_s,
+            x_m,
+            y_m,
+            sigma: 0.0,
+            cameras: camera.id.clone(),
+            calibration_id: Some(calibration_id),
+        });
+    }
+    Ok(())
+}
+
+fn point_source(s: crosswatch_ingest::track::PointSource) -> crosswatch_schema::PointSource {
+    use crosswatch_ingest::track::PointSource as Tracked;
+    match s {
+        Tracked::Cnn => crosswatch_schema::PointSource::Cnn,
+        Tracked::Klt => crosswatch_schema::PointSource::Klt,
+        Tracked::Redetect => crosswatch_schema::PointSource::Redetect,
+    }
+}
+
+fn report(args: &IngestArgs, run_id: i64, what: &str, store: &Store) -> Result<()> {
+    let d = store.run_digest(run_id)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "run_id": run_id, "status": what, "frames": d.frames, "detections": d.detections,
+                "track_points": d.track_points, "world_points": d.world_points, "events_sha256": d.sha256,
+            })
+        );
+    } else {
+        println!(
+            "{}: run {run_id} {what}: {} frames, {} detections, {} track points, {} world points",
+            args.video.display(),
+            d.frames,
+            d.detections,
+            d.track_points,
+            d.world_points
+        );
+    }
+    Ok(())
+}
