@@ -369,8 +369,14 @@ mod tests {
         let path = Path::new("/videos/cam1.avi");
         let err = check_frame(path, (768, 576), None, frame).expect_err("size changed");
         let message = err.to_string();
-        assert!(matches!(err, IngestError::FrameSizeChanged { frame: 17, .. }), "{err:?}");
-        assert!(message.contains("/videos/cam1.avi") && message.contains("frame 17"), "{message}");
+        assert!(
+            matches!(err, IngestError::FrameSizeChanged { frame: 17, .. }),
+            "{err:?}"
+        );
+        assert!(
+            message.contains("/videos/cam1.avi") && message.contains("frame 17"),
+            "{message}"
+        );
     }
 
     #[test]

@@ -50,7 +50,9 @@ pub enum IngestError {
     OpenCv(#[from] opencv::Error),
 
     /// A frame of a video has a size other than that of its first frame.
-    #[error("{path}: video: frame {frame} is {got_width_px}×{got_height_px} px, but the stream started at {width_px}×{height_px} px")]
+    #[error(
+        "{path}: video: frame {frame} is {got_width_px}×{got_height_px} px, but the stream started at {width_px}×{height_px} px"
+    )]
     FrameSizeChanged {
         path: PathBuf,
         frame: u64,
@@ -67,6 +69,15 @@ pub enum IngestError {
     /// A pipeline, decode, refine or track parameter is out of its range.
     #[error("invalid parameter: {0}")]
     InvalidParams(String),
+
+    /// An image could not be decoded, or does not fit the others (calibration).
+    #[error("{path}: image: {reason}")]
+    Image { path: PathBuf, reason: String },
+
+    /// A camera calibration cannot be computed from its inputs (too few usable images,
+    /// mismatched lists, a degenerate result).
+    #[error("calibration: {0}")]
+    Calibration(String),
 
     /// A bug in crosswatch, not in the input.
     #[error("internal error (a bug in crosswatch): {0}")]

@@ -2,6 +2,7 @@
 //! events from `crosswatch-schema`; it never opens the store: the binary hands its
 //! events to `crosswatch-store`'s log API.
 
+pub mod calibrate;
 pub mod decode;
 pub mod detect;
 pub mod error;

@@ -21,14 +21,15 @@
 
 use std::path::Path;
 
-use opencv::core::{Mat, MatTraitConst};
-use opencv::imgproc;
+use opencv::core::MatTraitConst;
 use serde::{Deserialize, Serialize};
 
 use crate::decode::DecodeParams;
 use crate::detect::{Detection, Detector, YoloxDetector};
 use crate::error::{IngestError, Result};
-use crate::refine::{MotionParams, RefineParams, Refiner, detections_from_regions, refine_detections};
+use crate::refine::{
+    MotionParams, RefineParams, Refiner, detections_from_regions, refine_detections,
+};
 use crate::track::{TrackParams, TrackPoint, Tracker};
 use crate::video::Frame;
 
@@ -121,7 +122,6 @@ pub struct Pipeline {
     refiner: Refiner,
     tracker: Tracker,
     frames_processed: u64,
-    gray: Mat,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -147,7 +147,6 @@ impl Pipeline {
             detector,
             params,
             frames_processed: 0,
-            gray: Mat::default(),
         })
     }
 
@@ -171,7 +170,6 @@ impl Pipeline {
             )));
         }
         self.refiner.update(image)?;
-        imgproc::cvt_color_def(image, &mut self.gray, imgproc::COLOR_BGR2GRAY)?;
         let detection_frame = self
             .frames_processed
             .is_multiple_of(u64::from(self.params.detect_every));
@@ -186,7 +184,12 @@ impl Pipeline {
             detection_frame,
         };
         if !detection_frame {
-            output.track_points = self.tracker.step(&self.gray, None, None)?;
+            let foreground = if self.params.track.use_foreground_mask {
+                Some(self.refiner.foreground_mask()?)
+            } else {
+                None
+            };
+            output.track_points = self.tracker.step(image, None, foreground.as_ref())?;
             return Ok(output);
         }
 
@@ -202,14 +205,10 @@ impl Pipeline {
             Some(_) => refine_detections(&self.params.refine, &detections, self.refiner.regions()?),
             None => detections.clone(),
         };
-        let foreground = if self.params.track.use_foreground_mask {
-            Some(self.refiner.foreground_mask()?)
-        } else {
-            None
-        };
+        let foreground = self.refiner.foreground_mask()?;
         output.track_points = self
             .tracker
-            .step(&self.gray, Some(&refined), foreground.as_ref())?;
+            .step(image, Some(&refined), Some(&foreground))?;
         output.detections = detections;
         output.refined = refined;
         Ok(output)

@@ -96,7 +96,7 @@ pub struct RefineParams {
 impl Default for RefineParams {
     fn default() -> Self {
         RefineParams {
-            enabled: true,
+            enabled: false,
             history: 500,
             var_threshold: 16.0,
             shadow_threshold: 0.5,
@@ -259,6 +259,7 @@ pub struct Refiner {
     regions: Option<Vec<ForegroundRegion>>,
     /// Cleaned binary mask (0/255) of the latest frame at the working scale, once computed.
     clean_mask: Mat,
+    clean_mask_fresh: bool,
     open_kernel: Mat,
     close_kernel: Mat,
     // Scratch buffers.
@@ -324,6 +325,7 @@ impl Refiner {
             frames_seen: 0,
             regions: None,
             clean_mask: Mat::default(),
+            clean_mask_fresh: false,
             work: Mat::default(),
         })
     }
@@ -378,6 +380,7 @@ impl Refiner {
         }
         self.frames_seen += 1;
         self.regions = None;
+        self.clean_mask_fresh = false;
         Ok(())
     }
 
@@ -390,7 +393,7 @@ impl Refiner {
     /// The cleaned binary foreground mask (0/255, shadows excluded, after morphology) of the
     /// latest frame, at full resolution.
     pub fn foreground_mask(&mut self) -> Result<Mat> {
-        self.regions()?;
+        self.ensure_clean_mask()?;
         let mut full = Mat::default();
         if let Some(size) = self.frame_size {
             resize_to(&self.clean_mask, &mut full, size, imgproc::INTER_NEAREST)?;
@@ -407,10 +410,11 @@ impl Refiner {
         Ok(self.regions.as_deref().unwrap_or(&[]))
     }
 
-    fn compute_regions(&mut self) -> Result<Vec<ForegroundRegion>> {
-        let Some(frame_size) = self.frame_size else {
-            return Ok(Vec::new());
-        };
+    /// Computes the cleaned mask of the latest frame once.
+    fn ensure_clean_mask(&mut self) -> Result<()> {
+        if self.clean_mask_fresh || self.raw_mask.empty() {
+            return Ok(());
+        }
         // Foreground only: shadows (127) are background.
         let mut binary = Mat::default();
         imgproc::threshold(
@@ -450,6 +454,15 @@ impl Refiner {
             binary = closed;
         }
         self.clean_mask = binary;
+        self.clean_mask_fresh = true;
+        Ok(())
+    }
+
+    fn compute_regions(&mut self) -> Result<Vec<ForegroundRegion>> {
+        let Some(frame_size) = self.frame_size else {
+            return Ok(Vec::new());
+        };
+        self.ensure_clean_mask()?;
 
         let mut labels = Mat::default();
         let mut stats = Mat::default();
@@ -476,7 +489,10 @@ impl Refiner {
         for label in 1..count {
             let stat = |c: i32| -> Result<i32> { Ok(*stats.at_2d::<i32>(label, c)?) };
             let (left, top) = (stat(imgproc::CC_STAT_LEFT)?, stat(imgproc::CC_STAT_TOP)?);
-            let (width, height) = (stat(imgproc::CC_STAT_WIDTH)?, stat(imgproc::CC_STAT_HEIGHT)?);
+            let (width, height) = (
+                stat(imgproc::CC_STAT_WIDTH)?,
+                stat(imgproc::CC_STAT_HEIGHT)?,
+            );
             let area_px = f64::from(stat(imgproc::CC_STAT_AREA)?) * sx * sy;
             if area_px < self.params.min_region_area_px {
                 continue;
@@ -486,7 +502,12 @@ impl Refiner {
                     let rect = Rect::new(left, top, width, height);
                     let labels_roi = labels.roi(rect)?;
                     let mut own = Mat::default();
-                    core::compare(&labels_roi, &Scalar::all(f64::from(label)), &mut own, CMP_EQ)?;
+                    core::compare(
+                        &labels_roi,
+                        &Scalar::all(f64::from(label)),
+                        &mut own,
+                        CMP_EQ,
+                    )?;
                     let magnitude_roi = magnitude.roi(rect)?;
                     core::mean(&magnitude_roi, &own)?[0]
                 }
@@ -529,7 +550,12 @@ impl Refiner {
         core::magnitude(&channels.get(0)?, &channels.get(1)?, &mut magnitude)?;
         // To full-resolution pixels per frame.
         let mut scaled_magnitude = Mat::default();
-        magnitude.convert_to(&mut scaled_magnitude, core::CV_32F, 1.0 / self.params.flow_scale, 0.0)?;
+        magnitude.convert_to(
+            &mut scaled_magnitude,
+            core::CV_32F,
+            1.0 / self.params.flow_scale,
+            0.0,
+        )?;
         let mut at_work = Mat::default();
         resize_to(
             &scaled_magnitude,
@@ -662,8 +688,14 @@ mod tests {
     #[test]
     fn an_overlapping_region_replaces_the_box_and_a_distant_one_does_not() {
         let params = RefineParams::default();
-        let dets = [det([100.0, 100.0, 30.0, 70.0]), det([400.0, 100.0, 30.0, 70.0])];
-        let regions = [region([98.0, 95.0, 34.0, 80.0]), region([600.0, 300.0, 30.0, 70.0])];
+        let dets = [
+            det([100.0, 100.0, 30.0, 70.0]),
+            det([400.0, 100.0, 30.0, 70.0]),
+        ];
+        let regions = [
+            region([98.0, 95.0, 34.0, 80.0]),
+            region([600.0, 300.0, 30.0, 70.0]),
+        ];
         let refined = refine_detections(&params, &dets, &regions);
         assert_eq!(refined[0].left_px, 98.0);
         assert_eq!(refined[0].height_px, 80.0);
@@ -677,7 +709,10 @@ mod tests {
             min_overlap: 0.3,
             ..RefineParams::default()
         };
-        let dets = [det([100.0, 100.0, 30.0, 70.0]), det([125.0, 100.0, 30.0, 70.0])];
+        let dets = [
+            det([100.0, 100.0, 30.0, 70.0]),
+            det([125.0, 100.0, 30.0, 70.0]),
+        ];
         let regions = [region([100.0, 100.0, 55.0, 70.0])];
         assert_eq!(refine_detections(&params, &dets, &regions), dets.to_vec());
     }

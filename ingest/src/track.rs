@@ -31,7 +31,12 @@
 //!
 //! **Reporting**: tentative tracks are not reported; a track gets its public id (1, 2, …, in
 //! order of confirmation) when its `min_hits`-th detection confirms it, and is reported from
-//! that frame on. A confirmed track is reported while it has at most `report_missed`
+//! that frame on. With a foreground mask, confirmation also needs the mask to have covered at
+//! least `confirm_min_foreground` of the box at one of the track's detections: an object
+//! that has never moved since the background model started (a sign or a bollard a CNN takes
+//! for a person; a parked car) stays a silent tentative track instead of being reported in
+//! every frame. The price: someone standing still from the first frame is reported only once
+//! they move. A confirmed track is reported while it has at most `report_missed`
 //! consecutive misses. The class of a track is the majority over its detections' classes (ties
 //! go to the class first in [`RoadUserClass::ALL`]).
 //!
@@ -114,6 +119,9 @@ pub struct TrackParams {
     pub match_iou: f32,
     /// Detections needed to confirm a track (1: every detection starts a reported track).
     pub min_hits: u32,
+    /// A track is confirmed only once the foreground mask covered at least this share of its
+    /// box at one of its detections (0: no such condition; ignored when no mask is given).
+    pub confirm_min_foreground: f32,
     /// A confirmed track ends after more than this many consecutive missed detection frames.
     pub max_missed: u32,
     /// A confirmed track is reported while it has at most this many consecutive misses.
@@ -126,7 +134,8 @@ pub struct TrackParams {
     pub corner_min_distance_px: f64,
     /// Share of the box width left out on each side when picking corners (background).
     pub corner_box_shrink: f32,
-    /// Pick corners on the foreground mask when one is given.
+    /// Pick corners on the foreground mask when one is given, and prefer tracked points that
+    /// are on it.
     pub use_foreground_mask: bool,
     /// Lucas–Kanade: side of the search window, pixels.
     pub lk_window_px: i32,
@@ -136,6 +145,36 @@ pub struct TrackParams {
     pub fb_max_error_px: f32,
     /// Fewest surviving points that move a box.
     pub min_points: usize,
+    /// Re-pick a track's points (in its current box, no mask) when fewer survive.
+    pub reseed_points: usize,
+    /// Move a box by the track's velocity when too few points survive.
+    pub velocity_fallback: bool,
+    /// Weight of the newest detection-to-detection displacement (per frame) in the track's
+    /// velocity (exponential smoothing).
+    pub velocity_smoothing: f32,
+    /// Weight of each frame's KLT displacement in the track's velocity (0: the velocity comes
+    /// from detections only, which an occluder's points cannot drag along).
+    pub klt_velocity_weight: f32,
+    /// Factor applied to the velocity at each frame it is used for lack of points.
+    pub velocity_decay: f32,
+    /// Second association stage: an unmatched confirmed track and an unmatched detection whose
+    /// box centres are at most this many track-box heights apart (and whose heights differ by
+    /// at most `reacquire_max_height_ratio`) are matched, nearest first (0: no second stage).
+    pub reacquire_max_distance: f32,
+    /// Largest ratio of the taller to the shorter box in the second stage.
+    pub reacquire_max_height_ratio: f32,
+    /// A track whose box overlaps (IoU above this) the box of a track nearer to the camera
+    /// (lower box bottom) is occluded: it moves by its velocity, not by its points (≥ 1: never).
+    pub occlusion_iou: f32,
+    /// Largest appearance distance in the second stage.
+    pub reacquire_max_appearance: f32,
+    /// Weight of the appearance distance (Bhattacharyya distance of hue–saturation
+    /// histograms, in [0, 1]) added to the association costs (0: IoU and distance only).
+    pub appearance_weight: f32,
+    /// Pairs whose appearance distance exceeds this are never matched in the first stage.
+    pub appearance_max_distance: f32,
+    /// Weight of a new detection's histogram in the track's running average.
+    pub appearance_update: f32,
     /// Try template re-detection of a missed confirmed track.
     pub redetect: bool,
     /// Smallest `TM_CCOEFF_NORMED` peak accepted as a re-detection.
@@ -150,10 +189,11 @@ impl Default for TrackParams {
     fn default() -> Self {
         TrackParams {
             association: Association::Hungarian,
-            match_iou: 0.3,
+            match_iou: 0.2,
             min_hits: 2,
-            max_missed: 3,
-            report_missed: 1,
+            confirm_min_foreground: 0.1,
+            max_missed: 10,
+            report_missed: 0,
             max_corners: 40,
             corner_quality: 0.01,
             corner_min_distance_px: 3.0,
@@ -163,6 +203,18 @@ impl Default for TrackParams {
             lk_max_level: 3,
             fb_max_error_px: 1.0,
             min_points: 3,
+            reseed_points: 8,
+            velocity_fallback: true,
+            velocity_smoothing: 0.5,
+            klt_velocity_weight: 0.0,
+            velocity_decay: 0.9,
+            reacquire_max_distance: 1.0,
+            reacquire_max_height_ratio: 1.5,
+            occlusion_iou: 0.3,
+            reacquire_max_appearance: 0.5,
+            appearance_weight: 2.0,
+            appearance_max_distance: 0.6,
+            appearance_update: 0.3,
             redetect: true,
             redetect_min_score: 0.6,
             redetect_search_margin: 0.5,
@@ -177,6 +229,11 @@ impl TrackParams {
         let bad = |what: &str| Err(IngestError::InvalidParams(format!("track.{what}")));
         if !(0.0..=1.0).contains(&self.match_iou) {
             return bad("match_iou must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.velocity_smoothing)
+            || !(0.0..=1.0).contains(&self.klt_velocity_weight)
+        {
+            return bad("velocity_smoothing and klt_velocity_weight must be in [0, 1]");
         }
         if self.min_hits == 0 {
             return bad("min_hits must be ≥ 1");
@@ -208,10 +265,18 @@ struct Track {
     ltwh: [f32; 4],
     hits: u32,
     missed: u32,
+    /// Largest share of the box covered by foreground at a detection so far.
+    foreground: f32,
+    /// Smoothed displacement per frame, px.
+    velocity: [f32; 2],
+    /// Frame and box centre of the last detection matched.
+    last_match: (u64, [f32; 2]),
     votes: [u32; 4],
     points: Vec<Point2f>,
     /// Gray patch of the last detected box.
     template: Mat,
+    /// Hue–saturation histogram of the box (running average over its detections).
+    appearance: Mat,
     source: PointSource,
 }
 
@@ -244,6 +309,8 @@ pub struct Tracker {
     params: TrackParams,
     tracks: Vec<Track>,
     next_id: u64,
+    /// Frames stepped so far.
+    frame: u64,
     prev_gray: Mat,
     frame_size: Size,
 }
@@ -256,6 +323,7 @@ impl Tracker {
             params,
             tracks: Vec::new(),
             next_id: 1,
+            frame: 0,
             prev_gray: Mat::default(),
             frame_size: Size::default(),
         })
@@ -271,22 +339,26 @@ impl Tracker {
         self.tracks.len()
     }
 
-    /// Processes the next frame, `gray` (8-bit, one channel, the size of the first). Pass
+    /// Processes the next frame (8-bit BGR, the size of the first). Pass
     /// `detections` on detection frames (possibly empty), `None` in between; `foreground` is an
-    /// optional 8-bit mask of the same size (non-zero = foreground) for picking feature points.
+    /// optional 8-bit mask of the same size (non-zero = foreground), used at detection frames
+    /// for picking feature points and for the foreground condition of confirmation.
     /// Returns the reported track points of this frame, in order of track creation.
     pub fn step(
         &mut self,
-        gray: &Mat,
+        frame: &Mat,
         detections: Option<&[Detection]>,
         foreground: Option<&Mat>,
     ) -> Result<Vec<TrackPoint>> {
-        if gray.typ() != core::CV_8UC1 {
+        if frame.typ() != core::CV_8UC3 {
             return Err(IngestError::InvalidFrame(format!(
-                "tracker needs an 8-bit gray frame (CV_8UC1), got OpenCV type {}",
-                gray.typ()
+                "tracker needs an 8-bit BGR frame (CV_8UC3), got OpenCV type {}",
+                frame.typ()
             )));
         }
+        let mut gray = Mat::default();
+        imgproc::cvt_color_def(frame, &mut gray, imgproc::COLOR_BGR2GRAY)?;
+        let gray = gray;
         let size = gray.size()?;
         if !self.prev_gray.empty() && size != self.frame_size {
             return Err(IngestError::InvalidFrame(format!(
@@ -295,22 +367,20 @@ impl Tracker {
             )));
         }
         self.frame_size = size;
-        let foreground = foreground.filter(|m| {
-            self.params.use_foreground_mask
-                && m.size().is_ok_and(|s| s == size)
-                && m.typ() == core::CV_8UC1
-        });
+        let foreground =
+            foreground.filter(|m| m.size().is_ok_and(|s| s == size) && m.typ() == core::CV_8UC1);
 
+        self.frame += 1;
         if !self.prev_gray.empty() {
-            self.propagate(gray)?;
+            self.propagate(&gray, foreground)?;
         }
         for track in &mut self.tracks {
             track.source = PointSource::Klt;
         }
         if let Some(detections) = detections {
-            self.associate(gray, detections, foreground)?;
+            self.associate(frame, &gray, detections, foreground)?;
         }
-        gray.copy_to(&mut self.prev_gray)?;
+        self.prev_gray = gray;
 
         let (fw, fh) = (size.width as f32, size.height as f32);
         let mut out = Vec::new();
@@ -340,52 +410,66 @@ impl Tracker {
         Ok(out)
     }
 
-    /// Moves every track by the median displacement of its LK-tracked points.
-    fn propagate(&mut self, gray: &Mat) -> Result<()> {
+    /// Moves every track by the median displacement of its LK-tracked points (or by its
+    /// velocity when too few survive) and re-picks points where too few are left.
+    fn propagate(&mut self, gray: &Mat, foreground: Option<&Mat>) -> Result<()> {
+        let foreground = foreground.filter(|_| self.params.use_foreground_mask);
         let mut prev_pts: Vector<Point2f> = Vector::new();
         for track in &self.tracks {
             for p in &track.points {
                 prev_pts.push(*p);
             }
         }
-        if prev_pts.is_empty() {
-            return Ok(());
+        let (mut forward, mut status_f, mut backward, mut status_b) =
+            (Vector::new(), Vector::new(), Vector::new(), Vector::new());
+        if !prev_pts.is_empty() {
+            let criteria = TermCriteria {
+                typ: core::TermCriteria_COUNT + core::TermCriteria_EPS,
+                max_count: 30,
+                epsilon: 0.01,
+            };
+            let window = Size::new(self.params.lk_window_px, self.params.lk_window_px);
+            let lk = |from: &Mat,
+                      to: &Mat,
+                      pts: &Vector<Point2f>|
+             -> Result<(Vector<Point2f>, Vector<u8>)> {
+                let mut next: Vector<Point2f> = Vector::new();
+                let mut status: Vector<u8> = Vector::new();
+                let mut err: Vector<f32> = Vector::new();
+                video::calc_optical_flow_pyr_lk(
+                    from,
+                    to,
+                    pts,
+                    &mut next,
+                    &mut status,
+                    &mut err,
+                    window,
+                    self.params.lk_max_level,
+                    criteria,
+                    0,
+                    1e-4,
+                )?;
+                Ok((next, status))
+            };
+            (forward, status_f) = lk(&self.prev_gray, gray, &prev_pts)?;
+            (backward, status_b) = lk(gray, &self.prev_gray, &forward)?;
         }
-        let criteria = TermCriteria {
-            typ: core::TermCriteria_COUNT + core::TermCriteria_EPS,
-            max_count: 30,
-            epsilon: 0.01,
-        };
-        let window = Size::new(self.params.lk_window_px, self.params.lk_window_px);
-        let lk = |from: &Mat,
-                  to: &Mat,
-                  pts: &Vector<Point2f>|
-         -> Result<(Vector<Point2f>, Vector<u8>)> {
-            let mut next: Vector<Point2f> = Vector::new();
-            let mut status: Vector<u8> = Vector::new();
-            let mut err: Vector<f32> = Vector::new();
-            video::calc_optical_flow_pyr_lk(
-                from,
-                to,
-                pts,
-                &mut next,
-                &mut status,
-                &mut err,
-                window,
-                self.params.lk_max_level,
-                criteria,
-                0,
-                1e-4,
-            )?;
-            Ok((next, status))
-        };
-        let (forward, status_f) = lk(&self.prev_gray, gray, &prev_pts)?;
-        let (backward, status_b) = lk(gray, &self.prev_gray, &forward)?;
 
         let max_err = self.params.fb_max_error_px;
+        let alpha = self.params.klt_velocity_weight;
+        let occluded = self.occluded();
         let mut at = 0;
-        for track in &mut self.tracks {
+        let mut reseed = Vec::new();
+        for (t, track) in self.tracks.iter_mut().enumerate() {
             let n = track.points.len();
+            if occluded[t] {
+                // Behind another track: its points are likely on the occluder; coast.
+                at += n;
+                track.points.clear();
+                track.ltwh[0] += track.velocity[0];
+                track.ltwh[1] += track.velocity[1];
+                continue;
+            }
             let mut dx = Vec::with_capacity(n);
             let mut dy = Vec::with_capacity(n);
             let mut survivors = Vec::with_capacity(n);
@@ -401,35 +485,92 @@ impl Tracker {
                 }
             }
             at += n;
+            // Prefer points on the foreground: background corners inside the box do not move.
+            if let Some(fg) = foreground {
+                let on_fg: Vec<bool> = survivors
+                    .iter()
+                    .map(|p| mask_at(fg, *p))
+                    .collect::<Result<_>>()?;
+                if on_fg.iter().filter(|&&b| b).count() >= self.params.min_points {
+                    let mut i = 0;
+                    survivors.retain(|_| {
+                        i += 1;
+                        on_fg[i - 1]
+                    });
+                    let mut i = 0;
+                    dx.retain(|_| {
+                        i += 1;
+                        on_fg[i - 1]
+                    });
+                    let mut i = 0;
+                    dy.retain(|_| {
+                        i += 1;
+                        on_fg[i - 1]
+                    });
+                }
+            }
             if survivors.len() >= self.params.min_points {
-                track.ltwh[0] += median(&mut dx);
-                track.ltwh[1] += median(&mut dy);
+                let d = [median(&mut dx), median(&mut dy)];
+                track.ltwh[0] += d[0];
+                track.ltwh[1] += d[1];
+                for (v, d) in track.velocity.iter_mut().zip(d) {
+                    *v = alpha * d + (1.0 - alpha) * *v;
+                }
+            } else if self.params.velocity_fallback {
+                track.ltwh[0] += track.velocity[0];
+                track.ltwh[1] += track.velocity[1];
+                for v in &mut track.velocity {
+                    *v *= self.params.velocity_decay;
+                }
+            }
+            if survivors.len() < self.params.reseed_points {
+                reseed.push(t);
             }
             track.points = survivors;
+        }
+        for t in reseed {
+            let (points, _) = self.features(gray, self.tracks[t].ltwh, foreground)?;
+            if points.len() > self.tracks[t].points.len() {
+                self.tracks[t].points = points;
+            }
         }
         Ok(())
     }
 
     fn associate(
         &mut self,
+        frame: &Mat,
         gray: &Mat,
         detections: &[Detection],
         foreground: Option<&Mat>,
     ) -> Result<()> {
-        let iou: Vec<Vec<f32>> = self
-            .tracks
+        let det_appearance: Vec<Mat> = detections
             .iter()
-            .map(|t| {
-                detections
-                    .iter()
-                    .map(|d| iou_ltwh(t.ltwh, det_ltwh(d)))
-                    .collect()
-            })
-            .collect();
-        let assignment = match self.params.association {
-            Association::Hungarian => assign_hungarian(&iou, self.params.match_iou),
-            Association::Greedy => assign_greedy(&iou, self.params.match_iou),
+            .map(|d| self.appearance(frame, det_ltwh(d), foreground))
+            .collect::<Result<_>>()?;
+        // Appearance distance (Bhattacharyya, in [0, 1]) of every track–detection pair.
+        let mut app = vec![vec![0.0_f64; detections.len()]; self.tracks.len()];
+        for (t, track) in self.tracks.iter().enumerate() {
+            for (d, det_app) in det_appearance.iter().enumerate() {
+                app[t][d] = appearance_distance(&track.appearance, det_app)?;
+            }
+        }
+        let w = f64::from(self.params.appearance_weight);
+        let max_app = f64::from(self.params.appearance_max_distance);
+        let stage1 = |t: usize, d: usize| -> Option<f64> {
+            let iou = iou_ltwh(self.tracks[t].ltwh, det_ltwh(&detections[d]));
+            (iou >= self.params.match_iou && iou > 0.0 && app[t][d] <= max_app)
+                .then(|| 1.0 - f64::from(iou) + w * app[t][d])
         };
+        let mut assignment = match self.params.association {
+            Association::Hungarian => assign_min_cost(self.tracks.len(), detections.len(), stage1),
+            Association::Greedy => {
+                assign_greedy_min_cost(self.tracks.len(), detections.len(), stage1)
+            }
+        };
+        if self.params.reacquire_max_distance > 0.0 {
+            self.reacquire(detections, &app, &mut assignment);
+        }
         let mut detection_used = vec![false; detections.len()];
         let mut keep = vec![true; self.tracks.len()];
         for (t, matched) in assignment.iter().enumerate() {
@@ -439,19 +580,33 @@ impl Tracker {
                     let det = &detections[d];
                     let track = &mut self.tracks[t];
                     track.ltwh = det_ltwh(det);
+                    let centre = box_centre(track.ltwh);
+                    let (then, before) = track.last_match;
+                    if self.frame > then {
+                        let elapsed = (self.frame - then) as f32;
+                        let w = self.params.velocity_smoothing;
+                        for ((v, c), b) in track.velocity.iter_mut().zip(centre).zip(before) {
+                            *v = w * (c - b) / elapsed + (1.0 - w) * *v;
+                        }
+                    }
+                    track.last_match = (self.frame, centre);
                     track.hits += 1;
                     track.missed = 0;
                     track.votes[class_index(det.class)] += 1;
                     track.source = PointSource::Cnn;
-                    if track.id.is_none() && track.hits >= self.params.min_hits {
-                        track.id = Some(self.next_id);
-                        self.next_id += 1;
-                    }
                     let ltwh = track.ltwh;
+                    let share = self.foreground_share(foreground, ltwh)?;
                     let (points, template) = self.features(gray, ltwh, foreground)?;
                     let track = &mut self.tracks[t];
+                    track.foreground = track.foreground.max(share);
                     track.points = points;
                     track.template = template;
+                    track.appearance = blend(
+                        &track.appearance,
+                        &det_appearance[d],
+                        self.params.appearance_update,
+                    )?;
+                    self.confirm(t);
                 }
                 None => {
                     let at_edge = self.at_edge(self.tracks[t].ltwh);
@@ -478,23 +633,118 @@ impl Tracker {
             let (points, template) = self.features(gray, ltwh, foreground)?;
             let mut votes = [0; 4];
             votes[class_index(det.class)] = 1;
-            let mut track = Track {
+            let foreground = self.foreground_share(foreground, ltwh)?;
+            self.tracks.push(Track {
                 id: None,
                 ltwh,
                 hits: 1,
                 missed: 0,
+                foreground,
+                velocity: [0.0; 2],
+                last_match: (self.frame, box_centre(ltwh)),
                 votes,
                 points,
                 template,
+                appearance: det_appearance[d].clone(),
                 source: PointSource::Cnn,
-            };
-            if self.params.min_hits <= 1 {
-                track.id = Some(self.next_id);
-                self.next_id += 1;
-            }
-            self.tracks.push(track);
+            });
+            self.confirm(self.tracks.len() - 1);
         }
         Ok(())
+    }
+
+    /// Which tracks are occluded: overlapping (IoU > `occlusion_iou`) a track whose box
+    /// bottom is lower in the image, i.e. nearer to an elevated camera.
+    fn occluded(&self) -> Vec<bool> {
+        let n = self.tracks.len();
+        let mut occluded = vec![false; n];
+        if self.params.occlusion_iou >= 1.0 {
+            return occluded;
+        }
+        for a in 0..n {
+            let ta = &self.tracks[a];
+            let bottom_a = ta.ltwh[1] + ta.ltwh[3];
+            occluded[a] = (0..n).any(|b| {
+                let tb = &self.tracks[b];
+                b != a
+                    && tb.ltwh[1] + tb.ltwh[3] > bottom_a
+                    && iou_ltwh(ta.ltwh, tb.ltwh) > self.params.occlusion_iou
+            });
+        }
+        occluded
+    }
+
+    /// Second stage: unmatched confirmed tracks and unmatched detections, by centre distance
+    /// in track-box heights (optimal assignment).
+    fn reacquire(
+        &self,
+        detections: &[Detection],
+        app: &[Vec<f64>],
+        assignment: &mut [Option<usize>],
+    ) {
+        let mut used = vec![false; detections.len()];
+        for d in assignment.iter().flatten() {
+            used[*d] = true;
+        }
+        let rows: Vec<usize> = (0..self.tracks.len())
+            .filter(|&t| assignment[t].is_none() && self.tracks[t].id.is_some())
+            .collect();
+        let cols: Vec<usize> = (0..detections.len()).filter(|&d| !used[d]).collect();
+        if rows.is_empty() || cols.is_empty() {
+            return;
+        }
+        let max_ratio = self.params.reacquire_max_height_ratio;
+        let distance = |r: usize, c: usize| -> Option<f64> {
+            let [l, t, w, h] = self.tracks[rows[r]].ltwh;
+            let d = &detections[cols[c]];
+            let ratio = (d.height_px / h).max(h / d.height_px);
+            if !(h > 0.0 && d.height_px > 0.0 && ratio <= max_ratio) {
+                return None;
+            }
+            let dx = (d.left_px + d.width_px / 2.0) - (l + w / 2.0);
+            let dy = (d.top_px + d.height_px / 2.0) - (t + h / 2.0);
+            let dist = f64::from(dx.hypot(dy) / h);
+            let a = app[rows[r]][cols[c]];
+            (dist <= f64::from(self.params.reacquire_max_distance)
+                && a <= f64::from(self.params.reacquire_max_appearance))
+            .then(|| dist + f64::from(self.params.appearance_weight) * a)
+        };
+        let assign = match self.params.association {
+            Association::Hungarian => assign_min_cost,
+            Association::Greedy => assign_greedy_min_cost,
+        };
+        for (r, c) in assign(rows.len(), cols.len(), distance)
+            .into_iter()
+            .enumerate()
+        {
+            if let Some(c) = c {
+                assignment[rows[r]] = Some(cols[c]);
+            }
+        }
+    }
+
+    /// Gives track `t` its public id once it has enough hits and foreground support.
+    fn confirm(&mut self, t: usize) {
+        let track = &mut self.tracks[t];
+        if track.id.is_none()
+            && track.hits >= self.params.min_hits
+            && track.foreground >= self.params.confirm_min_foreground
+        {
+            track.id = Some(self.next_id);
+            self.next_id += 1;
+        }
+    }
+
+    /// Share of the box `ltwh` covered by the foreground mask; 1 without a mask.
+    fn foreground_share(&self, foreground: Option<&Mat>, ltwh: [f32; 4]) -> Result<f32> {
+        let Some(fg) = foreground else {
+            return Ok(1.0);
+        };
+        let Some(rect) = self.rect_in_frame(ltwh) else {
+            return Ok(0.0);
+        };
+        let on = core::count_non_zero(&fg.roi(rect)?)?;
+        Ok(on as f32 / (rect.width * rect.height) as f32)
     }
 
     fn at_edge(&self, ltwh: [f32; 4]) -> bool {
@@ -510,7 +760,8 @@ impl Tracker {
         let top = (ltwh[1].round() as i32).clamp(0, fh);
         let right = ((ltwh[0] + ltwh[2]).round() as i32).clamp(0, fw);
         let bottom = ((ltwh[1] + ltwh[3]).round() as i32).clamp(0, fh);
-        (right - left >= 2 && bottom - top >= 2).then(|| Rect::new(left, top, right - left, bottom - top))
+        (right - left >= 2 && bottom - top >= 2)
+            .then(|| Rect::new(left, top, right - left, bottom - top))
     }
 
     /// Shi–Tomasi corners inside `ltwh` (on the foreground when possible) and the box's gray
@@ -525,13 +776,7 @@ impl Tracker {
             return Ok((Vec::new(), Mat::default()));
         };
         let template = gray.roi(full)?.try_clone()?;
-        let shrink = (ltwh[2] * self.params.corner_box_shrink).round() as i32;
-        let inner = Rect::new(
-            full.x + shrink,
-            full.y,
-            (full.width - 2 * shrink).max(2),
-            full.height,
-        );
+        let inner = shrink_horizontally(full, self.params.corner_box_shrink);
         let roi = gray.roi(inner)?;
         let corners = |mask: &Mat| -> Result<Vec<Point2f>> {
             let mut found: Vector<Point2f> = Vector::new();
@@ -551,7 +796,7 @@ impl Tracker {
                 .map(|p| Point2f::new(p.x + inner.x as f32, p.y + inner.y as f32))
                 .collect())
         };
-        if let Some(fg) = foreground {
+        if let Some(fg) = foreground.filter(|_| self.params.use_foreground_mask) {
             let mask = fg.roi(inner)?.try_clone()?;
             if core::count_non_zero(&mask)? as usize >= 4 * self.params.min_points {
                 let points = corners(&mask)?;
@@ -561,6 +806,48 @@ impl Tracker {
             }
         }
         Ok((corners(&Mat::default())?, template))
+    }
+
+    /// Normalised hue–saturation histogram (16 × 8 bins) of the box `ltwh` of the BGR frame,
+    /// over its foreground pixels when the mask covers at least a fifth of the box, else over
+    /// the horizontally shrunk box; empty when the box is outside the frame.
+    fn appearance(&self, frame: &Mat, ltwh: [f32; 4], foreground: Option<&Mat>) -> Result<Mat> {
+        let Some(full) = self.rect_in_frame(ltwh) else {
+            return Ok(Mat::default());
+        };
+        let rect = shrink_horizontally(full, self.params.corner_box_shrink);
+        let mut hsv = Mat::default();
+        imgproc::cvt_color_def(&frame.roi(rect)?, &mut hsv, imgproc::COLOR_BGR2HSV)?;
+        let mut mask = Mat::default();
+        if let Some(fg) = foreground {
+            let roi = fg.roi(rect)?.try_clone()?;
+            if core::count_non_zero(&roi)? * 5 >= rect.width * rect.height {
+                mask = roi;
+            }
+        }
+        let mut images: Vector<Mat> = Vector::new();
+        images.push(hsv);
+        let mut hist = Mat::default();
+        imgproc::calc_hist(
+            &images,
+            &Vector::from_slice(&[0, 1]),
+            &mask,
+            &mut hist,
+            &Vector::from_slice(&[16, 8]),
+            &Vector::from_slice(&[0.0, 180.0, 0.0, 256.0]),
+            false,
+        )?;
+        let mut normalised = Mat::default();
+        core::normalize(
+            &hist,
+            &mut normalised,
+            1.0,
+            0.0,
+            core::NORM_L1,
+            -1,
+            &Mat::default(),
+        )?;
+        Ok(normalised)
     }
 
     /// Template re-detection of track `t` around its box; moves it on success.
@@ -573,7 +860,12 @@ impl Tracker {
         let (tw, th) = (template.cols(), template.rows());
         let [l, top, w, h] = track.ltwh;
         let m = self.params.redetect_search_margin;
-        let window = [l - m * w, top - m * h, w * (1.0 + 2.0 * m), h * (1.0 + 2.0 * m)];
+        let window = [
+            l - m * w,
+            top - m * h,
+            w * (1.0 + 2.0 * m),
+            h * (1.0 + 2.0 * m),
+        ];
         let Some(search) = self.rect_in_frame(window) else {
             return Ok(());
         };
@@ -614,6 +906,83 @@ impl Tracker {
         track.source = PointSource::Redetect;
         Ok(())
     }
+}
+
+/// `rect` without `share` of its width on each side (at least 2 px wide, inside `rect`).
+fn shrink_horizontally(rect: Rect, share: f32) -> Rect {
+    let shrink = ((rect.width as f32 * share).round() as i32).clamp(0, (rect.width - 2).max(0) / 2);
+    Rect::new(
+        rect.x + shrink,
+        rect.y,
+        rect.width - 2 * shrink,
+        rect.height,
+    )
+}
+
+fn box_centre(ltwh: [f32; 4]) -> [f32; 2] {
+    [ltwh[0] + ltwh[2] / 2.0, ltwh[1] + ltwh[3] / 2.0]
+}
+
+/// Bhattacharyya distance of two histograms, in [0, 1]; 0 when either is missing.
+fn appearance_distance(a: &Mat, b: &Mat) -> Result<f64> {
+    if a.empty() || b.empty() {
+        return Ok(0.0);
+    }
+    Ok(imgproc::compare_hist(a, b, imgproc::HISTCMP_BHATTACHARYYA)?.clamp(0.0, 1.0))
+}
+
+/// `(1 − w)·old + w·new` (`new` when `old` is missing).
+fn blend(old: &Mat, new: &Mat, w: f32) -> Result<Mat> {
+    if old.empty() || new.empty() {
+        return Ok(new.clone());
+    }
+    let mut out = Mat::default();
+    core::add_weighted(
+        old,
+        1.0 - f64::from(w),
+        new,
+        f64::from(w),
+        0.0,
+        &mut out,
+        -1,
+    )?;
+    Ok(out)
+}
+
+/// Greedy assignment with forbidden pairs (`cost` `None`): cheapest pair first, ties by row
+/// then column.
+pub fn assign_greedy_min_cost(
+    rows: usize,
+    cols: usize,
+    cost: impl Fn(usize, usize) -> Option<f64>,
+) -> Vec<Option<usize>> {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for r in 0..rows {
+        for c in 0..cols {
+            if let Some(v) = cost(r, c) {
+                pairs.push((v, r, c));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut row_match = vec![None; rows];
+    let mut col_used = vec![false; cols];
+    for (_, r, c) in pairs {
+        if row_match[r].is_none() && !col_used[c] {
+            row_match[r] = Some(c);
+            col_used[c] = true;
+        }
+    }
+    row_match
+}
+
+/// Whether `mask` (8-bit) is non-zero at `p` (false outside).
+fn mask_at(mask: &Mat, p: Point2f) -> Result<bool> {
+    let (x, y) = (p.x.round() as i32, p.y.round() as i32);
+    if x < 0 || y < 0 || x >= mask.cols() || y >= mask.rows() {
+        return Ok(false);
+    }
+    Ok(*mask.at_2d::<u8>(y, x)? != 0)
 }
 
 /// Median of `values` (mean of the two middle ones for an even count); 0 when empty.
@@ -658,34 +1027,51 @@ pub fn assign_greedy(iou: &[Vec<f32>], min_iou: f32) -> Vec<Option<usize>> {
 /// with the most pairs of IoU ≥ `min_iou` (and > 0), the one of least total 1 − IoU. Rows
 /// without an allowed partner get `None`.
 pub fn assign_hungarian(iou: &[Vec<f32>], min_iou: f32) -> Vec<Option<usize>> {
-    let rows = iou.len();
     let cols = iou.first().map_or(0, Vec::len);
+    assign_min_cost(iou.len(), cols, |r, c| {
+        let v = iou[r][c];
+        (v >= min_iou && v > 0.0).then(|| 1.0 - f64::from(v))
+    })
+}
+
+/// Optimal assignment with forbidden pairs: `cost(r, c)` is `None` for a pair that may not be
+/// matched. Among assignments with the most allowed pairs, the one of least total cost; rows
+/// without an allowed partner get `None`.
+pub fn assign_min_cost(
+    rows: usize,
+    cols: usize,
+    cost: impl Fn(usize, usize) -> Option<f64>,
+) -> Vec<Option<usize>> {
     if rows == 0 || cols == 0 {
         return vec![None; rows];
     }
+    let table: Vec<Vec<Option<f64>>> = (0..rows)
+        .map(|r| (0..cols).map(|c| cost(r, c)).collect())
+        .collect();
+    let max_cost = table
+        .iter()
+        .flatten()
+        .flatten()
+        .fold(0.0_f64, |a, &b| a.max(b.abs()));
     // A forbidden pair costs more than any assignment of allowed ones.
-    let forbidden = 1.0 + rows.max(cols) as f64;
-    let allowed = |r: usize, c: usize| iou[r][c] >= min_iou && iou[r][c] > 0.0;
-    let cost = |r: usize, c: usize| {
-        if allowed(r, c) {
-            1.0 - f64::from(iou[r][c])
-        } else {
-            forbidden
-        }
-    };
+    let forbidden = (1.0 + max_cost) * (1.0 + rows.max(cols) as f64);
+    let full = |r: usize, c: usize| table[r][c].unwrap_or(forbidden);
     let mut row_match = vec![None; rows];
     if rows <= cols {
-        for (r, c) in hungarian(rows, cols, cost).into_iter().enumerate() {
+        for (r, c) in hungarian(rows, cols, full).into_iter().enumerate() {
             row_match[r] = Some(c);
         }
     } else {
-        for (c, r) in hungarian(cols, rows, |a, b| cost(b, a)).into_iter().enumerate() {
+        for (c, r) in hungarian(cols, rows, |a, b| full(b, a))
+            .into_iter()
+            .enumerate()
+        {
             row_match[r] = Some(c);
         }
     }
     for (r, m) in row_match.iter_mut().enumerate() {
         if let Some(c) = *m
-            && !allowed(r, c)
+            && table[r][c].is_none()
         {
             *m = None;
         }
@@ -769,7 +1155,11 @@ mod tests {
 
     #[test]
     fn hungarian_leaves_unmatched_rows_and_columns() {
-        let iou = vec![vec![0.1, 0.0, 0.9], vec![0.0, 0.0, 0.0], vec![0.6, 0.0, 0.5]];
+        let iou = vec![
+            vec![0.1, 0.0, 0.9],
+            vec![0.0, 0.0, 0.0],
+            vec![0.6, 0.0, 0.5],
+        ];
         assert_eq!(assign_hungarian(&iou, 0.3), vec![Some(2), None, Some(0)]);
         // More rows than columns.
         let iou = vec![vec![0.9], vec![0.95], vec![0.2]];

@@ -1,6 +1,7 @@
 //! Integration tests of video decoding and detection against the real shared data
 //! (`/work/shared/data`, see its README). A missing data file fails the test, never skips it.
 
+mod calibrate;
 mod tracking;
 
 use std::path::{Path, PathBuf};

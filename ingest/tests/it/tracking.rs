@@ -123,8 +123,55 @@ fn pipeline_tracks_the_pets_pedestrians_above_the_baseline() {
     write_mot(&path, &mot_boxes(&outputs)).expect("writes MOT");
     let pred = read_mot(&path).expect("reads MOT back");
 
+    if let Some(dump) = std::env::var_os("CROSSWATCH_DUMP_DIR").filter(|d| !d.is_empty()) {
+        // Tuning aid: the tracks (all classes) and the raw and refined detections, MOT format.
+        let dump = std::path::PathBuf::from(dump);
+        let all: Vec<MotBox> = outputs
+            .iter()
+            .flat_map(|o| {
+                o.track_points.iter().map(move |p| MotBox {
+                    frame: (o.frame_index + 1) as u32,
+                    id: p.track_id as i64,
+                    left_px: f64::from(p.left_px),
+                    top_px: f64::from(p.top_px),
+                    width_px: f64::from(p.width_px),
+                    height_px: f64::from(p.height_px),
+                    score: RoadUserClass::ALL
+                        .iter()
+                        .position(|&c| c == p.class)
+                        .unwrap_or(0) as f64
+                        + 10.0 * (p.source as u8) as f64,
+                })
+            })
+            .collect();
+        write_mot(dump.join("tracks.txt"), &all).expect("dump");
+        for (name, pick) in [("detections.txt", 0), ("refined.txt", 1)] {
+            let boxes: Vec<MotBox> = outputs
+                .iter()
+                .flat_map(|o| {
+                    let list = if pick == 0 { &o.detections } else { &o.refined };
+                    list.iter().map(move |d| MotBox {
+                        frame: (o.frame_index + 1) as u32,
+                        id: RoadUserClass::ALL
+                            .iter()
+                            .position(|&c| c == d.class)
+                            .unwrap_or(0) as i64,
+                        left_px: f64::from(d.left_px),
+                        top_px: f64::from(d.top_px),
+                        width_px: f64::from(d.width_px),
+                        height_px: f64::from(d.height_px),
+                        score: f64::from(d.score),
+                    })
+                })
+                .collect();
+            write_mot(dump.join(name), &boxes).expect("dump");
+        }
+    }
     let metrics = evaluate(&gt, &pred, 0.5);
-    print_metrics("vtest.avi, YOLOX-nano + refine + KLT tracker, IoU 0.5", &metrics);
+    print_metrics(
+        "vtest.avi, YOLOX-nano + refine + KLT tracker, IoU 0.5",
+        &metrics,
+    );
     let sources = |s: PointSource| {
         outputs
             .iter()
@@ -193,7 +240,10 @@ fn track_points_are_inside_the_frame_with_the_foot_at_the_bottom_centre() {
                 height_px: h,
                 ..
             } = *p;
-            assert!(l >= 0.0 && t >= 0.0 && l + w <= 768.0 && t + h <= 576.0, "{p:?}");
+            assert!(
+                l >= 0.0 && t >= 0.0 && l + w <= 768.0 && t + h <= 576.0,
+                "{p:?}"
+            );
             assert!((p.foot_u_px - (l + w / 2.0)).abs() < 1e-3, "{p:?}");
             assert!((p.foot_v_px - (t + h)).abs() < 1e-3, "{p:?}");
             if !output.detection_frame {
@@ -211,7 +261,10 @@ fn matched(gt: &[[f32; 4]], detections: &[Detection], min_iou: f32) -> usize {
     let mut pairs = Vec::new();
     for (g, gt_box) in gt.iter().enumerate() {
         for (d, det) in detections.iter().enumerate() {
-            let iou = iou_ltwh(*gt_box, [det.left_px, det.top_px, det.width_px, det.height_px]);
+            let iou = iou_ltwh(
+                *gt_box,
+                [det.left_px, det.top_px, det.width_px, det.height_px],
+            );
             if iou >= min_iou {
                 pairs.push((iou, g, d));
             }
@@ -291,7 +344,10 @@ fn decimation_from_10_to_5_fps_halves_the_frames() {
         .collect();
     assert_eq!(all.len(), 795);
     assert_eq!(half.len(), 398, "⌈795 / 2⌉ frames");
-    assert!(half.iter().all(|i| i % 2 == 0), "every other frame: {half:?}");
+    assert!(
+        half.iter().all(|i| i % 2 == 0),
+        "every other frame: {half:?}"
+    );
 }
 
 #[test]
@@ -336,7 +392,10 @@ fn a_truncated_video_ends_or_fails_naming_it_but_never_hangs() {
             }
         }
     }
-    assert!(count > 0 && count < 795, "{count} frames from a third of the file");
+    assert!(
+        count > 0 && count < 795,
+        "{count} frames from a third of the file"
+    );
 }
 
 #[test]
@@ -351,7 +410,8 @@ fn invalid_parameters_are_rejected() {
     let back: PipelineParams = serde_json::from_str(&json).expect("deserialises");
     assert_eq!(back, PipelineParams::default());
     let partial: PipelineParams =
-        serde_json::from_str(r#"{"detect_every": 8, "track": {"max_missed": 5}}"#).expect("partial");
+        serde_json::from_str(r#"{"detect_every": 8, "track": {"max_missed": 5}}"#)
+            .expect("partial");
     assert_eq!(partial.detect_every, 8);
     assert_eq!(partial.track.max_missed, 5);
     assert_eq!(partial.refine, RefineParams::default());
@@ -370,8 +430,7 @@ const SHADOW_W: i32 = 30;
 /// A frame of a textured gray background with the object (bright, textured) at `x` and its
 /// shadow (the background at 60 % brightness: darker but not black, same colour) right of it.
 fn synthetic_frame(x: i32) -> Mat {
-    let mut image =
-        Mat::new_rows_cols_with_default(H, W, CV_8UC3, Scalar::all(0.0)).expect("mat");
+    let mut image = Mat::new_rows_cols_with_default(H, W, CV_8UC3, Scalar::all(0.0)).expect("mat");
     let top = 120;
     for row in 0..H {
         for col in 0..W {
@@ -383,7 +442,11 @@ fn synthetic_frame(x: i32) -> Mat {
             let value = if in_object {
                 // Bright and textured (relative to the object, so its texture moves with it).
                 let (r, c) = (row - top, col - x);
-                if ((r / 5) + (c / 5)) % 2 == 0 { 250 } else { 200 }
+                if ((r / 5) + (c / 5)) % 2 == 0 {
+                    250
+                } else {
+                    200
+                }
             } else if in_shadow {
                 background * 6 / 10
             } else {
