@@ -17,6 +17,13 @@ pub enum CalibrateCommand {
     Stereo(StereoArgs),
     /// An image → ground homography from ≥ 4 point pairs (CSV u,v,x_m,y_m).
     Homography(HomographyArgs),
+    /// Add a camera file's calibration to the log as the camera's newest version
+    /// (`crosswatch derive` then re-projects that camera's runs).
+    Add {
+        /// The camera file (TOML).
+        #[arg(long)]
+        camera: PathBuf,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -118,8 +125,27 @@ fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics> {
     Ok(calib.camera)
 }
 
-pub fn run(cmd: &CalibrateCommand) -> Result<()> {
+pub fn run(store_dir: &Path, cmd: &CalibrateCommand) -> Result<()> {
     match cmd {
+        CalibrateCommand::Add { camera } => {
+            let file = crosswatch_geometry::CameraFile::load(camera)?;
+            let json = crosswatch_geometry::LoggedCalibration::from_camera_file(&file)?.to_json();
+            let mut store = crosswatch_store::Store::open(store_dir)
+                .with_context(|| format!("opening store {}", store_dir.display()))?;
+            let (record, new) = store.append_calibration(&file.site, &file.id, &json)?;
+            println!(
+                "{}/{}: calibration version {}{}",
+                file.site,
+                file.id,
+                record.version,
+                if new {
+                    " (new)"
+                } else {
+                    " (identical to the newest: nothing added)"
+                }
+            );
+            Ok(())
+        }
         CalibrateCommand::Intrinsics(a) => {
             let calib = calibrate_intrinsics(
                 &expand(&a.images)?,

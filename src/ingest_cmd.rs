@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use crosswatch_geometry::CameraFile;
+use crosswatch_geometry::{CameraFile, LoggedCalibration};
 use crosswatch_ingest::decode::DecodedStream;
 use crosswatch_ingest::detect::{Detection, Detector};
 use crosswatch_ingest::pipeline::{FrameOutput, Pipeline, PipelineParams};
@@ -122,17 +122,8 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         _ => None,
     };
 
-    // The calibration as a self-contained model: the camera file, plus the Tsai XML it
-    // references, so the log alone can re-project.
-    let tsai_xml = match &camera.tsai_path {
-        Some(p) => Some(
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
-        ),
-        None => None,
-    };
-    let calibration_json =
-        serde_json::json!({ "camera_file": camera.spec, "tsai_xml": tsai_xml }).to_string();
-
+    // The calibration as a self-contained model, so the log alone can re-project.
+    let calibration_json = LoggedCalibration::from_camera_file(&camera)?.to_json();
     let content_sha256 = file_sha256(&args.video)?;
     let mut store =
         Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;

@@ -4,6 +4,8 @@ mod bench;
 mod calibrate_cmd;
 mod ingest_cmd;
 mod output;
+mod report_cmd;
+mod reproject;
 
 use std::path::{Path, PathBuf};
 
@@ -48,6 +50,9 @@ enum Command {
     Ingest(ingest_cmd::IngestArgs),
     /// Materialise every derived view for a formula version (new with --set).
     Derive(DeriveArgs),
+    /// Pictures and tables for planners.
+    #[command(subcommand)]
+    Report(report_cmd::ReportCommand),
     /// Run SQL over the log and the derived views.
     Query(QueryArgs),
     /// Export for BI tools and notebooks.
@@ -153,6 +158,8 @@ enum ExportCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Occupancy cells as GeoJSON polygons (site metres, or WGS84 with a geo-reference).
+    Geojson(report_cmd::GeojsonArgs),
     /// Write a video run's track points in MOTChallenge format (frame from 1, id = object).
     Mot {
         /// The run id (see `crosswatch query "SELECT * FROM runs"` or the ingest summary).
@@ -205,7 +212,9 @@ fn run(cli: Cli) -> Result<()> {
             import_trajectories(&cli.store, &args)
         }
         Command::Ingest(args) => ingest_cmd::run(&cli.store, &args),
-        Command::Calibrate(cmd) => calibrate_cmd::run(&cmd),
+        Command::Calibrate(cmd) => calibrate_cmd::run(&cli.store, &cmd),
+        Command::Report(cmd) => report_cmd::run(&cli.store, &cmd),
+        Command::Export(ExportCommand::Geojson(args)) => report_cmd::geojson(&cli.store, &args),
         Command::Export(ExportCommand::Mot { run, class, out }) => {
             export_mot(&cli.store, run, class, &out)
         }
@@ -370,6 +379,11 @@ fn import_trajectories(store_dir: &Path, args: &ImportTrajectoriesArgs) -> Resul
 
 fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
     let mut store = open_store(store_dir)?;
+    for (run_id, version, points) in reproject::refresh(&mut store)? {
+        println!(
+            "re-projected run {run_id} with calibration version {version}: {points} world points"
+        );
+    }
     let mut params = if args.from_defaults {
         FormulaParams::default()
     } else {

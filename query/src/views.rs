@@ -22,11 +22,17 @@ fn lit(v: f64) -> String {
     format!("CAST({v:?} AS DOUBLE)")
 }
 
-/// `positions`: every ground-plane position in the log, imported or fused.
+/// `positions`: every ground-plane position in the log, imported or from video. An
+/// object's world points are taken from its newest calibration only: re-projecting
+/// with a corrected calibration appends new world points, and `world_points` keeps
+/// the old ones queryable.
 pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
     SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'import' AS source FROM trajectory_points \
     UNION ALL \
-    SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'fused' AS source FROM world_points";
+    SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'video' AS source FROM ( \
+      SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY object_id) AS newest_calibration \
+      FROM world_points) \
+    WHERE coalesce(calibration_id, -1) = newest_calibration";
 
 /// Velocity by backward difference over `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀)
 /// with t₀ the earliest sample in [t − window, t]. NULL for a track's first sample.

@@ -151,6 +151,7 @@ pub fn world_points_schema() -> SchemaRef {
         Field::new("y_m", DataType::Float64, false),
         Field::new("sigma", DataType::Float64, false),
         Field::new("cameras", DataType::Utf8, false),
+        Field::new("calibration_id", DataType::Int64, true),
     ]))
 }
 

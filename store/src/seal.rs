@@ -63,7 +63,7 @@ const SPECS: [SealSpec; 2] = [
         table: "world_points",
         id_column: "world_point_id",
         select: "SELECT w.world_point_id, o.run_id, r.site, w.object_id, o.class, w.t_s, w.x_m, \
-                 w.y_m, w.sigma, w.cameras \
+                 w.y_m, w.sigma, w.cameras, w.calibration_id \
                  FROM world_points w JOIN objects o ON o.object_id = w.object_id \
                  JOIN runs r ON r.run_id = o.run_id \
                  WHERE w.world_point_id > ?1 AND w.world_point_id <= ?2 ORDER BY w.world_point_id",
@@ -74,13 +74,16 @@ const SPECS: [SealSpec; 2] = [
 
 enum Column {
     I64(Int64Builder),
+    /// A nullable Int64.
+    OptI64(Int64Builder),
     F64(Float64Builder),
     Str(StringBuilder),
 }
 
 impl Column {
-    fn new(dt: &DataType) -> Result<Column> {
-        Ok(match dt {
+    fn new(field: &arrow::datatypes::Field) -> Result<Column> {
+        Ok(match field.data_type() {
+            DataType::Int64 if field.is_nullable() => Column::OptI64(Int64Builder::new()),
             DataType::Int64 => Column::I64(Int64Builder::new()),
             DataType::Float64 => Column::F64(Float64Builder::new()),
             DataType::Utf8 => Column::Str(StringBuilder::new()),
@@ -91,6 +94,7 @@ impl Column {
     fn push(&mut self, row: &rusqlite::Row<'_>, i: usize) -> rusqlite::Result<()> {
         match self {
             Column::I64(b) => b.append_value(row.get::<_, i64>(i)?),
+            Column::OptI64(b) => b.append_option(row.get::<_, Option<i64>>(i)?),
             Column::F64(b) => b.append_value(row.get::<_, f64>(i)?),
             Column::Str(b) => b.append_value(row.get::<_, String>(i)?),
         }
@@ -99,7 +103,7 @@ impl Column {
 
     fn finish(&mut self) -> ArrayRef {
         match self {
-            Column::I64(b) => Arc::new(b.finish()),
+            Column::I64(b) | Column::OptI64(b) => Arc::new(b.finish()),
             Column::F64(b) => Arc::new(b.finish()),
             Column::Str(b) => Arc::new(b.finish()),
         }
@@ -229,7 +233,7 @@ impl Store {
                     let columns = schema
                         .fields()
                         .iter()
-                        .map(|f| Column::new(f.data_type()))
+                        .map(|f| Column::new(f))
                         .collect::<Result<Vec<_>>>()?;
                     parts.insert(
                         key.clone(),

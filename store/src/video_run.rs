@@ -420,3 +420,66 @@ impl Store {
         })
     }
 }
+
+impl Store {
+    /// The video runs (kind `ingest_video`) with their site and camera.
+    pub fn video_runs(&self) -> Result<Vec<(i64, String, String)>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare("SELECT run_id, site, coalesce(camera, '') FROM runs WHERE kind = 'ingest_video' ORDER BY run_id")
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+            .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// Whether a run has world points mapped with this calibration.
+    pub fn run_has_world_points_of(&self, run_id: i64, calibration_id: i64) -> Result<bool> {
+        self.conn_ref()
+            .query_row(
+                "SELECT EXISTS (SELECT 1 FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                 WHERE o.run_id = ?1 AND w.calibration_id = ?2)",
+                params![run_id, calibration_id],
+                |r| r.get(0),
+            )
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// Appends re-projected world points of a run's objects under a calibration, in one
+    /// transaction; does nothing if the run already has points of that calibration.
+    /// Each point is (object_id, t_s, x_m, y_m).
+    pub fn append_reprojected_world_points(
+        &mut self,
+        run_id: i64,
+        calibration_id: i64,
+        cameras: &str,
+        points: &[(i64, f64, f64, f64)],
+    ) -> Result<u64> {
+        if self.run_has_world_points_of(run_id, calibration_id)? {
+            return Ok(0);
+        }
+        let log_path = self.log_path().to_owned();
+        let sql = |source| StoreError::Sqlite {
+            path: log_path.clone(),
+            source,
+        };
+        let tx = self
+            .conn_mut()
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql)?;
+        {
+            let mut stmt = tx
+                .prepare(
+                    "INSERT INTO world_points (object_id, t_s, x_m, y_m, sigma, cameras, calibration_id) \
+                     VALUES (?1, ?2, ?3, ?4, 0, ?5, ?6)",
+                )
+                .map_err(sql)?;
+            for (object_id, t_s, x_m, y_m) in points {
+                stmt.execute(params![object_id, t_s, x_m, y_m, cameras, calibration_id])
+                    .map_err(sql)?;
+            }
+        }
+        tx.commit().map_err(sql)?;
+        Ok(points.len() as u64)
+    }
+}

@@ -76,15 +76,30 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
     );
     assert_eq!(digest(&again), digest(&reference), "re-ingest adds nothing");
 
-    // Kill at seeded random points of each attempt, then let the last attempt finish.
+    // Kill each attempt once a seeded number of further batches is committed, plus a
+    // seeded delay so that kills land anywhere inside a batch; then let one finish.
     let killed_store = dir.path().join("killed");
+    let checkpoints = || -> i64 {
+        let log = killed_store.join("log.sqlite");
+        let Ok(conn) =
+            rusqlite::Connection::open_with_flags(&log, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+        else {
+            return 0;
+        };
+        conn.query_row("SELECT count(*) FROM run_checkpoints", [], |r| r.get(0))
+            .unwrap_or(0)
+    };
     let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
-    let mut effective_kills = 0;
-    for _ in 0..4 {
+    let mut next = || {
         seed ^= seed << 13;
         seed ^= seed >> 7;
         seed ^= seed << 17;
-        let fraction = 0.15 + (seed % 1000) as f64 / 1000.0 * 0.8;
+        seed
+    };
+    let mut effective_kills = 0;
+    for _ in 0..4 {
+        let target = (checkpoints() + 1 + (next() % 2) as i64).min(7);
+        let extra = Duration::from_millis(next() % 40);
         let mut child = Command::new(env!("CARGO_BIN_EXE_crosswatch"))
             .arg("--store")
             .arg(&killed_store)
@@ -93,7 +108,14 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        std::thread::sleep(full_run.mul_f64(fraction).max(Duration::from_millis(50)));
+        let deadline = Instant::now() + full_run * 20;
+        while child.try_wait().unwrap().is_none()
+            && checkpoints() < target
+            && Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        std::thread::sleep(extra);
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap(); // SIGKILL
             effective_kills += 1;
@@ -101,8 +123,8 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
         child.wait().unwrap();
     }
     assert!(
-        effective_kills >= 1,
-        "no kill landed while the ingest was running"
+        effective_kills >= 3,
+        "only {effective_kills} kills landed while the ingest was running"
     );
     let resumed = summary(&crosswatch(&killed_store, &args));
     assert_eq!(
@@ -153,4 +175,85 @@ fn ingested_tracks_export_to_mot_and_map_to_walking_speeds() {
     );
     let m = med[0]["m"].as_f64().unwrap();
     assert!((0.5..2.0).contains(&m), "median pedestrian speed {m} m/s");
+}
+
+/// Image-space track points are facts: a corrected calibration moves the positions on
+/// the next derive, without re-ingesting, and the old positions stay queryable.
+#[test]
+fn a_corrected_calibration_moves_positions_without_reingest() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let write_camera = |name: &str, x_offset_m: f64| {
+        let path = dir.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "id = \"view001\"\nsite = \"pets-h\"\nwidth_px = 768\nheight_px = 576\nfps = 7.0\n\
+                 homography = [[0.05, 0.0, {x_offset_m:?}], [0.0, -0.05, 28.8], [0.0, 0.0, 1.0]]\n"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let first = write_camera("h1.toml", 0.0);
+    let corrected = write_camera("h2.toml", 2.0);
+    let video = shared_data("video/vtest.avi");
+    let s = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            first.to_str().unwrap(),
+            "--motion-only",
+            "--max-frames",
+            "30",
+            "--json",
+        ],
+    ));
+    assert!(s.contains("\"run_id\""), "{s}");
+    let before = query_json(
+        &store,
+        "SELECT object_id, t_s, x_m, y_m FROM positions ORDER BY object_id, t_s",
+    );
+    assert!(before.len() > 10, "{} positions", before.len());
+
+    let added = ok(&crosswatch(
+        &store,
+        &["calibrate", "add", "--camera", corrected.to_str().unwrap()],
+    ));
+    assert!(added.contains("version 2 (new)"), "{added}");
+    let derived = ok(&crosswatch(&store, &["derive"]));
+    assert!(
+        derived.contains("re-projected run 1 with calibration version 2"),
+        "{derived}"
+    );
+    let after = query_json(
+        &store,
+        "SELECT object_id, t_s, x_m, y_m FROM positions ORDER BY object_id, t_s",
+    );
+    assert_eq!(after.len(), before.len());
+    for (b, a) in before.iter().zip(&after) {
+        assert_eq!(a["object_id"], b["object_id"]);
+        let dx = a["x_m"].as_f64().unwrap() - b["x_m"].as_f64().unwrap();
+        let dy = a["y_m"].as_f64().unwrap() - b["y_m"].as_f64().unwrap();
+        assert!(
+            (dx - 2.0).abs() < 1e-9 && dy.abs() < 1e-9,
+            "moved by ({dx}, {dy})"
+        );
+    }
+    // The old positions stay queryable; nothing was re-ingested.
+    let versions = query_json(
+        &store,
+        "SELECT calibration_id, count(*) AS n FROM world_points GROUP BY calibration_id ORDER BY calibration_id",
+    );
+    assert_eq!(versions.len(), 2);
+    assert_eq!(versions[0]["n"], versions[1]["n"]);
+    let again = ok(&crosswatch(&store, &["derive"]));
+    assert!(!again.contains("re-projected"), "{again}");
+    let same = ok(&crosswatch(
+        &store,
+        &["calibrate", "add", "--camera", corrected.to_str().unwrap()],
+    ));
+    assert!(same.contains("nothing added"), "{same}");
 }

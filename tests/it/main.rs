@@ -4,6 +4,7 @@ mod calibrate;
 mod cli;
 mod export;
 mod ingest;
+mod report;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,0 +1,285 @@
+//! `crosswatch report …` and `crosswatch export geojson`: what planners look at.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use crosswatch_geometry::{CameraFile, GroundMapper, Homography};
+use crosswatch_report::{Background, CameraView, GeoReference, HeatmapOptions, TrajectoryOptions};
+use crosswatch_schema::{RoadUserClass, layout};
+use crosswatch_store::Store;
+
+#[derive(Subcommand, Debug)]
+pub enum ReportCommand {
+    /// The occupancy grid as a PNG heat map (top-down, or over a camera frame).
+    Heatmap(HeatmapArgs),
+    /// Trajectories coloured by class as a PNG.
+    Trajectories(TrajectoryArgs),
+    /// Counts, speeds, interactions by risk level, lowest TTC/PET events.
+    Summary(SummaryArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct Common {
+    #[arg(long)]
+    site: String,
+    /// Formula version (default: the newest derived).
+    #[arg(long)]
+    formula_version: Option<i64>,
+}
+
+#[derive(Args, Debug)]
+pub struct Over {
+    /// Draw over this camera's view: its camera file (homography or Tsai calibration) …
+    #[arg(long, requires = "background")]
+    over: Option<PathBuf>,
+    /// … and a background: an image, or a video whose first frame is used.
+    #[arg(long)]
+    background: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct HeatmapArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Only this class.
+    #[arg(long)]
+    class: Option<String>,
+    /// From this UTC time (Unix s or RFC 3339), inclusive.
+    #[arg(long)]
+    from: Option<String>,
+    /// To this UTC time, exclusive.
+    #[arg(long)]
+    to: Option<String>,
+    #[command(flatten)]
+    over: Over,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct TrajectoryArgs {
+    #[command(flatten)]
+    common: Common,
+    #[arg(long)]
+    class: Option<String>,
+    #[command(flatten)]
+    over: Over,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SummaryFormat {
+    Md,
+    Csv,
+    Json,
+}
+
+#[derive(Args, Debug)]
+pub struct SummaryArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Interval: seconds, or with a unit (15m, 1h).
+    #[arg(long, default_value = "15m")]
+    interval: String,
+    #[arg(long, value_enum, default_value_t = SummaryFormat::Md)]
+    format: SummaryFormat,
+}
+
+#[derive(Args, Debug)]
+pub struct GeojsonArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Geo-reference: latitude of the site's origin, degrees (WGS84).
+    #[arg(long, allow_hyphen_values = true, requires_all = ["origin_lon_deg", "bearing_deg"])]
+    origin_lat_deg: Option<f64>,
+    /// Longitude of the site's origin, degrees (WGS84).
+    #[arg(long, allow_hyphen_values = true)]
+    origin_lon_deg: Option<f64>,
+    /// Bearing of the site's +y axis, degrees clockwise from true north.
+    #[arg(long, allow_hyphen_values = true)]
+    bearing_deg: Option<f64>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn class(text: &Option<String>) -> Result<Option<RoadUserClass>> {
+    text.as_deref()
+        .map(str::parse)
+        .transpose()
+        .map_err(Into::into)
+}
+
+fn interval_s(text: &str) -> Result<f64> {
+    let (number, unit) = match text.trim().strip_suffix('h') {
+        Some(n) => (n, 3600.0),
+        None => match text.trim().strip_suffix('m') {
+            Some(n) => (n, 60.0),
+            None => (text.trim().strip_suffix('s').unwrap_or(text.trim()), 1.0),
+        },
+    };
+    let v: f64 = number
+        .parse()
+        .with_context(|| format!("--interval {text:?}: expected e.g. 900, 15m or 1h"))?;
+    if !(v.is_finite() && v > 0.0) {
+        bail!("--interval {text:?} must be positive");
+    }
+    Ok(v * unit)
+}
+
+/// image px → metres for a camera file: its homography, or one fitted to its camera
+/// model on a grid over the lower three quarters of the frame.
+fn camera_view(over: &Over) -> Result<Option<CameraView>> {
+    let (Some(camera), Some(background)) = (&over.over, &over.background) else {
+        return Ok(None);
+    };
+    let file = CameraFile::load(camera)?;
+    let world_from_image = match &file.mapper {
+        GroundMapper::Homography(h) => h.to_rows(),
+        mapper => {
+            let (w, h) = (f64::from(file.width_px), f64::from(file.height_px));
+            let (mut px, mut m) = (Vec::new(), Vec::new());
+            for i in 0..=8 {
+                for j in 0..=6 {
+                    let p = [
+                        w * f64::from(i) / 8.0,
+                        h * (0.25 + 0.75 * f64::from(j) / 6.0),
+                    ];
+                    if let Ok(g) = mapper.pixel_to_ground(p) {
+                        px.push(p);
+                        m.push(g);
+                    }
+                }
+            }
+            Homography::fit_dlt(&px, &m)
+                .with_context(|| format!("{}: cannot fit a ground homography", camera.display()))?
+                .to_rows()
+        }
+    };
+    let is_video = background.extension().is_some_and(|e| {
+        ["avi", "mp4", "mkv", "mov"].contains(&e.to_string_lossy().to_lowercase().as_str())
+    });
+    let background = if is_video {
+        Background::VideoFirstFrame(background.clone())
+    } else {
+        Background::Image(background.clone())
+    };
+    Ok(Some(CameraView {
+        background,
+        world_from_image,
+    }))
+}
+
+fn session(
+    store_dir: &Path,
+    common: &Common,
+) -> Result<(tokio::runtime::Runtime, crosswatch_query::Session)> {
+    layout::validate_site_name(&common.site)?;
+    let store =
+        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let session = rt.block_on(crosswatch_query::open(&store, common.formula_version))?;
+    Ok((rt, session))
+}
+
+fn parse_time(t: &Option<String>) -> Result<Option<f64>> {
+    t.as_ref()
+        .map(|s| {
+            layout::parse_utc_s(s)
+                .with_context(|| format!("{s:?}: expected Unix seconds or RFC 3339 UTC"))
+        })
+        .transpose()
+}
+
+pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
+    match cmd {
+        ReportCommand::Heatmap(a) => {
+            let (rt, s) = session(store_dir, &a.common)?;
+            let range = match (parse_time(&a.from)?, parse_time(&a.to)?) {
+                (None, None) => None,
+                (from, to) => Some((from.unwrap_or(f64::MIN), to.unwrap_or(f64::MAX))),
+            };
+            let options = HeatmapOptions {
+                over: camera_view(&a.over)?,
+                ..HeatmapOptions::default()
+            };
+            let r = rt.block_on(crosswatch_report::heatmap_png(
+                &s,
+                &a.common.site,
+                class(&a.class)?,
+                range,
+                &a.out,
+                &options,
+            ))?;
+            println!(
+                "{}: {}×{} px, {} cells",
+                r.path.display(),
+                r.width_px,
+                r.height_px,
+                r.items_drawn
+            );
+        }
+        ReportCommand::Trajectories(a) => {
+            let (rt, s) = session(store_dir, &a.common)?;
+            let options = TrajectoryOptions {
+                over: camera_view(&a.over)?,
+                class: class(&a.class)?,
+                ..TrajectoryOptions::default()
+            };
+            let r = rt.block_on(crosswatch_report::trajectories_png(
+                &s,
+                &a.common.site,
+                &a.out,
+                &options,
+            ))?;
+            println!(
+                "{}: {}×{} px, {} trajectories",
+                r.path.display(),
+                r.width_px,
+                r.height_px,
+                r.items_drawn
+            );
+        }
+        ReportCommand::Summary(a) => {
+            let (rt, s) = session(store_dir, &a.common)?;
+            let summary = rt.block_on(crosswatch_report::summary(
+                &s,
+                &a.common.site,
+                interval_s(&a.interval)?,
+            ))?;
+            match a.format {
+                SummaryFormat::Md => print!("{}", summary.to_markdown()),
+                SummaryFormat::Csv => print!("{}", summary.to_csv()),
+                SummaryFormat::Json => {
+                    println!("{}", serde_json::to_string_pretty(&summary.to_json())?)
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+pub fn geojson(store_dir: &Path, a: &GeojsonArgs) -> Result<()> {
+    let (rt, s) = session(store_dir, &a.common)?;
+    let georef = match (a.origin_lat_deg, a.origin_lon_deg, a.bearing_deg) {
+        (Some(lat), Some(lon), Some(bearing)) => Some(GeoReference {
+            origin_lat_deg: lat,
+            origin_lon_deg: lon,
+            bearing_deg: bearing,
+        }),
+        _ => None,
+    };
+    let value = rt.block_on(crosswatch_report::geojson(
+        &s,
+        &a.common.site,
+        georef.as_ref(),
+    ))?;
+    std::fs::write(&a.out, serde_json::to_string(&value)?)
+        .with_context(|| format!("{}: cannot write", a.out.display()))?;
+    let cells = value["features"].as_array().map_or(0, Vec::len);
+    println!("{}: {cells} cells", a.out.display());
+    Ok(())
+}

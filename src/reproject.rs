@@ -1,0 +1,50 @@
+//! Re-deriving world positions after a calibration change: image-space track points
+//! are facts; when a camera has a newer calibration than a run's world points were
+//! mapped with, the run's decision points are re-projected and appended as world
+//! points of that calibration (the old ones stay). No video is touched.
+
+use anyhow::{Context, Result};
+use crosswatch_geometry::LoggedCalibration;
+use crosswatch_store::Store;
+
+/// (run id, calibration version, points appended) for each run re-projected.
+pub fn refresh(store: &mut Store) -> Result<Vec<(i64, i64, u64)>> {
+    let mut done = Vec::new();
+    for (run_id, site, camera) in store.video_runs()? {
+        let Some(newest) = store.calibrations(&site, &camera)?.pop() else {
+            continue;
+        };
+        if store.run_has_world_points_of(run_id, newest.calibration_id)? {
+            continue;
+        }
+        let mapper = LoggedCalibration::from_json(&newest.model_json)
+            .and_then(|c| c.mapper())
+            .with_context(|| {
+                format!("calibration version {} of {site}/{camera}", newest.version)
+            })?;
+        let points = store
+            .track_points_of_run(run_id)?
+            .iter()
+            .map(|p| {
+                let [x_m, y_m] = mapper.pixel_to_ground([p.foot_u_px, p.foot_v_px]).with_context(|| {
+                    format!(
+                        "calibration version {} of {site}/{camera}: decision point ({:.1}, {:.1}) px at frame {}",
+                        newest.version, p.foot_u_px, p.foot_v_px, p.frame_index
+                    )
+                })?;
+                Ok((p.object_id, p.t_s, x_m, y_m))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let n = store.append_reprojected_world_points(
+            run_id,
+            newest.calibration_id,
+            &camera,
+            &points,
+        )?;
+        done.push((run_id, newest.version, n));
+    }
+    if !done.is_empty() {
+        store.seal()?;
+    }
+    Ok(done)
+}
