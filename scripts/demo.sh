@@ -22,6 +22,20 @@ echo "== closest encroachments (observed PET)"
 cw query "SELECT object_a, object_b, round(pet_s, 2) AS pet_s, round(x_m, 1) AS x_m, round(y_m, 1) AS y_m FROM pet ORDER BY pet_s LIMIT 5"
 echo "== risk pyramid"
 cw query "SELECT level, count(*) AS user_instants FROM risk GROUP BY level ORDER BY user_instants DESC"
+echo "== video: vtest.avi (PETS 2009 S2.L1 View 001) detected, tracked, mapped and logged"
+RUN=$(cw ingest "$DATA/video/vtest.avi" --camera examples/pets2009/view001.toml \
+        --model "$DATA/models/yolox_nano_416.onnx" --start 2009-03-31T12:00:00Z --json \
+      | "$CROSSWATCH_PYTHON" -c 'import json, sys; s = json.load(sys.stdin); print(s["run_id"]); print(s, file=sys.stderr)')
+mkdir -p crosswatch-export
+cw export mot --run "$RUN" --class pedestrian --out crosswatch-export/vtest_tracks.txt
+echo "== tracking quality against the PETS ground truth (IoU 0.5)"
+cw eval mot --gt "$DATA/pets2009/gt.txt" --pred crosswatch-export/vtest_tracks.txt
+cw derive
+echo "== pictures"
+cw report heatmap --site pets2009 --class pedestrian --over examples/pets2009/view001.toml \
+   --background "$DATA/video/vtest.avi" --out crosswatch-export/pets_gt_heatmap.png
+cw report trajectories --site pets2009-s2l1 --over examples/pets2009/view001.toml \
+   --background "$DATA/video/vtest.avi" --out crosswatch-export/vtest_trajectories.png
+cw report summary --site pets2009 --interval 15m
 cw export parquet --out crosswatch-export
-echo "== the detector on real video (YOLOX-nano through ONNX Runtime)"
-cw detect "$DATA/video/vtest.avi" --model "$DATA/models/yolox_nano_416.onnx" --frames 25
+cw check

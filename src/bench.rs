@@ -31,6 +31,19 @@ pub struct BenchArgs {
     /// Seed of the generated scene.
     #[arg(long, default_value_t = 7)]
     seed: u64,
+    /// Benchmark video ingest on this video instead (decode-only vs detect vs the full
+    /// pipeline at k = 1, 4, 8, and two parallel streams at k = 4).
+    #[arg(long)]
+    ingest: Option<PathBuf>,
+    /// The ONNX detector for the ingest benchmark.
+    #[arg(long, env = "CROSSWATCH_MODEL")]
+    model: Option<PathBuf>,
+    /// ONNX Runtime's shared library for the ingest benchmark.
+    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
+    ort_lib: Option<PathBuf>,
+    /// Frames per ingest measurement.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
 }
 
 /// A scene of straight-line road users crossing a 120 × 120 m area at 10 Hz,
@@ -97,6 +110,16 @@ fn brute_force_pairs(tracks: &[ImportedTrack]) -> u64 {
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
+    if let Some(video) = &args.ingest {
+        return crate::bench_ingest::run(
+            video,
+            args.model.as_deref(),
+            args.ort_lib.as_deref(),
+            args.frames,
+            args.json,
+            &args.results,
+        );
+    }
     let positions = if args.quick { 100_000 } else { args.positions };
     let tracks = generate_scene(positions, 60, args.seed);
     let dir = tempfile_dir()?;

@@ -299,7 +299,7 @@ fn add_frame(
             bbox,
             foot_u_px,
             foot_v_px,
-            source: point_source(p.source),
+            source: p.source,
         });
         batch.world_points.push(WorldPointEvent {
             track_id,
@@ -312,15 +312,6 @@ fn add_frame(
         });
     }
     Ok(())
-}
-
-fn point_source(s: crosswatch_ingest::track::PointSource) -> crosswatch_schema::PointSource {
-    use crosswatch_ingest::track::PointSource as Tracked;
-    match s {
-        Tracked::Cnn => crosswatch_schema::PointSource::Cnn,
-        Tracked::Klt => crosswatch_schema::PointSource::Klt,
-        Tracked::Redetect => crosswatch_schema::PointSource::Redetect,
-    }
 }
 
 fn report(args: &IngestArgs, run_id: i64, what: &str, store: &Store) -> Result<()> {

@@ -1,6 +1,7 @@
 //! The `crosswatch` command: composes ingest, the store and the query side.
 
 mod bench;
+mod bench_ingest;
 mod calibrate_cmd;
 mod ingest_cmd;
 mod output;

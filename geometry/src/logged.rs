@@ -23,10 +23,12 @@ impl LoggedCalibration {
     /// Captures a loaded camera file (reading its Tsai file, if any).
     pub fn from_camera_file(camera: &CameraFile) -> Result<Self> {
         let tsai_xml = match &camera.tsai_path {
-            Some(p) => Some(std::fs::read_to_string(p).map_err(|source| GeometryError::Io {
-                path: p.clone(),
-                source,
-            })?),
+            Some(p) => Some(
+                std::fs::read_to_string(p).map_err(|source| GeometryError::Io {
+                    path: p.clone(),
+                    source,
+                })?,
+            ),
             None => None,
         };
         Ok(LoggedCalibration {
@@ -41,14 +43,18 @@ impl LoggedCalibration {
     }
 
     pub fn from_json(text: &str) -> Result<Self> {
-        serde_json::from_str(text)
-            .map_err(|e| GeometryError::file(Path::new(LOGGED), format!("invalid calibration: {e}")))
+        serde_json::from_str(text).map_err(|e| {
+            GeometryError::file(Path::new(LOGGED), format!("invalid calibration: {e}"))
+        })
     }
 
     /// The pixel ↔ ground map of this calibration.
     pub fn mapper(&self) -> Result<GroundMapper> {
         match &self.tsai_xml {
-            Some(xml) => Ok(GroundMapper::Tsai(TsaiModel::from_xml_str(xml, Path::new(LOGGED))?)),
+            Some(xml) => Ok(GroundMapper::Tsai(TsaiModel::from_xml_str(
+                xml,
+                Path::new(LOGGED),
+            )?)),
             None => Ok(CameraFile::from_spec(self.camera_file.clone(), Path::new(LOGGED))?.mapper),
         }
     }
@@ -69,8 +75,17 @@ mod tests {
         )
         .unwrap();
         let camera = CameraFile::load(&path).unwrap();
-        let logged = LoggedCalibration::from_json(&LoggedCalibration::from_camera_file(&camera).unwrap().to_json()).unwrap();
-        let p = logged.mapper().unwrap().pixel_to_ground([50.0, 20.0]).unwrap();
+        let logged = LoggedCalibration::from_json(
+            &LoggedCalibration::from_camera_file(&camera)
+                .unwrap()
+                .to_json(),
+        )
+        .unwrap();
+        let p = logged
+            .mapper()
+            .unwrap()
+            .pixel_to_ground([50.0, 20.0])
+            .unwrap();
         assert!((p[0] - 6.0).abs() < 1e-12 && (p[1] - 4.0).abs() < 1e-12);
         std::fs::remove_dir_all(&dir).ok();
     }

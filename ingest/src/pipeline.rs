@@ -11,13 +11,27 @@
 //! foreground regions classified by [`crate::refine::detections_from_regions`] (the motion
 //! detector, sharing the pipeline's background model rather than running a second one).
 //!
+//! Every frame updates the background model (MOG2) and, for the tracker, its cleaned
+//! foreground mask; detection frames also run the detector, the region extraction and the box
+//! refinement.
+//!
 //! **Determinism**: the output depends only on the parameters, the detector and the frames
 //! given since the pipeline was created, in order: there is no randomness, no clock, no
 //! environment, and ties are broken by index. OpenCV's and ONNX Runtime's CPU kernels give
-//! the same result for the same input on the same machine. A resumed ingest relies on this: it
+//! the same result for the same input with the same libraries on the same machine (a test
+//! checks two runs over 60 frames of PETS for equality); other library versions or CPUs may
+//! differ in the last bits, so a resume must run the same software, which a run's identity
+//! (content hash + parameters + software version) pins. A resumed ingest relies on this: it
 //! replays the video from the start without writing until it reaches its checkpoint, and the
 //! replayed frames produce exactly the outputs that were committed before. (State such as the
 //! background model and track ids cannot be restored from a checkpoint otherwise.)
+//!
+//! **Measured** (PETS 2009 S2.L1 View 001, all 795 frames, YOLOX-nano, defaults with
+//! `fps_override` = 7, pedestrian track points against the MOTChallenge ground truth at
+//! IoU ≥ 0.5): MOTA 0.811, IDF1 0.752, precision 0.926, recall 0.888, 28 identity switches,
+//! ≈ 40–75 frames/s in the dev profile on 2 cores (the test
+//! `pipeline_tracks_the_pets_pedestrians_above_the_baseline`). The baseline of a greedy IoU
+//! tracker on the same detections: MOTA 0.636, IDF1 0.459.
 
 use std::path::Path;
 

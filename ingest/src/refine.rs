@@ -4,7 +4,8 @@
 //! detection on) and turns its foreground mask into [`ForegroundRegion`]s:
 //!
 //! 1. **MOG2** on the frame scaled by `work_scale` (0.5: 384 × 288 for PETS; a quarter of the
-//!    pixels, ≈ 3 ms instead of ≈ 12 ms). MOG2 marks shadows 127 and foreground 255; only 255
+//!    pixels: 2.8 ms per frame instead of 7.5 ms at full scale, measured on vtest.avi on the
+//!    2-core development machine by the `refiner_cost_per_frame_on_vtest` test). MOG2 marks shadows 127 and foreground 255; only 255
 //!    is foreground (`threshold > 200`), so a moving object's cast shadow is not part of its
 //!    region.
 //! 2. **Morphology**: an opening (`open_kernel_px`, removes speckle) then a closing
@@ -13,8 +14,8 @@
 //! 3. **Connected components** (8-connectivity) with their boxes and pixel counts; components
 //!    under `min_region_area_px` (in full-resolution pixels) are dropped.
 //! 4. **Optical-flow pruning**: dense Farnebäck flow between the previous and the current
-//!    frame, both scaled by `flow_scale` (0.25: 192 × 144, ≈ 3–5 ms per call, computed only when
-//!    regions are asked for, i.e. at detection frames); a region whose mean flow magnitude over
+//!    frame, both scaled by `flow_scale` (0.25: 192 × 144), computed only when regions are asked
+//!    for (detection frames; steps 2–4 together cost ≈ 8 ms per call, measured as above); a region whose mean flow magnitude over
 //!    its own pixels is under `min_flow_px` (full-resolution pixels per frame) is not moving:
 //!    a ghost left where an object stood when the model started, a lighting change, a waving
 //!    background. Dense flow was chosen over sparse LK because a region's pixels, not a few
@@ -60,8 +61,12 @@ pub enum OverlapMeasure {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineParams {
-    /// Replace detection boxes by region boxes at all (regions are still computed for the
-    /// tracker's feature mask and the motion detector).
+    /// Replace detection boxes by region boxes at all (the background model still runs: the
+    /// tracker uses its mask and the motion detector its regions). Off by default: with
+    /// YOLOX-nano on PETS S2.L1 replacing boxes lowered MOTA (0.786 at IoU ≥ 0.5, 0.805 at
+    /// IoU ≥ 0.8, against 0.808 off): YOLOX's boxes are not the under-sized YOLOv2 boxes of
+    /// the thesis, and MOG2 blobs of people are narrower than annotated boxes (lost limbs,
+    /// camouflage against the background).
     pub enabled: bool,
     /// MOG2 history, frames.
     pub history: i32,
@@ -687,7 +692,10 @@ mod tests {
 
     #[test]
     fn an_overlapping_region_replaces_the_box_and_a_distant_one_does_not() {
-        let params = RefineParams::default();
+        let params = RefineParams {
+            enabled: true,
+            ..RefineParams::default()
+        };
         let dets = [
             det([100.0, 100.0, 30.0, 70.0]),
             det([400.0, 100.0, 30.0, 70.0]),
@@ -700,11 +708,14 @@ mod tests {
         assert_eq!(refined[0].left_px, 98.0);
         assert_eq!(refined[0].height_px, 80.0);
         assert_eq!(refined[1], dets[1]);
+        let off = RefineParams::default();
+        assert_eq!(refine_detections(&off, &dets, &regions), dets.to_vec());
     }
 
     #[test]
     fn a_region_shared_by_two_detections_replaces_neither() {
         let params = RefineParams {
+            enabled: true,
             overlap: OverlapMeasure::RegionCoverage,
             min_overlap: 0.3,
             ..RefineParams::default()

@@ -4,41 +4,63 @@
 //! [`Tracker::step`] runs once per frame, in order:
 //!
 //! 1. **Propagate** (every frame after the first): each track's feature points are tracked from
-//!    the previous to the current gray frame with `calcOpticalFlowPyrLK`, then tracked back; a
-//!    point survives when both directions succeed and its back-tracked position is within
-//!    `fb_max_error_px` (1 px) of where it started (forward–backward check, Kalal et al. 2010).
-//!    The box moves by the **median** displacement of the surviving points and **keeps its
-//!    size**: the thesis takes the bounding box of the tracked points, but points picked inside
-//!    a box never reach its edges and are lost at the edges first, so that box shrinks frame
-//!    after frame; the median is also robust to the few points that lie on the background.
-//!    With fewer than `min_points` survivors the box stays where it was.
-//! 2. **Associate** (detection frames, when the caller passes detections): the cost of a pair is
-//!    1 − IoU(track box, detection box); pairs under `match_iou` are not allowed. The
-//!    assignment is the Hungarian algorithm (minimum total cost among assignments with the most
-//!    allowed pairs; exact, O(n³), n ≈ tens here) or, as an option, greedy best-IoU-first.
-//!    A matched track takes the detection's (refined) box, counts a hit, votes for its class,
-//!    re-picks its feature points and its template. An unmatched detection starts a new track.
+//!    the previous to the current gray frame with `calcOpticalFlowPyrLK` (window
+//!    `lk_window_px`, `lk_max_level` pyramid levels), then tracked back; a point survives when
+//!    both directions succeed and its back-tracked position is within `fb_max_error_px` (1 px)
+//!    of where it started (forward–backward check, Kalal et al. 2010). With a foreground mask,
+//!    survivors on the background are dropped when at least `min_points` remain on the
+//!    foreground (background corners inside a person's box do not move and drag the median to
+//!    zero). The box moves by the **median** displacement of the surviving points and **keeps
+//!    its size**: the thesis takes the bounding box of the tracked points, but points picked
+//!    inside a box never reach its edges and are lost at the edges first, so that box shrinks
+//!    frame after frame. With fewer than `min_points` survivors the box moves by the track's
+//!    velocity (damped by `velocity_decay` per frame); with fewer than `reseed_points`, points
+//!    are picked again in the current box. The velocity is the smoothed displacement per frame
+//!    between matched detections (`velocity_smoothing`; KLT displacements contribute
+//!    `klt_velocity_weight`, 0 by default, since an occluder's points would drag it along).
+//!    **Occlusion**: a track whose box overlaps (IoU > `occlusion_iou`) the box of a track
+//!    whose bottom is lower in the image (nearer to an elevated camera) is behind it; its
+//!    points would follow the occluder, so it moves by its velocity instead.
+//! 2. **Associate** (detection frames, when the caller passes detections), two stages:
+//!    - *IoU*: the cost of a pair is 1 − IoU + `appearance_weight` × appearance distance;
+//!      pairs with IoU under `match_iou` or an appearance distance over
+//!      `appearance_max_distance` are not allowed. The appearance is a 16 × 8 hue–saturation
+//!      histogram of the box's foreground pixels (a running average over the track's
+//!      detections), compared by Bhattacharyya distance in [0, 1]: people crossing each other
+//!      swap identities without it.
+//!    - *Re-acquisition*: confirmed tracks and detections left over are matched by the distance
+//!      of their box centres in track-box heights (≤ `reacquire_max_distance`, heights within a
+//!      ratio of `reacquire_max_height_ratio`, appearance distance ≤
+//!      `reacquire_max_appearance`), which recovers tracks whose KLT box drifted off the person.
+//!
+//!    Both stages use the Hungarian algorithm (among the assignments with the most allowed
+//!    pairs, the one of least total cost; exact, O(n³), n ≈ tens here) or, as an option,
+//!    greedy cheapest-first. A matched track takes the detection's (refined) box, counts a hit,
+//!    votes for its class, and re-picks its feature points, template and appearance. An
+//!    unmatched detection starts a new tentative track.
 //! 3. **Miss handling**: an unmatched track counts a miss. A tentative track (fewer than
 //!    `min_hits` hits) that misses is dropped. A confirmed track touching the frame edge
 //!    (within `edge_margin_px`) that misses has left the scene and ends. Otherwise it is
-//!    re-detected by template matching (`matchTemplate`, `TM_CCOEFF_NORMED`) of its last
-//!    detected appearance in a window `redetect_search_margin` × its size around its box;
-//!    at a peak ≥ `redetect_min_score` (0.6: normalised correlation of a gray patch; a
-//!    person against the background scores ≈ 0.2–0.5, the same person a few frames later
-//!    ≈ 0.7–0.95) the box moves there and its points are re-picked. Re-detection repositions
-//!    but does not reset the miss count: a track ends after `max_missed` consecutive detection
-//!    frames without a detection, so a template stuck on the background cannot keep it alive.
+//!    re-detected by template matching (`matchTemplate`, `TM_CCOEFF_NORMED`) of the gray patch
+//!    of its last detection in a window extending its box by `redetect_search_margin` of its
+//!    size on each side; at a peak ≥ `redetect_min_score` (0.7, chosen on PETS S2.L1: at 0.6
+//!    re-detections added 70 false positives, −0.01 MOTA; at 0.8 almost none were accepted) the box
+//!    moves there, its points are re-picked and it is reported (source `redetect`).
+//!    Re-detection repositions but does not reset the miss count: a track ends after more than
+//!    `max_missed` consecutive detection frames without a detection, so a template stuck on
+//!    the background cannot keep it alive.
 //!
 //! **Reporting**: tentative tracks are not reported; a track gets its public id (1, 2, …, in
 //! order of confirmation) when its `min_hits`-th detection confirms it, and is reported from
-//! that frame on. With a foreground mask, confirmation also needs the mask to have covered at
+//! that frame on (the frames before confirmation are not reported retroactively: the output
+//! is a stream). With a foreground mask, confirmation also needs the mask to have covered at
 //! least `confirm_min_foreground` of the box at one of the track's detections: an object
 //! that has never moved since the background model started (a sign or a bollard a CNN takes
 //! for a person; a parked car) stays a silent tentative track instead of being reported in
 //! every frame. The price: someone standing still from the first frame is reported only once
 //! they move. A confirmed track is reported while it has at most `report_missed`
-//! consecutive misses. The class of a track is the majority over its detections' classes (ties
-//! go to the class first in [`RoadUserClass::ALL`]).
+//! consecutive misses, or when re-detected. The class of a track is the majority over its
+//! detections' classes (ties go to the class first in [`RoadUserClass::ALL`]).
 //!
 //! **Features**: SURF (the thesis's) is in OpenCV's non-free contrib module, which Debian's
 //! OpenCV does not build; Shi–Tomasi corners (`goodFeaturesToTrack`, the "good features to
@@ -59,28 +81,8 @@ use crosswatch_schema::RoadUserClass;
 use crate::detect::{Detection, iou_ltwh};
 use crate::error::{IngestError, Result};
 
-/// Where a track point's box comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PointSource {
-    /// A (refined) detection matched the track in this frame.
-    Cnn,
-    /// Propagated by Lucas–Kanade feature tracking.
-    Klt,
-    /// Re-detected by template matching after a missed detection.
-    Redetect,
-}
-
-impl PointSource {
-    /// The name used in the log.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PointSource::Cnn => "cnn",
-            PointSource::Klt => "klt",
-            PointSource::Redetect => "redetect",
-        }
-    }
-}
+/// Where a track point's box comes from: the log's own type.
+pub use crosswatch_schema::PointSource;
 
 /// One reported track in one frame: its box (clipped to the frame) and decision point.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -216,7 +218,7 @@ impl Default for TrackParams {
             appearance_max_distance: 0.6,
             appearance_update: 0.3,
             redetect: true,
-            redetect_min_score: 0.6,
+            redetect_min_score: 0.7,
             redetect_search_margin: 0.5,
             edge_margin_px: 8.0,
         }
@@ -271,6 +273,8 @@ struct Track {
     velocity: [f32; 2],
     /// Frame and box centre of the last detection matched.
     last_match: (u64, [f32; 2]),
+    /// Re-detected by template at its last detection frame (so reported despite the miss).
+    redetected: bool,
     votes: [u32; 4],
     points: Vec<Point2f>,
     /// Gray patch of the last detected box.
@@ -386,7 +390,7 @@ impl Tracker {
         let mut out = Vec::new();
         for track in &self.tracks {
             let Some(id) = track.id else { continue };
-            if track.missed > self.params.report_missed {
+            if track.missed > self.params.report_missed && !track.redetected {
                 continue;
             }
             let [l, t, w, h] = track.ltwh;
@@ -612,6 +616,7 @@ impl Tracker {
                     let at_edge = self.at_edge(self.tracks[t].ltwh);
                     let track = &mut self.tracks[t];
                     track.missed += 1;
+                    track.redetected = false;
                     if track.id.is_none() || track.missed > self.params.max_missed || at_edge {
                         keep[t] = false;
                     } else if self.params.redetect {
@@ -642,6 +647,7 @@ impl Tracker {
                 foreground,
                 velocity: [0.0; 2],
                 last_match: (self.frame, box_centre(ltwh)),
+                redetected: false,
                 votes,
                 points,
                 template,
@@ -661,11 +667,10 @@ impl Tracker {
         if self.params.occlusion_iou >= 1.0 {
             return occluded;
         }
-        for a in 0..n {
+        for (a, flag) in occluded.iter_mut().enumerate() {
             let ta = &self.tracks[a];
             let bottom_a = ta.ltwh[1] + ta.ltwh[3];
-            occluded[a] = (0..n).any(|b| {
-                let tb = &self.tracks[b];
+            *flag = self.tracks.iter().enumerate().any(|(b, tb)| {
                 b != a
                     && tb.ltwh[1] + tb.ltwh[3] > bottom_a
                     && iou_ltwh(ta.ltwh, tb.ltwh) > self.params.occlusion_iou
@@ -904,6 +909,7 @@ impl Tracker {
         track.ltwh = ltwh;
         track.points = points;
         track.source = PointSource::Redetect;
+        track.redetected = true;
         Ok(())
     }
 }

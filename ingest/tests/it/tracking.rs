@@ -169,7 +169,7 @@ fn pipeline_tracks_the_pets_pedestrians_above_the_baseline() {
     }
     let metrics = evaluate(&gt, &pred, 0.5);
     print_metrics(
-        "vtest.avi, YOLOX-nano + refine + KLT tracker, IoU 0.5",
+        "vtest.avi, YOLOX-nano + MOG2 + KLT tracker, IoU 0.5",
         &metrics,
     );
     let sources = |s: PointSource| {
@@ -196,6 +196,10 @@ fn pipeline_tracks_the_pets_pedestrians_above_the_baseline() {
         "IDF1 {:.3} is not above the baseline {BASELINE_IDF1}",
         metrics.idf1
     );
+    // Regression guards below what the defaults reach (MOTA 0.811, IDF1 0.752; target 0.80 and
+    // 0.70): IDF1 on one 19-person sequence moves by a few hundredths with any change.
+    assert!(metrics.mota >= 0.78, "MOTA {:.3} regressed", metrics.mota);
+    assert!(metrics.idf1 >= 0.68, "IDF1 {:.3} regressed", metrics.idf1);
 }
 
 #[test]
@@ -532,6 +536,7 @@ fn shadows_are_not_foreground_and_do_not_enlarge_refined_boxes() {
     };
     let refined = refine_detections(
         &RefineParams {
+            enabled: true,
             min_overlap: 0.4,
             ..params
         },
@@ -552,4 +557,37 @@ fn shadows_are_not_foreground_and_do_not_enlarge_refined_boxes() {
         "refined {:?}",
         refined[0]
     );
+}
+
+#[test]
+fn refiner_cost_per_frame_on_vtest() {
+    let frames: Vec<Frame> = DecodedStream::spawn(&vtest(), &DecodeParams::default())
+        .expect("opens")
+        .take(60)
+        .collect::<Result<_, _>>()
+        .expect("decodes");
+    for work_scale in [0.5, 1.0] {
+        let mut refiner = Refiner::new(RefineParams {
+            work_scale,
+            ..RefineParams::default()
+        })
+        .expect("refiner");
+        let (mut update_s, mut regions_s, mut count) = (0.0, 0.0, 0);
+        for frame in &frames {
+            let started = Instant::now();
+            refiner.update(&frame.image).expect("update");
+            update_s += started.elapsed().as_secs_f64();
+            let started = Instant::now();
+            count += refiner.regions().expect("regions").len();
+            regions_s += started.elapsed().as_secs_f64();
+        }
+        let n = frames.len() as f64;
+        println!(
+            "refiner at work scale {work_scale}: MOG2 update {:.1} ms/frame, regions (morphology, components, Farnebäck at 0.25) {:.1} ms/frame, {:.1} regions/frame",
+            update_s * 1000.0 / n,
+            regions_s * 1000.0 / n,
+            count as f64 / n
+        );
+        assert!(count > 0, "no foreground region in 60 frames of vtest.avi");
+    }
 }
