@@ -194,11 +194,13 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     let mut batch = VideoBatch::default();
     let started = Instant::now();
     let mut processed = 0u64;
+    let mut last_index: Option<u64> = None;
     let outcome: Result<()> = (|| {
         while let Some(frame) = stream.recv()? {
             if args.max_frames.is_some_and(|m| processed >= m) {
                 break;
             }
+            last_index = Some(frame.index);
             let out = pipeline.process(&frame)?;
             processed += 1;
             bar.inc(1);
@@ -215,6 +217,19 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             if batch.frames.len() >= args.batch_frames {
                 store.append_video_batch(run_id, &std::mem::take(&mut batch))?;
             }
+        }
+        // A stream that yields clearly fewer frames than its container announces (1 %
+        // and a frame of slack for containers whose count is an estimate) was truncated
+        // or is corrupt: the run must not be marked complete.
+        let decoded = last_index.map_or(0, |i| i + 1);
+        if args.max_frames.is_none()
+            && let Some(announced) = stream.frame_count()
+            && (decoded as f64) < 0.99 * announced as f64 - 1.0
+        {
+            bail!(
+                "{}: video: decoded {decoded} of the {announced} frames its container announces (truncated or corrupt)",
+                args.video.display()
+            );
         }
         Ok(())
     })();

@@ -360,21 +360,95 @@ impl Detector for YoloxDetector {
         }
 
         let kept = nms_per_class(candidates, self.nms_iou);
-        Ok(kept
-            .into_iter()
-            .filter_map(|c| clip(c, frame_w_px, frame_h_px))
-            .collect())
+        Ok(merge_riders(
+            kept.into_iter()
+                .filter_map(|c| clip(c, frame_w_px, frame_h_px))
+                .collect(),
+        ))
     }
 }
 
-/// Greedy non-maximum suppression within each COCO class; returns survivors, best first.
+/// Classes that suppress each other in NMS: one road user is one class. A car that the
+/// detector also scores as a truck is kept once (car, bus and truck are one group;
+/// bicycle and motorcycle another; person its own).
+fn nms_group(coco_id: usize) -> usize {
+    match road_user_from_coco(coco_id) {
+        Some(RoadUserClass::Pedestrian) => 0,
+        Some(RoadUserClass::Cyclist) => 1,
+        Some(RoadUserClass::Vehicle | RoadUserClass::HeavyVehicle) => 2,
+        None => 3 + coco_id,
+    }
+}
+
+/// A rider and the two-wheeler under them are one road user, a cyclist: each cyclist
+/// box takes the pedestrian box that sits on it — horizontally overlapping by at least
+/// half the person's width, the person's top above the two-wheeler's, the person's
+/// bottom inside the two-wheeler's vertical extent — merged into the union of both boxes
+/// (score: the larger). Each person merges with at most one two-wheeler (best score
+/// first); other detections pass unchanged.
+pub fn merge_riders(detections: Vec<Detection>) -> Vec<Detection> {
+    let mut order: Vec<usize> = (0..detections.len()).collect();
+    order.sort_by(|&a, &b| detections[b].score.total_cmp(&detections[a].score));
+    let mut rider_of: Vec<Option<usize>> = vec![None; detections.len()];
+    let mut taken = vec![false; detections.len()];
+    for &c in &order {
+        let cyc = &detections[c];
+        if cyc.class != RoadUserClass::Cyclist {
+            continue;
+        }
+        let best = detections
+            .iter()
+            .enumerate()
+            .filter(|(p, d)| !taken[*p] && d.class == RoadUserClass::Pedestrian)
+            .filter_map(|(p, d)| {
+                let overlap_w = (d.left_px + d.width_px).min(cyc.left_px + cyc.width_px)
+                    - d.left_px.max(cyc.left_px);
+                let bottom = d.top_px + d.height_px;
+                let sits = d.top_px < cyc.top_px
+                    && bottom >= cyc.top_px
+                    && bottom <= cyc.top_px + cyc.height_px * 1.1;
+                (sits && overlap_w >= 0.5 * d.width_px).then_some((p, overlap_w / d.width_px))
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((p, _)) = best {
+            taken[p] = true;
+            rider_of[c] = Some(p);
+        }
+    }
+    detections
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| !taken[*i])
+        .map(|(i, d)| match rider_of[i] {
+            Some(p) => {
+                let r = &detections[p];
+                let left = d.left_px.min(r.left_px);
+                let top = d.top_px.min(r.top_px);
+                let right = (d.left_px + d.width_px).max(r.left_px + r.width_px);
+                let bottom = (d.top_px + d.height_px).max(r.top_px + r.height_px);
+                Detection {
+                    class: RoadUserClass::Cyclist,
+                    score: d.score.max(r.score),
+                    left_px: left,
+                    top_px: top,
+                    width_px: right - left,
+                    height_px: bottom - top,
+                }
+            }
+            None => *d,
+        })
+        .collect()
+}
+
+/// Greedy non-maximum suppression within each class group; returns survivors, best first.
 fn nms_per_class(mut candidates: Vec<Candidate>, nms_iou: f32) -> Vec<Candidate> {
     candidates.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut kept: Vec<Candidate> = Vec::new();
     for candidate in candidates {
-        let suppressed = kept
-            .iter()
-            .any(|k| k.coco_id == candidate.coco_id && iou_ltwh(k.ltwh, candidate.ltwh) > nms_iou);
+        let suppressed = kept.iter().any(|k| {
+            nms_group(k.coco_id) == nms_group(candidate.coco_id)
+                && iou_ltwh(k.ltwh, candidate.ltwh) > nms_iou
+        });
         if !suppressed {
             kept.push(candidate);
         }
@@ -398,4 +472,55 @@ fn clip(c: Candidate, frame_w_px: f32, frame_h_px: f32) -> Option<Detection> {
         width_px,
         height_px,
     })
+}
+
+#[cfg(test)]
+mod rider_tests {
+    use super::*;
+
+    fn det(class: RoadUserClass, score: f32, l: f32, t: f32, w: f32, h: f32) -> Detection {
+        Detection {
+            class,
+            score,
+            left_px: l,
+            top_px: t,
+            width_px: w,
+            height_px: h,
+        }
+    }
+
+    #[test]
+    fn a_rider_on_a_bicycle_is_one_cyclist() {
+        let bike = det(RoadUserClass::Cyclist, 0.8, 100.0, 150.0, 60.0, 40.0);
+        let rider = det(RoadUserClass::Pedestrian, 0.9, 110.0, 90.0, 30.0, 80.0);
+        let walker = det(RoadUserClass::Pedestrian, 0.9, 300.0, 90.0, 30.0, 80.0);
+        let out = merge_riders(vec![rider, bike, walker]);
+        assert_eq!(out.len(), 2);
+        let cyclist = out
+            .iter()
+            .find(|d| d.class == RoadUserClass::Cyclist)
+            .unwrap();
+        assert_eq!(
+            (
+                cyclist.left_px,
+                cyclist.top_px,
+                cyclist.width_px,
+                cyclist.height_px
+            ),
+            (100.0, 90.0, 60.0, 100.0)
+        );
+        assert_eq!(cyclist.score, 0.9);
+        assert!(
+            out.iter().any(|d| *d == walker),
+            "a person beside the bicycle stays a pedestrian"
+        );
+    }
+
+    #[test]
+    fn a_person_merely_next_to_or_below_a_bicycle_is_not_a_rider() {
+        let bike = det(RoadUserClass::Cyclist, 0.8, 100.0, 150.0, 60.0, 40.0);
+        let beside = det(RoadUserClass::Pedestrian, 0.9, 150.0, 100.0, 30.0, 80.0); // 1/3 overlap
+        let below = det(RoadUserClass::Pedestrian, 0.9, 110.0, 200.0, 30.0, 80.0);
+        assert_eq!(merge_riders(vec![bike, beside, below]).len(), 3);
+    }
 }

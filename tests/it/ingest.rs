@@ -257,3 +257,68 @@ fn a_corrected_calibration_moves_positions_without_reingest() {
     ));
     assert!(same.contains("nothing added"), "{same}");
 }
+
+/// A truncated copy and a copy with garbage overwriting its middle: a clear error naming
+/// the file, the frames decoded before are committed, the run stays incomplete, and a
+/// second attempt neither loses nor duplicates anything.
+#[test]
+fn truncated_and_corrupt_videos_fail_clearly_and_keep_what_was_committed() {
+    let dir = tempfile::tempdir().unwrap();
+    let original = std::fs::read(shared_data("video/vtest.avi")).unwrap();
+    let truncated = dir.path().join("truncated.avi");
+    std::fs::write(&truncated, &original[..original.len() * 2 / 5]).unwrap();
+    let garbage = dir.path().join("garbage.avi");
+    let mut bytes = original.clone();
+    let mid = bytes.len() / 2;
+    for (i, b) in bytes[mid..mid + 200_000].iter_mut().enumerate() {
+        *b = (i * 7919 % 251) as u8;
+    }
+    std::fs::write(&garbage, bytes).unwrap();
+    let camera = camera_file();
+    for video in [&truncated, &garbage] {
+        let store = dir.path().join(format!(
+            "store-{}",
+            video.file_stem().unwrap().to_string_lossy()
+        ));
+        let args = [
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--motion-only",
+            "--batch-frames",
+            "50",
+        ];
+        let counts = || -> (i64, i64, i64) {
+            let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+            let q = |sql: &str| conn.query_row(sql, [], |r| r.get::<_, i64>(0)).unwrap();
+            (
+                q("SELECT count(*) FROM frames"),
+                q("SELECT count(*) FROM run_outcomes WHERE outcome = 'failed'"),
+                q("SELECT count(*) FROM run_outcomes WHERE outcome = 'completed'"),
+            )
+        };
+        let mut first_frames = 0;
+        for attempt in 1..=2 {
+            let out = crosswatch(&store, &args);
+            assert!(!out.status.success(), "{}: must fail", video.display());
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains(video.to_str().unwrap()) && err.contains("truncated or corrupt"),
+                "{err}"
+            );
+            let (frames, failed, completed) = counts();
+            assert!(frames > 100 && frames < 795, "{frames} frames committed");
+            assert_eq!(
+                (failed, completed),
+                (attempt, 0),
+                "the run stays incomplete"
+            );
+            if attempt == 1 {
+                first_frames = frames;
+            } else {
+                assert_eq!(frames, first_frames, "the second attempt adds no duplicate");
+            }
+        }
+    }
+}
