@@ -54,6 +54,9 @@ enum Command {
     /// Pictures and tables for planners.
     #[command(subcommand)]
     Report(report_cmd::ReportCommand),
+    /// A video run's input with each road user's box, id and class, coloured by its
+    /// risk-pyramid level (none green, moderate yellow, high orange, fatal/injury red).
+    Render(report_cmd::RenderArgs),
     /// Run SQL over the log and the derived views.
     Query(QueryArgs),
     /// Export for BI tools and notebooks.
@@ -215,6 +218,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Ingest(args) => ingest_cmd::run(&cli.store, &args),
         Command::Calibrate(cmd) => calibrate_cmd::run(&cli.store, &cmd),
         Command::Report(cmd) => report_cmd::run(&cli.store, &cmd),
+        Command::Render(args) => report_cmd::render(&cli.store, &args),
         Command::Export(ExportCommand::Geojson(args)) => report_cmd::geojson(&cli.store, &args),
         Command::Export(ExportCommand::Mot { run, class, out }) => {
             export_mot(&cli.store, run, class, &out)

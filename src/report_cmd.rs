@@ -104,6 +104,113 @@ pub struct GeojsonArgs {
     out: PathBuf,
 }
 
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// The video run (its id from the ingest summary).
+    #[arg(long)]
+    run: i64,
+    /// The output video (.mp4 or .avi).
+    #[arg(long)]
+    out: PathBuf,
+    /// The input video, when it has moved since the run (default: the run's source path).
+    #[arg(long)]
+    video: Option<PathBuf>,
+    /// Formula version of the risk levels (default: the newest derived).
+    #[arg(long)]
+    formula_version: Option<i64>,
+    /// Render at most this many frames.
+    #[arg(long)]
+    max_frames: Option<u64>,
+}
+
+pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
+    use std::collections::{BTreeMap, HashMap};
+
+    use arrow::array::{Array, Float64Array, Int64Array, StringArray};
+
+    let store =
+        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let Some(run) = store.runs()?.into_iter().find(|r| r.run_id == a.run) else {
+        bail!("store {} has no run {}", store_dir.display(), a.run);
+    };
+    if run.kind != "ingest_video" {
+        bail!("run {} is a {} run, not a video run", a.run, run.kind);
+    }
+    let video = a
+        .video
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(&run.source_path));
+    // Risk level per (object, instant to the millisecond), when derived.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let levels: HashMap<(i64, i64), String> = rt.block_on(async {
+        let session = crosswatch_query::open(&store, a.formula_version).await?;
+        if session.formula_version.is_none() {
+            return Ok::<_, anyhow::Error>(HashMap::new());
+        }
+        let sql = format!(
+            "SELECT object_id, t_s, level FROM risk WHERE site = '{}' AND level IS NOT NULL",
+            run.site
+        );
+        let mut out = HashMap::new();
+        for b in crosswatch_query::run_sql(&session.ctx, &sql).await? {
+            let col = |i: usize| b.column(i).clone();
+            let (o, t, l) = (col(0), col(1), col(2));
+            let o = o
+                .as_any()
+                .downcast_ref::<Int64Array>()
+                .context("risk.object_id")?;
+            let t = t
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .context("risk.t_s")?;
+            let l = l
+                .as_any()
+                .downcast_ref::<StringArray>()
+                .context("risk.level")?;
+            for i in 0..b.num_rows() {
+                if l.is_valid(i) {
+                    out.insert(
+                        (o.value(i), (t.value(i) * 1000.0).round() as i64),
+                        l.value(i).to_owned(),
+                    );
+                }
+            }
+        }
+        Ok(out)
+    })?;
+    let mut boxes: BTreeMap<u64, Vec<crosswatch_report::AnnotatedBox>> = BTreeMap::new();
+    for p in store.track_points_of_run(a.run)? {
+        boxes
+            .entry(p.frame_index)
+            .or_default()
+            .push(crosswatch_report::AnnotatedBox {
+                left_px: p.left_px,
+                top_px: p.top_px,
+                width_px: p.width_px,
+                height_px: p.height_px,
+                label: format!("{} {}", p.object_id, p.class),
+                level: levels
+                    .get(&(p.object_id, (p.t_s * 1000.0).round() as i64))
+                    .cloned(),
+            });
+    }
+    let stats = crosswatch_report::render_video(&video, &boxes, &a.out, a.max_frames)?;
+    println!(
+        "{}: {} frames, {} boxes{}",
+        a.out.display(),
+        stats.frames,
+        stats.boxes,
+        if levels.is_empty() {
+            " (nothing derived yet: boxes grey; run `crosswatch derive`)"
+        } else {
+            ""
+        }
+    );
+    Ok(())
+}
+
 fn class(text: &Option<String>) -> Result<Option<RoadUserClass>> {
     text.as_deref()
         .map(str::parse)

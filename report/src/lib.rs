@@ -21,6 +21,7 @@ mod data;
 mod error;
 mod geo;
 mod heatmap;
+mod render;
 mod summary;
 mod trajectories;
 
@@ -36,6 +37,7 @@ pub use data::utc;
 pub use error::{ReportError, Result};
 pub use geo::{GeoReference, WGS84_A_M, WGS84_E2, geojson};
 pub use heatmap::{Extent, HeatValue, HeatmapOptions, heatmap_png};
+pub use render::{AnnotatedBox, LINE_PX, RenderStats, level_bgr, render_video};
 pub use summary::{
     CSV_HEADER, ClassCount, InteractionLevelCount, IntervalCounts, LEVELS, PetEvent,
     RiskLevelCount, SpeedPercentiles, Summary, SummaryOptions, TtcEvent, UNRATED, summary,

@@ -175,6 +175,23 @@ fn ingested_tracks_export_to_mot_and_map_to_walking_speeds() {
     );
     let m = med[0]["m"].as_f64().unwrap();
     assert!((0.5..2.0).contains(&m), "median pedestrian speed {m} m/s");
+    // The annotated video carries every track point as a box coloured by its risk level.
+    let video = dir.path().join("annotated.avi");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "render",
+            "--run",
+            &run,
+            "--out",
+            video.to_str().unwrap(),
+            "--max-frames",
+            "120",
+        ],
+    ));
+    let expected = format!("120 frames, {} boxes", s["track_points"]);
+    assert!(out.contains(&expected), "{out} (expected {expected})");
+    assert!(!out.contains("grey"), "risk levels are derived: {out}");
 }
 
 /// Image-space track points are facts: a corrected calibration moves the positions on

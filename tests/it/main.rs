@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod cli;
+mod corrupt;
 mod export;
 mod ingest;
 mod report;

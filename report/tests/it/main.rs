@@ -8,6 +8,7 @@
 mod geo;
 mod heatmap;
 mod pets;
+mod render;
 mod summary;
 mod trajectories;
 

@@ -1,0 +1,83 @@
+//! The annotated video: a box drawn with a risk level has that level's colour in the
+//! written video (read back through OpenCV), and undrawn pixels are untouched.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crosswatch_report::{AnnotatedBox, level_bgr, render_video};
+use opencv::core::{Mat, MatTraitConst, Vec3b};
+use opencv::prelude::VideoCaptureTrait;
+use opencv::videoio::{self, VideoCapture};
+
+fn vtest() -> std::path::PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/video/vtest.avi");
+    assert!(
+        p.is_file(),
+        "{} is missing: the tests need the shared data folder",
+        p.display()
+    );
+    p
+}
+
+fn frame(path: &Path, index: usize) -> Mat {
+    let mut cap = VideoCapture::from_file(path.to_str().unwrap(), videoio::CAP_FFMPEG).unwrap();
+    let mut m = Mat::default();
+    for _ in 0..=index {
+        assert!(cap.read(&mut m).unwrap());
+    }
+    m
+}
+
+fn px(m: &Mat, x: i32, y: i32) -> [f64; 3] {
+    let v = m.at_2d::<Vec3b>(y, x).unwrap();
+    [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
+}
+
+#[test]
+fn boxes_take_their_risk_colour() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("annotated.avi");
+    let mut boxes = BTreeMap::new();
+    let b = |l: f64, level: &str| AnnotatedBox {
+        left_px: l,
+        top_px: 200.0,
+        width_px: 60.0,
+        height_px: 120.0,
+        label: format!("1 {level}"),
+        level: Some(level.to_owned()),
+    };
+    boxes.insert(
+        3,
+        vec![b(100.0, "high"), b(300.0, "fatal_injury"), b(500.0, "none")],
+    );
+    let stats = render_video(&vtest(), &boxes, &out, Some(6)).unwrap();
+    assert_eq!((stats.frames, stats.boxes), (6, 3));
+    let written = frame(&out, 3);
+    let original = frame(&vtest(), 3);
+    for (left, level) in [(100, "high"), (300, "fatal_injury"), (500, "none")] {
+        let got = px(&written, left + 1, 260); // on the left edge, mid-height
+        let want = level_bgr(Some(level));
+        let err = got
+            .iter()
+            .zip(want)
+            .map(|(g, w)| (g - w).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 45.0, "{level}: pixel {got:?}, colour {want:?}");
+    }
+    // Away from any box the picture is the input's (within compression error).
+    let (a, o) = (px(&written, 700, 40), px(&original, 700, 40));
+    assert!(
+        a.iter().zip(o).all(|(x, y)| (x - y).abs() < 30.0),
+        "{a:?} vs {o:?}"
+    );
+    // Frames without boxes are drawn on too: none there.
+    let clean = frame(&out, 0);
+    let (c, o0) = (px(&clean, 101, 260), px(&frame(&vtest(), 0), 101, 260));
+    assert!(c.iter().zip(o0).all(|(x, y)| (x - y).abs() < 30.0));
+    assert!(
+        render_video(Path::new("/nonexistent.avi"), &boxes, &out, None)
+            .unwrap_err()
+            .to_string()
+            .contains("/nonexistent.avi")
+    );
+}
