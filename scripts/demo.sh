@@ -36,6 +36,7 @@ cw report heatmap --site pets2009 --class pedestrian --over examples/pets2009/vi
    --background "$DATA/video/vtest.avi" --out crosswatch-export/pets_gt_heatmap.png
 cw report trajectories --site pets2009-s2l1 --over examples/pets2009/view001.toml \
    --background "$DATA/video/vtest.avi" --out crosswatch-export/vtest_trajectories.png
+cw render --run "$RUN" --out crosswatch-export/vtest_annotated.avi --max-frames 200
 cw report summary --site pets2009 --interval 15m
 cw export parquet --out crosswatch-export
 cw check
