@@ -124,6 +124,20 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
 
     // The calibration as a self-contained model, so the log alone can re-project.
     let calibration_json = LoggedCalibration::from_camera_file(&camera)?.to_json();
+    // Open the video before anything is logged: an unreadable file (empty, not a
+    // video) leaves no run behind.
+    let mut stream = DecodedStream::spawn(&args.video, &params.decode)?;
+    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
+        bail!(
+            "{}: frames are {}×{} px but {} says {}×{}",
+            args.video.display(),
+            stream.width_px(),
+            stream.height_px(),
+            args.camera.display(),
+            camera.width_px,
+            camera.height_px
+        );
+    }
     let content_sha256 = file_sha256(&args.video)?;
     let mut store =
         Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
@@ -162,18 +176,6 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         } => (run_id, last_frame_index),
     };
 
-    let mut stream = DecodedStream::spawn(&args.video, &params.decode)?;
-    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
-        bail!(
-            "{}: frames are {}×{} px but {} says {}×{}",
-            args.video.display(),
-            stream.width_px(),
-            stream.height_px(),
-            args.camera.display(),
-            camera.width_px,
-            camera.height_px
-        );
-    }
     let total = match (stream.frame_count(), args.max_frames) {
         (Some(n), Some(m)) => Some(n.min(m)),
         (n, m) => n.or(m),

@@ -122,6 +122,11 @@ struct DeriveArgs {
     /// Start from the thesis defaults instead of the newest formula set.
     #[arg(long)]
     from_defaults: bool,
+    /// A site geometry file (zones, crosswalks; docs/movements.md): also derive
+    /// movements, turning-movement counts and typed conflicts. A changed file is a new
+    /// formula version.
+    #[arg(long)]
+    site: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -406,11 +411,29 @@ fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let report =
-        runtime()?.block_on(crosswatch_query::derive(&mut store, &params, &mut |view| {
+    let site = args
+        .site
+        .as_ref()
+        .map(|p| crosswatch_schema::SiteGeometry::load(p))
+        .transpose()?;
+    if site.is_some() {
+        bar.set_length(
+            (crosswatch_query::views::DERIVED_VIEWS.len()
+                + crosswatch_query::views::SITE_VIEWS.len()) as u64,
+        );
+    } else {
+        // Without a site file, derive the newest formula set without site geometry.
+        params.site_geometry_sha256 = None;
+    }
+    let report = runtime()?.block_on(crosswatch_query::derive_with_site(
+        &mut store,
+        &params,
+        site.as_ref(),
+        &mut |view| {
             bar.set_message(view.to_owned());
             bar.inc(1);
-        }))?;
+        },
+    ))?;
     bar.finish_and_clear();
     if report.up_to_date {
         println!(

@@ -8,16 +8,17 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use arrow::array::{Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
-use crosswatch_schema::{FormulaParams, layout};
+use crosswatch_schema::{FormulaParams, SiteGeometry, layout};
 use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
 use datafusion::prelude::{DataFrame, SessionContext};
 use futures::StreamExt;
 
+use crate::movements::{self, InteractionSample, SiteViews};
 use crate::pet::{PetEvent, Trajectory, observed_pet};
 use crate::session::{new_context, register_files, register_inputs};
-use crate::views::{self, DERIVED_VIEWS};
+use crate::views::{self, DERIVED_VIEWS, SITE_VIEWS};
 use crate::{QueryError, Result};
 
 /// What a derivation did.
@@ -35,13 +36,45 @@ pub struct DeriveReport {
 }
 
 /// Derives every view for `params` (appending the formula set if it is new).
-/// `progress` is told the name of each view as it starts.
+/// `progress` is told the name of each view as it starts. No site geometry: the
+/// [`SITE_VIEWS`] are not derived.
 pub async fn derive(
     store: &mut Store,
     params: &FormulaParams,
     progress: &mut dyn FnMut(&str),
 ) -> Result<DeriveReport> {
+    derive_with_site(store, params, None, progress).await
+}
+
+/// [`derive`], and with a site geometry also the [`SITE_VIEWS`] (movements, TMC,
+/// conflicts, …). The geometry is an input of the formula set: its sha256 is stored
+/// as `site_geometry_sha256` in the set (replacing any value `params` had), so a
+/// changed polygon is a new formula version. A set that names a geometry cannot be
+/// derived without one.
+pub async fn derive_with_site(
+    store: &mut Store,
+    params: &FormulaParams,
+    site: Option<&SiteGeometry>,
+    progress: &mut dyn FnMut(&str),
+) -> Result<DeriveReport> {
     let started = Instant::now();
+    let mut params = params.clone();
+    match site {
+        Some(g) => params.site_geometry_sha256 = Some(g.sha256()),
+        None => {
+            if let Some(h) = &params.site_geometry_sha256 {
+                return Err(QueryError::Request(format!(
+                    "this formula set was made with site geometry {h}: derive it with that site file"
+                )));
+            }
+        }
+    }
+    let params = &params;
+    let all_views: Vec<&str> = DERIVED_VIEWS
+        .iter()
+        .chain(if site.is_some() { &SITE_VIEWS[..] } else { &[] })
+        .copied()
+        .collect();
     let (version, new_formula_set) = store.append_formula_set(params)?;
     let watermark = store.segment_watermark()?;
     let done: Vec<DerivationRecord> = store
@@ -49,7 +82,7 @@ pub async fn derive(
         .into_iter()
         .filter(|d| d.formula_version == version && d.input_watermark == watermark)
         .collect();
-    if DERIVED_VIEWS
+    if all_views
         .iter()
         .all(|v| done.iter().any(|d| d.view_name == *v))
     {
@@ -71,13 +104,44 @@ pub async fn derive(
     let input_rows = count(&ctx, "positions").await?;
     let mut records = Vec::new();
     let mut timings = Vec::new();
-    for view in DERIVED_VIEWS {
+    let mut trajectories: Option<Vec<Trajectory>> = None;
+    let mut pet_events: Vec<PetEvent> = Vec::new();
+    let mut site_views: Option<SiteViews> = None;
+    for &view in &all_views {
         progress(view);
         let t0 = Instant::now();
         let relative = layout::derived_path(view, version, watermark);
         let path = store.dir().join(&relative);
         let info = match view {
-            "pet" => write_pet(&ctx, params, version, &path).await?,
+            "pet" => {
+                let trajs = match trajectories.take() {
+                    Some(t) => t,
+                    None => load_trajectories(&ctx).await?,
+                };
+                pet_events = observed_pet(&trajs, &params.pet);
+                trajectories = Some(trajs);
+                write_batch(&pet_batch(&pet_events, version)?, &path)?
+            }
+            v if SITE_VIEWS.contains(&v) => {
+                let geometry = site.expect("site views only with a site");
+                if site_views.is_none() {
+                    let trajs = match trajectories.take() {
+                        Some(t) => t,
+                        None => load_trajectories(&ctx).await?,
+                    };
+                    let samples = load_conflict_samples(&ctx, params).await?;
+                    site_views = Some(movements::site_views(
+                        geometry,
+                        &trajs,
+                        &samples,
+                        &pet_events,
+                        params,
+                    ));
+                    trajectories = Some(trajs);
+                }
+                let views = site_views.as_ref().expect("computed above");
+                write_batch(&views.batch(v, version)?, &path)?
+            }
             _ => {
                 let sql = match view {
                     "speeds" => views::speeds_sql(params, version),
@@ -225,15 +289,46 @@ pub fn pet_batch(events: &[PetEvent], version: i64) -> Result<RecordBatch> {
     )?)
 }
 
-async fn write_pet(
+/// Writes one record batch as one Parquet file.
+fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
+    let mut writer = AtomicParquetWriter::create(path, batch.schema())?;
+    writer.write(batch)?;
+    Ok(writer.finish()?)
+}
+
+/// The interaction instants that can be conflicts (`ttc_s ≤ conflicts.ttc_max_s`)
+/// of the version being derived (`interactions_v`).
+async fn load_conflict_samples(
     ctx: &SessionContext,
     params: &FormulaParams,
-    version: i64,
-    path: &Path,
-) -> Result<FileInfo> {
-    let trajectories = load_trajectories(ctx).await?;
-    let events = observed_pet(&trajectories, &params.pet);
-    let mut writer = AtomicParquetWriter::create(path, pet_schema())?;
-    writer.write(&pet_batch(&events, version)?)?;
-    Ok(writer.finish()?)
+) -> Result<Vec<InteractionSample>> {
+    let sql = format!(
+        "SELECT site, object_a, object_b, t_s, ttc_s, pet_pred_s, speed_a_mps, speed_b_mps          FROM interactions_v WHERE ttc_s IS NOT NULL AND ttc_s <= CAST({:?} AS DOUBLE)          ORDER BY site, object_a, object_b, t_s",
+        params.conflicts.ttc_max_s
+    );
+    let batches = ctx.sql(&sql).await?.collect().await?;
+    let mut out = Vec::new();
+    for b in &batches {
+        let site = downcast::<StringArray>(b.column(0))?;
+        let (a, bb) = (
+            downcast::<Int64Array>(b.column(1))?,
+            downcast::<Int64Array>(b.column(2))?,
+        );
+        let f = |i: usize| downcast::<Float64Array>(b.column(i));
+        let (t, ttc, pet, sa, sb) = (f(3)?, f(4)?, f(5)?, f(6)?, f(7)?);
+        let opt = |c: &Float64Array, i: usize| (!c.is_null(i)).then(|| c.value(i));
+        for i in 0..b.num_rows() {
+            out.push(InteractionSample {
+                site: site.value(i).to_owned(),
+                object_a: a.value(i),
+                object_b: bb.value(i),
+                t_s: t.value(i),
+                ttc_s: opt(ttc, i),
+                pet_pred_s: opt(pet, i),
+                speed_a_mps: opt(sa, i),
+                speed_b_mps: opt(sb, i),
+            });
+        }
+    }
+    Ok(out)
 }

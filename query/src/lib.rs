@@ -6,11 +6,12 @@ pub mod derive;
 pub mod error;
 pub mod export;
 pub mod kinematics;
+pub mod movements;
 pub mod pet;
 pub mod session;
 pub mod udf;
 pub mod views;
 
-pub use derive::{DeriveReport, derive};
+pub use derive::{DeriveReport, derive, derive_with_site};
 pub use error::{QueryError, Result};
 pub use session::{Session, open, run_sql};

@@ -20,7 +20,7 @@ use crosswatch_store::{DerivationRecord, Store};
 use datafusion::datasource::MemTable;
 use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
 
-use crate::views::{DERIVED_VIEWS, POSITIONS_VIEW};
+use crate::views::{DERIVED_VIEWS, POSITIONS_VIEW, SITE_VIEWS};
 use crate::{QueryError, Result, udf};
 
 /// An open query session.
@@ -67,6 +67,25 @@ pub async fn register_files(
     Ok(())
 }
 
+/// The absolute path of a file the manifest lists (`relative` to the store folder, of
+/// `bytes` bytes), after checking that it is there and has the listed size: a file
+/// truncated or replaced behind the store's back is refused by name instead of being
+/// read as fewer rows (the full sha256 check is `crosswatch check`).
+fn listed_file(store: &Store, relative: &str, bytes: u64) -> Result<String> {
+    let full = store.dir().join(relative);
+    let shown = full.to_string_lossy().into_owned();
+    match std::fs::metadata(&full) {
+        Ok(m) if m.is_file() && m.len() == bytes => Ok(shown),
+        Ok(m) if m.is_file() => Err(QueryError::Request(format!(
+            "{shown}: {} bytes, the store's manifest says {bytes} (truncated or replaced; run `crosswatch check`)",
+            m.len()
+        ))),
+        _ => Err(QueryError::Request(format!(
+            "{shown}: listed in the store's manifest but missing (run `crosswatch check`)"
+        ))),
+    }
+}
+
 /// Registers the sealed tables and the `positions` view.
 pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> {
     for table in layout::SEALED_TABLES {
@@ -75,8 +94,8 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
         let files: Vec<String> = store
             .segments(table)?
             .iter()
-            .map(|s| store.dir().join(&s.path).to_string_lossy().into_owned())
-            .collect();
+            .map(|s| listed_file(store, &s.path, s.bytes))
+            .collect::<Result<_>>()?;
         register_files(ctx, table, &files, schema).await?;
     }
     ctx.sql(POSITIONS_VIEW).await?;
@@ -141,12 +160,12 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         }
         None => derived_versions.iter().copied().max(),
     };
-    for view in DERIVED_VIEWS {
+    for view in DERIVED_VIEWS.iter().chain(&SITE_VIEWS) {
         let files: Vec<String> = newest
             .iter()
             .filter(|((name, _), _)| name == view)
-            .map(|(_, r)| store.dir().join(&r.path).to_string_lossy().into_owned())
-            .collect();
+            .map(|(_, r)| listed_file(store, &r.path, r.bytes))
+            .collect::<Result<_>>()?;
         if files.is_empty() {
             continue;
         }

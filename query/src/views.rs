@@ -17,6 +17,17 @@ pub const DERIVED_VIEWS: [&str; 6] = [
     "counts",
 ];
 
+/// The views a derivation with a site geometry materialises in addition, computed
+/// in Rust by [`crate::movements`] (definitions in `docs/movements.md`).
+pub const SITE_VIEWS: [&str; 6] = [
+    "movements",
+    "tmc",
+    "tmc_peaks",
+    "conflicts",
+    "conflict_counts",
+    "movement_pair_risk",
+];
+
 /// A float literal DataFusion reads as Float64.
 fn lit(v: f64) -> String {
     format!("CAST({v:?} AS DOUBLE)")

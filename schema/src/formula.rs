@@ -20,6 +20,57 @@ pub struct FormulaParams {
     pub risk: RiskParams,
     pub grid: GridParams,
     pub counts: CountParams,
+    /// Conflict typing and thresholds (added later: absent in older stored sets,
+    /// which parse with the defaults; omitted from the canonical JSON while default
+    /// so the hashes of older sets do not change).
+    #[serde(default, skip_serializing_if = "ConflictParams::is_default")]
+    pub conflicts: ConflictParams,
+    /// sha256 of the site geometry's canonical JSON the site views were derived
+    /// with ([`crate::SiteGeometry::sha256`]); a changed polygon is a new formula
+    /// version. None: no site geometry (no movement / conflict views).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site_geometry_sha256: Option<String>,
+}
+
+/// Conflict thresholds and typing by the angle between the two users' headings:
+/// SSAM's defaults (Gettman et al. 2008, *Surrogate Safety Assessment Model and
+/// Validation: Final Report*, FHWA-HRT-08-051): TTC ≤ 1.5 s, PET ≤ 5 s, rear-end
+/// below 30°, crossing above 85°, lane change in between.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConflictParams {
+    /// An interaction instant with `ttc_s` at most this is a conflict.
+    pub ttc_max_s: f64,
+    /// An observed PET event with `pet_s` at most this is a conflict.
+    pub pet_max_s: f64,
+    /// Heading angles below this (degrees) are rear-end conflicts.
+    pub rear_end_max_deg: f64,
+    /// Heading angles above this (degrees) are crossing conflicts.
+    pub crossing_min_deg: f64,
+    /// Severity `serious` when the minimum TTC is at most this (s); else `slight`
+    /// unless the PET rule applies. A crosswatch choice, not SSAM's.
+    pub serious_ttc_max_s: f64,
+    /// Severity `serious` when the PET is at most this (s).
+    pub serious_pet_max_s: f64,
+}
+
+impl Default for ConflictParams {
+    fn default() -> Self {
+        ConflictParams {
+            ttc_max_s: 1.5,
+            pet_max_s: 5.0,
+            rear_end_max_deg: 30.0,
+            crossing_min_deg: 85.0,
+            serious_ttc_max_s: 0.5,
+            serious_pet_max_s: 1.0,
+        }
+    }
+}
+
+impl ConflictParams {
+    pub fn is_default(&self) -> bool {
+        *self == ConflictParams::default()
+    }
 }
 
 /// Speed S = Δd/Δt over a backward window.
@@ -148,6 +199,8 @@ impl Default for FormulaParams {
             },
             grid: GridParams { cell_m: 1.0 },
             counts: CountParams { interval_s: 900.0 },
+            conflicts: ConflictParams::default(),
+            site_geometry_sha256: None,
         }
     }
 }
@@ -177,18 +230,25 @@ impl FormulaParams {
     /// Every settable dotted key with its current value, in order.
     pub fn entries(&self) -> Vec<(String, String)> {
         let mut out = Vec::new();
-        flatten(
-            "",
-            &serde_json::to_value(self).expect("serialises"),
-            &mut out,
-        );
+        flatten("", &self.full_tree(), &mut out);
         out
+    }
+
+    /// The parameters as a JSON tree including default-valued sections the
+    /// canonical JSON omits (so every key can be listed and set).
+    fn full_tree(&self) -> Value {
+        let mut tree = serde_json::to_value(self).expect("serialises");
+        if let Value::Object(map) = &mut tree {
+            map.entry("conflicts")
+                .or_insert_with(|| serde_json::to_value(&self.conflicts).expect("serialises"));
+        }
+        tree
     }
 
     /// Sets one dotted key (`risk.theta_s`) from its text form. Arrays are comma-separated
     /// (`risk.levels.pedestrian=7,10,14`). The result is validated.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), SchemaError> {
-        let mut tree = serde_json::to_value(&*self).expect("serialises");
+        let mut tree = self.full_tree();
         let known = || {
             self.entries()
                 .into_iter()
@@ -258,6 +318,16 @@ impl FormulaParams {
             ("pet.max_s", self.pet.max_s),
             ("grid.cell_m", self.grid.cell_m),
             ("counts.interval_s", self.counts.interval_s),
+            ("conflicts.ttc_max_s", self.conflicts.ttc_max_s),
+            ("conflicts.pet_max_s", self.conflicts.pet_max_s),
+            (
+                "conflicts.serious_ttc_max_s",
+                self.conflicts.serious_ttc_max_s,
+            ),
+            (
+                "conflicts.serious_pet_max_s",
+                self.conflicts.serious_pet_max_s,
+            ),
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -266,6 +336,21 @@ impl FormulaParams {
                     reason: format!("must be a positive number, got {v}"),
                 });
             }
+        }
+        let c = &self.conflicts;
+        if !(c.rear_end_max_deg.is_finite()
+            && c.crossing_min_deg.is_finite()
+            && 0.0 <= c.rear_end_max_deg
+            && c.rear_end_max_deg <= c.crossing_min_deg
+            && c.crossing_min_deg <= 180.0)
+        {
+            return Err(SchemaError::BadParameter {
+                key: "conflicts.rear_end_max_deg".into(),
+                reason: format!(
+                    "need 0 ≤ rear_end_max_deg ≤ crossing_min_deg ≤ 180, got {} and {}",
+                    c.rear_end_max_deg, c.crossing_min_deg
+                ),
+            });
         }
         for class in RoadUserClass::ALL {
             let w = *self.risk.weight.get(class);
@@ -338,6 +423,31 @@ mod tests {
         assert!(p.set("risk.levels.pedestrian", "10,7,14").is_err());
         assert!(p.set("risk.weight.cyclist", "5").is_err());
         assert_eq!(p, FormulaParams::default(), "failed sets change nothing");
+    }
+
+    #[test]
+    fn older_sets_without_conflicts_parse_and_keep_their_hash() {
+        let p = FormulaParams::default();
+        let json = p.canonical_json();
+        assert!(!json.contains("conflicts") && !json.contains("site_geometry"));
+        let back = FormulaParams::from_json(&json).unwrap();
+        assert_eq!(back.conflicts, ConflictParams::default());
+        assert_eq!(back.sha256(), p.sha256());
+        let mut q = p.clone();
+        q.set("conflicts.ttc_max_s", "2").unwrap();
+        assert_eq!(q.conflicts.ttc_max_s, 2.0);
+        assert_ne!(q.sha256(), p.sha256());
+        assert_eq!(FormulaParams::from_json(&q.canonical_json()).unwrap(), q);
+        assert!(
+            p.entries()
+                .iter()
+                .any(|(k, v)| k == "conflicts.crossing_min_deg" && v == "85.0")
+        );
+        assert!(q.set("conflicts.rear_end_max_deg", "90").is_err());
+        let mut r = p.clone();
+        r.site_geometry_sha256 = Some("ab".into());
+        assert_ne!(r.sha256(), p.sha256());
+        assert_eq!(FormulaParams::from_json(&r.canonical_json()).unwrap(), r);
     }
 
     #[test]

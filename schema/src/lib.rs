@@ -7,6 +7,7 @@ pub mod error;
 pub mod events;
 pub mod formula;
 pub mod layout;
+pub mod site;
 
 pub use class::RoadUserClass;
 pub use error::{Result, SchemaError};
@@ -15,6 +16,7 @@ pub use events::{
     PointSource, RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
 };
 pub use formula::FormulaParams;
+pub use site::{SiteError, SiteGeometry, Zone, ZoneKind};
 
 /// The crate version recorded in every run.
 pub const SOFTWARE_VERSION: &str = concat!("crosswatch ", env!("CARGO_PKG_VERSION"));

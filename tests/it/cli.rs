@@ -279,3 +279,74 @@ fn eval_mot_scores_a_prediction_against_ground_truth() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn derive_with_a_site_file_adds_movements() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let site = dir.path().join("site.toml");
+    std::fs::write(
+        &site,
+        "site = \"x\"\n\
+         [[zones]]\nname = \"west leg\"\nkind = \"approach\"\napproach = \"W\"\npolygon = [[-60.0, -10.0], [-10.0, -10.0], [-10.0, 10.0], [-60.0, 10.0]]\n\
+         [[zones]]\nname = \"east leg\"\nkind = \"approach\"\napproach = \"E\"\npolygon = [[10.0, -10.0], [60.0, -10.0], [60.0, 10.0], [10.0, 10.0]]\n\
+         [[zones]]\nname = \"north leg\"\nkind = \"approach\"\napproach = \"N\"\npolygon = [[-10.0, 10.0], [10.0, 10.0], [10.0, 60.0], [-10.0, 60.0]]\n",
+    )
+    .unwrap();
+    // A car west → east (through) and one west → north (a left turn in a y-up frame).
+    let mut csv = String::from("track_id,class,t,x,y\n");
+    for i in 0..=100 {
+        let t = i as f64 * 0.1;
+        csv += &format!("1,vehicle,{t},{},-3\n", -40.0 + 8.0 * t);
+        let (x, y) = if t < 5.0 {
+            (-40.0 + 8.0 * t, -3.0)
+        } else {
+            (0.0, -3.0 + 8.0 * (t - 5.0))
+        };
+        csv += &format!("2,vehicle,{t},{x},{y}\n");
+    }
+    let file = dir.path().join("tracks.csv");
+    std::fs::write(&file, csv).unwrap();
+    ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            file.to_str().unwrap(),
+            "--site",
+            "x",
+        ],
+    ));
+    ok(&crosswatch(
+        &store,
+        &["derive", "--site", site.to_str().unwrap()],
+    ));
+    let m = query_json(
+        &store,
+        "SELECT object_id, movement, turn FROM movements ORDER BY object_id",
+    );
+    assert_eq!(m.len(), 2, "{m:?}");
+    assert_eq!(
+        (
+            m[0]["movement"].as_str().unwrap(),
+            m[0]["turn"].as_str().unwrap()
+        ),
+        ("W→E", "through")
+    );
+    assert_eq!(
+        (
+            m[1]["movement"].as_str().unwrap(),
+            m[1]["turn"].as_str().unwrap()
+        ),
+        ("W→N", "left")
+    );
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "site = \"x\"\n[[zones]]\nname = \"a\"\nkind = \"approach\"\npolygon = [[0.0, 0.0], [1.0, 1.0]]\n").unwrap();
+    let out = crosswatch(&store, &["derive", "--site", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("bad.toml"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
