@@ -38,4 +38,4 @@ mod mot;
 pub use assignment::min_cost_assignment;
 pub use error::{EvalError, Result};
 pub use metrics::{MotMetrics, evaluate};
-pub use mot::{MotBox, iou, read_mot, write_mot};
+pub use mot::{MotBox, iou, parse_mot, read_mot, write_mot};

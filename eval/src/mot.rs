@@ -129,22 +129,44 @@ pub fn read_mot(path: impl AsRef<Path>) -> Result<Vec<MotBox>> {
             line: line_no,
             source,
         })?;
-        let text = if line_no == 1 {
-            line.trim_start_matches('\u{feff}')
-        } else {
-            line.as_str()
-        };
-        if text.trim().is_empty() {
-            continue;
-        }
-        let parsed = parse_line(text).map_err(|reason| EvalError::Parse {
-            path: path.to_path_buf(),
-            line: line_no,
-            reason,
-        })?;
-        boxes.push(parsed);
+        push_line(path, line_no, &line, &mut boxes)?;
     }
     Ok(boxes)
+}
+
+/// Parses the text of a MOTChallenge file, as [`read_mot`] does for a file on
+/// disk; `name` is only used in error messages.
+///
+/// # Errors
+///
+/// [`EvalError::Parse`] (with `name` and line) for the malformed lines
+/// [`read_mot`] rejects.
+pub fn parse_mot(name: impl AsRef<Path>, text: &str) -> Result<Vec<MotBox>> {
+    let path = name.as_ref();
+    let mut boxes = Vec::new();
+    for (index, line) in text.lines().enumerate() {
+        push_line(path, index + 1, line, &mut boxes)?;
+    }
+    Ok(boxes)
+}
+
+/// Parses line `line_no` (1-based) of `path` and appends its box, if any.
+fn push_line(path: &Path, line_no: usize, line: &str, boxes: &mut Vec<MotBox>) -> Result<()> {
+    let text = if line_no == 1 {
+        line.trim_start_matches('\u{feff}')
+    } else {
+        line
+    };
+    if text.trim().is_empty() {
+        return Ok(());
+    }
+    let parsed = parse_line(text).map_err(|reason| EvalError::Parse {
+        path: path.to_path_buf(),
+        line: line_no,
+        reason,
+    })?;
+    boxes.push(parsed);
+    Ok(())
 }
 
 /// Parses one non-blank line; the error is a human-readable reason.

@@ -34,7 +34,10 @@ pub use error::{GeometryError, Result};
 pub use homography::{Homography, HomographyFit, RansacOptions, Residual};
 pub use logged::LoggedCalibration;
 pub use mapper::{GroundMapper, bottom_centre_px};
-pub use opencv_xml::{read_opencv_extrinsics, read_opencv_intrinsics};
+pub use opencv_xml::{
+    parse_opencv_extrinsics, parse_opencv_intrinsics, read_opencv_extrinsics,
+    read_opencv_intrinsics,
+};
 pub use tsai::{TsaiModel, TsaiParametersMm};
 pub use two_view::{
     epipolar_line, essential_matrix, fundamental_matrix, point_line_distance_px, relative_pose,

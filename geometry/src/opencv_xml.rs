@@ -25,8 +25,13 @@ use crate::error::{GeometryError, Result};
 /// `distortion_coefficients` (OpenCV order k1, k2, p1, p2, k3).
 pub fn read_opencv_intrinsics(path: impl AsRef<Path>) -> Result<(Intrinsics, Distortion)> {
     let path = path.as_ref();
-    let text = read(path)?;
-    let doc = parse(&text, path)?;
+    parse_opencv_intrinsics(&read(path)?, path)
+}
+
+/// [`read_opencv_intrinsics`] on the text of a file; `path` is only used in error
+/// messages.
+pub fn parse_opencv_intrinsics(text: &str, path: &Path) -> Result<(Intrinsics, Distortion)> {
+    let doc = parse(text, path)?;
     let k = numbers(&doc, path, "camera_matrix")?;
     if k.len() != 9 {
         return Err(GeometryError::file(
@@ -48,8 +53,17 @@ pub fn read_opencv_extrinsics(
     metres_per_unit: f64,
 ) -> Result<([f64; 3], [f64; 3])> {
     let path = path.as_ref();
-    let text = read(path)?;
-    let doc = parse(&text, path)?;
+    parse_opencv_extrinsics(&read(path)?, path, metres_per_unit)
+}
+
+/// [`read_opencv_extrinsics`] on the text of a file; `path` is only used in error
+/// messages.
+pub fn parse_opencv_extrinsics(
+    text: &str,
+    path: &Path,
+    metres_per_unit: f64,
+) -> Result<([f64; 3], [f64; 3])> {
+    let doc = parse(text, path)?;
     let three = |name: &str| -> Result<[f64; 3]> {
         let v = numbers(&doc, path, name)?;
         <[f64; 3]>::try_from(v.as_slice()).map_err(|_| {
@@ -104,7 +118,13 @@ fn numbers(doc: &roxmltree::Document, path: &Path, name: &str) -> Result<Vec<f64
                     GeometryError::file(path, format!("{name}/{tag}: not a whole number: {raw:?}"))
                 })
             };
-            let expected = dim("rows")? * dim("cols")?;
+            let (rows, cols) = (dim("rows")?, dim("cols")?);
+            let expected = rows.checked_mul(cols).ok_or_else(|| {
+                GeometryError::file(
+                    path,
+                    format!("{name}: rows × cols = {rows} × {cols} is too large"),
+                )
+            })?;
             (data.text().unwrap_or(""), Some(expected))
         }
         None => (node.text().unwrap_or(""), None),

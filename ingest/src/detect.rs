@@ -511,7 +511,7 @@ mod rider_tests {
         );
         assert_eq!(cyclist.score, 0.9);
         assert!(
-            out.iter().any(|d| *d == walker),
+            out.contains(&walker),
             "a person beside the bicycle stays a pedestrian"
         );
     }

@@ -40,6 +40,16 @@ pub fn read_trajectory_csv(path: &Path, start_unix_s: f64) -> Result<TrajectoryF
     })
 }
 
+/// Parses and validates the bytes of a trajectory CSV, as [`read_trajectory_csv`]
+/// does for a file on disk; `name` is only used in error messages.
+pub fn parse_trajectory_csv(
+    name: &Path,
+    bytes: &[u8],
+    start_unix_s: f64,
+) -> Result<Vec<ImportedTrack>> {
+    parse(name, bytes, start_unix_s)
+}
+
 fn parse(path: &Path, bytes: &[u8], start_unix_s: f64) -> Result<Vec<ImportedTrack>> {
     let bad_file = |reason: String| IngestError::BadFile {
         path: path.to_owned(),

@@ -75,7 +75,7 @@ fn a_zero_length_video_is_refused_by_name() {
     std::fs::write(&video, b"").unwrap();
     let model = shared_data("models/yolox_nano_416.onnx");
     let out = ingest(&store, &video, &example_camera(), &model);
-    fails_naming(&out, "empty.avi", "");
+    fails_naming(&out, "empty.avi", "file is empty");
     assert_eq!(runs(&store), 0, "nothing is logged for an unreadable video");
 }
 
@@ -87,7 +87,7 @@ fn a_csv_renamed_to_avi_is_refused_by_name() {
     std::fs::copy(shared_data("pets2009/s2l1_world_gt.csv"), &video).unwrap();
     let model = shared_data("models/yolox_nano_416.onnx");
     let out = ingest(&store, &video, &example_camera(), &model);
-    fails_naming(&out, "not_a_video.avi", "");
+    fails_naming(&out, "not_a_video.avi", "cannot open it");
     assert_eq!(runs(&store), 0, "nothing is logged for an unreadable video");
 }
 
@@ -103,7 +103,7 @@ fn a_model_that_is_not_onnx_is_refused_by_name() {
         &example_camera(),
         &model,
     );
-    fails_naming(&out, "model.onnx", "");
+    fails_naming(&out, "model.onnx", "not a loadable ONNX model");
     assert_eq!(runs(&store), 0, "nothing is logged without a model");
 }
 
@@ -236,7 +236,7 @@ fn malformed_mot_files_are_refused_with_file_and_line() {
             bad.to_str().unwrap(),
         ],
     );
-    fails_naming(&out, "latin1.txt", "");
+    fails_naming(&out, "latin1.txt:2", "valid UTF-8");
 }
 
 /// A store with the PETS ground truth imported and sealed; returns the segment files.

@@ -129,3 +129,20 @@ fn writing_an_invalid_box_fails_before_creating_the_file() {
     assert!(err.to_string().contains("out.txt:2:"), "{err}");
     assert!(!path.exists());
 }
+
+#[test]
+fn parse_mot_reads_text_like_read_mot() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "\u{feff}1,1,10,20,30,40\r\n\n2,1.0,11,21,30,40,0.5,-1,-1,-1\n";
+    let path = write_text(dir.path(), "gt.txt", text);
+    let from_file = crosswatch_eval::read_mot(&path).unwrap();
+    assert_eq!(
+        crosswatch_eval::parse_mot("gt.txt", text).unwrap(),
+        from_file
+    );
+    assert_eq!(from_file.len(), 2);
+    let message = crosswatch_eval::parse_mot("pred.txt", "1,1,10,20,30,40\n\n1,2,x,1,1,1\n")
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("pred.txt:3"), "{message}");
+}

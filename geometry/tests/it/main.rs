@@ -4,6 +4,7 @@
 
 mod bad_inputs;
 mod common;
+mod fuzz_regressions;
 mod pets;
 mod properties;
 mod wildtrack;

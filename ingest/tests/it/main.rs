@@ -3,6 +3,7 @@
 
 mod calibrate;
 mod tracking;
+mod trajectory_csv;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,0 +1,1 @@
+<opencv_storage><camera_matrix type_id="opencv-matrix"><rows>9999999999999</rows><cols>9999999999999</cols><dt>d</dt><data>1</data></camera_matrix></opencv_storage>
