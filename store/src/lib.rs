@@ -81,6 +81,45 @@ pub struct DerivationRecord {
     pub input_rows: u64,
 }
 
+/// The run with this key, if any.
+pub(crate) fn find_run(
+    tx: &rusqlite::Transaction<'_>,
+    run_key: &str,
+) -> rusqlite::Result<Option<i64>> {
+    tx.query_row(
+        "SELECT run_id FROM runs WHERE run_key = ?1",
+        [run_key],
+        |r| r.get(0),
+    )
+    .optional()
+}
+
+/// Appends a run row; returns its id.
+pub(crate) fn insert_run(
+    tx: &rusqlite::Transaction<'_>,
+    run: &NewRun,
+    run_key: &str,
+) -> rusqlite::Result<i64> {
+    tx.execute(
+        &format!(
+            "INSERT INTO runs (run_key, kind, site, camera, source_path, content_sha256, \
+             params_json, software_version, created_at) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+        ),
+        params![
+            run_key,
+            run.kind.as_str(),
+            run.site,
+            run.camera,
+            run.source_path,
+            run.content_sha256,
+            run.params_json,
+            run.software_version
+        ],
+    )?;
+    Ok(tx.last_insert_rowid())
+}
+
 impl Store {
     /// Opens (creating if needed) the store in `dir` and applies pending migrations.
     pub fn open(dir: &Path) -> Result<Store> {
@@ -168,36 +207,10 @@ impl Store {
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(sql)?;
-        let existing: Option<i64> = tx
-            .query_row(
-                "SELECT run_id FROM runs WHERE run_key = ?1",
-                [&run_key],
-                |r| r.get(0),
-            )
-            .optional()
-            .map_err(sql)?;
-        if let Some(run_id) = existing {
+        if let Some(run_id) = find_run(&tx, &run_key).map_err(sql)? {
             return Ok(AppendOutcome::AlreadyPresent { run_id });
         }
-        tx.execute(
-            &format!(
-                "INSERT INTO runs (run_key, kind, site, camera, source_path, content_sha256, \
-                 params_json, software_version, created_at) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
-            ),
-            params![
-                run_key,
-                run.kind.as_str(),
-                run.site,
-                run.camera,
-                run.source_path,
-                run.content_sha256,
-                run.params_json,
-                run.software_version
-            ],
-        )
-        .map_err(sql)?;
-        let run_id = tx.last_insert_rowid();
+        let run_id = insert_run(&tx, run, &run_key).map_err(sql)?;
         let mut points = 0u64;
         {
             let mut insert_object = tx

@@ -58,38 +58,11 @@ impl Store {
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(sql)?;
-        let existing: Option<i64> = tx
-            .query_row(
-                "SELECT run_id FROM runs WHERE run_key = ?1",
-                [&run_key],
-                |r| r.get(0),
-            )
-            .optional()
-            .map_err(sql)?;
+        let existing = crate::find_run(&tx, &run_key).map_err(sql)?;
         let state = match existing {
-            None => {
-                tx.execute(
-                    &format!(
-                        "INSERT INTO runs (run_key, kind, site, camera, source_path, content_sha256, \
-                         params_json, software_version, created_at) \
-                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
-                    ),
-                    params![
-                        run_key,
-                        run.kind.as_str(),
-                        run.site,
-                        run.camera,
-                        run.source_path,
-                        run.content_sha256,
-                        run.params_json,
-                        run.software_version
-                    ],
-                )
-                .map_err(sql)?;
-                RunState::New {
-                    run_id: tx.last_insert_rowid(),
-                }
-            }
+            None => RunState::New {
+                run_id: crate::insert_run(&tx, run, &run_key).map_err(sql)?,
+            },
             Some(run_id) => {
                 let completed: bool = tx
                     .query_row(
