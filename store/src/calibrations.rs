@@ -3,7 +3,7 @@
 
 use rusqlite::{OptionalExtension, TransactionBehavior, params};
 
-use crate::{NOW, Result, Store, StoreError};
+use crate::{NOW, Result, Store, sql_error};
 
 /// A calibration as recorded.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -26,15 +26,11 @@ impl Store {
         model_json: &str,
     ) -> Result<(CalibrationRecord, bool)> {
         crosswatch_schema::layout::validate_site_name(site)?;
-        let log_path = self.log_path().to_owned();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let newest: Option<(i64, i64, String)> = tx
             .query_row(
                 "SELECT calibration_id, version, model_json FROM calibrations \
@@ -43,7 +39,7 @@ impl Store {
                 |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
             )
             .optional()
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if let Some((calibration_id, version, json)) = &newest
             && json == model_json
         {
@@ -66,9 +62,9 @@ impl Store {
             ),
             params![site, camera, version, model_json],
         )
-        .map_err(sql)?;
+        .map_err(&sql)?;
         let calibration_id = tx.last_insert_rowid();
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok((
             CalibrationRecord {
                 calibration_id,

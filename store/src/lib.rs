@@ -81,6 +81,16 @@ pub struct DerivationRecord {
     pub input_rows: u64,
 }
 
+/// Maps a rusqlite error to one naming the log file; owns its path, so the store can
+/// be borrowed mutably while it is alive.
+pub(crate) fn sql_error(log_path: &Path) -> impl Fn(rusqlite::Error) -> StoreError + use<> {
+    let path = log_path.to_owned();
+    move |source| StoreError::Sqlite {
+        path: path.clone(),
+        source,
+    }
+}
+
 /// The run with this key, if any.
 pub(crate) fn find_run(
     tx: &rusqlite::Transaction<'_>,
@@ -132,12 +142,12 @@ impl Store {
             path: log_path.clone(),
             source,
         };
-        let mut conn = Connection::open(&log_path).map_err(sql)?;
+        let mut conn = Connection::open(&log_path).map_err(&sql)?;
         conn.busy_timeout(std::time::Duration::from_secs(5))
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let mode: String = conn
             .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if !mode.eq_ignore_ascii_case("wal") {
             return Err(StoreError::Corrupt {
                 path: log_path,
@@ -145,7 +155,7 @@ impl Store {
             });
         }
         conn.execute_batch("PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON;")
-            .map_err(sql)?;
+            .map_err(&sql)?;
         migrations::apply(&mut conn).map_err(|e| match e {
             migrations::MigrationError::Sqlite(source) => StoreError::Sqlite {
                 path: log_path.clone(),
@@ -198,43 +208,39 @@ impl Store {
     ) -> Result<AppendOutcome> {
         layout::validate_site_name(&run.site)?;
         let run_key = run.run_key();
-        let log_path = self.log_path.clone();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
-        if let Some(run_id) = find_run(&tx, &run_key).map_err(sql)? {
+            .map_err(&sql)?;
+        if let Some(run_id) = find_run(&tx, &run_key).map_err(&sql)? {
             return Ok(AppendOutcome::AlreadyPresent { run_id });
         }
-        let run_id = insert_run(&tx, run, &run_key).map_err(sql)?;
+        let run_id = insert_run(&tx, run, &run_key).map_err(&sql)?;
         let mut points = 0u64;
         {
             let mut insert_object = tx
                 .prepare("INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)")
-                .map_err(sql)?;
+                .map_err(&sql)?;
             let mut insert_point = tx
                 .prepare(
                     "INSERT INTO trajectory_points (object_id, t_s, x_m, y_m) VALUES (?1, ?2, ?3, ?4)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for track in tracks {
                 insert_object
                     .execute(params![run_id, track.source_track_id, track.class.as_str()])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 let object_id = tx.last_insert_rowid();
                 for p in &track.points {
                     insert_point
                         .execute(params![object_id, p.t_s, p.x_m, p.y_m])
-                        .map_err(sql)?;
+                        .map_err(&sql)?;
                     points += 1;
                 }
             }
         }
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(AppendOutcome::Added {
             run_id,
             objects: tracks.len() as u64,
@@ -288,15 +294,11 @@ impl Store {
     pub fn append_formula_set(&mut self, params: &FormulaParams) -> Result<(i64, bool)> {
         params.validate()?;
         let hash = params.sha256();
-        let log_path = self.log_path.clone();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let existing: Option<i64> = tx
             .query_row(
                 "SELECT formula_version FROM formula_sets WHERE params_sha256 = ?1",
@@ -304,7 +306,7 @@ impl Store {
                 |r| r.get(0),
             )
             .optional()
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if let Some(v) = existing {
             return Ok((v, false));
         }
@@ -314,9 +316,9 @@ impl Store {
             ),
             params![hash, params.canonical_json()],
         )
-        .map_err(sql)?;
+        .map_err(&sql)?;
         let version = tx.last_insert_rowid();
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok((version, true))
     }
 
@@ -347,19 +349,15 @@ impl Store {
     /// Records materialised view files (already durable) for a formula version, in one
     /// transaction.
     pub fn append_derivations(&mut self, records: &[DerivationRecord]) -> Result<()> {
-        let log_path = self.log_path.clone();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
-        let tx = self.conn.transaction().map_err(sql)?;
+        let sql = sql_error(self.log_path());
+        let tx = self.conn.transaction().map_err(&sql)?;
         {
             let mut stmt = tx
                 .prepare(&format!(
                     "INSERT INTO derivations (formula_version, view_name, input_watermark, path, rows, \
                      bytes, sha256, input_rows, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
                 ))
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for d in records {
                 stmt.execute(params![
                     d.formula_version,
@@ -371,10 +369,10 @@ impl Store {
                     d.sha256,
                     d.input_rows as i64
                 ])
-                .map_err(sql)?;
+                .map_err(&sql)?;
             }
         }
-        tx.commit().map_err(sql)
+        tx.commit().map_err(&sql)
     }
 
     /// The newest segment id: what a derivation made now would have read.

@@ -17,7 +17,7 @@ use crosswatch_schema::layout;
 use rusqlite::{TransactionBehavior, params};
 
 use crate::parquet_file::{AtomicParquetWriter, sync_dir};
-use crate::{Result, Store, StoreError};
+use crate::{Result, Store, StoreError, sql_error};
 
 /// Rows per Arrow batch written into a segment.
 const BATCH_ROWS: usize = 65_536;
@@ -170,15 +170,11 @@ impl Store {
         let schema = layout::sealed_schema(spec.table)
             .ok_or_else(|| StoreError::Internal(format!("no schema for {}", spec.table)))?;
         let store_dir = self.dir().to_owned();
-        let log_path = self.log_path().to_owned();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
+            .map_err(&sql)?;
 
         let listed: Vec<String> = tx
             .prepare("SELECT path FROM segments WHERE table_name = ?1")
@@ -186,7 +182,7 @@ impl Store {
                 s.query_map([spec.table], |r| r.get(0))?
                     .collect::<Result<Vec<String>, _>>()
             })
-            .map_err(sql)?;
+            .map_err(&sql)?;
         remove_unlisted(
             &store_dir,
             &store_dir.join("segments").join(spec.table),
@@ -199,7 +195,7 @@ impl Store {
                 [spec.table],
                 |r| r.get(0),
             )
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let newest: i64 = tx
             .query_row(
                 &format!(
@@ -209,7 +205,7 @@ impl Store {
                 [],
                 |r| r.get(0),
             )
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if newest <= high_water {
             return Ok(Vec::new());
         }
@@ -217,11 +213,11 @@ impl Store {
 
         let mut parts: BTreeMap<(String, String), Partition> = BTreeMap::new();
         {
-            let mut stmt = tx.prepare(spec.select).map_err(sql)?;
-            let mut rows = stmt.query(params![high_water, newest]).map_err(sql)?;
-            while let Some(row) = rows.next().map_err(sql)? {
-                let site: String = row.get(spec.site_col).map_err(sql)?;
-                let t_s: f64 = row.get(spec.t_col).map_err(sql)?;
+            let mut stmt = tx.prepare(spec.select).map_err(&sql)?;
+            let mut rows = stmt.query(params![high_water, newest]).map_err(&sql)?;
+            while let Some(row) = rows.next().map_err(&sql)? {
+                let site: String = row.get(spec.site_col).map_err(&sql)?;
+                let t_s: f64 = row.get(spec.t_col).map_err(&sql)?;
                 let key = (site, layout::utc_date(t_s));
                 if !parts.contains_key(&key) {
                     let relative_path =
@@ -247,7 +243,7 @@ impl Store {
                 }
                 let part = parts.get_mut(&key).expect("inserted above");
                 for (i, col) in part.columns.iter_mut().enumerate() {
-                    col.push(row, i).map_err(sql)?;
+                    col.push(row, i).map_err(&sql)?;
                 }
                 part.pending += 1;
                 if part.pending >= BATCH_ROWS {
@@ -279,7 +275,7 @@ impl Store {
                      rows, bytes, sha256, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, {})",
                     crate::NOW
                 ))
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for r in &records {
                 insert
                     .execute(params![
@@ -293,10 +289,10 @@ impl Store {
                         r.bytes as i64,
                         r.sha256
                     ])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
             }
         }
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(records)
     }
 }

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use crosswatch_schema::{NewRun, VideoBatch, layout};
 use rusqlite::{OptionalExtension, TransactionBehavior, params};
 
-use crate::{NOW, Result, Store, StoreError};
+use crate::{NOW, Result, Store, StoreError, sql_error};
 
 /// Where a run stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,19 +49,15 @@ impl Store {
     pub fn begin_run(&mut self, run: &NewRun) -> Result<RunState> {
         layout::validate_site_name(&run.site)?;
         let run_key = run.run_key();
-        let log_path = self.log_path().to_owned();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
-        let existing = crate::find_run(&tx, &run_key).map_err(sql)?;
+            .map_err(&sql)?;
+        let existing = crate::find_run(&tx, &run_key).map_err(&sql)?;
         let state = match existing {
             None => RunState::New {
-                run_id: crate::insert_run(&tx, run, &run_key).map_err(sql)?,
+                run_id: crate::insert_run(&tx, run, &run_key).map_err(&sql)?,
             },
             Some(run_id) => {
                 let completed: bool = tx
@@ -70,7 +66,7 @@ impl Store {
                         [run_id],
                         |r| r.get(0),
                     )
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 if completed {
                     RunState::Completed { run_id }
                 } else {
@@ -80,7 +76,7 @@ impl Store {
                             [run_id],
                             |r| Ok((r.get(0)?, r.get(1)?)),
                         )
-                        .map_err(sql)?;
+                        .map_err(&sql)?;
                     RunState::Incomplete {
                         run_id,
                         last_frame_index: last.map(|v| v as u64),
@@ -89,7 +85,7 @@ impl Store {
                 }
             }
         };
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(state)
     }
 
@@ -101,22 +97,18 @@ impl Store {
         ) else {
             return Ok(BatchCounts::default());
         };
-        let log_path = self.log_path().to_owned();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let (batches, checkpoint): (i64, Option<i64>) = tx
             .query_row(
                 "SELECT count(*), max(last_frame_index) FROM run_checkpoints WHERE run_id = ?1",
                 [run_id],
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if let Some(done) = checkpoint
             && first as i64 <= done
         {
@@ -128,11 +120,11 @@ impl Store {
         {
             let mut frame = tx
                 .prepare_cached("INSERT INTO frames (run_id, frame_index, t_s) VALUES (?1, ?2, ?3)")
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for f in &batch.frames {
                 frame
                     .execute(params![run_id, f.frame_index as i64, f.t_s])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 counts.frames += 1;
             }
             let mut det = tx
@@ -140,7 +132,7 @@ impl Store {
                     "INSERT INTO detections (run_id, frame_index, stage, class, score, left_px, top_px, \
                      width_px, height_px) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for d in &batch.detections {
                 det.execute(params![
                     run_id,
@@ -153,7 +145,7 @@ impl Store {
                     d.bbox.width_px,
                     d.bbox.height_px
                 ])
-                .map_err(sql)?;
+                .map_err(&sql)?;
                 counts.detections += 1;
             }
             let mut objects: HashMap<String, i64> = HashMap::new();
@@ -161,12 +153,12 @@ impl Store {
                 .prepare_cached(
                     "SELECT object_id FROM objects WHERE run_id = ?1 AND source_track_id = ?2",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             let mut insert_object = tx
                 .prepare_cached(
                     "INSERT INTO objects (run_id, source_track_id, class) VALUES (?1, ?2, ?3)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             // The object of a track id: found, or created with the track's class. World
             // points name a track that must already have an object.
             let mut object_id = |track_id: &str, class: Option<&str>| -> Result<i64> {
@@ -176,13 +168,13 @@ impl Store {
                 let found: Option<i64> = find_object
                     .query_row(params![run_id, track_id], |r| r.get(0))
                     .optional()
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 let id = match (found, class) {
                     (Some(id), _) => id,
                     (None, Some(class)) => {
                         insert_object
                             .execute(params![run_id, track_id, class])
-                            .map_err(sql)?;
+                            .map_err(&sql)?;
                         tx.last_insert_rowid()
                     }
                     (None, None) => {
@@ -200,7 +192,7 @@ impl Store {
                      width_px, height_px, foot_u_px, foot_v_px, source) \
                      VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for p in &batch.track_points {
                 let id = object_id(&p.track_id, Some(p.class.as_str()))?;
                 point
@@ -217,7 +209,7 @@ impl Store {
                         p.foot_v_px,
                         p.source.as_str()
                     ])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 counts.track_points += 1;
             }
             let mut world = tx
@@ -225,7 +217,7 @@ impl Store {
                     "INSERT INTO world_points (object_id, t_s, x_m, y_m, sigma, cameras, calibration_id) \
                      VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for w in &batch.world_points {
                 let id = object_id(&w.track_id, None)?;
                 world
@@ -238,7 +230,7 @@ impl Store {
                         w.cameras,
                         w.calibration_id
                     ])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
                 counts.world_points += 1;
             }
         }
@@ -259,8 +251,8 @@ impl Store {
                 counts.world_points as i64
             ],
         )
-        .map_err(sql)?;
-        tx.commit().map_err(sql)?;
+        .map_err(&sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(counts)
     }
 
@@ -431,28 +423,24 @@ impl Store {
         if self.run_has_world_points_of(run_id, calibration_id)? {
             return Ok(0);
         }
-        let log_path = self.log_path().to_owned();
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(sql)?;
+            .map_err(&sql)?;
         {
             let mut stmt = tx
                 .prepare(
                     "INSERT INTO world_points (object_id, t_s, x_m, y_m, sigma, cameras, calibration_id) \
                      VALUES (?1, ?2, ?3, ?4, 0, ?5, ?6)",
                 )
-                .map_err(sql)?;
+                .map_err(&sql)?;
             for (object_id, t_s, x_m, y_m) in points {
                 stmt.execute(params![object_id, t_s, x_m, y_m, cameras, calibration_id])
-                    .map_err(sql)?;
+                    .map_err(&sql)?;
             }
         }
-        tx.commit().map_err(sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(points.len() as u64)
     }
 }
