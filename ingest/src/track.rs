@@ -1048,103 +1048,11 @@ pub fn assign_min_cost(
     cols: usize,
     cost: impl Fn(usize, usize) -> Option<f64>,
 ) -> Vec<Option<usize>> {
-    if rows == 0 || cols == 0 {
-        return vec![None; rows];
-    }
-    let table: Vec<Vec<Option<f64>>> = (0..rows)
-        .map(|r| (0..cols).map(|c| cost(r, c)).collect())
-        .collect();
-    let max_cost = table
-        .iter()
-        .flatten()
-        .flatten()
-        .fold(0.0_f64, |a, &b| a.max(b.abs()));
-    // A forbidden pair costs more than any assignment of allowed ones.
-    let forbidden = (1.0 + max_cost) * (1.0 + rows.max(cols) as f64);
-    let full = |r: usize, c: usize| table[r][c].unwrap_or(forbidden);
     let mut row_match = vec![None; rows];
-    if rows <= cols {
-        for (r, c) in hungarian(rows, cols, full).into_iter().enumerate() {
-            row_match[r] = Some(c);
-        }
-    } else {
-        for (c, r) in hungarian(cols, rows, |a, b| full(b, a))
-            .into_iter()
-            .enumerate()
-        {
-            row_match[r] = Some(c);
-        }
-    }
-    for (r, m) in row_match.iter_mut().enumerate() {
-        if let Some(c) = *m
-            && table[r][c].is_none()
-        {
-            *m = None;
-        }
+    for (r, c) in crosswatch_eval::min_cost_assignment(rows, cols, cost) {
+        row_match[r] = Some(c);
     }
     row_match
-}
-
-/// Minimum-cost assignment of `n` rows to distinct columns among `m ≥ n` (Kuhn–Munkres with
-/// potentials, O(n²·m)); returns the column of each row.
-fn hungarian(n: usize, m: usize, cost: impl Fn(usize, usize) -> f64) -> Vec<usize> {
-    // 1-based arrays; p[j] = row assigned to column j (0 = none).
-    let mut u = vec![0.0_f64; n + 1];
-    let mut v = vec![0.0_f64; m + 1];
-    let mut p = vec![0_usize; m + 1];
-    let mut way = vec![0_usize; m + 1];
-    for i in 1..=n {
-        p[0] = i;
-        let mut j0 = 0;
-        let mut minv = vec![f64::INFINITY; m + 1];
-        let mut used = vec![false; m + 1];
-        loop {
-            used[j0] = true;
-            let i0 = p[j0];
-            let mut delta = f64::INFINITY;
-            let mut j1 = 0;
-            for j in 1..=m {
-                if !used[j] {
-                    let cur = cost(i0 - 1, j - 1) - u[i0] - v[j];
-                    if cur < minv[j] {
-                        minv[j] = cur;
-                        way[j] = j0;
-                    }
-                    if minv[j] < delta {
-                        delta = minv[j];
-                        j1 = j;
-                    }
-                }
-            }
-            for j in 0..=m {
-                if used[j] {
-                    u[p[j]] += delta;
-                    v[j] -= delta;
-                } else {
-                    minv[j] -= delta;
-                }
-            }
-            j0 = j1;
-            if p[j0] == 0 {
-                break;
-            }
-        }
-        loop {
-            let j1 = way[j0];
-            p[j0] = p[j1];
-            j0 = j1;
-            if j0 == 0 {
-                break;
-            }
-        }
-    }
-    let mut row_col = vec![0; n];
-    for j in 1..=m {
-        if p[j] != 0 {
-            row_col[p[j] - 1] = j - 1;
-        }
-    }
-    row_col
 }
 
 #[cfg(test)]
