@@ -1,12 +1,17 @@
 //! `crosswatch bench --ingest VIDEO`: where ingest time goes, as ratios to decoding
-//! alone, measured in one run on the same video; plus peak RSS.
+//! alone, measured in one run on the same video; per-stage times of each pipeline
+//! configuration; plus peak RSS.
+//!
+//! The pipeline rows run as `crosswatch ingest` does ([`Pipeline::push`]: detection on a
+//! worker thread, overlapped with MOG2 and tracking) unless they say "sequential"
+//! ([`Pipeline::process`], everything on one thread).
 
 use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use crosswatch_ingest::detect::{Detector, YoloxDetector};
-use crosswatch_ingest::pipeline::{Pipeline, PipelineParams};
+use crosswatch_ingest::detect::{DEFAULT_INTRA_THREADS, Detector, YoloxDetector};
+use crosswatch_ingest::pipeline::{Pipeline, PipelineParams, StageTimes};
 use crosswatch_ingest::video::{Frame, VideoSource};
 
 fn frames(video: &Path, n: usize) -> Result<Vec<Frame>> {
@@ -24,21 +29,73 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-fn pipeline_fps(
+fn copy(frame: &Frame) -> Frame {
+    Frame {
+        index: frame.index,
+        t_s: frame.t_s,
+        image: frame.image.clone(),
+    }
+}
+
+/// One measured configuration.
+struct Row {
+    name: String,
+    fps: f64,
+    stages: Option<StageTimes>,
+}
+
+fn pipeline_row(
+    name: String,
     frames: &[Frame],
     detector: Option<Box<dyn Detector + Send>>,
     k: u32,
-) -> Result<f64> {
+    overlapped: bool,
+) -> Result<Row> {
     let params = PipelineParams {
         detect_every: k,
         ..PipelineParams::default()
     };
     let mut pipeline = Pipeline::new(detector, params)?;
+    // The copies are made before the clock starts: ingest receives owned frames.
+    let owned = if overlapped {
+        frames.iter().map(copy).collect::<Vec<_>>()
+    } else {
+        Vec::new()
+    };
     let t = Instant::now();
-    for f in frames {
-        pipeline.process(f)?;
+    if overlapped {
+        for f in owned {
+            pipeline.push(f)?;
+        }
+        pipeline.finish()?;
+    } else {
+        for f in frames {
+            pipeline.process(f)?;
+        }
     }
-    Ok(frames.len() as f64 / t.elapsed().as_secs_f64())
+    Ok(Row {
+        name,
+        fps: frames.len() as f64 / t.elapsed().as_secs_f64(),
+        stages: Some(pipeline.stage_times()),
+    })
+}
+
+/// Milliseconds per frame of each stage (detector steps per detected frame).
+fn stage_ms(s: &StageTimes) -> serde_json::Value {
+    let per_frame = |d: std::time::Duration| 1e3 * d.as_secs_f64() / s.frames.max(1) as f64;
+    let split = s.detect_split.unwrap_or_default();
+    let per_detection = |d: std::time::Duration| 1e3 * d.as_secs_f64() / split.frames.max(1) as f64;
+    serde_json::json!({
+        "mog2_ms_per_frame": per_frame(s.mog2),
+        "regions_ms_per_frame": per_frame(s.regions),
+        "track_ms_per_frame": per_frame(s.track),
+        "detect_ms_per_frame": per_frame(s.detect),
+        "detect_wait_ms_per_frame": per_frame(s.detect_wait),
+        "detect_pre_ms_per_detection": per_detection(split.pre),
+        "detect_network_ms_per_detection": per_detection(split.network),
+        "detect_post_ms_per_detection": per_detection(split.post),
+        "detections": split.frames,
+    })
 }
 
 pub fn run(
@@ -53,9 +110,12 @@ pub fn run(
         model.context("--model (or CROSSWATCH_MODEL) is needed for the ingest benchmark")?;
     let ort_lib =
         ort_lib.context("--ort-lib (or CROSSWATCH_ORT_LIB) is needed for the ingest benchmark")?;
-    let detector = || -> Result<Box<dyn Detector + Send>> {
-        Ok(Box::new(YoloxDetector::new(ort_lib, model, 0.3, 0.45)?))
+    let detector_with = |threads: usize| -> Result<Box<dyn Detector + Send>> {
+        Ok(Box::new(YoloxDetector::with_threads(
+            ort_lib, model, 0.3, 0.45, threads,
+        )?))
     };
+    let detector = || detector_with(DEFAULT_INTRA_THREADS);
 
     // Decode only, straight from the container.
     let t = Instant::now();
@@ -68,26 +128,59 @@ pub fn run(
 
     // The rest on frames decoded beforehand, so that each figure is its own stage.
     let frames = frames(video, n)?;
-    let mut d = detector()?;
-    let t = Instant::now();
-    for f in &frames {
-        d.detect(&f.image)?;
+    let mut rows = vec![Row {
+        name: "decode only".to_owned(),
+        fps: decode_fps,
+        stages: None,
+    }];
+    for (threads, label) in [
+        (
+            DEFAULT_INTRA_THREADS,
+            format!("{DEFAULT_INTRA_THREADS} ORT thread"),
+        ),
+        (0, "ORT default threads".to_owned()),
+    ] {
+        let mut d = detector_with(threads)?;
+        let t = Instant::now();
+        for f in &frames {
+            d.detect(&f.image)?;
+        }
+        rows.push(Row {
+            name: format!("detect every frame, {label}"),
+            fps: frames.len() as f64 / t.elapsed().as_secs_f64(),
+            stages: None,
+        });
     }
-    let detect_fps = frames.len() as f64 / t.elapsed().as_secs_f64();
-    let mut rows = vec![
-        ("decode only".to_owned(), decode_fps),
-        ("detect every frame".to_owned(), detect_fps),
-    ];
     for k in [1u32, 4, 8] {
-        rows.push((
+        rows.push(pipeline_row(
             format!("pipeline k = {k}"),
-            pipeline_fps(&frames, Some(detector()?), k)?,
-        ));
+            &frames,
+            Some(detector()?),
+            k,
+            true,
+        )?);
     }
-    rows.push((
+    rows.push(pipeline_row(
+        "pipeline k = 4, sequential".to_owned(),
+        &frames,
+        Some(detector()?),
+        4,
+        false,
+    )?);
+    rows.push(pipeline_row(
+        "pipeline k = 4, sequential, ORT default threads".to_owned(),
+        &frames,
+        Some(detector_with(0)?),
+        4,
+        false,
+    )?);
+    rows.push(pipeline_row(
         "pipeline k = 4, motion only".to_owned(),
-        pipeline_fps(&frames, None, 4)?,
-    ));
+        &frames,
+        None,
+        4,
+        true,
+    )?);
     // Two camera streams in parallel (one per core), aggregate frames/s.
     let t = Instant::now();
     std::thread::scope(|scope| -> Result<()> {
@@ -95,7 +188,9 @@ pub fn run(
             .map(|_| {
                 let det = detector();
                 let frames = &frames;
-                scope.spawn(move || -> Result<f64> { pipeline_fps(frames, Some(det?), 4) })
+                scope.spawn(move || -> Result<Row> {
+                    pipeline_row(String::new(), frames, Some(det?), 4, true)
+                })
             })
             .collect();
         for h in handles {
@@ -104,20 +199,28 @@ pub fn run(
         }
         Ok(())
     })?;
-    rows.push((
-        "2 parallel streams, k = 4 (total)".to_owned(),
-        2.0 * frames.len() as f64 / t.elapsed().as_secs_f64(),
-    ));
+    rows.push(Row {
+        name: "2 parallel streams, k = 4 (total)".to_owned(),
+        fps: 2.0 * frames.len() as f64 / t.elapsed().as_secs_f64(),
+        stages: None,
+    });
     let rss = peak_rss_mib();
+    let k4 = rows
+        .iter()
+        .find(|r| r.name == "pipeline k = 4")
+        .map_or(0.0, |r| r.fps);
 
     let result = serde_json::json!({
         "software_version": crosswatch_schema::SOFTWARE_VERSION,
         "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
         "video": video.display().to_string(),
         "frames": frames.len(),
-        "stages": rows.iter().map(|(name, fps)| serde_json::json!({
-            "stage": name, "frames_per_s": fps, "ratio_to_decode": fps / decode_fps
+        "stages": rows.iter().map(|r| serde_json::json!({
+            "stage": r.name, "frames_per_s": r.fps, "ratio_to_decode": r.fps / decode_fps,
+            "times": r.stages.as_ref().map(stage_ms),
         })).collect::<Vec<_>>(),
+        "k4_ratio_to_decode": k4 / decode_fps,
+        "k4_target_ratio": 0.12,
         "peak_rss_mib": rss,
     });
     std::fs::create_dir_all(results).with_context(|| format!("creating {}", results.display()))?;
@@ -129,10 +232,43 @@ pub fn run(
         return Ok(());
     }
     println!("{}: {} frames", video.display(), frames.len());
-    println!("{:<36} {:>10} {:>10}", "stage", "frames/s", "× decode");
-    for (name, fps) in &rows {
-        println!("{name:<36} {fps:>10.1} {:>10.3}", fps / decode_fps);
+    println!(
+        "{:<48} {:>9} {:>9}   ms/frame: {:>5} {:>5} {:>5} {:>6} {:>5}   ms/detection: {:>5} {:>6} {:>5}",
+        "stage",
+        "frames/s",
+        "× decode",
+        "mog2",
+        "regns",
+        "track",
+        "detect",
+        "wait",
+        "pre",
+        "ORT",
+        "post"
+    );
+    for r in &rows {
+        print!("{:<48} {:>9.1} {:>9.3}", r.name, r.fps, r.fps / decode_fps);
+        if let Some(s) = &r.stages {
+            let m = stage_ms(s);
+            let f = |k: &str| m[k].as_f64().unwrap_or(0.0);
+            print!(
+                "             {:>5.2} {:>5.2} {:>5.2} {:>6.2} {:>5.2}                 {:>5.2} {:>6.2} {:>5.2}",
+                f("mog2_ms_per_frame"),
+                f("regions_ms_per_frame"),
+                f("track_ms_per_frame"),
+                f("detect_ms_per_frame"),
+                f("detect_wait_ms_per_frame"),
+                f("detect_pre_ms_per_detection"),
+                f("detect_network_ms_per_detection"),
+                f("detect_post_ms_per_detection"),
+            );
+        }
+        println!();
     }
+    println!(
+        "full pipeline k = 4: {:.3} × decode-only (target ≥ 0.12)",
+        k4 / decode_fps
+    );
     if let Some(rss) = rss {
         println!("peak RSS {rss:.0} MiB");
     }

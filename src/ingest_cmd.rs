@@ -52,6 +52,10 @@ pub struct IngestArgs {
     /// Process at most this many frames (part of the run's parameters).
     #[arg(long)]
     pub max_frames: Option<u64>,
+    /// Also seal into Parquet after every this many committed batches, so that queries
+    /// see a long recording while it is ingested (0: seal at the end only).
+    #[arg(long, default_value_t = 0)]
+    pub seal_every_batches: usize,
     /// Print a JSON summary at the end.
     #[arg(long)]
     pub json: bool,
@@ -160,11 +164,15 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     };
     let (run_id, resume_after) = match store.begin_run(&run)? {
         RunState::Completed { run_id } => {
+            // A run killed after its completion was committed and before its seal
+            // finished has unsealed rows: seal them now (nothing to do otherwise).
+            store.seal()?;
             report(
                 args,
                 run_id,
                 "already ingested with these parameters: nothing added",
                 &store,
+                None,
             )?;
             return Ok(());
         }
@@ -195,30 +203,77 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     let mut pipeline = Pipeline::new(detector, params)?;
     let mut batch = VideoBatch::default();
     let started = Instant::now();
+    let mut timing = IngestTimes::default();
     let mut processed = 0u64;
     let mut last_index: Option<u64> = None;
-    let outcome: Result<()> = (|| {
-        while let Some(frame) = stream.recv()? {
-            if args.max_frames.is_some_and(|m| processed >= m) {
-                break;
-            }
-            last_index = Some(frame.index);
-            let out = pipeline.process(&frame)?;
-            processed += 1;
+    let mut batches_since_seal = 0usize;
+    // Turns pipeline outputs into events and commits full batches.
+    let mut take = |store: &mut Store,
+                    timing: &mut IngestTimes,
+                    batch: &mut VideoBatch,
+                    outputs: Vec<FrameOutput>|
+     -> Result<()> {
+        for out in outputs {
             bar.inc(1);
             if resume_after.is_some_and(|after| out.frame_index <= after) {
                 continue; // replayed: already in the log
             }
+            let t = Instant::now();
             add_frame(
-                &mut batch,
+                batch,
                 &out,
                 start_unix_s,
                 &camera,
                 calibration.calibration_id,
             )?;
+            timing.map_s += t.elapsed().as_secs_f64();
             if batch.frames.len() >= args.batch_frames {
-                store.append_video_batch(run_id, &std::mem::take(&mut batch))?;
+                let t = Instant::now();
+                store.append_video_batch(run_id, &std::mem::take(batch))?;
+                timing.append_s += t.elapsed().as_secs_f64();
+                batches_since_seal += 1;
+                if args.seal_every_batches > 0 && batches_since_seal >= args.seal_every_batches {
+                    let t = Instant::now();
+                    store.seal()?;
+                    timing.seal_s += t.elapsed().as_secs_f64();
+                    batches_since_seal = 0;
+                }
             }
+        }
+        Ok(())
+    };
+    let outcome: Result<()> = (|| {
+        // A decode error ends the stream; the frames before it still go through the
+        // pipeline (which holds up to k of them) and into the log.
+        let mut decode_error = None;
+        loop {
+            let t = Instant::now();
+            let next = stream.recv();
+            timing.decode_wait_s += t.elapsed().as_secs_f64();
+            let frame = match next {
+                Ok(Some(frame)) => frame,
+                Ok(None) => break,
+                Err(e) => {
+                    decode_error = Some(e);
+                    break;
+                }
+            };
+            if args.max_frames.is_some_and(|m| processed >= m) {
+                break;
+            }
+            last_index = Some(frame.index);
+            processed += 1;
+            let t = Instant::now();
+            let outputs = pipeline.push(frame)?;
+            timing.pipeline_s += t.elapsed().as_secs_f64();
+            take(&mut store, &mut timing, &mut batch, outputs)?;
+        }
+        let t = Instant::now();
+        let outputs = pipeline.finish()?;
+        timing.pipeline_s += t.elapsed().as_secs_f64();
+        take(&mut store, &mut timing, &mut batch, outputs)?;
+        if let Some(e) = decode_error {
+            return Err(e.into());
         }
         // A stream that yields clearly fewer frames than its container announces (1 %
         // and a frame of slack for containers whose count is an estimate) was truncated
@@ -237,7 +292,10 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     })();
     bar.finish_and_clear();
     // Whatever was processed before a failure is committed; the run stays incomplete.
+    let t = Instant::now();
     let flushed = store.append_video_batch(run_id, &std::mem::take(&mut batch));
+    timing.append_s += t.elapsed().as_secs_f64();
+    timing.stages = Some(pipeline.stage_times());
     match (outcome, flushed) {
         (Ok(()), Ok(_)) => {
             store.finish_run(
@@ -245,13 +303,17 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                 RunOutcome::Completed,
                 &format!("{processed} frames"),
             )?;
+            let t = Instant::now();
             store.seal()?;
-            let fps = processed as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            timing.seal_s += t.elapsed().as_secs_f64();
+            timing.total_s = started.elapsed().as_secs_f64();
+            let fps = processed as f64 / timing.total_s.max(1e-9);
             report(
                 args,
                 run_id,
                 &format!("ingested ({fps:.1} frames/s)"),
                 &store,
+                Some(&timing),
             )
         }
         (Err(e), flushed) => {
@@ -263,6 +325,38 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             )))
         }
         (Ok(()), Err(e)) => Err(e.into()),
+    }
+}
+
+/// Where an ingest's wall time went, seconds (printed with `--json`).
+#[derive(Debug, Default)]
+struct IngestTimes {
+    /// Waiting for the decode thread.
+    decode_wait_s: f64,
+    /// MOG2, tracking and waiting for the detection worker (see `stages`).
+    pipeline_s: f64,
+    /// Ground mapping and event building.
+    map_s: f64,
+    /// Committing batches.
+    append_s: f64,
+    /// Sealing into Parquet.
+    seal_s: f64,
+    total_s: f64,
+    /// The pipeline's own per-stage times.
+    stages: Option<crosswatch_ingest::pipeline::StageTimes>,
+}
+
+impl IngestTimes {
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "decode_wait_s": self.decode_wait_s,
+            "pipeline_s": self.pipeline_s,
+            "map_s": self.map_s,
+            "append_s": self.append_s,
+            "seal_s": self.seal_s,
+            "total_s": self.total_s,
+            "pipeline_stages": self.stages.map(|s| s.to_json()),
+        })
     }
 }
 
@@ -331,7 +425,13 @@ fn add_frame(
     Ok(())
 }
 
-fn report(args: &IngestArgs, run_id: i64, what: &str, store: &Store) -> Result<()> {
+fn report(
+    args: &IngestArgs,
+    run_id: i64,
+    what: &str,
+    store: &Store,
+    timing: Option<&IngestTimes>,
+) -> Result<()> {
     let d = store.run_digest(run_id)?;
     if args.json {
         println!(
@@ -339,6 +439,7 @@ fn report(args: &IngestArgs, run_id: i64, what: &str, store: &Store) -> Result<(
             serde_json::json!({
                 "run_id": run_id, "status": what, "frames": d.frames, "detections": d.detections,
                 "track_points": d.track_points, "world_points": d.world_points, "events_sha256": d.sha256,
+                "seconds": timing.map(IngestTimes::to_json),
             })
         );
     } else {

@@ -9,11 +9,13 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use opencv::core::{CV_8UC3, Mat, MatTraitConst, MatTraitConstManual, Size};
 use opencv::imgproc;
 use ort::environment::Environment;
 use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 
 use crosswatch_schema::RoadUserClass;
@@ -69,11 +71,36 @@ pub fn iou_ltwh(a: [f32; 4], b: [f32; 4]) -> f32 {
     if union > 0.0 { inter / union } else { 0.0 }
 }
 
+/// Cumulative time of a detector's steps (for the benchmark; timing never changes an output).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DetectTimes {
+    /// Resize, letterbox, conversion to the planar float tensor.
+    pub pre: Duration,
+    /// The network (ONNX Runtime `run`).
+    pub network: Duration,
+    /// Box decoding, NMS, rider merging.
+    pub post: Duration,
+    /// Frames detected.
+    pub frames: u64,
+}
+
 /// Anything that finds road users in a frame.
 pub trait Detector {
     /// Detects objects in `frame`, an 8-bit BGR image (`CV_8UC3`). Boxes are in `frame`'s pixels.
     fn detect(&mut self, frame: &Mat) -> Result<Vec<Detection>>;
+
+    /// Where the detector's time went so far, if it keeps count.
+    fn times(&self) -> Option<DetectTimes> {
+        None
+    }
 }
+
+/// Threads of ONNX Runtime's intra-op pool that [`YoloxDetector::new`] asks for: one, the
+/// calling thread. With overlapped detection ([`crate::pipeline::Pipeline::push`]) the
+/// network has a core of its own while tracking uses the other; a second ORT thread would
+/// only compete with the tracking (measured on 2 cores: `crosswatch bench --ingest`).
+/// Spinning of idle pool threads is off for the same reason.
+pub const DEFAULT_INTRA_THREADS: usize = 1;
 
 /// Side of the square network input, pixels.
 const INPUT_SIDE_PX: usize = 416;
@@ -140,6 +167,7 @@ pub struct YoloxDetector {
     input: Vec<f32>,
     /// The resized frame, reused across frames.
     resized: Mat,
+    times: DetectTimes,
 }
 
 impl std::fmt::Debug for YoloxDetector {
@@ -170,6 +198,25 @@ impl YoloxDetector {
         score_threshold: f32,
         nms_iou: f32,
     ) -> Result<YoloxDetector> {
+        Self::with_threads(
+            ort_lib,
+            model,
+            score_threshold,
+            nms_iou,
+            DEFAULT_INTRA_THREADS,
+        )
+    }
+
+    /// [`YoloxDetector::new`] with `intra_threads` threads in ONNX Runtime's intra-op pool
+    /// (0: ONNX Runtime's default, one per core, spinning while idle). The graph is
+    /// optimised at the highest level either way.
+    pub fn with_threads(
+        ort_lib: &Path,
+        model: &Path,
+        score_threshold: f32,
+        nms_iou: f32,
+        intra_threads: usize,
+    ) -> Result<YoloxDetector> {
         for (name, value) in [("score_threshold", score_threshold), ("nms_iou", nms_iou)] {
             if !(0.0..=1.0).contains(&value) {
                 return Err(IngestError::Internal(format!(
@@ -185,8 +232,21 @@ impl YoloxDetector {
             return Err(model_error("file does not exist".to_string()));
         }
         let env = ort_environment(ort_lib)?;
-        let session = Session::builder(&env)
+        let builder_error = |e: ort::Error<ort::session::builder::SessionBuilder>| {
+            model_error(format!("cannot create an ONNX Runtime session: {e}"))
+        };
+        let mut builder = Session::builder(&env)
             .map_err(|e| model_error(format!("cannot create an ONNX Runtime session: {e}")))?
+            .with_optimization_level(GraphOptimizationLevel::All)
+            .map_err(builder_error)?;
+        if intra_threads > 0 {
+            builder = builder
+                .with_intra_threads(intra_threads)
+                .map_err(builder_error)?
+                .with_intra_op_spinning(false)
+                .map_err(builder_error)?;
+        }
+        let session = builder
             .commit_from_file(model)
             .map_err(|e| model_error(format!("not a loadable ONNX model: {e}")))?;
         if !session.inputs().iter().any(|i| i.name() == INPUT_NAME) {
@@ -216,6 +276,7 @@ impl YoloxDetector {
             grid,
             input: vec![PAD_VALUE; 3 * INPUT_SIDE_PX * INPUT_SIDE_PX],
             resized: Mat::default(),
+            times: DetectTimes::default(),
         })
     }
 
@@ -291,8 +352,16 @@ struct Candidate {
 }
 
 impl Detector for YoloxDetector {
+    fn times(&self) -> Option<DetectTimes> {
+        Some(self.times)
+    }
+
     fn detect(&mut self, frame: &Mat) -> Result<Vec<Detection>> {
+        let started = Instant::now();
         let r = self.preprocess(frame)?;
+        let preprocessed = Instant::now();
+        self.times.pre += preprocessed - started;
+        self.times.frames += 1;
         let size = frame.size()?;
         let (frame_w_px, frame_h_px) = (size.width as f32, size.height as f32);
 
@@ -328,6 +397,8 @@ impl Detector for YoloxDetector {
             });
         }
 
+        let ran = Instant::now();
+        self.times.network += ran - preprocessed;
         let mut candidates = Vec::new();
         for (cell, &(grid_x, grid_y, stride_px)) in values.chunks_exact(CELL_LEN).zip(&self.grid) {
             let objectness = cell[4];
@@ -360,11 +431,13 @@ impl Detector for YoloxDetector {
         }
 
         let kept = nms_per_class(candidates, self.nms_iou);
-        Ok(merge_riders(
+        let detections = merge_riders(
             kept.into_iter()
                 .filter_map(|c| clip(c, frame_w_px, frame_h_px))
                 .collect(),
-        ))
+        );
+        self.times.post += ran.elapsed();
+        Ok(detections)
     }
 }
 

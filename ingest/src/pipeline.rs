@@ -15,9 +15,18 @@
 //! foreground mask; detection frames also run the detector, the region extraction and the box
 //! refinement.
 //!
+//! **Overlapped detection**: [`Pipeline::push`] / [`Pipeline::finish`] run the detector on a
+//! worker thread named `detect`, `detect_every` frames ahead of the tracking: a detection
+//! frame is handed to the worker as soon as it arrives, and the frames before it are tracked
+//! (MOG2, KLT, association) while the network runs, so on two cores the CNN and the rest
+//! of the pipeline proceed in parallel. Outputs come out in frame order, up to
+//! `detect_every` frames after their frame went in. A YOLOX detection depends only on its
+//! frame, so the outputs are exactly those of [`Pipeline::process`], whatever the thread
+//! timing (a test checks it). [`Pipeline::stage_times`] says where the time went.
+//!
 //! **Determinism**: the output depends only on the parameters, the detector and the frames
-//! given since the pipeline was created, in order: there is no randomness, no clock, no
-//! environment, and ties are broken by index. OpenCV's and ONNX Runtime's CPU kernels give
+//! given since the pipeline was created, in order: there is no randomness, no clock (stage
+//! timings are measured, never used), no environment, and ties are broken by index. OpenCV's and ONNX Runtime's CPU kernels give
 //! the same result for the same input with the same libraries on the same machine (a test
 //! checks two runs over 60 frames of PETS for equality); other library versions or CPUs may
 //! differ in the last bits, so a resume must run the same software, which a run's identity
@@ -33,13 +42,17 @@
 //! `pipeline_tracks_the_pets_pedestrians_above_the_baseline`). The baseline of a greedy IoU
 //! tracker on the same detections: MOTA 0.636, IDF1 0.459.
 
+use std::collections::VecDeque;
 use std::path::Path;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
-use opencv::core::MatTraitConst;
+use opencv::core::{Mat, MatTraitConst};
 use serde::{Deserialize, Serialize};
 
 use crate::decode::DecodeParams;
-use crate::detect::{Detection, Detector, YoloxDetector};
+use crate::detect::{DetectTimes, Detection, Detector, YoloxDetector};
 use crate::error::{IngestError, Result};
 use crate::refine::{
     MotionParams, RefineParams, Refiner, detections_from_regions, refine_detections,
@@ -129,6 +142,47 @@ pub struct FrameOutput {
     pub detection_frame: bool,
 }
 
+/// Cumulative time of each stage of a pipeline, for the benchmark and the ingest summary.
+/// (Timing never changes an output.)
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// MOG2 update (downscale, background model, grey frame for the flow).
+    pub mog2: Duration,
+    /// Mask clean-up, foreground regions and box refinement.
+    pub regions: Duration,
+    /// The detector (CNN or motion), as run on its thread; with overlapped detection this
+    /// overlaps the other stages.
+    pub detect: Duration,
+    /// The detector's split into pre-processing, ONNX Runtime and post-processing
+    /// (YOLOX only).
+    pub detect_split: Option<DetectTimes>,
+    /// Waiting for the detection worker (overlapped detection only): the part of `detect`
+    /// that did not overlap anything.
+    pub detect_wait: Duration,
+    /// The tracker: grey conversion, KLT, association, re-detection, track life.
+    pub track: Duration,
+    /// Frames timed.
+    pub frames: u64,
+}
+
+impl StageTimes {
+    /// Seconds per stage, as JSON: `{"mog2_s": …, "detect_pre_s": …, …, "frames": n}`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let split = self.detect_split.unwrap_or_default();
+        serde_json::json!({
+            "mog2_s": self.mog2.as_secs_f64(),
+            "regions_s": self.regions.as_secs_f64(),
+            "detect_s": self.detect.as_secs_f64(),
+            "detect_pre_s": split.pre.as_secs_f64(),
+            "detect_network_s": split.network.as_secs_f64(),
+            "detect_post_s": split.post.as_secs_f64(),
+            "detect_wait_s": self.detect_wait.as_secs_f64(),
+            "track_s": self.track.as_secs_f64(),
+            "frames": self.frames,
+        })
+    }
+}
+
 /// Detection, refinement and tracking of one camera.
 pub struct Pipeline {
     params: PipelineParams,
@@ -136,13 +190,72 @@ pub struct Pipeline {
     refiner: Refiner,
     tracker: Tracker,
     frames_processed: u64,
+    /// The detection worker of [`Pipeline::push`], started on the first push.
+    worker: Option<DetectWorker>,
+    /// Frames pushed and not yet processed, with whether each is a detection frame.
+    queue: VecDeque<(Frame, bool)>,
+    frames_pushed: u64,
+    times: StageTimes,
+}
+
+/// Detections of one frame, from the worker thread.
+type WorkerReply = (u64, Result<Vec<Detection>>, Duration, Option<DetectTimes>);
+
+/// The detector on its own thread: frames in, detections out, in order.
+struct DetectWorker {
+    requests: Option<SyncSender<(u64, Mat)>>,
+    replies: Receiver<WorkerReply>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl DetectWorker {
+    fn spawn(mut detector: Box<dyn Detector + Send>, capacity: usize) -> Result<DetectWorker> {
+        let (requests, inbox) = sync_channel::<(u64, Mat)>(capacity);
+        let (outbox, replies) = sync_channel::<WorkerReply>(capacity);
+        let handle = std::thread::Builder::new()
+            .name("detect".to_string())
+            .spawn(move || {
+                for (seq, image) in inbox {
+                    let started = Instant::now();
+                    let result = detector.detect(&image);
+                    let elapsed = started.elapsed();
+                    if outbox
+                        .send((seq, result, elapsed, detector.times()))
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+            })
+            .map_err(|e| IngestError::Internal(format!("cannot start the detect thread: {e}")))?;
+        Ok(DetectWorker {
+            requests: Some(requests),
+            replies,
+            handle: Some(handle),
+        })
+    }
+}
+
+impl Drop for DetectWorker {
+    fn drop(&mut self) {
+        // Closing the request channel ends the worker's loop, and dropping the reply
+        // channel fails a send it is blocked in; then it can be joined.
+        self.requests = None;
+        drop(std::mem::replace(&mut self.replies, sync_channel(0).1));
+        if let Some(handle) = self.handle.take() {
+            let _ = handle.join();
+        }
+    }
 }
 
 impl std::fmt::Debug for Pipeline {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Pipeline")
             .field("params", &self.params)
-            .field("has_detector", &self.detector.is_some())
+            .field(
+                "has_detector",
+                &(self.detector.is_some() || self.worker.is_some()),
+            )
             .field("frames_processed", &self.frames_processed)
             .finish_non_exhaustive()
     }
@@ -161,7 +274,16 @@ impl Pipeline {
             detector,
             params,
             frames_processed: 0,
+            worker: None,
+            queue: VecDeque::new(),
+            frames_pushed: 0,
+            times: StageTimes::default(),
         })
+    }
+
+    /// Where the time went so far.
+    pub fn stage_times(&self) -> StageTimes {
+        self.times
     }
 
     /// The parameters.
@@ -174,8 +296,105 @@ impl Pipeline {
         self.frames_processed
     }
 
-    /// Processes the next frame (8-bit BGR, every frame the same size).
+    /// Processes the next frame (8-bit BGR, every frame the same size), running the
+    /// detector on this thread. Not to be mixed with [`Pipeline::push`].
     pub fn process(&mut self, frame: &Frame) -> Result<FrameOutput> {
+        if self.worker.is_some() || self.frames_pushed > 0 {
+            return Err(IngestError::Internal(
+                "Pipeline::process after Pipeline::push".to_string(),
+            ));
+        }
+        self.process_frame(frame, None)
+    }
+
+    /// Takes the next frame and returns the outputs that are ready, in frame order: with a
+    /// detector, frame n's output comes out when frame n + `detect_every` is pushed (or at
+    /// [`Pipeline::finish`]), its detection having run on the worker thread in the meantime.
+    /// The outputs equal those of [`Pipeline::process`] on the same frames.
+    pub fn push(&mut self, frame: Frame) -> Result<Vec<FrameOutput>> {
+        if self.frames_processed > self.frames_pushed {
+            return Err(IngestError::Internal(
+                "Pipeline::push after Pipeline::process".to_string(),
+            ));
+        }
+        let detection_frame = self
+            .frames_pushed
+            .is_multiple_of(u64::from(self.params.detect_every));
+        let seq = self.frames_pushed;
+        self.frames_pushed += 1;
+        if detection_frame && let Some(detector) = self.detector.take() {
+            // A detector stays on the worker once it is there.
+            let capacity = 2;
+            self.worker = Some(DetectWorker::spawn(detector, capacity)?);
+        }
+        if detection_frame && let Some(worker) = &self.worker {
+            let image = frame.image.try_clone()?;
+            let sent = worker
+                .requests
+                .as_ref()
+                .is_some_and(|r| r.send((seq, image)).is_ok());
+            if !sent {
+                return Err(IngestError::Internal(
+                    "the detect thread is gone".to_string(),
+                ));
+            }
+        }
+        self.queue.push_back((frame, detection_frame));
+        let lookahead = if self.worker.is_some() {
+            self.params.detect_every as usize
+        } else {
+            0
+        };
+        let mut ready = Vec::new();
+        while self.queue.len() > lookahead {
+            ready.push(self.process_front()?);
+        }
+        Ok(ready)
+    }
+
+    /// The outputs of every frame pushed and not yet returned, in order.
+    pub fn finish(&mut self) -> Result<Vec<FrameOutput>> {
+        let mut ready = Vec::new();
+        while !self.queue.is_empty() {
+            ready.push(self.process_front()?);
+        }
+        Ok(ready)
+    }
+
+    fn process_front(&mut self) -> Result<FrameOutput> {
+        let (frame, detection_frame) = self
+            .queue
+            .pop_front()
+            .ok_or_else(|| IngestError::Internal("empty pipeline queue".to_string()))?;
+        let detections = match (&self.worker, detection_frame) {
+            (Some(worker), true) => {
+                let waited = Instant::now();
+                let (seq, result, elapsed, split) = worker
+                    .replies
+                    .recv()
+                    .map_err(|_| IngestError::Internal("the detect thread died".to_string()))?;
+                self.times.detect_wait += waited.elapsed();
+                self.times.detect += elapsed;
+                self.times.detect_split = split;
+                let expected = self.frames_processed;
+                if seq != expected {
+                    return Err(IngestError::Internal(format!(
+                        "detections of frame {seq} arrived for frame {expected}"
+                    )));
+                }
+                Some(result?)
+            }
+            _ => None,
+        };
+        self.process_frame(&frame, detections)
+    }
+
+    /// One frame; `detections` are the detector's output for it when it ran elsewhere.
+    fn process_frame(
+        &mut self,
+        frame: &Frame,
+        detected: Option<Vec<Detection>>,
+    ) -> Result<FrameOutput> {
         let image = &frame.image;
         if image.typ() != opencv::core::CV_8UC3 {
             return Err(IngestError::InvalidFrame(format!(
@@ -183,7 +402,10 @@ impl Pipeline {
                 image.typ()
             )));
         }
+        let t = Instant::now();
         self.refiner.update(image)?;
+        self.times.mog2 += t.elapsed();
+        self.times.frames += 1;
         let detection_frame = self
             .frames_processed
             .is_multiple_of(u64::from(self.params.detect_every));
@@ -198,33 +420,139 @@ impl Pipeline {
             detection_frame,
         };
         if !detection_frame {
+            let t = Instant::now();
             let foreground = if self.params.track.use_foreground_mask {
                 Some(self.refiner.foreground_mask()?)
             } else {
                 None
             };
+            self.times.regions += t.elapsed();
+            let t = Instant::now();
             output.track_points = self.tracker.step(image, None, foreground.as_ref())?;
+            self.times.track += t.elapsed();
             return Ok(output);
         }
 
-        let detections: Vec<Detection> = match &mut self.detector {
-            Some(detector) => detector
-                .detect(image)?
-                .into_iter()
-                .filter(|d| d.score >= self.params.score_threshold)
-                .collect(),
-            None => detections_from_regions(&self.params.motion, self.refiner.regions()?),
+        let threshold = self.params.score_threshold;
+        let above = |list: Vec<Detection>| -> Vec<Detection> {
+            list.into_iter().filter(|d| d.score >= threshold).collect()
         };
-        let refined = match &self.detector {
-            Some(_) => refine_detections(&self.params.refine, &detections, self.refiner.regions()?),
-            None => detections.clone(),
+        let has_detector = detected.is_some() || self.detector.is_some() || self.worker.is_some();
+        let detections: Vec<Detection> = match (detected, &mut self.detector) {
+            (Some(list), _) => above(list),
+            (None, Some(detector)) => {
+                let t = Instant::now();
+                let list = detector.detect(image)?;
+                self.times.detect += t.elapsed();
+                self.times.detect_split = detector.times();
+                above(list)
+            }
+            (None, None) => {
+                let t = Instant::now();
+                let list = detections_from_regions(&self.params.motion, self.refiner.regions()?);
+                self.times.detect += t.elapsed();
+                list
+            }
+        };
+        let t = Instant::now();
+        let refined = if has_detector {
+            refine_detections(&self.params.refine, &detections, self.refiner.regions()?)
+        } else {
+            detections.clone()
         };
         let foreground = self.refiner.foreground_mask()?;
+        self.times.regions += t.elapsed();
+        let t = Instant::now();
         output.track_points = self
             .tracker
             .step(image, Some(&refined), Some(&foreground))?;
+        self.times.track += t.elapsed();
         output.detections = detections;
         output.refined = refined;
         Ok(output)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use super::*;
+    use crate::decode::DecodedStream;
+
+    const SHARED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
+
+    fn shared(relative: &str) -> PathBuf {
+        let path = Path::new(SHARED_DATA).join(relative);
+        assert!(
+            path.is_file(),
+            "shared data file {} is missing",
+            path.display()
+        );
+        path
+    }
+
+    fn frames(n: usize) -> Vec<Frame> {
+        DecodedStream::spawn(&shared("video/vtest.avi"), &DecodeParams::default())
+            .expect("vtest.avi opens")
+            .take(n)
+            .collect::<Result<Vec<_>>>()
+            .expect("vtest.avi decodes")
+    }
+
+    fn pushed(pipeline: &mut Pipeline, frames: &[Frame]) -> Vec<FrameOutput> {
+        let mut out = Vec::new();
+        for f in frames {
+            let copy = Frame {
+                index: f.index,
+                t_s: f.t_s,
+                image: f.image.try_clone().expect("clone"),
+            };
+            out.extend(pipeline.push(copy).expect("push"));
+        }
+        out.extend(pipeline.finish().expect("finish"));
+        out
+    }
+
+    /// Overlapped detection gives exactly the outputs of the sequential pipeline, in order,
+    /// for the CNN (detection on the worker thread) and for the motion detector.
+    #[test]
+    fn pushed_frames_give_the_outputs_of_process() {
+        let ort_lib = std::env::var_os("CROSSWATCH_ORT_LIB")
+            .map(PathBuf::from)
+            .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)");
+        let model = shared("models/yolox_nano_416.onnx");
+        let frames = frames(45);
+        for (k, cnn) in [(4, true), (3, true), (4, false)] {
+            let params = PipelineParams {
+                detect_every: k,
+                ..PipelineParams::default()
+            };
+            let detector = || -> Option<Box<dyn Detector + Send>> {
+                cnn.then(|| {
+                    Box::new(
+                        params
+                            .yolox_detector(&ort_lib, &model)
+                            .expect("YOLOX loads"),
+                    ) as Box<dyn Detector + Send>
+                })
+            };
+            let mut sequential = Pipeline::new(detector(), params.clone()).expect("pipeline");
+            let expected: Vec<FrameOutput> = frames
+                .iter()
+                .map(|f| sequential.process(f).expect("process"))
+                .collect();
+            let mut overlapped = Pipeline::new(detector(), params.clone()).expect("pipeline");
+            let got = pushed(&mut overlapped, &frames);
+            assert_eq!(got.len(), frames.len());
+            let detections: usize = expected.iter().map(|o| o.detections.len()).sum();
+            assert!(detections > 20, "k = {k}: only {detections} detections");
+            for (a, b) in expected.iter().zip(&got) {
+                assert_eq!(a, b, "k = {k}, cnn {cnn}: frame {} differs", a.frame_index);
+            }
+            let times = overlapped.stage_times();
+            assert_eq!(times.frames, frames.len() as u64);
+            assert!(overlapped.process(&frames[0]).is_err(), "no mixing");
+        }
     }
 }

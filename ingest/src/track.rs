@@ -316,6 +316,10 @@ pub struct Tracker {
     /// Frames stepped so far.
     frame: u64,
     prev_gray: Mat,
+    /// The LK image pyramid of `prev_gray`, when the previous step built it.
+    prev_pyramid: Option<Vector<Mat>>,
+    /// The pyramid of the current frame built by `propagate`, kept for the next step.
+    next_pyramid: Option<Vector<Mat>>,
     frame_size: Size,
 }
 
@@ -329,6 +333,8 @@ impl Tracker {
             next_id: 1,
             frame: 0,
             prev_gray: Mat::default(),
+            prev_pyramid: None,
+            next_pyramid: None,
             frame_size: Size::default(),
         })
     }
@@ -385,6 +391,7 @@ impl Tracker {
             self.associate(frame, &gray, detections, foreground)?;
         }
         self.prev_gray = gray;
+        self.prev_pyramid = self.next_pyramid.take();
 
         let (fw, fh) = (size.width as f32, size.height as f32);
         let mut out = Vec::new();
@@ -433,8 +440,8 @@ impl Tracker {
                 epsilon: 0.01,
             };
             let window = Size::new(self.params.lk_window_px, self.params.lk_window_px);
-            let lk = |from: &Mat,
-                      to: &Mat,
+            let lk = |from: &Vector<Mat>,
+                      to: &Vector<Mat>,
                       pts: &Vector<Point2f>|
              -> Result<(Vector<Point2f>, Vector<u8>)> {
                 let mut next: Vector<Point2f> = Vector::new();
@@ -455,8 +462,32 @@ impl Tracker {
                 )?;
                 Ok((next, status))
             };
-            (forward, status_f) = lk(&self.prev_gray, gray, &prev_pts)?;
-            (backward, status_b) = lk(gray, &self.prev_gray, &forward)?;
+            // Each frame's pyramid is built once and serves the forward pass of this frame,
+            // the backward pass, and the next frame's forward pass. Built exactly as
+            // calcOpticalFlowPyrLK builds it from a plain image (no stored derivatives,
+            // reflect-101 pyramid border), so the result is the same.
+            let pyramid = |image: &Mat| -> Result<Vector<Mat>> {
+                let mut levels: Vector<Mat> = Vector::new();
+                video::build_optical_flow_pyramid(
+                    image,
+                    &mut levels,
+                    window,
+                    self.params.lk_max_level,
+                    false,
+                    core::BORDER_REFLECT_101,
+                    core::BORDER_CONSTANT,
+                    true,
+                )?;
+                Ok(levels)
+            };
+            let previous = match self.prev_pyramid.take() {
+                Some(levels) => levels,
+                None => pyramid(&self.prev_gray)?,
+            };
+            let current = pyramid(gray)?;
+            (forward, status_f) = lk(&previous, &current, &prev_pts)?;
+            (backward, status_b) = lk(&current, &previous, &forward)?;
+            self.next_pyramid = Some(current);
         }
 
         let max_err = self.params.fb_max_error_px;

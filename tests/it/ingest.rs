@@ -19,6 +19,10 @@ fn camera_file() -> PathBuf {
 }
 
 fn ingest_args(max_frames: &str) -> Vec<String> {
+    ingest_args_batched(max_frames, "5")
+}
+
+fn ingest_args_batched(max_frames: &str, batch_frames: &str) -> Vec<String> {
     [
         "ingest",
         shared_data("video/vtest.avi").to_str().unwrap(),
@@ -31,7 +35,7 @@ fn ingest_args(max_frames: &str) -> Vec<String> {
         "--max-frames",
         max_frames,
         "--batch-frames",
-        "5",
+        batch_frames,
         "--json",
     ]
     .iter()
@@ -39,11 +43,11 @@ fn ingest_args(max_frames: &str) -> Vec<String> {
     .collect()
 }
 
-fn summary(out: &std::process::Output) -> serde_json::Value {
+pub(crate) fn summary(out: &std::process::Output) -> serde_json::Value {
     serde_json::from_str(ok(out).trim()).expect("a JSON summary")
 }
 
-fn digest(v: &serde_json::Value) -> (i64, i64, i64, i64, String) {
+pub(crate) fn digest(v: &serde_json::Value) -> (i64, i64, i64, i64, String) {
     (
         v["frames"].as_i64().unwrap(),
         v["detections"].as_i64().unwrap(),
@@ -53,19 +57,154 @@ fn digest(v: &serde_json::Value) -> (i64, i64, i64, i64, String) {
     )
 }
 
+/// A read-only look at a store's log while another process may be writing it (WAL);
+/// `None` while the log does not exist yet or is busy.
+fn read_log<T>(
+    store: &Path,
+    f: impl FnOnce(&rusqlite::Connection) -> rusqlite::Result<T>,
+) -> Option<T> {
+    let log = store.join("log.sqlite");
+    if !log.is_file() {
+        return None;
+    }
+    let conn =
+        rusqlite::Connection::open_with_flags(&log, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .ok()?;
+    f(&conn).ok()
+}
+
+/// The log has every frame of `0..frames` exactly once, and the checkpoints cover them
+/// in order without gap or overlap, their counts adding up to the run's rows.
+pub(crate) fn assert_no_duplicate_and_no_gap(
+    store: &Path,
+    frames: i64,
+    digest: &(i64, i64, i64, i64, String),
+) {
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let (n, distinct, min, max): (i64, i64, i64, i64) = conn
+        .query_row(
+            "SELECT count(*), count(DISTINCT frame_index), min(frame_index), max(frame_index) FROM frames",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+        )
+        .unwrap();
+    assert_eq!(
+        (n, distinct, min, max),
+        (frames, frames, 0, frames - 1),
+        "frames: count, distinct, min, max"
+    );
+    let mut stmt = conn
+        .prepare(
+            "SELECT batch_index, first_frame_index, last_frame_index, frames, detections, track_points, world_points \
+             FROM run_checkpoints ORDER BY batch_index",
+        )
+        .unwrap();
+    let checkpoints: Vec<[i64; 7]> = stmt
+        .query_map([], |r| {
+            Ok([
+                r.get(0)?,
+                r.get(1)?,
+                r.get(2)?,
+                r.get(3)?,
+                r.get(4)?,
+                r.get(5)?,
+                r.get(6)?,
+            ])
+        })
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let mut next_frame = 0;
+    let mut sums = [0i64; 4];
+    for (i, c) in checkpoints.iter().enumerate() {
+        assert_eq!(
+            c[0], i as i64,
+            "checkpoint batch indices are contiguous: {checkpoints:?}"
+        );
+        assert_eq!(
+            c[1], next_frame,
+            "checkpoint {i} starts where the previous ended: {checkpoints:?}"
+        );
+        assert_eq!(
+            c[3],
+            c[2] - c[1] + 1,
+            "checkpoint {i} holds its whole frame range"
+        );
+        next_frame = c[2] + 1;
+        for (sum, v) in sums.iter_mut().zip(&c[3..]) {
+            *sum += v;
+        }
+    }
+    assert_eq!(next_frame, frames, "the checkpoints cover every frame");
+    assert_eq!(
+        sums,
+        [digest.0, digest.1, digest.2, digest.3],
+        "checkpoint counts add up to the run's rows"
+    );
+}
+
+/// No temporary or unlisted Parquet file is left under the store's segment folders.
+pub(crate) fn assert_only_listed_segments(store: &Path) {
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let mut stmt = conn.prepare("SELECT path FROM segments").unwrap();
+    let listed: std::collections::HashSet<PathBuf> = stmt
+        .query_map([], |r| r.get::<_, String>(0))
+        .unwrap()
+        .map(|p| store.join(p.unwrap()))
+        .collect();
+    let mut stack = vec![store.join("segments")];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries {
+            let path = e.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                assert!(
+                    listed.contains(&path),
+                    "{} is not in the manifest",
+                    path.display()
+                );
+            }
+        }
+    }
+}
+
+/// SIGKILL at ≥ 20 seeded points of repeated attempts, then resume: the final event set is
+/// that of an uninterrupted run (counts, content digest, the sealed positions), with every
+/// frame once and contiguous checkpoints.
+///
+/// The clip is vtest.avi's first 60 frames with the CNN (YOLOX-nano) in batches of 3
+/// frames: 20 checkpoints. The CNN rather than the motion detector because a resume
+/// depends on ONNX Runtime giving the same detections in a new process. Each attempt is
+/// killed in one of three ways, chosen by the seed: (a) at a seeded fraction of the
+/// uninterrupted run's measured wall time, which spreads kills over start-up, model
+/// loading, the replay of committed frames and new batches; (b) once a seeded number of
+/// further batches is committed, plus a seeded delay shorter than a batch, so kills land
+/// inside a batch; (c) once the log is nearly full, after every batch is committed plus a
+/// seeded delay: inside the completion record or the seal. Attempts go on until the run
+/// completes (an attempt outlived its kill time); then the store is resumed and compared
+/// with the reference, and a new round starts on a fresh store until the kills add up.
 #[test]
 fn killed_ingests_resume_to_the_uninterrupted_event_set() {
+    const FRAMES: i64 = 60;
+    const BATCH_FRAMES: i64 = 3;
+    const KILLS: usize = 20;
     let dir = tempfile::tempdir().unwrap();
-    let args = ingest_args("40");
+    let args = ingest_args_batched(&FRAMES.to_string(), &BATCH_FRAMES.to_string());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let positions_sql =
+        "SELECT object_id, class, t_s, x_m, y_m FROM positions ORDER BY object_id, t_s";
 
     let reference_store = dir.path().join("reference");
     let t0 = Instant::now();
     let reference = summary(&crosswatch(&reference_store, &args));
     let full_run = t0.elapsed();
-    assert_eq!(reference["frames"], 40);
+    assert_eq!(reference["frames"], FRAMES);
     assert!(
-        reference["track_points"].as_i64().unwrap() > 40,
+        reference["track_points"].as_i64().unwrap() > FRAMES,
         "{reference}"
     );
     assert_eq!(reference["track_points"], reference["world_points"]);
@@ -75,20 +214,14 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
         "{again}"
     );
     assert_eq!(digest(&again), digest(&reference), "re-ingest adds nothing");
+    let reference_positions = query_json(&reference_store, positions_sql);
+    assert_eq!(
+        reference_positions.len() as i64,
+        reference["world_points"].as_i64().unwrap()
+    );
 
-    // Kill each attempt once a seeded number of further batches is committed, plus a
-    // seeded delay so that kills land anywhere inside a batch; then let one finish.
-    let killed_store = dir.path().join("killed");
-    let checkpoints = || -> i64 {
-        let log = killed_store.join("log.sqlite");
-        let Ok(conn) =
-            rusqlite::Connection::open_with_flags(&log, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-        else {
-            return 0;
-        };
-        conn.query_row("SELECT count(*) FROM run_checkpoints", [], |r| r.get(0))
-            .unwrap_or(0)
-    };
+    let total_batches = FRAMES / BATCH_FRAMES;
+    let batch_ms = (full_run.as_millis() as u64 / total_batches as u64).max(5);
     let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
     let mut next = || {
         seed ^= seed << 13;
@@ -96,44 +229,128 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
         seed ^= seed << 17;
         seed
     };
-    let mut effective_kills = 0;
-    for _ in 0..4 {
-        let target = (checkpoints() + 1 + (next() % 2) as i64).min(7);
-        let extra = Duration::from_millis(next() % 40);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_crosswatch"))
-            .arg("--store")
-            .arg(&killed_store)
-            .args(&args)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let deadline = Instant::now() + full_run * 20;
-        while child.try_wait().unwrap().is_none()
-            && checkpoints() < target
-            && Instant::now() < deadline
-        {
-            std::thread::sleep(Duration::from_millis(5));
+    // (round, mode, ms after spawn, checkpoints before, checkpoints at the kill)
+    let mut kills: Vec<(u32, char, u128, i64, i64)> = Vec::new();
+    let (mut attempts, mut rounds) = (0, 0u32);
+    while kills.len() < KILLS && rounds < 8 {
+        rounds += 1;
+        let store = dir.path().join(format!("killed-{rounds}"));
+        let checkpoints = || -> i64 {
+            read_log(&store, |c| {
+                c.query_row("SELECT count(*) FROM run_checkpoints", [], |r| r.get(0))
+            })
+            .unwrap_or(0)
+        };
+        let completed = || -> bool {
+            read_log(&store, |c| {
+                c.query_row(
+                    "SELECT count(*) > 0 FROM run_outcomes WHERE outcome = 'completed'",
+                    [],
+                    |r| r.get(0),
+                )
+            })
+            .unwrap_or(false)
+        };
+        while kills.len() < KILLS + 2 && attempts < 6 * KILLS && !completed() {
+            attempts += 1;
+            let before = checkpoints();
+            // The end phase once, when the log is nearly full: it usually completes the run.
+            let mode = if before >= total_batches - 2 {
+                'c'
+            } else if next() % 2 == 0 {
+                'a'
+            } else {
+                'b'
+            };
+            let spawned = Instant::now();
+            let mut child = Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                .arg("--store")
+                .arg(&store)
+                .args(&args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap();
+            let deadline = spawned + full_run * 20;
+            let running = |child: &mut std::process::Child| child.try_wait().unwrap().is_none();
+            match mode {
+                'a' => {
+                    let fraction = 0.02 + 0.88 * (next() % 1000) as f64 / 1000.0;
+                    let at = spawned + full_run.mul_f64(fraction);
+                    while running(&mut child) && Instant::now() < at {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+                'b' => {
+                    let target = (before + 1 + (next() % 3) as i64).min(total_batches - 1);
+                    while running(&mut child) && checkpoints() < target && Instant::now() < deadline
+                    {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                    std::thread::sleep(Duration::from_millis(next() % batch_ms));
+                }
+                _ => {
+                    while running(&mut child)
+                        && checkpoints() < total_batches
+                        && Instant::now() < deadline
+                    {
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                    std::thread::sleep(Duration::from_millis(next() % 40));
+                }
+            }
+            if running(&mut child) {
+                child.kill().unwrap(); // SIGKILL
+                child.wait().unwrap();
+                kills.push((
+                    rounds,
+                    mode,
+                    spawned.elapsed().as_millis(),
+                    before,
+                    checkpoints(),
+                ));
+            } else {
+                assert!(
+                    child.wait().unwrap().success(),
+                    "an unkilled attempt failed"
+                );
+            }
         }
-        std::thread::sleep(extra);
-        if child.try_wait().unwrap().is_none() {
-            child.kill().unwrap(); // SIGKILL
-            effective_kills += 1;
-        }
-        child.wait().unwrap();
+        // Resume to the end; the result is the uninterrupted run's.
+        let resumed = summary(&crosswatch(&store, &args));
+        let landed = kills.iter().filter(|k| k.0 == rounds).count();
+        assert_eq!(
+            digest(&resumed),
+            digest(&reference),
+            "round {rounds}, after {landed} kills"
+        );
+        assert_no_duplicate_and_no_gap(&store, FRAMES, &digest(&reference));
+        assert_eq!(
+            query_json(&store, positions_sql),
+            reference_positions,
+            "round {rounds}: sealed positions"
+        );
+        assert_only_listed_segments(&store);
+        let check = ok(&crosswatch(&store, &["check"]));
+        assert!(check.contains("consistent"), "{check}");
     }
+    eprintln!(
+        "{} kills in {attempts} attempts and {rounds} rounds (uninterrupted run {:.2} s); \
+         (round, mode, ms, checkpoints before → at the kill): {kills:?}",
+        kills.len(),
+        full_run.as_secs_f64()
+    );
     assert!(
-        effective_kills >= 3,
-        "only {effective_kills} kills landed while the ingest was running"
+        kills.len() >= KILLS,
+        "only {} kills landed while an ingest was running: {kills:?}",
+        kills.len()
     );
-    let resumed = summary(&crosswatch(&killed_store, &args));
-    assert_eq!(
-        digest(&resumed),
-        digest(&reference),
-        "after {effective_kills} kills"
+    let progressed = kills.iter().filter(|k| k.4 > k.3).count();
+    let in_replay = kills.iter().filter(|k| k.4 == k.3).count();
+    assert!(
+        progressed >= 3 && in_replay >= 2,
+        "kills should land both after new batches ({progressed}) and before any ({in_replay}): {kills:?}"
     );
-    let check = ok(&crosswatch(&killed_store, &["check"]));
-    assert!(check.contains("consistent"), "{check}");
 }
 
 #[test]

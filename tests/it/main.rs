@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod cli;
+mod concurrency;
 mod corrupt;
 mod export;
 mod ingest;
