@@ -29,6 +29,35 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// CPU time (user + system) of this process and of the calling thread so far, seconds,
+/// from /proc (clock ticks of 10 ms). Unlike wall time, it does not grow when other
+/// processes compete for the cores.
+fn cpu_s() -> (f64, f64) {
+    let ticks = |path: &str| -> f64 {
+        std::fs::read_to_string(path)
+            .ok()
+            .and_then(|stat| {
+                // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+                let rest = stat.rsplit_once(')')?.1;
+                let fields: Vec<&str> = rest.split_whitespace().collect();
+                let utime: f64 = fields.get(11)?.parse().ok()?;
+                let stime: f64 = fields.get(12)?.parse().ok()?;
+                Some((utime + stime) / 100.0)
+            })
+            .unwrap_or(f64::NAN)
+    };
+    (ticks("/proc/self/stat"), ticks("/proc/thread-self/stat"))
+}
+
+/// CPU milliseconds per frame of the process and of the calling thread over `f`.
+fn cpu_ms_per_frame(frames: usize, f: impl FnOnce() -> Result<()>) -> Result<(f64, f64)> {
+    let (process0, thread0) = cpu_s();
+    f()?;
+    let (process1, thread1) = cpu_s();
+    let per = |d: f64| 1e3 * d / frames.max(1) as f64;
+    Ok((per(process1 - process0), per(thread1 - thread0)))
+}
+
 fn copy(frame: &Frame) -> Frame {
     Frame {
         index: frame.index,
@@ -42,6 +71,18 @@ struct Row {
     name: String,
     fps: f64,
     stages: Option<StageTimes>,
+    /// CPU ms per frame: the whole process, the calling (pipeline) thread.
+    cpu_ms: Option<(f64, f64)>,
+}
+
+impl Row {
+    /// Frames/s this configuration would reach on `cores` otherwise idle cores, from its CPU
+    /// time: bounded by the busiest thread (the calling one) and by the total over the cores.
+    fn idle_fps(&self, cores: f64) -> Option<f64> {
+        let (process, thread) = self.cpu_ms?;
+        let per_frame_ms = thread.max(process / cores);
+        (per_frame_ms > 0.0).then(|| 1e3 / per_frame_ms)
+    }
 }
 
 fn pipeline_row(
@@ -63,20 +104,24 @@ fn pipeline_row(
         Vec::new()
     };
     let t = Instant::now();
-    if overlapped {
-        for f in owned {
-            pipeline.push(f)?;
+    let cpu_ms = cpu_ms_per_frame(frames.len(), || {
+        if overlapped {
+            for f in owned {
+                pipeline.push(f)?;
+            }
+            pipeline.finish()?;
+        } else {
+            for f in frames {
+                pipeline.process(f)?;
+            }
         }
-        pipeline.finish()?;
-    } else {
-        for f in frames {
-            pipeline.process(f)?;
-        }
-    }
+        Ok(())
+    })?;
     Ok(Row {
         name,
         fps: frames.len() as f64 / t.elapsed().as_secs_f64(),
         stages: Some(pipeline.stage_times()),
+        cpu_ms: Some(cpu_ms),
     })
 }
 
@@ -120,10 +165,13 @@ pub fn run(
     // Decode only, straight from the container.
     let t = Instant::now();
     let mut decoded = 0usize;
-    for f in VideoSource::open(video)?.take(n) {
-        f?;
-        decoded += 1;
-    }
+    let decode_cpu_ms = cpu_ms_per_frame(n, || {
+        for f in VideoSource::open(video)?.take(n) {
+            f?;
+            decoded += 1;
+        }
+        Ok(())
+    })?;
     let decode_fps = decoded as f64 / t.elapsed().as_secs_f64();
 
     // The rest on frames decoded beforehand, so that each figure is its own stage.
@@ -132,6 +180,7 @@ pub fn run(
         name: "decode only".to_owned(),
         fps: decode_fps,
         stages: None,
+        cpu_ms: Some(decode_cpu_ms),
     }];
     for (threads, label) in [
         (
@@ -149,6 +198,7 @@ pub fn run(
             name: format!("detect every frame, {label}"),
             fps: frames.len() as f64 / t.elapsed().as_secs_f64(),
             stages: None,
+            cpu_ms: None,
         });
     }
     for k in [1u32, 4, 8] {
@@ -203,12 +253,19 @@ pub fn run(
         name: "2 parallel streams, k = 4 (total)".to_owned(),
         fps: 2.0 * frames.len() as f64 / t.elapsed().as_secs_f64(),
         stages: None,
+        cpu_ms: None,
     });
     let rss = peak_rss_mib();
-    let k4 = rows
-        .iter()
-        .find(|r| r.name == "pipeline k = 4")
-        .map_or(0.0, |r| r.fps);
+    let k4_row = rows.iter().find(|r| r.name == "pipeline k = 4");
+    let k4 = k4_row.map_or(0.0, |r| r.fps);
+    // The same ratio from CPU times, for a machine whose 2 cores are not shared: decoding
+    // is one thread; the pipeline is bounded by its busiest thread and by its total.
+    let cores = 2.0;
+    let decode_idle_fps = rows[0].idle_fps(1.0);
+    let k4_idle_ratio = match (k4_row.and_then(|r| r.idle_fps(cores)), decode_idle_fps) {
+        (Some(p), Some(d)) if d > 0.0 => Some(p / d),
+        _ => None,
+    };
 
     let result = serde_json::json!({
         "software_version": crosswatch_schema::SOFTWARE_VERSION,
@@ -218,7 +275,10 @@ pub fn run(
         "stages": rows.iter().map(|r| serde_json::json!({
             "stage": r.name, "frames_per_s": r.fps, "ratio_to_decode": r.fps / decode_fps,
             "times": r.stages.as_ref().map(stage_ms),
+            "cpu_ms_per_frame": r.cpu_ms.map(|c| c.0),
+            "calling_thread_cpu_ms_per_frame": r.cpu_ms.map(|c| c.1),
         })).collect::<Vec<_>>(),
+        "k4_ratio_to_decode_from_cpu_time_on_2_idle_cores": k4_idle_ratio,
         "k4_ratio_to_decode": k4 / decode_fps,
         "k4_target_ratio": 0.12,
         "peak_rss_mib": rss,
@@ -265,9 +325,15 @@ pub fn run(
         }
         println!();
     }
+    println!("CPU ms per frame (process / calling thread):");
+    for r in rows.iter().filter(|r| r.cpu_ms.is_some()) {
+        let (process, thread) = r.cpu_ms.unwrap_or_default();
+        println!("  {:<46} {process:>6.2} / {thread:>6.2}", r.name);
+    }
     println!(
-        "full pipeline k = 4: {:.3} × decode-only (target ≥ 0.12)",
-        k4 / decode_fps
+        "full pipeline k = 4: {:.3} × decode-only (target ≥ 0.12); from CPU time on 2 idle cores: {}",
+        k4 / decode_fps,
+        k4_idle_ratio.map_or("n/a".to_owned(), |r| format!("{r:.3} ×"))
     );
     if let Some(rss) = rss {
         println!("peak RSS {rss:.0} MiB");

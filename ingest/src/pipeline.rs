@@ -268,8 +268,14 @@ impl Pipeline {
         params: PipelineParams,
     ) -> Result<Pipeline> {
         params.validate()?;
+        // With a detector and box replacement off, nothing asks for foreground regions, so
+        // the background model need not prepare the grey frames of their flow pruning.
+        let mut refine = params.refine.clone();
+        if detector.is_some() && !refine.enabled {
+            refine.min_flow_px = 0.0;
+        }
         Ok(Pipeline {
-            refiner: Refiner::new(params.refine.clone())?,
+            refiner: Refiner::new(refine)?,
             tracker: Tracker::new(params.track.clone())?,
             detector,
             params,
@@ -455,7 +461,9 @@ impl Pipeline {
             }
         };
         let t = Instant::now();
-        let refined = if has_detector {
+        // Regions (connected components, Farnebäck flow) only when they replace boxes:
+        // with replacement off, the CNN's boxes are kept as they are.
+        let refined = if has_detector && self.params.refine.enabled {
             refine_detections(&self.params.refine, &detections, self.refiner.regions()?)
         } else {
             detections.clone()
