@@ -6,7 +6,7 @@
 set -euo pipefail
 
 CROSSWATCH_CACHE="${CROSSWATCH_CACHE:-$HOME/.cache/crosswatch}"
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config ffmpeg python3-venv)
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config ffmpeg python3-venv openjdk-17-jre-headless)
 PY_REQUIREMENTS="onnxruntime==1.32.0 pyarrow==26.0.1 duckdb==2.0.1 pandas==3.1.2 matplotlib==3.11.2 nbclient==0.11.0 nbformat==5.11.1 ipykernel==7.4.0"
 
 missing=()
@@ -29,6 +29,16 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements" 2>/dev/null)" !
   # shellcheck disable=SC2086
   "$VENV/bin/pip" install -q --disable-pip-version-check $PY_REQUIREMENTS
   echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
+fi
+
+# The other engine of the dataset tests (tests/it/spark.rs, Apache Spark in local mode on
+# Java 17), kept apart so that changing it does not rebuild the venv.
+PY_DATASET_REQUIREMENTS="pyspark==4.0.5"
+if [ "$(cat "$VENV/.requirements-dataset" 2>/dev/null)" != "$PY_DATASET_REQUIREMENTS" ]; then
+  echo "setup: installing $PY_DATASET_REQUIREMENTS into $VENV" >&2
+  # shellcheck disable=SC2086
+  "$VENV/bin/pip" install -q --disable-pip-version-check $PY_DATASET_REQUIREMENTS
+  echo "$PY_DATASET_REQUIREMENTS" > "$VENV/.requirements-dataset"
 fi
 
 ORT_LIB="$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.1* 2>/dev/null | head -n 1)"

@@ -139,8 +139,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         );
     }
     let content_sha256 = file_sha256(&args.video)?;
-    let mut store =
-        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let mut store = crate::open_store(store_dir)?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
     let run_params = serde_json::json!({
         "pipeline": params,

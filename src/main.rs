@@ -4,6 +4,7 @@ mod bench;
 mod bench_ingest;
 mod calibrate_cmd;
 mod ingest_cmd;
+mod job_cmd;
 mod output;
 mod report_cmd;
 mod reproject;
@@ -33,9 +34,18 @@ struct Cli {
     )]
     store: PathBuf,
 
+    /// Where sealed segments go and are read from: a folder, `file:///abs/path` or
+    /// `s3://bucket/prefix` (credentials, region and endpoint from the usual `AWS_*`
+    /// variables). Default: the store's `segments/` folder.
+    #[arg(long, global = true, env = "CROSSWATCH_DATASET_URL")]
+    dataset_url: Option<String>,
+
     #[command(subcommand)]
     command: Command,
 }
+
+/// The `--dataset-url` of this process, set once in `run`.
+static DATASET_URL: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -73,6 +83,14 @@ enum Command {
     Detect(DetectArgs),
     /// Measure derive throughput and the log's append rate (no store needed).
     Bench(bench::BenchArgs),
+    /// Run a job described by a `job.toml` (inputs, site, camera, dataset URL).
+    #[command(subcommand)]
+    Job(job_cmd::JobCommand),
+    /// Print the SQL of a view for the newest formula set (for other engines).
+    Sql {
+        /// `positions`, `speeds`, `counts` or `occupancy_grid`.
+        view: String,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -103,15 +121,15 @@ enum ImportCommand {
 }
 
 #[derive(Args, Debug)]
-struct ImportTrajectoriesArgs {
+pub(crate) struct ImportTrajectoriesArgs {
     /// The CSV file.
-    file: PathBuf,
+    pub file: PathBuf,
     /// The site the trajectories belong to (becomes the `site=` partition).
     #[arg(long)]
-    site: String,
+    pub site: String,
     /// UTC time of t = 0: Unix seconds or RFC 3339 (`2009-03-31T12:00:00Z`).
     #[arg(long, default_value = "0")]
-    start: String,
+    pub start: String,
 }
 
 #[derive(Args, Debug)]
@@ -200,11 +218,43 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-fn open_store(dir: &Path) -> Result<Store> {
-    Store::open(dir).with_context(|| format!("opening store {}", dir.display()))
+/// Opens the store and points it at `--dataset-url`, if one was given.
+pub(crate) fn open_store(dir: &Path) -> Result<Store> {
+    let mut store = Store::open(dir).with_context(|| format!("opening store {}", dir.display()))?;
+    if let Some(Some(url)) = DATASET_URL.get() {
+        store.set_dataset(open_dataset(url)?);
+    }
+    Ok(store)
+}
+
+/// A dataset by URL; object-store settings come from the `AWS_*` variables
+/// (`AWS_ENDPOINT_URL`, `AWS_ACCESS_KEY_ID`, `AWS_REGION`, `AWS_ALLOW_HTTP`, …).
+pub(crate) fn open_dataset(url: &str) -> Result<crosswatch_store::Dataset> {
+    let options: Vec<(String, String)> = std::env::vars()
+        .filter(|(k, _)| k.starts_with("AWS_"))
+        .map(|(k, v)| (k.to_ascii_lowercase(), v))
+        .collect();
+    crosswatch_store::Dataset::open(url, &options).with_context(|| format!("opening dataset {url}"))
+}
+
+/// Sets the dataset of this process (once: from `--dataset-url` or a job file).
+pub(crate) fn set_dataset_url(url: &str) -> Result<()> {
+    match DATASET_URL.get() {
+        Some(Some(given)) if given != url => {
+            bail!("--dataset-url {given} and the job's dataset_url {url} differ")
+        }
+        Some(_) => Ok(()),
+        None => {
+            let _ = DATASET_URL.set(Some(url.to_owned()));
+            Ok(())
+        }
+    }
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if cli.dataset_url.is_some() || !matches!(cli.command, Command::Job(_)) {
+        let _ = DATASET_URL.set(cli.dataset_url.clone());
+    }
     match cli.command {
         Command::Init => {
             let store = open_store(&cli.store)?;
@@ -268,7 +318,14 @@ fn run(cli: Cli) -> Result<()> {
             let store = open_store(&cli.store)?;
             let report = store.check()?;
             for p in &report.problems {
-                eprintln!("{}: {}", cli.store.join(&p.path).display(), p.what);
+                let shown = if p.path.starts_with("derived/")
+                    || p.path == store.log_path().display().to_string()
+                {
+                    cli.store.join(&p.path).display().to_string()
+                } else {
+                    store.dataset().display(&p.path)
+                };
+                eprintln!("{shown}: {}", p.what);
             }
             if !report.problems.is_empty() {
                 bail!(
@@ -306,6 +363,24 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Job(cmd) => job_cmd::run(&cmd),
+        Command::Sql { view } => {
+            let store = open_store(&cli.store)?;
+            let (version, params) = newest_formula_set(&store)?;
+            let version = version.unwrap_or(0);
+            use crosswatch_query::views;
+            let sql = match view.as_str() {
+                "positions" => views::POSITIONS_VIEW.to_owned(),
+                "speeds" => views::speeds_sql(&params, version),
+                "counts" => views::counts_sql(&params, version),
+                "occupancy_grid" => views::occupancy_grid_sql(&params, version),
+                other => bail!(
+                    "{other:?}: `crosswatch sql` prints positions, speeds, counts or occupancy_grid (the others use crosswatch's UDFs)"
+                ),
+            };
+            println!("{sql}");
+            Ok(())
+        }
     }
 }
 
@@ -340,7 +415,7 @@ fn newest_formula_set(store: &Store) -> Result<(Option<i64>, FormulaParams)> {
     })
 }
 
-fn import_trajectories(store_dir: &Path, args: &ImportTrajectoriesArgs) -> Result<()> {
+pub(crate) fn import_trajectories(store_dir: &Path, args: &ImportTrajectoriesArgs) -> Result<()> {
     layout::validate_site_name(&args.site)?;
     let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
         format!(

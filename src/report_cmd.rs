@@ -7,7 +7,6 @@ use clap::{Args, Subcommand, ValueEnum};
 use crosswatch_geometry::{CameraFile, GroundMapper, Homography};
 use crosswatch_report::{Background, CameraView, GeoReference, HeatmapOptions, TrajectoryOptions};
 use crosswatch_schema::{RoadUserClass, layout};
-use crosswatch_store::Store;
 
 #[derive(Subcommand, Debug)]
 pub enum ReportCommand {
@@ -128,8 +127,7 @@ pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
 
     use arrow::array::{Array, Float64Array, Int64Array, StringArray};
 
-    let store =
-        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let store = crate::open_store(store_dir)?;
     let Some(run) = store.runs()?.into_iter().find(|r| r.run_id == a.run) else {
         bail!("store {} has no run {}", store_dir.display(), a.run);
     };
@@ -283,8 +281,7 @@ fn session(
     common: &Common,
 ) -> Result<(tokio::runtime::Runtime, crosswatch_query::Session)> {
     layout::validate_site_name(&common.site)?;
-    let store =
-        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let store = crate::open_store(store_dir)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;

@@ -76,7 +76,8 @@ pub async fn derive_with_site(
         .copied()
         .collect();
     let (version, new_formula_set) = store.append_formula_set(params)?;
-    let watermark = store.segment_watermark()?;
+    // Manifests are immutable and never removed: their number only grows.
+    let watermark = store.dataset().manifests()?.len() as i64;
     let done: Vec<DerivationRecord> = store
         .derivations()?
         .into_iter()

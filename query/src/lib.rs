@@ -6,6 +6,7 @@ pub mod derive;
 pub mod error;
 pub mod export;
 pub mod kinematics;
+pub mod manifest_table;
 pub mod movements;
 pub mod pet;
 pub mod session;

@@ -3,7 +3,7 @@
 //!
 //! | name | what |
 //! |---|---|
-//! | `trajectory_points`, `world_points` | sealed log segments |
+//! | `trajectory_points`, `world_points` | sealed segments the dataset's manifests name; partition columns `site`, `date`, `camera` |
 //! | `positions` | view: every ground-plane position |
 //! | `formula_sets` | formula_version, params_sha256, params_json |
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
@@ -18,8 +18,10 @@ use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::layout;
 use crosswatch_store::{DerivationRecord, Store};
 use datafusion::datasource::MemTable;
+use datafusion::execution::object_store::ObjectStoreUrl;
 use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
 
+use crate::manifest_table::{ListedFile, ManifestTable};
 use crate::views::{DERIVED_VIEWS, POSITIONS_VIEW, SITE_VIEWS};
 use crate::{QueryError, Result, udf};
 
@@ -86,17 +88,40 @@ fn listed_file(store: &Store, relative: &str, bytes: u64) -> Result<String> {
     }
 }
 
-/// Registers the sealed tables and the `positions` view.
+/// Registers the sealed tables (the segment files the store's dataset manifests name,
+/// each checked to be there with its listed size) and the `positions` view.
 pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> {
+    let dataset = store.dataset();
+    let (object_store, store_url) = dataset.object_store();
+    if dataset.local_dir().is_none() {
+        let _ = ctx.register_object_store(&store_url, object_store);
+    }
+    let object_store_url = ObjectStoreUrl::parse(store_url.as_str())?;
     for table in layout::SEALED_TABLES {
         let schema = layout::sealed_schema(table)
             .ok_or_else(|| QueryError::Internal(format!("no schema for {table}")))?;
-        let files: Vec<String> = store
-            .segments(table)?
-            .iter()
-            .map(|s| listed_file(store, &s.path, s.bytes))
-            .collect::<Result<_>>()?;
-        register_files(ctx, table, &files, schema).await?;
+        let mut files = Vec::new();
+        for f in dataset.listed_segments(table)? {
+            let shown = dataset.display(&f.path);
+            match dataset.size_of(&f.path)? {
+                Some(n) if n == f.bytes => {}
+                Some(n) => {
+                    return Err(QueryError::Request(format!(
+                        "{shown}: {n} bytes, the dataset's manifest says {} (truncated or replaced; run `crosswatch check`)",
+                        f.bytes
+                    )));
+                }
+                None => {
+                    return Err(QueryError::Request(format!(
+                        "{shown}: listed in the dataset's manifest but missing (run `crosswatch check`)"
+                    )));
+                }
+            }
+            let object_path = dataset.object_path(&f.path)?.to_string();
+            files.push(ListedFile::new(object_path, &f));
+        }
+        let provider = ManifestTable::new(object_store_url.clone(), &schema, files);
+        ctx.register_table(table, Arc::new(provider))?;
     }
     ctx.sql(POSITIONS_VIEW).await?;
     Ok(())

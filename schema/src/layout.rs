@@ -1,12 +1,17 @@
-//! The on-disk layout of a store and the Arrow schemas of its Parquet files.
+//! The on-disk layout of a store, of its Parquet dataset, and the Arrow schemas of
+//! the dataset's files (`docs/dataset.md` is the full description).
 //!
 //! ```text
 //! STORE/log.sqlite                                   the event log (SQLite, WAL)
-//! STORE/segments/TABLE/site=S/date=D/part-F-L.parquet sealed rows F..=L of TABLE
 //! STORE/derived/VIEW/formula_version=N/part-W.parquet  a view materialised at watermark W
+//! DATASET/table=T/site=S/date=D/camera=C/part-K-F-L.parquet  rows F..=L of T from run K
+//! DATASET/_manifest/T-H.json                          the files of one sealed batch
 //! ```
-//! Partition values are also columns inside each file, so a file copied on its own
-//! still says which site it belongs to.
+//! DATASET is the store's `segments/` folder unless a dataset URL (`file://…`,
+//! `s3://bucket/prefix`) is given. K is the first 16 hex digits of the run key, so two
+//! independent jobs never write the same file. Readers read only files that a manifest
+//! names. `site` is also a column inside each file, so a file copied on its own still
+//! says which site it belongs to.
 
 use std::sync::Arc;
 
@@ -20,17 +25,67 @@ pub const LOG_FILE: &str = "log.sqlite";
 /// Fact tables that are sealed into Parquet segments.
 pub const SEALED_TABLES: [&str; 2] = ["trajectory_points", "world_points"];
 
-/// Relative path of a sealed segment holding rows `first_row_id..=last_row_id`.
+/// The store's own dataset folder, used when no dataset URL is given.
+pub const DEFAULT_DATASET_DIR: &str = "segments";
+
+/// Folder of the dataset's manifests (one immutable file per sealed batch).
+pub const MANIFEST_DIR: &str = "_manifest";
+
+/// The Hive partition columns below `table=`, outermost first.
+pub const PARTITION_COLUMNS: [&str; 3] = ["site", "date", "camera"];
+
+/// The `camera=` value of rows that no single camera produced (imported trajectories,
+/// fused positions). Camera names never start with `_`.
+pub const NO_CAMERA: &str = "_none";
+
+/// Characters of the run key in a segment's file name: 64 bits, enough that two
+/// different runs never share a prefix in practice (and a reader checks sizes).
+pub const RUN_KEY_PREFIX_CHARS: usize = 16;
+
+/// Path, relative to the dataset root, of the segment holding the rows
+/// `first_row_id..=last_row_id` of one run (`run_key`) in one partition.
 pub fn segment_path(
     table: &str,
     site: &str,
     date: &str,
+    camera: &str,
+    run_key: &str,
     first_row_id: i64,
     last_row_id: i64,
 ) -> String {
+    let run = &run_key[..run_key.len().min(RUN_KEY_PREFIX_CHARS)];
     format!(
-        "segments/{table}/site={site}/date={date}/part-{first_row_id:012}-{last_row_id:012}.parquet"
+        "table={table}/site={site}/date={date}/camera={camera}/part-{run}-{first_row_id:012}-{last_row_id:012}.parquet"
     )
+}
+
+/// Path, relative to the dataset root, of a manifest: `batch_sha256` is the hash of
+/// the manifest's own content, so two batches never share a name and writing the
+/// same batch twice writes the same file.
+pub fn manifest_path(table: &str, batch_sha256: &str) -> String {
+    format!(
+        "{MANIFEST_DIR}/{table}-{}.json",
+        &batch_sha256[..batch_sha256.len().min(32)]
+    )
+}
+
+/// The `camera=` partition value of a run's camera (None: [`NO_CAMERA`]).
+pub fn camera_partition(camera: Option<&str>) -> Result<String, SchemaError> {
+    match camera {
+        None => Ok(NO_CAMERA.to_owned()),
+        Some(c) if c.starts_with('_') => Err(SchemaError::BadParameter {
+            key: "camera".into(),
+            reason: format!("{c:?}: camera names must not start with _ (reserved for {NO_CAMERA})"),
+        }),
+        Some(c) => validate_site_name(c)
+            .map(|()| c.to_owned())
+            .map_err(|_| SchemaError::BadParameter {
+                key: "camera".into(),
+                reason: format!(
+                    "{c:?} is not a valid camera name (1–64 of A–Z a–z 0–9 - _ ., not starting with . or _)"
+                ),
+            }),
+    }
 }
 
 /// Relative path of a view materialised for one formula version from the segments up
@@ -135,6 +190,8 @@ pub fn trajectory_points_schema() -> SchemaRef {
         Field::new("t_s", DataType::Float64, false),
         Field::new("x_m", DataType::Float64, false),
         Field::new("y_m", DataType::Float64, false),
+        // Added after the first release: nullable, so older segments read as NULL.
+        Field::new("run_key", DataType::Utf8, true),
     ]))
 }
 
@@ -152,6 +209,8 @@ pub fn world_points_schema() -> SchemaRef {
         Field::new("sigma", DataType::Float64, false),
         Field::new("cameras", DataType::Utf8, false),
         Field::new("calibration_id", DataType::Int64, true),
+        // Added after the first release: nullable, so older segments read as NULL.
+        Field::new("run_key", DataType::Utf8, true),
     ]))
 }
 
@@ -188,6 +247,31 @@ mod tests {
         assert_eq!(parse_utc_s("2026-02-31T00:00:00Z"), None);
         assert_eq!(parse_utc_s("2026-12-03 00:00:00"), None);
         assert_eq!(parse_utc_s("NaN"), None);
+    }
+
+    #[test]
+    fn segment_and_manifest_paths() {
+        let key = "0123456789abcdef0123456789abcdef";
+        assert_eq!(
+            segment_path(
+                "trajectory_points",
+                "s",
+                "2009-03-31",
+                NO_CAMERA,
+                key,
+                1,
+                20
+            ),
+            "table=trajectory_points/site=s/date=2009-03-31/camera=_none/part-0123456789abcdef-000000000001-000000000020.parquet"
+        );
+        assert_eq!(
+            manifest_path("world_points", key),
+            "_manifest/world_points-0123456789abcdef0123456789abcdef.json"
+        );
+        assert_eq!(camera_partition(None).unwrap(), NO_CAMERA);
+        assert_eq!(camera_partition(Some("view_001")).unwrap(), "view_001");
+        assert!(camera_partition(Some("_none")).is_err());
+        assert!(camera_partition(Some("a/b")).is_err());
     }
 
     #[test]

@@ -38,27 +38,44 @@ impl Store {
                 });
             }
         }
-        let mut files: Vec<(String, u64, String)> = Vec::new();
+        // (path, bytes, sha256, in the dataset rather than the store folder)
+        let mut files: Vec<(String, u64, String, bool)> = Vec::new();
         for table in crosswatch_schema::layout::SEALED_TABLES {
             for s in self.segments(table)? {
                 report.segments += 1;
-                files.push((s.path, s.bytes, s.sha256));
+                files.push((s.path, s.bytes, s.sha256, true));
             }
         }
         for d in self.derivations()? {
             report.derived_files += 1;
-            files.push((d.path, d.bytes, d.sha256));
+            files.push((d.path, d.bytes, d.sha256, false));
         }
-        for (path, bytes, sha256) in files {
-            let full = self.dir().join(&path);
-            if !full.is_file() {
+        for (path, bytes, sha256, in_dataset) in files {
+            let actual = if in_dataset {
+                match self.dataset().size_of(&path)? {
+                    None => None,
+                    Some(n) if n != bytes => Some((n, String::new())),
+                    Some(n) => {
+                        use sha2::Digest;
+                        let content = self.dataset().read(&path)?;
+                        Some((n, hex::encode(sha2::Sha256::digest(&content))))
+                    }
+                }
+            } else {
+                let full = self.dir().join(&path);
+                if full.is_file() {
+                    Some(hash_file(&full)?)
+                } else {
+                    None
+                }
+            };
+            let Some((actual_bytes, actual_sha)) = actual else {
                 report.problems.push(Problem {
                     path,
                     what: "listed in the manifest but missing".into(),
                 });
                 continue;
-            }
-            let (actual_bytes, actual_sha) = hash_file(&full)?;
+            };
             if actual_bytes != bytes {
                 report.problems.push(Problem {
                     path,

@@ -33,6 +33,10 @@ pub enum StoreError {
     #[error("{path}: {reason}")]
     Corrupt { path: PathBuf, reason: String },
 
+    /// A dataset URL that cannot be opened, or an object-store request that failed.
+    #[error("{url}: {reason}")]
+    Dataset { url: String, reason: String },
+
     /// A value the store refuses (bad site name, invalid formula set).
     #[error(transparent)]
     Invalid(#[from] crosswatch_schema::SchemaError),

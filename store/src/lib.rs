@@ -9,6 +9,7 @@
 
 mod calibrations;
 mod check;
+pub mod dataset;
 pub mod error;
 mod migrations;
 pub mod parquet_file;
@@ -22,6 +23,7 @@ use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 pub use calibrations::CalibrationRecord;
 pub use check::{CheckReport, Problem};
+pub use dataset::{Dataset, DatasetManifest, ManifestFile};
 pub use error::{Result, StoreError};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{AtomicParquetWriter, FileInfo};
@@ -36,6 +38,8 @@ pub struct Store {
     dir: PathBuf,
     log_path: PathBuf,
     conn: Connection,
+    /// Where sealed segments go: the store's `segments/` folder unless set.
+    dataset: dataset::Dataset,
 }
 
 /// A run as recorded.
@@ -168,11 +172,24 @@ impl Store {
                 ),
             },
         })?;
+        let dataset = dataset::Dataset::local(&dir.join(layout::DEFAULT_DATASET_DIR))?;
         Ok(Store {
             dir: dir.to_owned(),
             log_path,
             conn,
+            dataset,
         })
+    }
+
+    /// Seal into (and read from) `dataset` instead of the store's `segments/` folder.
+    /// The `segments` table stays the store's local index of what it sealed.
+    pub fn set_dataset(&mut self, dataset: dataset::Dataset) {
+        self.dataset = dataset;
+    }
+
+    /// The dataset the store seals into.
+    pub fn dataset(&self) -> &dataset::Dataset {
+        &self.dataset
     }
 
     /// The store's folder.

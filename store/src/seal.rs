@@ -1,10 +1,14 @@
-//! Sealing: copying log rows not yet sealed into immutable Parquet segments,
-//! partitioned by site and UTC date, and listing them in the `segments` manifest.
+//! Sealing: copying log rows not yet sealed into immutable Parquet segments of the
+//! store's dataset, partitioned by table, site, UTC date and camera, one file per run
+//! and partition (`docs/dataset.md`).
 //!
-//! A seal holds the log's write lock from start to end. It first deletes files
-//! under the table's segment folder that the manifest does not list (left by a
-//! seal that crashed after its rename and before its commit), then writes the rows
-//! above the table's high-water mark, then lists the new files and commits.
+//! A seal holds the log's write lock from start to end. In a local dataset it first
+//! deletes this store's files under the table's folder that no manifest lists (left
+//! by a seal that crashed before its manifest), then writes the rows above the
+//! table's high-water mark, makes every file durable, writes the batch's dataset
+//! manifest, and only then lists the files in the `segments` table and commits. A
+//! seal that crashes after the manifest and before the commit is repeated by the
+//! next seal with the same file names and the same manifest.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -16,7 +20,8 @@ use arrow::record_batch::RecordBatch;
 use crosswatch_schema::layout;
 use rusqlite::{TransactionBehavior, params};
 
-use crate::parquet_file::{AtomicParquetWriter, sync_dir};
+use crate::dataset::{DatasetManifest, MANIFEST_FORMAT, ManifestFile, SegmentWriter};
+use crate::parquet_file::sync_dir;
 use crate::{Result, Store, StoreError, sql_error};
 
 /// Rows per Arrow batch written into a segment.
@@ -28,7 +33,7 @@ pub struct SegmentRecord {
     pub table_name: String,
     pub site: String,
     pub date: String,
-    /// Relative to the store folder.
+    /// Relative to the dataset root.
     pub path: String,
     /// The seal covered log rows `first_row_id..=last_row_id` of the table.
     pub first_row_id: i64,
@@ -38,8 +43,9 @@ pub struct SegmentRecord {
     pub sha256: String,
 }
 
-/// How to read one sealed table out of the log. Column order = the Arrow schema's;
-/// column 0 is the row id, `site_col` the site, `t_col` the time in Unix seconds.
+/// How to read one sealed table out of the log. Column order = the Arrow schema's
+/// (ending with the run key), then the run's camera; column 0 is the row id,
+/// `site_col` the site, `t_col` the time in Unix seconds.
 struct SealSpec {
     table: &'static str,
     id_column: &'static str,
@@ -52,7 +58,8 @@ const SPECS: [SealSpec; 2] = [
     SealSpec {
         table: "trajectory_points",
         id_column: "point_id",
-        select: "SELECT p.point_id, o.run_id, r.site, p.object_id, o.class, p.t_s, p.x_m, p.y_m \
+        select: "SELECT p.point_id, o.run_id, r.site, p.object_id, o.class, p.t_s, p.x_m, p.y_m, \
+                 r.run_key, r.camera \
                  FROM trajectory_points p JOIN objects o ON o.object_id = p.object_id \
                  JOIN runs r ON r.run_id = o.run_id \
                  WHERE p.point_id > ?1 AND p.point_id <= ?2 ORDER BY p.point_id",
@@ -63,7 +70,7 @@ const SPECS: [SealSpec; 2] = [
         table: "world_points",
         id_column: "world_point_id",
         select: "SELECT w.world_point_id, o.run_id, r.site, w.object_id, o.class, w.t_s, w.x_m, \
-                 w.y_m, w.sigma, w.cameras, w.calibration_id \
+                 w.y_m, w.sigma, w.cameras, w.calibration_id, r.run_key, r.camera \
                  FROM world_points w JOIN objects o ON o.object_id = w.object_id \
                  JOIN runs r ON r.run_id = o.run_id \
                  WHERE w.world_point_id > ?1 AND w.world_point_id <= ?2 ORDER BY w.world_point_id",
@@ -78,6 +85,8 @@ enum Column {
     OptI64(Int64Builder),
     F64(Float64Builder),
     Str(StringBuilder),
+    /// A nullable Utf8.
+    OptStr(StringBuilder),
 }
 
 impl Column {
@@ -86,6 +95,7 @@ impl Column {
             DataType::Int64 if field.is_nullable() => Column::OptI64(Int64Builder::new()),
             DataType::Int64 => Column::I64(Int64Builder::new()),
             DataType::Float64 => Column::F64(Float64Builder::new()),
+            DataType::Utf8 if field.is_nullable() => Column::OptStr(StringBuilder::new()),
             DataType::Utf8 => Column::Str(StringBuilder::new()),
             other => return Err(StoreError::Internal(format!("unsealable type {other}"))),
         })
@@ -97,6 +107,7 @@ impl Column {
             Column::OptI64(b) => b.append_option(row.get::<_, Option<i64>>(i)?),
             Column::F64(b) => b.append_value(row.get::<_, f64>(i)?),
             Column::Str(b) => b.append_value(row.get::<_, String>(i)?),
+            Column::OptStr(b) => b.append_option(row.get::<_, Option<String>>(i)?),
         }
         Ok(())
     }
@@ -105,14 +116,13 @@ impl Column {
         match self {
             Column::I64(b) | Column::OptI64(b) => Arc::new(b.finish()),
             Column::F64(b) => Arc::new(b.finish()),
-            Column::Str(b) => Arc::new(b.finish()),
+            Column::Str(b) | Column::OptStr(b) => Arc::new(b.finish()),
         }
     }
 }
 
 struct Partition {
-    relative_path: String,
-    writer: AtomicParquetWriter,
+    writer: SegmentWriter,
     columns: Vec<Column>,
     pending: usize,
 }
@@ -169,25 +179,41 @@ impl Store {
     fn seal_table(&mut self, spec: &SealSpec) -> Result<Vec<SegmentRecord>> {
         let schema = layout::sealed_schema(spec.table)
             .ok_or_else(|| StoreError::Internal(format!("no schema for {}", spec.table)))?;
-        let store_dir = self.dir().to_owned();
+        let staging_dir = self.dir().join(".staging");
+        let dataset = self.dataset().clone();
         let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(&sql)?;
 
-        let listed: Vec<String> = tx
-            .prepare("SELECT path FROM segments WHERE table_name = ?1")
-            .and_then(|mut s| {
-                s.query_map([spec.table], |r| r.get(0))?
-                    .collect::<Result<Vec<String>, _>>()
-            })
-            .map_err(&sql)?;
-        remove_unlisted(
-            &store_dir,
-            &store_dir.join("segments").join(spec.table),
-            &listed,
-        )?;
+        if let Some(root) = dataset.local_dir() {
+            let listed: Vec<String> = tx
+                .prepare("SELECT path FROM segments WHERE table_name = ?1")
+                .and_then(|mut s| {
+                    s.query_map([spec.table], |r| r.get(0))?
+                        .collect::<Result<Vec<String>, _>>()
+                })
+                .map_err(&sql)?;
+            let own: Vec<String> = tx
+                .prepare("SELECT run_key FROM runs")
+                .and_then(|mut s| {
+                    s.query_map([], |r| r.get::<_, String>(0))?
+                        .map(|k| {
+                            k.map(|k| {
+                                format!("part-{}-", &k[..k.len().min(layout::RUN_KEY_PREFIX_CHARS)])
+                            })
+                        })
+                        .collect::<Result<Vec<String>, _>>()
+                })
+                .map_err(&sql)?;
+            remove_unlisted(
+                root,
+                &root.join(format!("table={}", spec.table)),
+                &listed,
+                &own,
+            )?;
+        }
 
         let high_water: i64 = tx
             .query_row(
@@ -210,22 +236,28 @@ impl Store {
             return Ok(Vec::new());
         }
         let (first, last) = (high_water + 1, newest);
+        let run_key_col = schema.fields().len() - 1;
+        let camera_col = schema.fields().len();
 
-        let mut parts: BTreeMap<(String, String), Partition> = BTreeMap::new();
+        // (site, date, camera, run key) → the file being written.
+        type Key = (String, String, String, String);
+        let mut parts: BTreeMap<Key, Partition> = BTreeMap::new();
         {
             let mut stmt = tx.prepare(spec.select).map_err(&sql)?;
             let mut rows = stmt.query(params![high_water, newest]).map_err(&sql)?;
             while let Some(row) = rows.next().map_err(&sql)? {
                 let site: String = row.get(spec.site_col).map_err(&sql)?;
                 let t_s: f64 = row.get(spec.t_col).map_err(&sql)?;
-                let key = (site, layout::utc_date(t_s));
+                let run_key: String = row.get(run_key_col).map_err(&sql)?;
+                let camera: Option<String> = row.get(camera_col).map_err(&sql)?;
+                let camera = layout::camera_partition(camera.as_deref())?;
+                let key = (site, layout::utc_date(t_s), camera, run_key);
                 if !parts.contains_key(&key) {
-                    let relative_path =
-                        layout::segment_path(spec.table, &key.0, &key.1, first, last);
-                    let writer = AtomicParquetWriter::create(
-                        &store_dir.join(&relative_path),
-                        schema.clone(),
-                    )?;
+                    let relative_path = layout::segment_path(
+                        spec.table, &key.0, &key.1, &key.2, &key.3, first, last,
+                    );
+                    let writer =
+                        dataset.create_segment(relative_path, schema.clone(), &staging_dir)?;
                     let columns = schema
                         .fields()
                         .iter()
@@ -234,7 +266,6 @@ impl Store {
                     parts.insert(
                         key.clone(),
                         Partition {
-                            relative_path,
                             writer,
                             columns,
                             pending: 0,
@@ -252,15 +283,17 @@ impl Store {
             }
         }
 
-        let mut records = Vec::new();
-        for ((site, date), mut part) in parts {
+        let mut files = Vec::new();
+        for ((site, date, camera, run_key), mut part) in parts {
             part.flush(&schema)?;
-            let info = part.writer.finish()?;
-            records.push(SegmentRecord {
-                table_name: spec.table.to_owned(),
+            let path = part.writer.relative_path().to_owned();
+            let info = dataset.finish_segment(part.writer)?;
+            files.push(ManifestFile {
+                path,
                 site,
                 date,
-                path: part.relative_path,
+                camera,
+                run_key,
                 first_row_id: first,
                 last_row_id: last,
                 rows: info.rows,
@@ -268,6 +301,28 @@ impl Store {
                 sha256: info.sha256,
             });
         }
+        // Every file is durable: the manifest makes them visible to readers.
+        let manifest = DatasetManifest {
+            format: MANIFEST_FORMAT,
+            table: spec.table.to_owned(),
+            files,
+        };
+        dataset.put_manifest(&manifest)?;
+        let records: Vec<SegmentRecord> = manifest
+            .files
+            .into_iter()
+            .map(|f| SegmentRecord {
+                table_name: spec.table.to_owned(),
+                site: f.site,
+                date: f.date,
+                path: f.path,
+                first_row_id: f.first_row_id,
+                last_row_id: f.last_row_id,
+                rows: f.rows,
+                bytes: f.bytes,
+                sha256: f.sha256,
+            })
+            .collect();
         {
             let mut insert = tx
                 .prepare(&format!(
@@ -297,11 +352,17 @@ impl Store {
     }
 }
 
-/// Deletes `.parquet` and temporary files under `root` that `listed` (paths relative
-/// to `store_dir`) does not name.
-fn remove_unlisted(store_dir: &Path, root: &Path, listed: &[String]) -> Result<()> {
+/// Deletes this store's `.parquet` and temporary files under `root` (names containing
+/// one of `own`, the `part-RUNKEY-` prefixes of its runs) that `listed` (paths relative
+/// to `dataset_dir`) does not name. Other writers' files are never touched.
+fn remove_unlisted(
+    dataset_dir: &Path,
+    root: &Path,
+    listed: &[String],
+    own: &[String],
+) -> Result<()> {
     let listed: std::collections::HashSet<PathBuf> =
-        listed.iter().map(|p| store_dir.join(p)).collect();
+        listed.iter().map(|p| dataset_dir.join(p)).collect();
     let mut stack = vec![root.to_owned()];
     while let Some(dir) = stack.pop() {
         let entries = match std::fs::read_dir(&dir) {
@@ -321,7 +382,8 @@ fn remove_unlisted(store_dir: &Path, root: &Path, listed: &[String]) -> Result<(
                 continue;
             }
             let name = entry.file_name().to_string_lossy().into_owned();
-            let ours = name.ends_with(".parquet") || name.ends_with(".tmp");
+            let ours = (name.ends_with(".parquet") || name.ends_with(".tmp"))
+                && own.iter().any(|prefix| name.contains(prefix.as_str()));
             if ours && !listed.contains(&path) {
                 std::fs::remove_file(&path).map_err(|source| StoreError::Io {
                     path: path.clone(),

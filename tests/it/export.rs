@@ -4,7 +4,7 @@ use std::process::Command;
 
 use crate::*;
 
-fn python() -> String {
+pub fn python() -> String {
     std::env::var("CROSSWATCH_PYTHON").unwrap_or_else(|_| {
         panic!(
             "CROSSWATCH_PYTHON is not set: run the tests through scripts/test.sh, which creates \
@@ -84,7 +84,7 @@ print("ok")
         .arg("-c")
         .arg(script)
         .arg(&out)
-        .arg(store.join("segments/trajectory_points"))
+        .arg(store.join("segments/table=trajectory_points"))
         .arg(serde_json::Value::Object(expected).to_string())
         .output()
         .expect("python runs");

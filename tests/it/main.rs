@@ -3,9 +3,11 @@
 mod calibrate;
 mod cli;
 mod corrupt;
+mod dataset;
 mod export;
 mod ingest;
 mod report;
+mod spark;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,6 +1,7 @@
 //! Derived views end to end (log → segments → DataFusion → Parquet), checked
 //! against values computed by hand, and the pruned pair searches against brute force.
 
+mod dataset;
 mod movements;
 mod pruning;
 mod rederive;

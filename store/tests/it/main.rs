@@ -6,6 +6,8 @@ use std::path::Path;
 use crosswatch_schema::{GroundSample, ImportedTrack, NewRun, RoadUserClass, RunKind};
 use crosswatch_store::{AppendOutcome, MIGRATIONS, Store, latest_version};
 
+mod dataset;
+
 fn run(site: &str, content: &str) -> NewRun {
     NewRun {
         kind: RunKind::ImportTrajectories,
@@ -187,10 +189,10 @@ fn seal_partitions_by_site_and_date_and_is_incremental() {
     );
     for s in &sealed {
         assert!(s.path.starts_with(&format!(
-            "segments/trajectory_points/site=a/date={}/",
+            "table=trajectory_points/site=a/date={}/camera=_none/part-",
             s.date
         )));
-        let file = dir.path().join(&s.path);
+        let file = dir.path().join("segments").join(&s.path);
         let (bytes, sha) = crosswatch_store::parquet_file::hash_file(&file).unwrap();
         assert_eq!((bytes, sha), (s.bytes, s.sha256.clone()));
         let reader =
@@ -223,12 +225,16 @@ fn a_seal_that_crashed_before_its_commit_is_redone_without_duplicates() {
         .unwrap();
     // A file the manifest does not list: what a seal leaves when killed after its
     // rename and before its commit, covering rows that will be sealed again.
-    let orphan = dir.path().join(
-        "segments/trajectory_points/site=a/date=1970-01-01/part-000000000001-000000000002.parquet",
-    );
+    let key = &store.runs().unwrap()[0].run_key[..16];
+    let orphan = dir.path().join(format!(
+        "segments/table=trajectory_points/site=a/date=1970-01-01/camera=_none/part-{key}-000000000001-000000000002.parquet"
+    ));
     std::fs::create_dir_all(orphan.parent().unwrap()).unwrap();
     std::fs::write(&orphan, b"partial").unwrap();
-    let tmp = orphan.with_file_name(".part-x.parquet.123.tmp");
+    // Another writer's file in the same partition, not (yet) in a manifest: kept.
+    let other = orphan.with_file_name("part-ffffffffffffffff-000000000001-000000000002.parquet");
+    std::fs::write(&other, b"in flight").unwrap();
+    let tmp = orphan.with_file_name(format!(".part-{key}-x.parquet.123.tmp"));
     std::fs::write(&tmp, b"partial").unwrap();
     let sealed = store.seal().unwrap();
     assert_eq!(sealed.len(), 1);
@@ -236,10 +242,15 @@ fn a_seal_that_crashed_before_its_commit_is_redone_without_duplicates() {
         !orphan.exists() && !tmp.exists(),
         "unlisted files are removed"
     );
+    assert!(other.exists(), "another writer's file is never touched");
     let on_disk: Vec<_> = std::fs::read_dir(orphan.parent().unwrap())
         .unwrap()
         .collect();
-    assert_eq!(on_disk.len(), 1, "exactly the listed segment remains");
+    assert_eq!(
+        on_disk.len(),
+        2,
+        "the listed segment and the other writer's file remain"
+    );
 }
 
 mod video_runs {
@@ -435,16 +446,16 @@ fn check_finds_missing_truncated_and_altered_segments() {
     let clean = store.check().unwrap();
     assert_eq!((clean.segments, clean.problems.len()), (3, 0));
 
-    std::fs::remove_file(dir.path().join(&sealed[0].path)).unwrap();
+    std::fs::remove_file(dir.path().join("segments").join(&sealed[0].path)).unwrap();
     let f = std::fs::OpenOptions::new()
         .write(true)
-        .open(dir.path().join(&sealed[1].path))
+        .open(dir.path().join("segments").join(&sealed[1].path))
         .unwrap();
     f.set_len(sealed[1].bytes / 2).unwrap();
-    let mut bytes = std::fs::read(dir.path().join(&sealed[2].path)).unwrap();
+    let mut bytes = std::fs::read(dir.path().join("segments").join(&sealed[2].path)).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0xff;
-    std::fs::write(dir.path().join(&sealed[2].path), bytes).unwrap();
+    std::fs::write(dir.path().join("segments").join(&sealed[2].path), bytes).unwrap();
 
     let report = store.check().unwrap();
     let what: Vec<(&str, &str)> = report

@@ -1,0 +1,95 @@
+//! DataFusion over a dataset behind the `object_store` API (as on S3): the session
+//! reads the manifest-listed files through the registered store, gives the same views
+//! as a local dataset, and prunes files by partition before opening any.
+
+use std::sync::Arc;
+
+use crosswatch_schema::{FormulaParams, NewRun, RoadUserClass, RunKind};
+use crosswatch_store::{Dataset, Store};
+use object_store::local::LocalFileSystem;
+
+use super::{derive, f64s, line, query};
+
+fn import(store: &mut Store, site: &str, t0: f64) {
+    let tracks = [
+        line(
+            "1",
+            RoadUserClass::Pedestrian,
+            (0.0, 0.0),
+            (1.2, 0.0),
+            t0,
+            t0 + 20.0,
+            10.0,
+        ),
+        line(
+            "2",
+            RoadUserClass::Vehicle,
+            (30.0, -2.0),
+            (-8.0, 0.5),
+            t0,
+            t0 + 5.0,
+            10.0,
+        ),
+    ];
+    let run = NewRun {
+        kind: RunKind::ImportTrajectories,
+        site: site.into(),
+        camera: None,
+        source_path: "generated".into(),
+        content_sha256: format!("{site}-{t0}"),
+        params_json: "{}".into(),
+        software_version: "test".into(),
+    };
+    store.append_trajectory_import(&run, &tracks).unwrap();
+}
+
+#[test]
+fn an_object_store_dataset_reads_like_a_local_one_and_prunes_by_partition() {
+    let dir = tempfile::tempdir().unwrap();
+    let bucket = dir.path().join("bucket");
+    std::fs::create_dir_all(&bucket).unwrap();
+    let objects = Arc::new(LocalFileSystem::new_with_prefix(&bucket).unwrap());
+    let remote = Dataset::from_object_store(objects, "ds", "s3://bucket/ds").unwrap();
+
+    let mut stores = Vec::new();
+    for name in ["remote", "local"] {
+        let mut store = Store::open(&dir.path().join(name)).unwrap();
+        if name == "remote" {
+            store.set_dataset(remote.clone());
+        }
+        import(&mut store, "north", 0.0);
+        import(&mut store, "south", 86_400.0);
+        store.seal().unwrap();
+        derive(&mut store, &FormulaParams::default());
+        stores.push(store);
+    }
+    let sql =
+        "SELECT speed_mps FROM speeds WHERE speed_mps IS NOT NULL ORDER BY site, object_id, t_s";
+    let remote_speeds = f64s(&query(&stores[0], sql), "speed_mps");
+    assert_eq!(remote_speeds, f64s(&query(&stores[1], sql), "speed_mps"));
+    assert!(remote_speeds.len() > 200);
+
+    let plan = query(
+        &stores[0],
+        "EXPLAIN SELECT count(*) FROM trajectory_points WHERE site = 'south' AND date = '1970-01-02'",
+    );
+    let text = arrow::util::pretty::pretty_format_batches(&plan)
+        .unwrap()
+        .to_string();
+    assert!(
+        text.contains("ds/table=trajectory_points/site=south/date=1970-01-02/camera=_none/part-")
+            && !text.contains("site=north"),
+        "only the south partition is scanned:\n{text}"
+    );
+    let n = query(
+        &stores[0],
+        "SELECT count(*) AS n FROM trajectory_points WHERE site = 'south'",
+    );
+    let n = n[0]
+        .column(0)
+        .as_any()
+        .downcast_ref::<arrow::array::Int64Array>()
+        .unwrap()
+        .value(0);
+    assert_eq!(n, 201 + 51);
+}
