@@ -4,9 +4,11 @@ mod calibrate;
 mod cli;
 mod concurrency;
 mod corrupt;
+mod dataset;
 mod export;
 mod ingest;
 mod report;
+mod spark;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
