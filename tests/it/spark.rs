@@ -154,7 +154,14 @@ fn spark_reads_the_dataset_and_agrees_with_datafusion() {
         .filter(|l| !l.trim().is_empty())
         .count() as u64;
     assert_eq!(report["speeds_rows"].as_u64(), Some(3 * csv_rows));
-    assert!(report["counts_rows"].as_u64().unwrap() > 3, "{report}");
+    // One 15-minute interval per imported clip and class: every row of crosswatch's.
+    let cw_count_rows = std::fs::read_to_string(&cw_counts)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .count() as u64;
+    assert!(cw_count_rows >= 3, "{cw_count_rows}");
+    assert_eq!(report["counts_rows"].as_u64(), Some(cw_count_rows));
 
     // Spark: the partition filters prune to the one file of that site and day.
     let plan = report["plan"].as_str().unwrap();
@@ -191,7 +198,18 @@ fn spark_reads_the_dataset_and_agrees_with_datafusion() {
         scan.contains("1 group")
             && scan.contains("site=pets2009/date=2009-03-31/")
             && !scan.contains("date=2009-04-01")
-            && scan.contains(&format!("output_rows={csv_rows}")),
+            && !scan.contains("site=pets2009b")
+            && scan.contains("files_opened=1,"),
         "{scan}"
     );
+    let n = ok(&crosswatch(
+        &store,
+        &[
+            "query",
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM trajectory_points WHERE site = 'pets2009' AND \"date\" = '2009-03-31'",
+        ],
+    ));
+    assert_eq!(n.lines().nth(1), Some(csv_rows.to_string().as_str()), "{n}");
 }
