@@ -93,3 +93,81 @@ fn an_object_store_dataset_reads_like_a_local_one_and_prunes_by_partition() {
         .value(0);
     assert_eq!(n, 201 + 51);
 }
+
+#[test]
+fn a_segment_sealed_before_a_column_existed_reads_it_as_null() {
+    use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+    use arrow::datatypes::Schema;
+    use crosswatch_schema::layout;
+    use crosswatch_store::{DatasetManifest, ManifestFile};
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path()).unwrap();
+    import(&mut store, "north", 0.0);
+    store.seal().unwrap();
+
+    // A segment of the first release: the schema without `run_key`.
+    let current = layout::trajectory_points_schema();
+    assert_eq!(current.fields().last().unwrap().name(), "run_key");
+    let old = Arc::new(Schema::new(
+        current.fields()[..current.fields().len() - 1].to_vec(),
+    ));
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(Int64Array::from(vec![900, 901])),
+        Arc::new(Int64Array::from(vec![7, 7])),
+        Arc::new(StringArray::from(vec!["north", "north"])),
+        Arc::new(Int64Array::from(vec![99, 99])),
+        Arc::new(StringArray::from(vec!["pedestrian", "pedestrian"])),
+        Arc::new(Float64Array::from(vec![1.0, 1.1])),
+        Arc::new(Float64Array::from(vec![0.0, 0.1])),
+        Arc::new(Float64Array::from(vec![0.0, 0.0])),
+    ];
+    let batch = RecordBatch::try_new(old.clone(), columns).unwrap();
+    let dataset = store.dataset().clone();
+    let path = "table=trajectory_points/site=north/date=1970-01-01/camera=_none/part-0000000000000000-000000000900-000000000901.parquet";
+    let mut writer = dataset
+        .create_segment(path.into(), old, dir.path())
+        .unwrap();
+    writer.write(&batch).unwrap();
+    let info = dataset.finish_segment(writer).unwrap();
+    dataset
+        .put_manifest(&DatasetManifest {
+            format: 1,
+            table: "trajectory_points".into(),
+            files: vec![ManifestFile {
+                path: path.into(),
+                site: "north".into(),
+                date: "1970-01-01".into(),
+                camera: "_none".into(),
+                run_key: String::new(),
+                first_row_id: 900,
+                last_row_id: 901,
+                rows: info.rows,
+                bytes: info.bytes,
+                sha256: info.sha256,
+            }],
+        })
+        .unwrap();
+
+    let ints = |sql: &str| -> Vec<i64> {
+        let b = query(&store, sql);
+        (0..b[0].num_columns())
+            .map(|i| {
+                b[0].column(i)
+                    .as_any()
+                    .downcast_ref::<Int64Array>()
+                    .unwrap()
+                    .value(0)
+            })
+            .collect()
+    };
+    assert_eq!(
+        ints("SELECT count(*), count(run_key) FROM trajectory_points WHERE object_id = 99"),
+        vec![2, 0],
+        "the old file's rows are read, run_key NULL"
+    );
+    assert_eq!(
+        ints("SELECT count(*), count(run_key) FROM trajectory_points WHERE object_id <> 99"),
+        vec![252, 252]
+    );
+}
