@@ -6,6 +6,8 @@
 //! * [`evaluate`] compares predicted tracks to ground truth and returns
 //!   [`MotMetrics`]: MOTA, MOTP, precision, recall, ID switches,
 //!   fragmentations, mostly tracked / lost, IDF1, IDP, IDR.
+//! * [`evaluate_ground`] does the same on the ground plane, matching within a
+//!   Euclidean distance, and reports the position error of matched pairs.
 //! * [`min_cost_assignment`] is the Hungarian (Kuhn–Munkres) solver used
 //!   for both per-frame matching and the global id assignment of IDF1.
 //!
@@ -32,10 +34,12 @@
 
 mod assignment;
 mod error;
+mod ground;
 mod metrics;
 mod mot;
 
 pub use assignment::min_cost_assignment;
 pub use error::{EvalError, Result};
+pub use ground::{GroundMetrics, GroundPoint, evaluate_ground};
 pub use metrics::{MotMetrics, evaluate};
 pub use mot::{MotBox, iou, parse_mot, read_mot, write_mot};

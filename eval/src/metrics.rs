@@ -146,12 +146,40 @@ fn ratio(num: u64, den: u64) -> f64 {
 /// Mostly tracked / lost use ≥ 80 % / ≤ 20 % of a GT id's frames matched
 /// (py-motmetrics: ≥ 0.8 / < 0.2; TrackEval: > 0.8 / < 0.2).
 pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetrics {
-    let mut frames: BTreeMap<u32, (Vec<&MotBox>, Vec<&MotBox>)> = BTreeMap::new();
+    clear_mot(gt, pred, iou_threshold, iou).0
+}
+
+/// Something tracked: a frame number and an id (a box, a ground point).
+pub(crate) trait Tracked {
+    fn frame(&self) -> u32;
+    fn id(&self) -> i64;
+}
+
+impl Tracked for MotBox {
+    fn frame(&self) -> u32 {
+        self.frame
+    }
+    fn id(&self) -> i64 {
+        self.id
+    }
+}
+
+/// The CLEAR MOT / identity machinery of [`evaluate`] for any similarity: a pair
+/// matches when `similarity ≥ threshold`, the Hungarian cost is `1 − similarity`
+/// (so a similarity may be negative, e.g. minus a distance) and `motp` is the mean
+/// similarity of matched pairs. Also returns the similarity of every match.
+pub(crate) fn clear_mot<T: Tracked>(
+    gt: &[T],
+    pred: &[T],
+    iou_threshold: f64,
+    similarity: impl Fn(&T, &T) -> f64,
+) -> (MotMetrics, Vec<f64>) {
+    let mut frames: BTreeMap<u32, (Vec<&T>, Vec<&T>)> = BTreeMap::new();
     for b in gt {
-        frames.entry(b.frame).or_default().0.push(b);
+        frames.entry(b.frame()).or_default().0.push(b);
     }
     for b in pred {
-        frames.entry(b.frame).or_default().1.push(b);
+        frames.entry(b.frame()).or_default().1.push(b);
     }
 
     // GT id -> (predicted id, frame) of its most recent match.
@@ -163,19 +191,21 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
 
     let (mut tp, mut fp, mut fn_, mut idsw) = (0_u64, 0_u64, 0_u64, 0_u64);
     let mut iou_sum = 0.0_f64;
+    let mut matched = Vec::new();
 
+    let sim = &similarity;
     for (&frame, (g, p)) in &frames {
         let np = p.len();
         let ious: Vec<f64> = g
             .iter()
-            .flat_map(|a| p.iter().map(move |b| iou(a, b)))
+            .flat_map(|a| p.iter().map(move |b| sim(a, b)))
             .collect();
         let overlaps = |a: usize, b: usize| ious[a * np + b] >= iou_threshold;
 
         let mut seen: HashSet<(i64, i64)> = HashSet::new();
         for (a, gt_box) in g.iter().enumerate() {
             for (b, pred_box) in p.iter().enumerate() {
-                let key = (gt_box.id, pred_box.id);
+                let key = (gt_box.id(), pred_box.id());
                 if overlaps(a, b) && seen.insert(key) {
                     *pair_frames.entry(key).or_default() += 1;
                 }
@@ -189,13 +219,13 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
 
         // 1. Keep correspondences from the previous frame.
         for a in 0..g.len() {
-            let Some(&(hid, matched_in)) = last_match.get(&g[a].id) else {
+            let Some(&(hid, matched_in)) = last_match.get(&g[a].id()) else {
                 continue;
             };
             if g_done[a] || Some(matched_in) != prev_frame {
                 continue;
             }
-            if let Some(b) = (0..np).find(|&b| !p_done[b] && p[b].id == hid)
+            if let Some(b) = (0..np).find(|&b| !p_done[b] && p[b].id() == hid)
                 && overlaps(a, b)
             {
                 g_done[a] = true;
@@ -216,8 +246,8 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
             g_done[a] = true;
             p_done[b] = true;
             let switch = last_match
-                .get(&g[a].id)
-                .is_some_and(|&(hid, _)| hid != p[b].id);
+                .get(&g[a].id())
+                .is_some_and(|&(hid, _)| hid != p[b].id());
             matches.push((a, b, switch));
         }
 
@@ -225,12 +255,13 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
             tp += 1;
             idsw += u64::from(switch);
             iou_sum += ious[a * np + b];
-            last_match.insert(g[a].id, (p[b].id, frame));
-            tracks.entry(g[a].id).or_default().hit();
+            matched.push(ious[a * np + b]);
+            last_match.insert(g[a].id(), (p[b].id(), frame));
+            tracks.entry(g[a].id()).or_default().hit();
         }
         for (a, _) in g_done.iter().enumerate().filter(|(_, done)| !**done) {
             fn_ += 1;
-            tracks.entry(g[a].id).or_default().miss();
+            tracks.entry(g[a].id()).or_default().miss();
         }
         fp += p_done.iter().filter(|done| !**done).count() as u64;
         prev_frame = Some(frame);
@@ -256,7 +287,7 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
         .into_iter()
         .map(|(r, c)| count(r, c))
         .sum();
-        let all_pred_ids: HashSet<i64> = pred.iter().map(|b| b.id).collect();
+        let all_pred_ids: HashSet<i64> = pred.iter().map(|b| b.id()).collect();
         (idtp, all_pred_ids.len() as u64)
     };
 
@@ -285,7 +316,7 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
     } else {
         iou_sum / tp as f64
     };
-    MotMetrics {
+    let metrics = MotMetrics {
         iou_threshold,
         num_frames: frames.len() as u64,
         num_gt,
@@ -313,10 +344,10 @@ pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetric
         idf1: ratio(2 * idtp, 2 * idtp + idfp + idfn),
         idp: ratio(idtp, idtp + idfp),
         idr: ratio(idtp, idtp + idfn),
-    }
+    };
+    (metrics, matched)
 }
 
-/// A metric value for [`MotMetrics::to_json`] and the table.
 enum Value {
     Count(u64),
     Score(f64),

@@ -24,6 +24,7 @@ mod homography;
 mod logged;
 mod mapper;
 mod opencv_xml;
+mod site_cameras;
 mod tsai;
 mod two_view;
 mod wildtrack;
@@ -38,6 +39,7 @@ pub use opencv_xml::{
     parse_opencv_extrinsics, parse_opencv_intrinsics, read_opencv_extrinsics,
     read_opencv_intrinsics,
 };
+pub use site_cameras::{SiteCamera, SiteCameras};
 pub use tsai::{TsaiModel, TsaiParametersMm};
 pub use two_view::{
     epipolar_line, essential_matrix, fundamental_matrix, point_line_distance_px, relative_pose,

@@ -4,7 +4,8 @@
 //! | name | what |
 //! |---|---|
 //! | `trajectory_points`, `world_points` | sealed log segments |
-//! | `positions` | view: every ground-plane position |
+//! | `positions` | view: every ground-plane position (per-camera runs of a fused run excluded: the fused run's points stand for them) |
+//! | `fused_camera_runs` | run_id of every per-camera run some fused run combines |
 //! | `formula_sets` | formula_version, params_sha256, params_json |
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
 //! | `VIEW` | the selected formula version (default: the newest derived) |
@@ -98,6 +99,19 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
             .collect::<Result<_>>()?;
         register_files(ctx, table, &files, schema).await?;
     }
+    // Per-camera runs combined by a fused run: their single-view world points stay
+    // queryable in `world_points`, but `positions` takes the fused ones instead.
+    let fused_inputs = Arc::new(Schema::new(vec![Field::new(
+        "run_id",
+        DataType::Int64,
+        false,
+    )]));
+    let runs = RecordBatch::try_new(
+        fused_inputs.clone(),
+        vec![Arc::new(Int64Array::from(store.fused_camera_runs()?))],
+    )?;
+    let table = MemTable::try_new(fused_inputs, vec![vec![runs]])?;
+    ctx.register_table("fused_camera_runs", Arc::new(table))?;
     ctx.sql(POSITIONS_VIEW).await?;
     Ok(())
 }

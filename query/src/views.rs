@@ -42,7 +42,7 @@ pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
     UNION ALL \
     SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'video' AS source FROM ( \
       SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY object_id) AS newest_calibration \
-      FROM world_points) \
+      FROM world_points WHERE run_id NOT IN (SELECT run_id FROM fused_camera_runs)) \
     WHERE coalesce(calibration_id, -1) = newest_calibration";
 
 /// Velocity by backward difference over `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀)

@@ -94,6 +94,12 @@ pub struct SiteGeometry {
     pub zones: Vec<Zone>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub count_lines: Vec<CountLine>,
+    /// The cameras of a multi-camera site file (parsed and validated by
+    /// crosswatch-geometry's `SiteCameras`); not part of the geometry or its hash.
+    #[serde(default, skip_serializing)]
+    pub cameras: Vec<toml::Table>,
+    #[serde(default, skip_serializing)]
+    pub reference_camera: Option<String>,
 }
 
 /// A site file that does not load; the message names the file and the zone.

@@ -10,6 +10,7 @@
 mod calibrations;
 mod check;
 pub mod error;
+mod fusion;
 mod migrations;
 pub mod parquet_file;
 mod seal;
@@ -23,6 +24,7 @@ use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 pub use calibrations::CalibrationRecord;
 pub use check::{CheckReport, Problem};
 pub use error::{Result, StoreError};
+pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{AtomicParquetWriter, FileInfo};
 pub use seal::SegmentRecord;

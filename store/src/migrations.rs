@@ -16,6 +16,11 @@ pub const MIGRATIONS: &[(u32, &str, &str)] = &[
         "0002_video_runs.sql",
         include_str!("../../migrations/0002_video_runs.sql"),
     ),
+    (
+        3,
+        "0003_fusion.sql",
+        include_str!("../../migrations/0003_fusion.sql"),
+    ),
 ];
 
 /// The schema version a store has after all migrations.

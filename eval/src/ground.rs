@@ -1,0 +1,167 @@
+//! Ground-plane tracking metrics: the CLEAR MOT and identity machinery of
+//! [`crate::evaluate`] with a Euclidean distance on the ground instead of IoU, plus the
+//! position error of matched pairs.
+
+use crate::metrics::{MotMetrics, Tracked, clear_mot};
+
+/// A tracked position on the ground plane at one frame (metres, the site frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundPoint {
+    pub frame: u32,
+    pub id: i64,
+    pub x_m: f64,
+    pub y_m: f64,
+}
+
+impl Tracked for GroundPoint {
+    fn frame(&self) -> u32 {
+        self.frame
+    }
+    fn id(&self) -> i64 {
+        self.id
+    }
+}
+
+/// Ground-plane metrics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroundMetrics {
+    /// A prediction matches a ground-truth point within this distance (inclusive).
+    pub max_distance_m: f64,
+    /// CLEAR MOT and identity counts. `iou_threshold`, `motp` and `motp_distance` are
+    /// not meaningful here (NaN); see the error fields instead.
+    pub mot: MotMetrics,
+    /// Distance of matched pairs: mean, median, 90th percentile (nearest rank), metres.
+    pub mean_error_m: f64,
+    pub median_error_m: f64,
+    pub p90_error_m: f64,
+}
+
+/// Nearest-rank percentile of sorted values (NaN when empty).
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = (q * sorted.len() as f64).ceil().max(1.0) as usize;
+    sorted[rank.min(sorted.len()) - 1]
+}
+
+/// Compares predicted ground tracks with ground truth: per frame, a (GT, prediction)
+/// pair matches when their distance is at most `max_distance_m`; matching, ID switches
+/// and IDF1 are those of [`crate::evaluate`], with the Hungarian cost the distance.
+pub fn evaluate_ground(
+    gt: &[GroundPoint],
+    pred: &[GroundPoint],
+    max_distance_m: f64,
+) -> GroundMetrics {
+    let distance = |a: &GroundPoint, b: &GroundPoint| (a.x_m - b.x_m).hypot(a.y_m - b.y_m);
+    // Similarity = −distance: matches when −d ≥ −max, cost 1 + d.
+    let (mut mot, matched) = clear_mot(gt, pred, -max_distance_m, |a, b| -distance(a, b));
+    let mut errors: Vec<f64> = matched.iter().map(|s| -s).collect();
+    errors.sort_by(f64::total_cmp);
+    mot.iou_threshold = f64::NAN;
+    mot.motp = f64::NAN;
+    mot.motp_distance = f64::NAN;
+    let mean_error_m = if errors.is_empty() {
+        f64::NAN
+    } else {
+        errors.iter().sum::<f64>() / errors.len() as f64
+    };
+    GroundMetrics {
+        max_distance_m,
+        mot,
+        mean_error_m,
+        median_error_m: percentile(&errors, 0.5),
+        p90_error_m: percentile(&errors, 0.9),
+    }
+}
+
+impl GroundMetrics {
+    /// The headline numbers as JSON (NaN as null).
+    pub fn to_json(&self) -> String {
+        let num = |x: f64| {
+            if x.is_finite() {
+                format!("{x:?}")
+            } else {
+                "null".into()
+            }
+        };
+        let m = &self.mot;
+        format!(
+            "{{\"max_distance_m\":{},\"mota\":{},\"idf1\":{},\"precision\":{},\"recall\":{},\
+             \"num_gt\":{},\"num_predictions\":{},\"true_positives\":{},\"false_positives\":{},\
+             \"false_negatives\":{},\"id_switches\":{},\"num_gt_ids\":{},\"num_pred_ids\":{},\
+             \"mostly_tracked\":{},\"fragmentations\":{},\"mean_error_m\":{},\"median_error_m\":{},\"p90_error_m\":{}}}",
+            num(self.max_distance_m),
+            num(m.mota),
+            num(m.idf1),
+            num(m.precision),
+            num(m.recall),
+            m.num_gt,
+            m.num_predictions,
+            m.true_positives,
+            m.false_positives,
+            m.false_negatives,
+            m.id_switches,
+            m.num_gt_ids,
+            m.num_pred_ids,
+            m.mostly_tracked,
+            m.fragmentations,
+            num(self.mean_error_m),
+            num(self.median_error_m),
+            num(self.p90_error_m)
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p(frame: u32, id: i64, x_m: f64, y_m: f64) -> GroundPoint {
+        GroundPoint {
+            frame,
+            id,
+            x_m,
+            y_m,
+        }
+    }
+
+    #[test]
+    fn distance_decides_matches_and_errors_are_measured() {
+        let gt = [
+            p(1, 1, 0.0, 0.0),
+            p(2, 1, 1.0, 0.0),
+            p(3, 1, 2.0, 0.0),
+            p(1, 2, 10.0, 0.0),
+        ];
+        // Track 7 follows GT 1 at 0.1, 0.2 and 0.3 m; track 9 is 1.5 m from GT 2.
+        let pred = [
+            p(1, 7, 0.1, 0.0),
+            p(2, 7, 1.0, 0.2),
+            p(3, 7, 2.0, -0.3),
+            p(1, 9, 11.5, 0.0),
+        ];
+        let m = evaluate_ground(&gt, &pred, 1.0);
+        assert_eq!(m.mot.true_positives, 3);
+        assert_eq!(m.mot.false_negatives, 1);
+        assert_eq!(m.mot.false_positives, 1);
+        assert!((m.mot.mota - (1.0 - 2.0 / 4.0)).abs() < 1e-12);
+        assert!(
+            (m.median_error_m - 0.2).abs() < 1e-12,
+            "{}",
+            m.median_error_m
+        );
+        assert!((m.p90_error_m - 0.3).abs() < 1e-12);
+        // With 2 m, the far pair matches too.
+        assert_eq!(evaluate_ground(&gt, &pred, 2.0).mot.true_positives, 4);
+    }
+
+    #[test]
+    fn an_id_switch_on_the_ground_is_counted() {
+        let gt = [p(1, 1, 0.0, 0.0), p(2, 1, 0.5, 0.0)];
+        let pred = [p(1, 3, 0.0, 0.0), p(2, 4, 0.5, 0.0)];
+        let m = evaluate_ground(&gt, &pred, 1.0);
+        assert_eq!(m.mot.id_switches, 1);
+        assert!((m.mot.idf1 - 0.5).abs() < 1e-12);
+    }
+}
