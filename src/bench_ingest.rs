@@ -33,29 +33,78 @@ fn peak_rss_mib() -> Option<f64> {
 /// from /proc (clock ticks of 10 ms). Unlike wall time, it does not grow when other
 /// processes compete for the cores.
 fn cpu_s() -> (f64, f64) {
-    let ticks = |path: &str| -> f64 {
-        std::fs::read_to_string(path)
-            .ok()
-            .and_then(|stat| {
-                // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
-                let rest = stat.rsplit_once(')')?.1;
-                let fields: Vec<&str> = rest.split_whitespace().collect();
-                let utime: f64 = fields.get(11)?.parse().ok()?;
-                let stime: f64 = fields.get(12)?.parse().ok()?;
-                Some((utime + stime) / 100.0)
-            })
-            .unwrap_or(f64::NAN)
-    };
-    (ticks("/proc/self/stat"), ticks("/proc/thread-self/stat"))
+    (
+        stat_cpu_s("/proc/self/stat").unwrap_or(f64::NAN),
+        stat_cpu_s("/proc/thread-self/stat").unwrap_or(f64::NAN),
+    )
 }
 
-/// CPU milliseconds per frame of the process and of the calling thread over `f`.
-fn cpu_ms_per_frame(frames: usize, f: impl FnOnce() -> Result<()>) -> Result<(f64, f64)> {
+/// User + system CPU seconds of a `/proc/…/stat` file.
+fn stat_cpu_s(path: &str) -> Option<f64> {
+    let stat = std::fs::read_to_string(path).ok()?;
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// The threads of this process: id, name and CPU seconds so far.
+fn threads_cpu_s() -> Vec<(String, String, f64)> {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return Vec::new();
+    };
+    tasks
+        .flatten()
+        .filter_map(|task| {
+            let dir = task.path();
+            let name = std::fs::read_to_string(dir.join("comm")).ok()?;
+            let cpu = stat_cpu_s(&dir.join("stat").to_string_lossy())?;
+            Some((
+                task.file_name().to_string_lossy().into_owned(),
+                name.trim().to_owned(),
+                cpu,
+            ))
+        })
+        .collect()
+}
+
+/// CPU milliseconds per frame over `f`: of the process, of the calling thread, and of each
+/// thread `f` started and that is still alive at its end (the pipeline's workers), by name.
+fn cpu_ms_per_frame(frames: usize, f: impl FnOnce() -> Result<()>) -> Result<CpuMs> {
+    let before: std::collections::HashSet<String> =
+        threads_cpu_s().into_iter().map(|(id, _, _)| id).collect();
     let (process0, thread0) = cpu_s();
     f()?;
     let (process1, thread1) = cpu_s();
     let per = |d: f64| 1e3 * d / frames.max(1) as f64;
-    Ok((per(process1 - process0), per(thread1 - thread0)))
+    let mut workers: Vec<(String, f64)> = Vec::new();
+    for (id, name, cpu) in threads_cpu_s() {
+        if before.contains(&id) {
+            continue;
+        }
+        match workers.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, total)) => *total += per(cpu),
+            None => workers.push((name, per(cpu))),
+        }
+    }
+    workers.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(CpuMs {
+        process: per(process1 - process0),
+        thread: per(thread1 - thread0),
+        workers,
+    })
+}
+
+/// CPU milliseconds per frame of one measured configuration.
+#[derive(Debug, Clone, Default)]
+struct CpuMs {
+    process: f64,
+    /// The calling (pipeline) thread.
+    thread: f64,
+    /// Threads started by the configuration, by name (`mog2`, `detect`, …).
+    workers: Vec<(String, f64)>,
 }
 
 fn copy(frame: &Frame) -> Frame {
@@ -71,16 +120,17 @@ struct Row {
     name: String,
     fps: f64,
     stages: Option<StageTimes>,
-    /// CPU ms per frame: the whole process, the calling (pipeline) thread.
-    cpu_ms: Option<(f64, f64)>,
+    cpu_ms: Option<CpuMs>,
 }
 
 impl Row {
     /// Frames/s this configuration would reach on `cores` otherwise idle cores, from its CPU
-    /// time: bounded by the busiest thread (the calling one) and by the total over the cores.
+    /// time: bounded by the busiest thread (the calling one or a worker) and by the total
+    /// over the cores.
     fn idle_fps(&self, cores: f64) -> Option<f64> {
-        let (process, thread) = self.cpu_ms?;
-        let per_frame_ms = thread.max(process / cores);
+        let cpu = self.cpu_ms.as_ref()?;
+        let busiest = cpu.workers.iter().map(|w| w.1).fold(cpu.thread, f64::max);
+        let per_frame_ms = busiest.max(cpu.process / cores);
         (per_frame_ms > 0.0).then(|| 1e3 / per_frame_ms)
     }
 }
@@ -136,6 +186,7 @@ fn stage_ms(s: &StageTimes) -> serde_json::Value {
         "track_ms_per_frame": per_frame(s.track),
         "detect_ms_per_frame": per_frame(s.detect),
         "detect_wait_ms_per_frame": per_frame(s.detect_wait),
+        "mog2_wait_ms_per_frame": per_frame(s.mog2_wait),
         "detect_pre_ms_per_detection": per_detection(split.pre),
         "detect_network_ms_per_detection": per_detection(split.network),
         "detect_post_ms_per_detection": per_detection(split.post),
@@ -275,8 +326,12 @@ pub fn run(
         "stages": rows.iter().map(|r| serde_json::json!({
             "stage": r.name, "frames_per_s": r.fps, "ratio_to_decode": r.fps / decode_fps,
             "times": r.stages.as_ref().map(stage_ms),
-            "cpu_ms_per_frame": r.cpu_ms.map(|c| c.0),
-            "calling_thread_cpu_ms_per_frame": r.cpu_ms.map(|c| c.1),
+            "cpu_ms_per_frame": r.cpu_ms.as_ref().map(|c| c.process),
+            "calling_thread_cpu_ms_per_frame": r.cpu_ms.as_ref().map(|c| c.thread),
+            "worker_threads_cpu_ms_per_frame": r.cpu_ms.as_ref().map(|c| {
+                c.workers.iter().map(|(n, ms)| (n.clone(), serde_json::json!(ms)))
+                    .collect::<serde_json::Map<_, _>>()
+            }),
         })).collect::<Vec<_>>(),
         "k4_ratio_to_decode_from_cpu_time_on_2_idle_cores": k4_idle_ratio,
         "k4_ratio_to_decode": k4 / decode_fps,
@@ -325,10 +380,21 @@ pub fn run(
         }
         println!();
     }
-    println!("CPU ms per frame (process / calling thread):");
-    for r in rows.iter().filter(|r| r.cpu_ms.is_some()) {
-        let (process, thread) = r.cpu_ms.unwrap_or_default();
-        println!("  {:<46} {process:>6.2} / {thread:>6.2}", r.name);
+    println!("CPU ms per frame (process / calling thread; worker threads):");
+    for r in &rows {
+        let Some(cpu) = &r.cpu_ms else { continue };
+        let workers: Vec<String> = cpu
+            .workers
+            .iter()
+            .map(|(n, ms)| format!("{n} {ms:.2}"))
+            .collect();
+        println!(
+            "  {:<46} {:>6.2} / {:>6.2}   {}",
+            r.name,
+            cpu.process,
+            cpu.thread,
+            workers.join(", ")
+        );
     }
     println!(
         "full pipeline k = 4: {:.3} × decode-only (target ≥ 0.12); from CPU time on 2 idle cores: {}",

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use opencv::core::{CV_8UC3, Mat, MatTraitConst, MatTraitConstManual, Size};
+use opencv::core::{self, CV_8UC3, CV_32F, Mat, MatTraitConst, MatTraitConstManual, Size};
 use opencv::imgproc;
 use ort::environment::Environment;
 use ort::session::Session;
@@ -167,6 +167,11 @@ pub struct YoloxDetector {
     input: Vec<f32>,
     /// The resized frame, reused across frames.
     resized: Mat,
+    /// One channel of it, as 32-bit floats, reused across frames.
+    channel: Mat,
+    /// Width and height of the resized frame last written into `input`, whose padding
+    /// (everything else) then still holds the pad value.
+    letterboxed: Option<(usize, usize)>,
     times: DetectTimes,
 }
 
@@ -276,6 +281,8 @@ impl YoloxDetector {
             grid,
             input: vec![PAD_VALUE; 3 * INPUT_SIDE_PX * INPUT_SIDE_PX],
             resized: Mat::default(),
+            channel: Mat::default(),
+            letterboxed: None,
             times: DetectTimes::default(),
         })
     }
@@ -328,13 +335,23 @@ impl YoloxDetector {
         }
 
         let plane = INPUT_SIDE_PX * INPUT_SIDE_PX;
-        self.input.fill(PAD_VALUE);
-        for (y, row) in pixels.chunks_exact(resized_w * 3).enumerate() {
-            for (x, bgr) in row.chunks_exact(3).enumerate() {
-                let at = y * INPUT_SIDE_PX + x;
-                self.input[at] = f32::from(bgr[0]);
-                self.input[plane + at] = f32::from(bgr[1]);
-                self.input[2 * plane + at] = f32::from(bgr[2]);
+        // The padding is written once per resized size: frames of one video all overwrite
+        // the same top-left region of each plane.
+        if self.letterboxed != Some((resized_w, resized_h)) {
+            self.input.fill(PAD_VALUE);
+            self.letterboxed = Some((resized_w, resized_h));
+        }
+        // Each channel converted to f32 by OpenCV (exact for 8-bit values), copied row by
+        // row into its plane.
+        for c in 0..3 {
+            core::extract_channel(&self.resized, &mut self.channel, c)?;
+            let mut values = Mat::default();
+            self.channel.convert_to(&mut values, CV_32F, 1.0, 0.0)?;
+            let values = values.data_typed::<f32>()?;
+            let base = c as usize * plane;
+            for (y, row) in values.chunks_exact(resized_w).enumerate() {
+                let at = base + y * INPUT_SIDE_PX;
+                self.input[at..at + resized_w].copy_from_slice(row);
             }
         }
         Ok(r)

@@ -15,14 +15,20 @@
 //! foreground mask; detection frames also run the detector, the region extraction and the box
 //! refinement.
 //!
-//! **Overlapped detection**: [`Pipeline::push`] / [`Pipeline::finish`] run the detector on a
-//! worker thread named `detect`, `detect_every` frames ahead of the tracking: a detection
-//! frame is handed to the worker as soon as it arrives, and the frames before it are tracked
-//! (MOG2, KLT, association) while the network runs, so on two cores the CNN and the rest
-//! of the pipeline proceed in parallel. Outputs come out in frame order, up to
+//! **Overlapped detection and background model**: [`Pipeline::push`] / [`Pipeline::finish`]
+//! run the detector on a worker thread named `detect` and the background model on one named
+//! `mog2`, both up to `detect_every` frames ahead of the tracking: every frame goes to the
+//! `mog2` worker as soon as it arrives (MOG2 update, cleaned foreground mask, the tracker's
+//! grey frame, and the foreground regions on detection frames when box replacement or the
+//! motion detector needs them) and comes back with them through a bounded channel, in frame
+//! order; a detection frame also goes to the `detect` worker. The pipeline's own thread only
+//! tracks (KLT, association, re-detection), so on two cores the CNN, the background model
+//! and the tracking proceed in parallel. Outputs come out in frame order, up to
 //! `detect_every` frames after their frame went in. A YOLOX detection depends only on its
-//! frame, so the outputs are exactly those of [`Pipeline::process`], whatever the thread
-//! timing (a test checks it). [`Pipeline::stage_times`] says where the time went.
+//! frame and the background model only on the frames before it, never on the tracking, and
+//! [`Pipeline::process`] runs the same code on one thread, so the outputs are exactly those
+//! of [`Pipeline::process`], whatever the thread timing (a test checks it).
+//! [`Pipeline::stage_times`] says where the time went.
 //!
 //! **Determinism**: the output depends only on the parameters, the detector and the frames
 //! given since the pipeline was created, in order: there is no randomness, no clock (stage
@@ -42,7 +48,6 @@
 //! `pipeline_tracks_the_pets_pedestrians_above_the_baseline`). The baseline of a greedy IoU
 //! tracker on the same detections: MOTA 0.636, IDF1 0.459.
 
-use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
@@ -55,9 +60,10 @@ use crate::decode::DecodeParams;
 use crate::detect::{DetectTimes, Detection, Detector, YoloxDetector};
 use crate::error::{IngestError, Result};
 use crate::refine::{
-    MotionParams, RefineParams, Refiner, detections_from_regions, refine_detections,
+    ForegroundRegion, MotionParams, RefineParams, Refiner, detections_from_regions,
+    refine_detections,
 };
-use crate::track::{TrackParams, TrackPoint, Tracker};
+use crate::track::{TrackParams, TrackPoint, Tracker, gray_frame};
 use crate::video::Frame;
 
 /// Every knob of the pipeline. Serialises to JSON for a run's `parameters`; missing fields take
@@ -146,10 +152,15 @@ pub struct FrameOutput {
 /// (Timing never changes an output.)
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
-    /// MOG2 update (downscale, background model, grey frame for the flow).
+    /// MOG2 update (downscale, background model, grey frame for the flow) and the tracker's
+    /// grey frame; with [`Pipeline::push`] this runs on the `mog2` thread.
     pub mog2: Duration,
-    /// Mask clean-up, foreground regions and box refinement.
+    /// Mask clean-up and foreground regions (on the `mog2` thread with [`Pipeline::push`]),
+    /// and box refinement.
     pub regions: Duration,
+    /// Waiting for the `mog2` thread ([`Pipeline::push`] only): the part of `mog2` and
+    /// `regions` that did not overlap the tracking.
+    pub mog2_wait: Duration,
     /// The detector (CNN or motion), as run on its thread; with overlapped detection this
     /// overlaps the other stages.
     pub detect: Duration,
@@ -159,7 +170,7 @@ pub struct StageTimes {
     /// Waiting for the detection worker (overlapped detection only): the part of `detect`
     /// that did not overlap anything.
     pub detect_wait: Duration,
-    /// The tracker: grey conversion, KLT, association, re-detection, track life.
+    /// The tracker: KLT, association, re-detection, track life.
     pub track: Duration,
     /// Frames timed.
     pub frames: u64,
@@ -172,6 +183,7 @@ impl StageTimes {
         serde_json::json!({
             "mog2_s": self.mog2.as_secs_f64(),
             "regions_s": self.regions.as_secs_f64(),
+            "mog2_wait_s": self.mog2_wait.as_secs_f64(),
             "detect_s": self.detect.as_secs_f64(),
             "detect_pre_s": split.pre.as_secs_f64(),
             "detect_network_s": split.network.as_secs_f64(),
@@ -187,56 +199,140 @@ impl StageTimes {
 pub struct Pipeline {
     params: PipelineParams,
     detector: Option<Box<dyn Detector + Send>>,
-    refiner: Refiner,
+    /// The background model; moved to the `mog2` worker on the first push.
+    refiner: Option<Refiner>,
+    /// What the background model prepares for each frame.
+    needs: Needs,
     tracker: Tracker,
     frames_processed: u64,
     /// The detection worker of [`Pipeline::push`], started on the first push.
-    worker: Option<DetectWorker>,
-    /// Frames pushed and not yet processed, with whether each is a detection frame.
-    queue: VecDeque<(Frame, bool)>,
+    worker: Option<Worker<(u64, Mat), DetectReply>>,
+    /// The background-model worker of [`Pipeline::push`], started on the first push.
+    mog2_worker: Option<Worker<(u64, Frame), PrepareReply>>,
+    /// Frames pushed and not yet processed.
+    pending: usize,
     frames_pushed: u64,
     times: StageTimes,
 }
 
-/// Detections of one frame, from the worker thread.
-type WorkerReply = (u64, Result<Vec<Detection>>, Duration, Option<DetectTimes>);
+/// Detections of one frame, from the detection worker.
+type DetectReply = (u64, Result<Vec<Detection>>, Duration, Option<DetectTimes>);
 
-/// The detector on its own thread: frames in, detections out, in order.
-struct DetectWorker {
-    requests: Option<SyncSender<(u64, Mat)>>,
-    replies: Receiver<WorkerReply>,
-    handle: Option<JoinHandle<()>>,
+/// A frame back from the background-model worker, with what it prepared.
+type PrepareReply = (u64, Frame, Result<Prepared>);
+
+/// What the background model prepares for a frame (see [`prepare`]).
+#[derive(Debug, Clone, Copy)]
+struct Needs {
+    detect_every: u64,
+    /// The cleaned foreground mask on frames that are not detection frames.
+    mask_between: bool,
+    /// Foreground regions on detection frames.
+    regions: bool,
 }
 
-impl DetectWorker {
-    fn spawn(mut detector: Box<dyn Detector + Send>, capacity: usize) -> Result<DetectWorker> {
-        let (requests, inbox) = sync_channel::<(u64, Mat)>(capacity);
-        let (outbox, replies) = sync_channel::<WorkerReply>(capacity);
+/// A frame's background-model products, in the order the sequential pipeline made them.
+struct Prepared {
+    gray: Mat,
+    foreground: Option<Mat>,
+    regions: Option<Vec<ForegroundRegion>>,
+    mog2: Duration,
+    regions_time: Duration,
+}
+
+/// Updates the background model with frame `seq` and computes what its tracking needs:
+/// the gray frame, the foreground mask and (detection frames, when asked for) the regions.
+/// The same function serves [`Pipeline::process`] and the `mog2` worker, so both give the
+/// same products.
+fn prepare(refiner: &mut Refiner, needs: Needs, seq: u64, image: &Mat) -> Result<Prepared> {
+    if image.typ() != opencv::core::CV_8UC3 {
+        return Err(IngestError::InvalidFrame(format!(
+            "pipeline needs 8-bit BGR (CV_8UC3), got OpenCV type {}",
+            image.typ()
+        )));
+    }
+    let t = Instant::now();
+    refiner.update(image)?;
+    let gray = gray_frame(image)?;
+    let mog2 = t.elapsed();
+    let t = Instant::now();
+    let detection_frame = seq.is_multiple_of(needs.detect_every);
+    let foreground = if detection_frame || needs.mask_between {
+        Some(refiner.foreground_mask()?)
+    } else {
+        None
+    };
+    let regions = if detection_frame && needs.regions {
+        Some(refiner.regions()?.to_vec())
+    } else {
+        None
+    };
+    Ok(Prepared {
+        gray,
+        foreground,
+        regions,
+        mog2,
+        regions_time: t.elapsed(),
+    })
+}
+
+/// A named thread that turns requests into replies, in order, through bounded channels.
+struct Worker<Q, R> {
+    requests: Option<SyncSender<Q>>,
+    replies: Receiver<R>,
+    handle: Option<JoinHandle<()>>,
+    name: &'static str,
+}
+
+impl<Q: Send + 'static, R: Send + 'static> Worker<Q, R> {
+    fn spawn(
+        name: &'static str,
+        capacity: usize,
+        mut work: impl FnMut(Q) -> R + Send + 'static,
+    ) -> Result<Self> {
+        let (requests, inbox) = sync_channel::<Q>(capacity);
+        let (outbox, replies) = sync_channel::<R>(capacity);
         let handle = std::thread::Builder::new()
-            .name("detect".to_string())
+            .name(name.to_string())
             .spawn(move || {
-                for (seq, image) in inbox {
-                    let started = Instant::now();
-                    let result = detector.detect(&image);
-                    let elapsed = started.elapsed();
-                    if outbox
-                        .send((seq, result, elapsed, detector.times()))
-                        .is_err()
-                    {
+                for request in inbox {
+                    if outbox.send(work(request)).is_err() {
                         return;
                     }
                 }
             })
-            .map_err(|e| IngestError::Internal(format!("cannot start the detect thread: {e}")))?;
-        Ok(DetectWorker {
+            .map_err(|e| IngestError::Internal(format!("cannot start the {name} thread: {e}")))?;
+        Ok(Worker {
             requests: Some(requests),
             replies,
             handle: Some(handle),
+            name,
         })
+    }
+
+    fn send(&self, request: Q) -> Result<()> {
+        let sent = self
+            .requests
+            .as_ref()
+            .is_some_and(|r| r.send(request).is_ok());
+        if sent {
+            Ok(())
+        } else {
+            Err(IngestError::Internal(format!(
+                "the {} thread is gone",
+                self.name
+            )))
+        }
+    }
+
+    fn recv(&self) -> Result<R> {
+        self.replies
+            .recv()
+            .map_err(|_| IngestError::Internal(format!("the {} thread died", self.name)))
     }
 }
 
-impl Drop for DetectWorker {
+impl<Q, R> Drop for Worker<Q, R> {
     fn drop(&mut self) {
         // Closing the request channel ends the worker's loop, and dropping the reply
         // channel fails a send it is blocked in; then it can be joined.
@@ -274,14 +370,23 @@ impl Pipeline {
         if detector.is_some() && !refine.enabled {
             refine.min_flow_px = 0.0;
         }
+        let needs = Needs {
+            detect_every: u64::from(params.detect_every),
+            mask_between: params.track.use_foreground_mask,
+            // Regions (connected components, Farnebäck flow) only when they replace boxes or
+            // are the detections: with replacement off, the CNN's boxes are kept as they are.
+            regions: detector.is_none() || params.refine.enabled,
+        };
         Ok(Pipeline {
-            refiner: Refiner::new(refine)?,
+            refiner: Some(Refiner::new(refine)?),
+            needs,
             tracker: Tracker::new(params.track.clone())?,
             detector,
             params,
             frames_processed: 0,
             worker: None,
-            queue: VecDeque::new(),
+            mog2_worker: None,
+            pending: 0,
             frames_pushed: 0,
             times: StageTimes::default(),
         })
@@ -303,56 +408,65 @@ impl Pipeline {
     }
 
     /// Processes the next frame (8-bit BGR, every frame the same size), running the
-    /// detector on this thread. Not to be mixed with [`Pipeline::push`].
+    /// detector and the background model on this thread. Not to be mixed with
+    /// [`Pipeline::push`].
     pub fn process(&mut self, frame: &Frame) -> Result<FrameOutput> {
-        if self.worker.is_some() || self.frames_pushed > 0 {
+        let Some(refiner) = self.refiner.as_mut().filter(|_| self.frames_pushed == 0) else {
             return Err(IngestError::Internal(
                 "Pipeline::process after Pipeline::push".to_string(),
             ));
-        }
-        self.process_frame(frame, None)
+        };
+        let prepared = prepare(refiner, self.needs, self.frames_processed, &frame.image)?;
+        self.process_frame(frame, prepared, None)
     }
 
-    /// Takes the next frame and returns the outputs that are ready, in frame order: with a
-    /// detector, frame n's output comes out when frame n + `detect_every` is pushed (or at
-    /// [`Pipeline::finish`]), its detection having run on the worker thread in the meantime.
-    /// The outputs equal those of [`Pipeline::process`] on the same frames.
+    /// Takes the next frame and returns the outputs that are ready, in frame order: frame
+    /// n's output comes out when frame n + `detect_every` is pushed (or at
+    /// [`Pipeline::finish`]), its background model update having run on the `mog2` worker
+    /// thread and its detection (detection frames, with a detector) on the `detect` worker
+    /// thread in the meantime. The outputs equal those of [`Pipeline::process`] on the same
+    /// frames.
     pub fn push(&mut self, frame: Frame) -> Result<Vec<FrameOutput>> {
         if self.frames_processed > self.frames_pushed {
             return Err(IngestError::Internal(
                 "Pipeline::push after Pipeline::process".to_string(),
             ));
         }
-        let detection_frame = self
-            .frames_pushed
-            .is_multiple_of(u64::from(self.params.detect_every));
+        let lookahead = self.params.detect_every as usize;
+        let detection_frame = self.frames_pushed.is_multiple_of(self.needs.detect_every);
         let seq = self.frames_pushed;
         self.frames_pushed += 1;
-        if detection_frame && let Some(detector) = self.detector.take() {
+        if let Some(mut refiner) = self.refiner.take() {
+            // At most lookahead + 1 frames are in flight: no send ever blocks for long.
+            let needs = self.needs;
+            self.mog2_worker = Some(Worker::spawn(
+                "mog2",
+                lookahead + 1,
+                move |(seq, frame): (u64, Frame)| {
+                    let prepared = prepare(&mut refiner, needs, seq, &frame.image);
+                    (seq, frame, prepared)
+                },
+            )?);
+        }
+        if detection_frame && let Some(mut detector) = self.detector.take() {
             // A detector stays on the worker once it is there.
-            let capacity = 2;
-            self.worker = Some(DetectWorker::spawn(detector, capacity)?);
+            self.worker = Some(Worker::spawn(
+                "detect",
+                2,
+                move |(seq, image): (u64, Mat)| {
+                    let started = Instant::now();
+                    let result = detector.detect(&image);
+                    (seq, result, started.elapsed(), detector.times())
+                },
+            )?);
         }
         if detection_frame && let Some(worker) = &self.worker {
-            let image = frame.image.try_clone()?;
-            let sent = worker
-                .requests
-                .as_ref()
-                .is_some_and(|r| r.send((seq, image)).is_ok());
-            if !sent {
-                return Err(IngestError::Internal(
-                    "the detect thread is gone".to_string(),
-                ));
-            }
+            worker.send((seq, frame.image.try_clone()?))?;
         }
-        self.queue.push_back((frame, detection_frame));
-        let lookahead = if self.worker.is_some() {
-            self.params.detect_every as usize
-        } else {
-            0
-        };
+        self.mog2_worker()?.send((seq, frame))?;
+        self.pending += 1;
         let mut ready = Vec::new();
-        while self.queue.len() > lookahead {
+        while self.pending > lookahead {
             ready.push(self.process_front()?);
         }
         Ok(ready)
@@ -361,28 +475,38 @@ impl Pipeline {
     /// The outputs of every frame pushed and not yet returned, in order.
     pub fn finish(&mut self) -> Result<Vec<FrameOutput>> {
         let mut ready = Vec::new();
-        while !self.queue.is_empty() {
+        while self.pending > 0 {
             ready.push(self.process_front()?);
         }
         Ok(ready)
     }
 
+    fn mog2_worker(&self) -> Result<&Worker<(u64, Frame), PrepareReply>> {
+        self.mog2_worker
+            .as_ref()
+            .ok_or_else(|| IngestError::Internal("no mog2 thread".to_string()))
+    }
+
     fn process_front(&mut self) -> Result<FrameOutput> {
-        let (frame, detection_frame) = self
-            .queue
-            .pop_front()
-            .ok_or_else(|| IngestError::Internal("empty pipeline queue".to_string()))?;
+        let expected = self.frames_processed;
+        let waited = Instant::now();
+        let (seq, frame, prepared) = self.mog2_worker()?.recv()?;
+        self.times.mog2_wait += waited.elapsed();
+        self.pending -= 1;
+        if seq != expected {
+            return Err(IngestError::Internal(format!(
+                "the background model of frame {seq} arrived for frame {expected}"
+            )));
+        }
+        let prepared = prepared?;
+        let detection_frame = seq.is_multiple_of(self.needs.detect_every);
         let detections = match (&self.worker, detection_frame) {
             (Some(worker), true) => {
                 let waited = Instant::now();
-                let (seq, result, elapsed, split) = worker
-                    .replies
-                    .recv()
-                    .map_err(|_| IngestError::Internal("the detect thread died".to_string()))?;
+                let (seq, result, elapsed, split) = worker.recv()?;
                 self.times.detect_wait += waited.elapsed();
                 self.times.detect += elapsed;
                 self.times.detect_split = split;
-                let expected = self.frames_processed;
                 if seq != expected {
                     return Err(IngestError::Internal(format!(
                         "detections of frame {seq} arrived for frame {expected}"
@@ -392,29 +516,31 @@ impl Pipeline {
             }
             _ => None,
         };
-        self.process_frame(&frame, detections)
+        self.process_frame(&frame, prepared, detections)
     }
 
-    /// One frame; `detections` are the detector's output for it when it ran elsewhere.
+    /// One frame, its background model prepared; `detected` is the detector's output for
+    /// it when it ran elsewhere.
     fn process_frame(
         &mut self,
         frame: &Frame,
+        prepared: Prepared,
         detected: Option<Vec<Detection>>,
     ) -> Result<FrameOutput> {
         let image = &frame.image;
-        if image.typ() != opencv::core::CV_8UC3 {
-            return Err(IngestError::InvalidFrame(format!(
-                "pipeline needs 8-bit BGR (CV_8UC3), got OpenCV type {}",
-                image.typ()
-            )));
-        }
-        let t = Instant::now();
-        self.refiner.update(image)?;
-        self.times.mog2 += t.elapsed();
+        let Prepared {
+            gray,
+            foreground,
+            regions,
+            mog2,
+            regions_time,
+        } = prepared;
+        self.times.mog2 += mog2;
+        self.times.regions += regions_time;
         self.times.frames += 1;
         let detection_frame = self
             .frames_processed
-            .is_multiple_of(u64::from(self.params.detect_every));
+            .is_multiple_of(self.needs.detect_every);
         self.frames_processed += 1;
 
         let mut output = FrameOutput {
@@ -427,14 +553,9 @@ impl Pipeline {
         };
         if !detection_frame {
             let t = Instant::now();
-            let foreground = if self.params.track.use_foreground_mask {
-                Some(self.refiner.foreground_mask()?)
-            } else {
-                None
-            };
-            self.times.regions += t.elapsed();
-            let t = Instant::now();
-            output.track_points = self.tracker.step(image, None, foreground.as_ref())?;
+            output.track_points =
+                self.tracker
+                    .step_with_gray(image, gray, None, foreground.as_ref())?;
             self.times.track += t.elapsed();
             return Ok(output);
         }
@@ -443,6 +564,7 @@ impl Pipeline {
         let above = |list: Vec<Detection>| -> Vec<Detection> {
             list.into_iter().filter(|d| d.score >= threshold).collect()
         };
+        let regions = regions.unwrap_or_default();
         let has_detector = detected.is_some() || self.detector.is_some() || self.worker.is_some();
         let detections: Vec<Detection> = match (detected, &mut self.detector) {
             (Some(list), _) => above(list),
@@ -455,25 +577,22 @@ impl Pipeline {
             }
             (None, None) => {
                 let t = Instant::now();
-                let list = detections_from_regions(&self.params.motion, self.refiner.regions()?);
+                let list = detections_from_regions(&self.params.motion, &regions);
                 self.times.detect += t.elapsed();
                 list
             }
         };
         let t = Instant::now();
-        // Regions (connected components, Farnebäck flow) only when they replace boxes:
-        // with replacement off, the CNN's boxes are kept as they are.
         let refined = if has_detector && self.params.refine.enabled {
-            refine_detections(&self.params.refine, &detections, self.refiner.regions()?)
+            refine_detections(&self.params.refine, &detections, &regions)
         } else {
             detections.clone()
         };
-        let foreground = self.refiner.foreground_mask()?;
         self.times.regions += t.elapsed();
         let t = Instant::now();
-        output.track_points = self
-            .tracker
-            .step(image, Some(&refined), Some(&foreground))?;
+        output.track_points =
+            self.tracker
+                .step_with_gray(image, gray, Some(&refined), foreground.as_ref())?;
         self.times.track += t.elapsed();
         output.detections = detections;
         output.refined = refined;
@@ -522,8 +641,9 @@ mod tests {
         out
     }
 
-    /// Overlapped detection gives exactly the outputs of the sequential pipeline, in order,
-    /// for the CNN (detection on the worker thread) and for the motion detector.
+    /// Overlapped detection and background model give exactly the outputs of the
+    /// sequential pipeline, in order, for the CNN (detection on the worker thread), with and
+    /// without box replacement (regions on the `mog2` thread), and for the motion detector.
     #[test]
     fn pushed_frames_give_the_outputs_of_process() {
         let ort_lib = std::env::var_os("CROSSWATCH_ORT_LIB")
@@ -531,9 +651,18 @@ mod tests {
             .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)");
         let model = shared("models/yolox_nano_416.onnx");
         let frames = frames(45);
-        for (k, cnn) in [(4, true), (3, true), (4, false)] {
+        for (k, cnn, replace) in [
+            (4, true, false),
+            (3, true, false),
+            (4, true, true),
+            (4, false, false),
+        ] {
             let params = PipelineParams {
                 detect_every: k,
+                refine: RefineParams {
+                    enabled: replace,
+                    ..RefineParams::default()
+                },
                 ..PipelineParams::default()
             };
             let detector = || -> Option<Box<dyn Detector + Send>> {
@@ -555,6 +684,8 @@ mod tests {
             assert_eq!(got.len(), frames.len());
             let detections: usize = expected.iter().map(|o| o.detections.len()).sum();
             assert!(detections > 20, "k = {k}: only {detections} detections");
+            let points: usize = expected.iter().map(|o| o.track_points.len()).sum();
+            assert!(points > 20, "k = {k}: only {points} track points");
             for (a, b) in expected.iter().zip(&got) {
                 assert_eq!(a, b, "k = {k}, cnn {cnn}: frame {} differs", a.frame_index);
             }

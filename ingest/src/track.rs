@@ -360,16 +360,31 @@ impl Tracker {
         detections: Option<&[Detection]>,
         foreground: Option<&Mat>,
     ) -> Result<Vec<TrackPoint>> {
+        let gray = gray_frame(frame)?;
+        self.step_with_gray(frame, gray, detections, foreground)
+    }
+
+    /// [`Tracker::step`] with the frame's gray image already computed by [`gray_frame`]
+    /// (on another thread, say); the result is the same.
+    pub fn step_with_gray(
+        &mut self,
+        frame: &Mat,
+        gray: Mat,
+        detections: Option<&[Detection]>,
+        foreground: Option<&Mat>,
+    ) -> Result<Vec<TrackPoint>> {
         if frame.typ() != core::CV_8UC3 {
             return Err(IngestError::InvalidFrame(format!(
                 "tracker needs an 8-bit BGR frame (CV_8UC3), got OpenCV type {}",
                 frame.typ()
             )));
         }
-        let mut gray = Mat::default();
-        imgproc::cvt_color_def(frame, &mut gray, imgproc::COLOR_BGR2GRAY)?;
-        let gray = gray;
         let size = gray.size()?;
+        if gray.typ() != core::CV_8UC1 || size != frame.size()? {
+            return Err(IngestError::InvalidFrame(
+                "the gray image is not the frame's".to_string(),
+            ));
+        }
         if !self.prev_gray.empty() && size != self.frame_size {
             return Err(IngestError::InvalidFrame(format!(
                 "frame is {}×{} px, the tracker started at {}×{} px",
@@ -464,8 +479,10 @@ impl Tracker {
             };
             // Each frame's pyramid is built once and serves the forward pass of this frame,
             // the backward pass, and the next frame's forward pass. Built exactly as
-            // calcOpticalFlowPyrLK builds it from a plain image (no stored derivatives,
-            // reflect-101 pyramid border), so the result is the same.
+            // calcOpticalFlowPyrLK builds it from a plain image (reflect-101 pyramid border),
+            // so the result is the same; with the Scharr derivatives of every level stored
+            // (zero border, as calcOpticalFlowPyrLK pads the ones it computes itself), so that
+            // they too are computed once per frame instead of once per pass.
             let pyramid = |image: &Mat| -> Result<Vector<Mat>> {
                 let mut levels: Vector<Mat> = Vector::new();
                 video::build_optical_flow_pyramid(
@@ -473,7 +490,7 @@ impl Tracker {
                     &mut levels,
                     window,
                     self.params.lk_max_level,
-                    false,
+                    true,
                     core::BORDER_REFLECT_101,
                     core::BORDER_CONSTANT,
                     true,
@@ -943,6 +960,19 @@ impl Tracker {
         track.redetected = true;
         Ok(())
     }
+}
+
+/// The gray image of an 8-bit BGR frame that the tracker works on.
+pub fn gray_frame(frame: &Mat) -> Result<Mat> {
+    if frame.typ() != core::CV_8UC3 {
+        return Err(IngestError::InvalidFrame(format!(
+            "tracker needs an 8-bit BGR frame (CV_8UC3), got OpenCV type {}",
+            frame.typ()
+        )));
+    }
+    let mut gray = Mat::default();
+    imgproc::cvt_color_def(frame, &mut gray, imgproc::COLOR_BGR2GRAY)?;
+    Ok(gray)
 }
 
 /// `rect` without `share` of its width on each side (at least 2 px wide, inside `rect`).
