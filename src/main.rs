@@ -3,10 +3,12 @@
 mod bench;
 mod bench_ingest;
 mod calibrate_cmd;
+mod eval_world;
 mod ingest_cmd;
 mod output;
 mod report_cmd;
 mod reproject;
+mod synth_cmd;
 
 use std::path::{Path, PathBuf};
 
@@ -49,6 +51,9 @@ enum Command {
     Calibrate(calibrate_cmd::CalibrateCommand),
     /// Ingest one camera's video: detect, refine, track, map to the ground, log.
     Ingest(ingest_cmd::IngestArgs),
+    /// Render a synthetic multi-camera scene with ground truth (videos, camera and
+    /// site files, MOTChallenge and world ground truth).
+    Synth(synth_cmd::SynthArgs),
     /// Materialise every derived view for a formula version (new with --set).
     Derive(DeriveArgs),
     /// Pictures and tables for planners.
@@ -157,6 +162,8 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Ground-plane MOTA, IDF1 and position error of a run against world ground truth.
+    World(eval_world::EvalWorldArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -304,6 +311,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Eval(EvalCommand::World(args)) => eval_world::run(&open_store(&cli.store)?, &args),
+        Command::Synth(args) => synth_cmd::run(&args),
         Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
     }

@@ -5,8 +5,7 @@
 
 use crosswatch_geometry::CameraModel;
 use opencv::core::{
-    CV_8UC1, CV_8UC3, Mat, MatTraitConstManual, MatTraitManual, Point, Scalar,
-    Vector,
+    CV_8UC1, CV_8UC3, Mat, MatTraitConstManual, MatTraitManual, Point, Scalar, Vector,
 };
 use opencv::imgproc;
 use rand::rngs::StdRng;

@@ -1,0 +1,585 @@
+//! `crosswatch ingest --site site.toml`: every camera of a site in parallel, fused on
+//! the ground plane.
+//!
+//! Written against the `crosswatch-fusion` API (`fuse_frame`, `GroundTracker`); the
+//! module joins the build (`mod site_ingest_cmd;` in `main.rs`, `--site` in
+//! `IngestArgs`, the fusion crate and opencv as dependencies) when that crate is in
+//! the workspace.
+//!
+//! - **Per camera** (one named thread each): decode → detect → track, exactly as
+//!   `crosswatch ingest` does for one camera (same pipeline, same run parameters, so
+//!   the per-camera run is the very run a single-camera ingest of that video would
+//!   log; an already completed one is reused, not duplicated).
+//! - **Alignment**: a frame's site time is its video time + the camera's
+//!   `time_offset_s`. The main thread repeatedly takes the earliest pending frame over
+//!   all cameras and groups with it every camera's pending frame within half a frame
+//!   period. A camera that has ended or dropped a frame is simply absent from a group:
+//!   nobody waits for it.
+//! - **Frame rates**: all videos must have the same frame rate (after each camera
+//!   file's `fps` override), or the command refuses them, naming both — unless `--fps R`
+//!   decimates every camera to about R frames per second; then frames are grouped with
+//!   the tolerance of half a period of R.
+//! - **Fusion**: per group, the cameras' track boxes become observations for
+//!   `crosswatch_fusion::fuse_frame` (with the grey frames for its template search),
+//!   whose ground points feed one `GroundTracker`. The fused run (kind `ingest_video`,
+//!   camera NULL) logs the fused objects, their world points (sigma 1 when several
+//!   cameras saw the object, cameras = their ids; points the tracker only predicted
+//!   through a miss are logged with sigma 0 and no camera) and which per-camera track
+//!   is part of which fused object. `positions` then takes the fused run's points in
+//!   place of its inputs' single-view points.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::Path;
+use std::sync::mpsc::{Receiver, sync_channel};
+
+use anyhow::{Context, Result, bail};
+use crosswatch_fusion::{
+    FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker, Observation,
+    TrackerParams, fuse_frame,
+};
+use crosswatch_geometry::{LoggedCalibration, SiteCameras};
+use crosswatch_ingest::decode::DecodedStream;
+use crosswatch_ingest::detect::Detector;
+use crosswatch_ingest::pipeline::{FrameOutput, Pipeline, PipelineParams};
+use crosswatch_schema::{NewRun, RunKind, SOFTWARE_VERSION, VideoBatch, WorldPointEvent, layout};
+use crosswatch_store::{
+    AppendOutcome, FusedMember, FusedObject, FusionInput, RunOutcome, RunState, Store,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+use opencv::core::{Mat, MatTraitConst, MatTraitConstManual};
+use opencv::imgproc;
+
+use crate::ingest_cmd::{IngestArgs, add_frame, file_sha256};
+
+/// A processed frame of one camera, with its grey picture for the template search.
+struct CameraFrame {
+    out: FrameOutput,
+    grey: Vec<u8>,
+}
+
+/// One camera's state on the main thread.
+struct CameraRun {
+    id: String,
+    run_id: i64,
+    /// `None`: the run was already complete in the log; nothing is appended.
+    resume_after: Option<Option<u64>>,
+    calibration_id: i64,
+    start_unix_s: f64,
+    time_offset_s: f64,
+    camera: crosswatch_geometry::CameraFile,
+    batch: VideoBatch,
+    batch_frames: usize,
+    frames: u64,
+    receiver: Option<Receiver<Result<CameraFrame>>>,
+    pending: Option<CameraFrame>,
+    width_px: usize,
+    height_px: usize,
+    last_grey: Vec<u8>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+fn grey_bytes(image: &Mat) -> Result<Vec<u8>> {
+    let mut grey = Mat::default();
+    imgproc::cvt_color_def(image, &mut grey, imgproc::COLOR_BGR2GRAY)?;
+    let grey = if grey.is_continuous() {
+        grey
+    } else {
+        grey.try_clone()?
+    };
+    Ok(grey.data_bytes()?.to_vec())
+}
+
+pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
+    let site_path = args
+        .site
+        .as_deref()
+        .context("give a video and --camera, or --site")?;
+    let site = SiteCameras::load(site_path)?;
+    layout::validate_site_name(&site.site)
+        .with_context(|| format!("{}: site", site_path.display()))?;
+    let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
+        format!(
+            "--start {:?}: expected Unix seconds or RFC 3339 UTC",
+            args.start
+        )
+    })?;
+    if args.batch_frames == 0 {
+        bail!("--batch-frames must be at least 1");
+    }
+    if args.model.is_some() && !args.motion_only && args.ort_lib.is_none() {
+        bail!("--ort-lib (or CROSSWATCH_ORT_LIB) is needed to run the ONNX detector");
+    }
+    let model_sha256 = match (&args.model, args.motion_only) {
+        (Some(model), false) => Some(file_sha256(model)?),
+        _ => None,
+    };
+
+    // Open every video before anything is logged, and check sizes and frame rates.
+    let mut streams = Vec::new();
+    for cam in &site.cameras {
+        let mut params = PipelineParams {
+            detect_every: args.detect_every,
+            ..PipelineParams::default()
+        };
+        params.decode.fps_override = cam.camera.fps_override;
+        params.decode.target_fps = args.fps;
+        params.validate()?;
+        let stream = DecodedStream::spawn(&cam.video, &params.decode)
+            .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
+        if (stream.width_px(), stream.height_px()) != (cam.camera.width_px, cam.camera.height_px) {
+            bail!(
+                "{}: frames are {}×{} px but {} says {}×{}",
+                cam.video.display(),
+                stream.width_px(),
+                stream.height_px(),
+                cam.camera.path.display(),
+                cam.camera.width_px,
+                cam.camera.height_px
+            );
+        }
+        streams.push((stream, params));
+    }
+    let first_fps = streams[0].0.source_fps();
+    if args.fps.is_none() {
+        for (i, (s, _)) in streams.iter().enumerate().skip(1) {
+            if (s.source_fps() - first_fps).abs() > 1e-3 * first_fps {
+                bail!(
+                    "{}: cameras {:?} ({}) and {:?} ({}) have different frame rates ({first_fps} and {} fps); \
+                     give --fps R to decimate every camera to about R fps and align by timestamp",
+                    site_path.display(),
+                    site.cameras[0].id,
+                    site.cameras[0].video.display(),
+                    site.cameras[i].id,
+                    site.cameras[i].video.display(),
+                    s.source_fps()
+                );
+            }
+        }
+    }
+    let common_fps = args.fps.map_or(first_fps, |f| f.min(first_fps));
+    let tolerance_s = 0.5 / common_fps;
+
+    let mut store =
+        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let mut cameras: Vec<CameraRun> = Vec::new();
+    let bar = ProgressBar::new(
+        streams
+            .iter()
+            .map(|(s, _)| s.frame_count().unwrap_or(0))
+            .sum::<u64>(),
+    );
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} ingesting {msg} [{bar:25}] {pos}/{len} frames {per_sec}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("{} cameras", site.cameras.len()));
+    for (cam, (stream, params)) in site.cameras.iter().zip(streams) {
+        let calibration_json = LoggedCalibration::from_camera_file(&cam.camera)?.to_json();
+        let (calibration, _) = store.append_calibration(&site.site, &cam.id, &calibration_json)?;
+        let cam_start_unix_s = start_unix_s + cam.time_offset_s;
+        // The same parameters as `crosswatch ingest VIDEO --camera FILE`: the same run.
+        let run_params = serde_json::json!({
+            "pipeline": params,
+            "model_sha256": model_sha256,
+            "calibration_id": calibration.calibration_id,
+            "start_unix_s": cam_start_unix_s,
+            "max_frames": args.max_frames,
+        });
+        let run = NewRun {
+            kind: RunKind::IngestVideo,
+            site: site.site.clone(),
+            camera: Some(cam.id.clone()),
+            source_path: cam.video.display().to_string(),
+            content_sha256: file_sha256(&cam.video)?,
+            params_json: run_params.to_string(),
+            software_version: SOFTWARE_VERSION.to_owned(),
+        };
+        let (run_id, resume_after) = match store.begin_run(&run)? {
+            RunState::Completed { run_id } => (run_id, None),
+            RunState::New { run_id } => (run_id, Some(None)),
+            RunState::Incomplete {
+                run_id,
+                last_frame_index,
+                ..
+            } => (run_id, Some(last_frame_index)),
+        };
+        let detector: Option<Box<dyn Detector + Send>> =
+            match (&args.model, args.motion_only, &args.ort_lib) {
+                (Some(model), false, Some(ort_lib)) => {
+                    Some(Box::new(params.yolox_detector(ort_lib, model)?))
+                }
+                _ => None,
+            };
+        let (sender, receiver) = sync_channel::<Result<CameraFrame>>(4);
+        let max_frames = args.max_frames;
+        let mut stream = stream;
+        let thread = std::thread::Builder::new()
+            .name(format!("camera:{}", cam.id))
+            .spawn(move || {
+                let work = || -> Result<()> {
+                    let mut pipeline = Pipeline::new(detector, params)?;
+                    let mut processed = 0u64;
+                    while let Some(frame) = stream.recv()? {
+                        if max_frames.is_some_and(|m| processed >= m) {
+                            break;
+                        }
+                        let out = pipeline.process(&frame)?;
+                        processed += 1;
+                        let grey = grey_bytes(&frame.image)?;
+                        if sender.send(Ok(CameraFrame { out, grey })).is_err() {
+                            return Ok(()); // the main thread stopped
+                        }
+                    }
+                    Ok(())
+                };
+                if let Err(e) = work() {
+                    let _ = sender.send(Err(e));
+                }
+            })
+            .with_context(|| format!("starting the thread of camera {:?}", cam.id))?;
+        cameras.push(CameraRun {
+            id: cam.id.clone(),
+            run_id,
+            resume_after,
+            calibration_id: calibration.calibration_id,
+            start_unix_s: cam_start_unix_s,
+            time_offset_s: cam.time_offset_s,
+            camera: cam.camera.clone(),
+            batch: VideoBatch::default(),
+            batch_frames: args.batch_frames,
+            frames: 0,
+            receiver: Some(receiver),
+            pending: None,
+            width_px: cam.camera.width_px as usize,
+            height_px: cam.camera.height_px as usize,
+            last_grey: vec![0; cam.camera.width_px as usize * cam.camera.height_px as usize],
+            thread: Some(thread),
+        });
+    }
+
+    let fusion_cameras: Vec<FusionCamera> = site
+        .cameras
+        .iter()
+        .map(|c| FusionCamera {
+            camera_id: c.id.clone(),
+            model: c.model.clone(),
+            image_size_px: [c.camera.width_px, c.camera.height_px],
+        })
+        .collect();
+    let fusion_params = FusionParams {
+        reference_camera: site.reference,
+        ..FusionParams::default()
+    };
+    let mut tracker = GroundTracker::new(TrackerParams::default());
+    let mut fused: Vec<FusedTrackPoint> = Vec::new();
+
+    let outcome: Result<()> = (|| {
+        for c in &mut cameras {
+            refill(c)?;
+        }
+        loop {
+            let Some(t_min) = cameras
+                .iter()
+                .filter_map(|c| c.pending.as_ref().map(|f| c.time_offset_s + f.out.t_s))
+                .min_by(f64::total_cmp)
+            else {
+                break;
+            };
+            let group: Vec<usize> = (0..cameras.len())
+                .filter(|&i| {
+                    let c = &cameras[i];
+                    c.pending
+                        .as_ref()
+                        .is_some_and(|f| c.time_offset_s + f.out.t_s - t_min <= tolerance_s)
+                })
+                .collect();
+            let mut observations = Vec::new();
+            for &i in &group {
+                let c = &mut cameras[i];
+                let frame = c.pending.take().context("a grouped camera has a frame")?;
+                for p in &frame.out.track_points {
+                    observations.push(Observation {
+                        camera: i,
+                        track_id: p.track_id,
+                        class: p.class,
+                        left_px: f64::from(p.left_px),
+                        top_px: f64::from(p.top_px),
+                        width_px: f64::from(p.width_px),
+                        height_px: f64::from(p.height_px),
+                    });
+                }
+                log_camera_frame(&mut store, c, &frame.out)?;
+                c.last_grey = frame.grey;
+            }
+            let images: Vec<GrayImage<'_>> = cameras
+                .iter()
+                .map(|c| GrayImage {
+                    width_px: c.width_px,
+                    height_px: c.height_px,
+                    data: &c.last_grey,
+                })
+                .collect();
+            let points = fuse_frame(
+                &fusion_cameras,
+                &observations,
+                Some(&images),
+                &fusion_params,
+            )
+            .with_context(|| format!("fusing the frames at t = {t_min:.3} s"))?;
+            fused.extend(tracker.update(t_min, &points));
+            bar.inc(group.len() as u64);
+            for &i in &group {
+                refill(&mut cameras[i])?;
+            }
+        }
+        Ok(())
+    })();
+    bar.finish_and_clear();
+    // Stop the camera threads (dropping the receivers ends their sends).
+    for c in &mut cameras {
+        c.receiver = None;
+        if let Some(t) = c.thread.take() {
+            let _ = t.join();
+        }
+    }
+    // Per-camera runs: what was processed is committed either way.
+    for c in &mut cameras {
+        if c.resume_after.is_some() {
+            store.append_video_batch(c.run_id, &std::mem::take(&mut c.batch))?;
+        }
+    }
+    if let Err(e) = outcome {
+        for c in &cameras {
+            if c.resume_after.is_some() {
+                store.finish_run(c.run_id, RunOutcome::Failed, &format!("{e:#}"))?;
+            }
+        }
+        store.seal()?;
+        return Err(e.context("the per-camera runs are incomplete: their frames before the failure are committed; nothing fused was logged"));
+    }
+    for c in &cameras {
+        if c.resume_after.is_some() {
+            store.finish_run(
+                c.run_id,
+                RunOutcome::Completed,
+                &format!("{} frames", c.frames),
+            )?;
+        }
+    }
+    let fused_run = append_fused(
+        &mut store,
+        &site,
+        site_path,
+        &cameras,
+        start_unix_s,
+        &fused,
+        &fusion_params,
+    )?;
+    store.seal()?;
+    report(args, &store, &cameras, fused_run)
+}
+
+/// Receives the camera's next frame (None when its thread has ended).
+fn refill(c: &mut CameraRun) -> Result<()> {
+    c.pending = match c.receiver.as_ref().map(|r| r.recv()) {
+        Some(Ok(Ok(frame))) => Some(frame),
+        Some(Ok(Err(e))) => return Err(e.context(format!("camera {:?}", c.id))),
+        Some(Err(_)) | None => {
+            c.receiver = None;
+            None
+        }
+    };
+    Ok(())
+}
+
+fn log_camera_frame(store: &mut Store, c: &mut CameraRun, out: &FrameOutput) -> Result<()> {
+    c.frames += 1;
+    let Some(after) = c.resume_after else {
+        return Ok(()); // completed before: already in the log
+    };
+    if after.is_some_and(|a| out.frame_index <= a) {
+        return Ok(()); // replayed: already in the log
+    }
+    add_frame(
+        &mut c.batch,
+        out,
+        c.start_unix_s,
+        &c.camera,
+        c.calibration_id,
+    )?;
+    if c.batch.frames.len() >= c.batch_frames {
+        store.append_video_batch(c.run_id, &std::mem::take(&mut c.batch))?;
+    }
+    Ok(())
+}
+
+fn append_fused(
+    store: &mut Store,
+    site: &SiteCameras,
+    site_path: &Path,
+    cameras: &[CameraRun],
+    start_unix_s: f64,
+    fused: &[FusedTrackPoint],
+    fusion_params: &FusionParams,
+) -> Result<AppendOutcome> {
+    // Class of a fused object: the most frequent over its points.
+    let mut classes: BTreeMap<u64, HashMap<&'static str, u64>> = BTreeMap::new();
+    let mut class_of: HashMap<&'static str, crosswatch_schema::RoadUserClass> = HashMap::new();
+    let mut members: BTreeMap<(u64, usize, u64), (f64, f64, u64)> = BTreeMap::new();
+    let mut points = Vec::with_capacity(fused.len());
+    for p in fused {
+        *classes
+            .entry(p.fused_id)
+            .or_default()
+            .entry(p.class.as_str())
+            .or_default() += 1;
+        class_of.insert(p.class.as_str(), p.class);
+        let t_s = start_unix_s + p.t_s;
+        let ids: BTreeSet<&str> = if p.predicted {
+            BTreeSet::new()
+        } else {
+            p.members
+                .iter()
+                .map(|&(cam, _)| cameras[cam].id.as_str())
+                .collect()
+        };
+        if !p.predicted {
+            for &(cam, track) in &p.members {
+                let e = members
+                    .entry((p.fused_id, cam, track))
+                    .or_insert((t_s, t_s, 0));
+                e.0 = e.0.min(t_s);
+                e.1 = e.1.max(t_s);
+                e.2 += 1;
+            }
+        }
+        points.push(WorldPointEvent {
+            track_id: p.fused_id.to_string(),
+            t_s,
+            x_m: p.x_m,
+            y_m: p.y_m,
+            sigma: if p.predicted { 0.0 } else { p.sigma },
+            cameras: ids.into_iter().collect::<Vec<_>>().join(","),
+            calibration_id: None,
+        });
+    }
+    let objects: Vec<FusedObject> = classes
+        .iter()
+        .map(|(id, counts)| {
+            let (name, _) = counts
+                .iter()
+                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
+                .expect("an object has points");
+            FusedObject {
+                track_id: id.to_string(),
+                class: class_of[name],
+            }
+        })
+        .collect();
+    let members: Vec<FusedMember> = members
+        .into_iter()
+        .map(
+            |((fused_id, cam, track), (first_t_s, last_t_s, n))| FusedMember {
+                fused_track_id: fused_id.to_string(),
+                camera_run_id: cameras[cam].run_id,
+                member_track_id: track.to_string(),
+                first_t_s,
+                last_t_s,
+                points: n,
+            },
+        )
+        .collect();
+    let inputs: Vec<FusionInput> = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| FusionInput {
+            camera_run_id: c.run_id,
+            camera: c.id.clone(),
+            time_offset_s: c.time_offset_s,
+            is_reference: i == site.reference,
+        })
+        .collect();
+    let run_keys: Vec<String> = cameras
+        .iter()
+        .map(|c| format!("{}:{}", c.id, c.run_id))
+        .collect();
+    let params = serde_json::json!({
+        "camera_runs": run_keys,
+        "reference_camera": site.cameras[site.reference].id,
+        "time_offsets_s": cameras.iter().map(|c| c.time_offset_s).collect::<Vec<_>>(),
+        "fusion": format!("{fusion_params:?}"),
+        "tracker": format!("{:?}", TrackerParams::default()),
+        "start_unix_s": start_unix_s,
+    });
+    let content: String = cameras
+        .iter()
+        .map(|c| store.run_digest(c.run_id).map(|d| d.sha256))
+        .collect::<std::result::Result<Vec<_>, _>>()?
+        .join(",");
+    let run = NewRun {
+        kind: RunKind::IngestVideo,
+        site: site.site.clone(),
+        camera: None,
+        source_path: site_path.display().to_string(),
+        content_sha256: crosswatch_schema::sha256_hex(content.as_bytes()),
+        params_json: params.to_string(),
+        software_version: SOFTWARE_VERSION.to_owned(),
+    };
+    Ok(store.append_fused_run(&run, &inputs, &objects, &points, &members)?)
+}
+
+fn report(
+    args: &IngestArgs,
+    store: &Store,
+    cameras: &[CameraRun],
+    fused: AppendOutcome,
+) -> Result<()> {
+    let (fused_run_id, added) = match fused {
+        AppendOutcome::Added { run_id, .. } => (run_id, true),
+        AppendOutcome::AlreadyPresent { run_id } => (run_id, false),
+    };
+    let fused_digest = store.run_digest(fused_run_id)?;
+    let mut per_camera = Vec::new();
+    for c in cameras {
+        let d = store.run_digest(c.run_id)?;
+        if !args.json {
+            println!(
+                "camera {}: run {}: {} frames, {} track points, {} world points",
+                c.id, c.run_id, d.frames, d.track_points, d.world_points
+            );
+        }
+        per_camera.push(serde_json::json!({
+            "camera": c.id, "run_id": c.run_id, "frames": d.frames,
+            "track_points": d.track_points, "world_points": d.world_points,
+        }));
+    }
+    let objects = store
+        .world_points_of_run(fused_run_id)?
+        .iter()
+        .map(|p| p.object_id)
+        .collect::<BTreeSet<_>>()
+        .len();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "fused_run_id": fused_run_id, "added": added, "fused_objects": objects,
+                "fused_world_points": fused_digest.world_points, "cameras": per_camera,
+            })
+        );
+    } else {
+        println!(
+            "fused: run {fused_run_id} {}: {objects} objects, {} world points",
+            if added {
+                "ingested"
+            } else {
+                "already in the log: nothing added"
+            },
+            fused_digest.world_points
+        );
+    }
+    Ok(())
+}

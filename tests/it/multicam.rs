@@ -1,0 +1,436 @@
+//! The multi-camera path end to end: `crosswatch synth` renders the `crossing` scene
+//! (three calibrated cameras with lens distortion, a bus hiding a pedestrian from the
+//! `south` camera), `crosswatch ingest --site` ingests all cameras with the motion
+//! detector and fuses them, `crosswatch eval world` scores the fused run and each
+//! camera's own run against the world ground truth.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use opencv::core::Size;
+use opencv::prelude::*;
+use opencv::videoio::{VideoCapture, VideoWriter};
+
+use crate::{crosswatch, ok, query_json};
+
+fn json_line(out: &str) -> serde_json::Value {
+    serde_json::from_str(out.lines().last().expect("a JSON line")).expect("JSON")
+}
+
+fn eval_world(store: &Path, gt: &Path, run: i64) -> serde_json::Value {
+    json_line(&ok(&crosswatch(
+        store,
+        &[
+            "eval",
+            "world",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--run",
+            &run.to_string(),
+            "--json",
+        ],
+    )))
+}
+
+fn synth(out: &Path, seconds: Option<&str>) {
+    let mut args = vec![
+        "synth",
+        "--scene",
+        "crossing",
+        "--out",
+        out.to_str().unwrap(),
+        "--seed",
+        "7",
+    ];
+    if let Some(s) = seconds {
+        args.extend(["--seconds", s]);
+    }
+    ok(&crosswatch(&out.join("unused-store"), &args));
+}
+
+/// World ground truth rows `(t, x, y)` of one ground-truth id.
+fn world_track(world_csv: &Path, id: &str) -> Vec<(f64, f64, f64)> {
+    std::fs::read_to_string(world_csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0] == id).then(|| {
+                (
+                    f[2].parse().unwrap(),
+                    f[3].parse().unwrap(),
+                    f[4].parse().unwrap(),
+                )
+            })
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "needs `ingest --site`, which waits for the crosswatch-fusion crate"]
+fn fused_cameras_beat_every_single_camera_and_bridge_an_occlusion() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("crossing");
+    synth(&scene, None);
+    for f in [
+        "site.toml",
+        "world.csv",
+        "south.avi",
+        "east.avi",
+        "north.avi",
+        "cameras/south.toml",
+        "gt/south/gt.txt",
+    ] {
+        assert!(scene.join(f).is_file(), "synth wrote {f}");
+    }
+    // The scene hides pedestrian 2 from the south camera for at least a second while it
+    // is in that camera's field of view: its visible share there drops to (almost) zero.
+    let south_gt = std::fs::read_to_string(scene.join("gt/south/gt.txt")).unwrap();
+    let hidden_frames = south_gt
+        .lines()
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[1] == "2" && f[8].parse::<f64>().unwrap() < 0.1)
+        .count();
+    let south_frames_of_2: Vec<u32> = south_gt
+        .lines()
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[1] == "2")
+        .map(|f| f[0].parse().unwrap())
+        .collect();
+    let gap = south_frames_of_2
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .max()
+        .unwrap_or(0);
+    assert!(
+        hidden_frames + gap as usize >= 10,
+        "pedestrian 2 is hidden from the south camera for ≥ 1 s at 10 fps (hidden {hidden_frames}, gap {gap})"
+    );
+
+    let store = dir.path().join("store");
+    let site = scene.join("site.toml");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--motion-only",
+            "--json",
+        ],
+    ));
+    let summary = json_line(&out);
+    let fused_run = summary["fused_run_id"].as_i64().unwrap();
+    let camera_runs: Vec<(String, i64)> = summary["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            (
+                c["camera"].as_str().unwrap().to_owned(),
+                c["run_id"].as_i64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(camera_runs.len(), 3);
+
+    let world = scene.join("world.csv");
+    let fused = eval_world(&store, &world, fused_run);
+    let mut best_single = f64::NEG_INFINITY;
+    let mut report = format!("fused: {fused}\n");
+    for (camera, run) in &camera_runs {
+        let m = eval_world(&store, &world, *run);
+        report.push_str(&format!("{camera}: {m}\n"));
+        best_single = best_single.max(m["mota"].as_f64().unwrap_or(f64::NEG_INFINITY));
+    }
+    eprintln!("{report}");
+    let fused_mota = fused["mota"].as_f64().unwrap();
+    assert!(
+        fused_mota > best_single,
+        "fused MOTA {fused_mota} > best single camera {best_single}\n{report}"
+    );
+    assert!(fused_mota >= 0.55, "fused MOTA {fused_mota}\n{report}");
+    let median = fused["median_error_m"].as_f64().unwrap();
+    assert!(
+        median <= 0.2,
+        "median ground error {median} m ≤ 0.2 m\n{report}"
+    );
+
+    // Pedestrian 2 keeps one fused id through the occlusion: at every ground-truth
+    // frame from 1 s before to 1 s after it, the nearest fused point within 1 m
+    // belongs to the same fused object.
+    let rows = query_json(
+        &store,
+        &format!("SELECT object_id, t_s, x_m, y_m FROM world_points WHERE run_id = {fused_run}"),
+    );
+    let mut by_time: BTreeMap<i64, Vec<(i64, f64, f64)>> = BTreeMap::new();
+    for r in &rows {
+        let t = (r["t_s"].as_f64().unwrap() * 10.0).round() as i64;
+        by_time.entry(t).or_default().push((
+            r["object_id"].as_i64().unwrap(),
+            r["x_m"].as_f64().unwrap(),
+            r["y_m"].as_f64().unwrap(),
+        ));
+    }
+    let mut ids: HashMap<i64, usize> = HashMap::new();
+    let mut missing = 0;
+    let ped = world_track(&world, "2");
+    let window = ped.iter().filter(|(t, _, _)| (5.5..=8.5).contains(t));
+    let mut frames = 0;
+    for &(t, x, y) in window {
+        frames += 1;
+        let near = by_time.get(&((t * 10.0).round() as i64)).and_then(|ps| {
+            ps.iter()
+                .map(|&(id, px, py)| (id, (px - x).hypot(py - y)))
+                .filter(|&(_, d)| d <= 1.0)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+        });
+        match near {
+            Some((id, _)) => *ids.entry(id).or_default() += 1,
+            None => missing += 1,
+        }
+    }
+    assert!(
+        frames >= 25,
+        "pedestrian 2 is in the scene during the occlusion ({frames} frames)"
+    );
+    assert_eq!(
+        ids.len(),
+        1,
+        "one fused object follows pedestrian 2 through the occlusion: {ids:?} ({missing} frames without)"
+    );
+    assert!(
+        missing <= 2,
+        "{missing} of {frames} frames without a fused point near pedestrian 2"
+    );
+
+    // Derived views see fused objects only: positions hold the fused run's points and
+    // none of its per-camera inputs' single-view points.
+    let counts = query_json(
+        &store,
+        "SELECT run_id, count(*) AS n FROM positions GROUP BY run_id",
+    );
+    assert_eq!(counts.len(), 1, "{counts:?}");
+    assert_eq!(counts[0]["run_id"].as_i64(), Some(fused_run));
+
+    // Ingesting the same site again adds nothing.
+    let again = json_line(&ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--motion-only",
+            "--json",
+        ],
+    )));
+    assert_eq!(again["added"], serde_json::json!(false));
+    assert_eq!(again["fused_run_id"].as_i64(), Some(fused_run));
+}
+
+fn copy_scene(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to.join("cameras")).unwrap();
+    for f in ["site.toml", "south.avi", "east.avi", "north.avi"] {
+        std::fs::copy(from.join(f), to.join(f)).unwrap();
+    }
+    for c in ["south", "east", "north"] {
+        std::fs::copy(
+            from.join(format!("cameras/{c}.toml")),
+            to.join(format!("cameras/{c}.toml")),
+        )
+        .unwrap();
+    }
+}
+
+fn ingest_fails(case: &Path, needles: &[&str]) {
+    let store = case.join("store");
+    let site = case.join("site.toml");
+    let out = crosswatch(
+        &store,
+        &["ingest", "--site", site.to_str().unwrap(), "--motion-only"],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{}: must fail", case.display());
+    for n in needles {
+        assert!(
+            stderr.contains(n),
+            "{}: the error names {n:?}: {stderr}",
+            case.display()
+        );
+    }
+    assert!(
+        !store.join("log.sqlite").exists() || {
+            let runs = query_json(&store, "SELECT count(*) AS n FROM positions");
+            runs[0]["n"].as_i64() == Some(0)
+        }
+    );
+}
+
+#[test]
+#[ignore = "needs `ingest --site`, which waits for the crosswatch-fusion crate"]
+fn bad_site_files_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("short");
+    synth(&scene, Some("2"));
+
+    // A reference camera that is not listed.
+    let case = dir.path().join("unknown");
+    copy_scene(&scene, &case);
+    let text = std::fs::read_to_string(case.join("site.toml")).unwrap();
+    std::fs::write(
+        case.join("site.toml"),
+        text.replace(
+            "reference_camera = \"south\"",
+            "reference_camera = \"west\"",
+        ),
+    )
+    .unwrap();
+    ingest_fails(
+        &case,
+        &["site.toml", "\"west\"", "not one of the listed cameras"],
+    );
+
+    // A camera whose calibration file is missing.
+    let case = dir.path().join("missing");
+    copy_scene(&scene, &case);
+    std::fs::remove_file(case.join("cameras/east.toml")).unwrap();
+    ingest_fails(
+        &case,
+        &["camera \"east\"", "cameras/east.toml", "does not exist"],
+    );
+
+    // A calibration that is only a homography: fusion needs a full camera model.
+    let case = dir.path().join("homography");
+    copy_scene(&scene, &case);
+    std::fs::write(
+        case.join("cameras/north.toml"),
+        "id = \"north\"\nsite = \"synth-crossing\"\nwidth_px = 640\nheight_px = 480\n\
+         homography = [[0.05, 0.0, -16.0], [0.0, -0.05, 12.0], [0.0, 0.0, 1.0]]\n",
+    )
+    .unwrap();
+    ingest_fails(
+        &case,
+        &["camera \"north\"", "homography", "full camera model"],
+    );
+
+    // Videos of different frame rates: the east video re-encoded at 15 fps.
+    let case = dir.path().join("rates");
+    copy_scene(&scene, &case);
+    let src = scene.join("east.avi");
+    let dst = case.join("east.avi");
+    let mut cap = VideoCapture::from_file(src.to_str().unwrap(), opencv::videoio::CAP_ANY).unwrap();
+    let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut w = VideoWriter::new(
+        dst.to_str().unwrap(),
+        fourcc,
+        15.0,
+        Size::new(640, 480),
+        true,
+    )
+    .unwrap();
+    let mut frame = Mat::default();
+    while cap.read(&mut frame).unwrap() {
+        w.write(&frame).unwrap();
+    }
+    w.release().unwrap();
+    ingest_fails(&case, &["different frame rates", "\"east\"", "--fps"]);
+    // With --fps every camera is decimated to a common rate and the ingest goes through.
+    let store = case.join("store-resampled");
+    let site = case.join("site.toml");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--motion-only",
+            "--fps",
+            "5",
+            "--json",
+        ],
+    ));
+    assert!(json_line(&out)["fused_run_id"].as_i64().is_some());
+}
+
+#[test]
+fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("crossing");
+    synth(&scene, Some("8"));
+    for f in [
+        "site.toml",
+        "world.csv",
+        "south.avi",
+        "east.avi",
+        "north.avi",
+        "cameras/south.toml",
+        "gt/south/gt.txt",
+    ] {
+        assert!(scene.join(f).is_file(), "synth wrote {f}");
+    }
+    let store = dir.path().join("store");
+    let video = scene.join("east.avi");
+    let camera = scene.join("cameras/east.toml");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--motion-only",
+            "--json",
+        ],
+    ));
+    let run = json_line(&out)["run_id"].as_i64().unwrap();
+    let world = scene.join("world.csv");
+    let m = eval_world(&store, &world, run);
+    eprintln!("east alone: {m}");
+    let gt_rows = std::fs::read_to_string(&world).unwrap().lines().count() as i64 - 1;
+    assert_eq!(m["num_gt"].as_i64(), Some(gt_rows));
+    let mota = m["mota"].as_f64().unwrap();
+    let median = m["median_error_m"].as_f64().unwrap();
+    assert!(mota > 0.3, "single-camera ground MOTA {mota}");
+    assert!(median < 1.0, "single-camera median ground error {median} m");
+    // A tighter match radius can only lose matches.
+    let strict = json_line(&ok(&crosswatch(
+        &store,
+        &[
+            "eval",
+            "world",
+            "--gt",
+            world.to_str().unwrap(),
+            "--run",
+            &run.to_string(),
+            "--max-distance-m",
+            "0.3",
+            "--json",
+        ],
+    )));
+    assert!(strict["true_positives"].as_i64() <= m["true_positives"].as_i64());
+    // Bad input is refused by name.
+    let e = crosswatch(
+        &store,
+        &[
+            "eval",
+            "world",
+            "--gt",
+            world.to_str().unwrap(),
+            "--run",
+            "999",
+        ],
+    );
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("no run 999"));
+    let e = crosswatch(
+        &store,
+        &[
+            "synth",
+            "--scene",
+            "roundabout",
+            "--out",
+            dir.path().join("x").to_str().unwrap(),
+        ],
+    );
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("roundabout"));
+}
