@@ -3,6 +3,7 @@
 mod bench;
 mod bench_ingest;
 mod calibrate_cmd;
+mod eval_wildtrack;
 mod ingest_cmd;
 mod output;
 mod report_cmd;
@@ -157,6 +158,8 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Multi-camera fusion on the Wildtrack annotations: ground error and association.
+    Wildtrack(eval_wildtrack::WildtrackArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -304,6 +307,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Eval(EvalCommand::Wildtrack(args)) => eval_wildtrack::run(&args),
         Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
     }

@@ -1,0 +1,584 @@
+//! One frame of several cameras → one ground point per road user ([`fuse_frame`]).
+
+use crosswatch_eval::min_cost_assignment;
+use crosswatch_geometry::{bottom_centre_px, fundamental_matrix, triangulate_dlt_views};
+use crosswatch_schema::RoadUserClass;
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+
+use crate::correspondence::{
+    SearchSegment, epipolar_search_segment, ground_covariance, sees_ground,
+};
+use crate::error::{FusionError, Result};
+use crate::ncc::{Template, best_ncc_along};
+use crate::params::class_index;
+use crate::{FusedPoint, FusionCamera, FusionParams, GrayImage, Observation};
+
+/// What fusion knows about one observation.
+struct View {
+    camera: usize,
+    class: RoadUserClass,
+    height_px: f64,
+    decision_px: [f64; 2],
+    undistorted_px: [f64; 2],
+    ground_m: [f64; 2],
+    covariance_m2: Matrix2<f64>,
+    pixel_std_px: f64,
+}
+
+/// One contribution to a fused point.
+struct Member {
+    observation: usize,
+    camera: usize,
+    /// The pixel used for triangulation: the NCC correspondence when there is one, else the
+    /// observation's decision point.
+    pixel_px: [f64; 2],
+    /// `pixel_px` undistorted (for the epipolar gate).
+    undistorted_px: [f64; 2],
+    ground_m: [f64; 2],
+    covariance_m2: Matrix2<f64>,
+}
+
+/// A fused point under construction; `members[0]` is its seed.
+struct Cluster {
+    members: Vec<Member>,
+    fused_m: [f64; 2],
+    covariance_m2: Matrix2<f64>,
+}
+
+impl Cluster {
+    fn new(member: Member) -> Self {
+        let (fused_m, covariance_m2) = (member.ground_m, member.covariance_m2);
+        Cluster {
+            members: vec![member],
+            fused_m,
+            covariance_m2,
+        }
+    }
+
+    /// Ground-constrained weighted least squares over the members: the point x minimising
+    /// Σ (gᵢ − x)ᵀ Cᵢ⁻¹ (gᵢ − x), i.e. x = (Σ Cᵢ⁻¹)⁻¹ Σ Cᵢ⁻¹ gᵢ with covariance (Σ Cᵢ⁻¹)⁻¹.
+    fn refit(&mut self) -> Result<()> {
+        let mut information = Matrix2::zeros();
+        let mut weighted = Vector2::zeros();
+        for m in &self.members {
+            let inverse = m.covariance_m2.try_inverse().ok_or_else(|| {
+                FusionError::Internal("a view's ground covariance is singular".into())
+            })?;
+            information += inverse;
+            weighted += inverse * Vector2::from(m.ground_m);
+        }
+        let covariance = information
+            .try_inverse()
+            .ok_or_else(|| FusionError::Internal("singular fused information matrix".into()))?;
+        let fused = covariance * weighted;
+        self.fused_m = [fused[0], fused[1]];
+        self.covariance_m2 = covariance;
+        Ok(())
+    }
+}
+
+/// Fuses one frame: every observation ends up in exactly one [`FusedPoint`].
+///
+/// Method (thesis 3.4 / DESIGN.md §2 step 6, generalised to any camera seeing a point):
+/// 1. Every observation's decision point (bottom centre of the box) is mapped to the ground
+///    through its camera, with a covariance that grows with distance and obliqueness
+///    (see [`FusionParams::decision_point_std_px`]).
+/// 2. Cameras are visited reference first, then in index order. Each observation of the
+///    reference camera seeds a fused point. For each further camera, the fused points that
+///    this camera sees (camera correspondence: the fused ground position projects into its
+///    image, in front of it) and its observations are assigned one-to-one (Hungarian) on a
+///    cost made of the ground distance, the epipolar distance to every member's epipolar
+///    line and, with images, the distance to the NCC peak; a candidate must lie inside the
+///    circle of radius max(d·θ, floor) around the seed's warped point x̂. Unassigned
+///    observations seed new fused points (seen first by that camera).
+/// 3. With images, the α×α template around the seed's decision point is correlated along
+///    the epipolar segment in the other camera; the best peak ≥ `ncc_min` is the
+///    correspondence x′ and replaces the box's decision point as that view's measurement.
+/// 4. The fused position is the ground-constrained weighted least-squares point of the
+///    members' ground points (each weighted by the inverse of its covariance). A foot point
+///    lies on the ground, so this uses the constraint z = 0 that the DLT ignores, and a far,
+///    oblique view counts less than a near one; the DLT point of the members
+///    ([`FusedPoint::triangulated_m`]) is kept as a diagnostic (its height measures how
+///    consistent the correspondence is). The thesis's midpoint is the unweighted special case
+///    for two views.
+///
+/// `images`, when given, holds one 8-bit image per camera (same order and size as
+/// `cameras`); `None` matches by geometry only. Errors name the camera or observation at
+/// fault: an observation of an unknown camera, a non-finite or empty box, a decision point
+/// that does not map to the ground, images that do not fit their cameras.
+pub fn fuse_frame(
+    cameras: &[FusionCamera],
+    observations: &[Observation],
+    images: Option<&[GrayImage<'_>]>,
+    params: &FusionParams,
+) -> Result<Vec<FusedPoint>> {
+    if cameras.is_empty() {
+        return Err(FusionError::invalid_input("cameras", "no camera given"));
+    }
+    params.validate(cameras.len())?;
+    validate_cameras(cameras)?;
+    if let Some(images) = images {
+        validate_images(cameras, images)?;
+    }
+    let views = observations
+        .iter()
+        .enumerate()
+        .map(|(i, o)| view_of(cameras, i, o, params))
+        .collect::<Result<Vec<_>>>()?;
+
+    let n = cameras.len();
+    let mut fundamental = vec![Matrix3::zeros(); n * n];
+    let mut has_baseline = vec![false; n * n];
+    for a in 0..n {
+        for b in 0..n {
+            if a == b {
+                continue;
+            }
+            let (ca, cb) = (
+                cameras[a].model.centre_in_world(),
+                cameras[b].model.centre_in_world(),
+            );
+            let baseline_m = (Vector3::from(ca) - Vector3::from(cb)).norm();
+            has_baseline[a * n + b] = baseline_m >= params.min_baseline_m;
+            fundamental[a * n + b] = fundamental_matrix(&cameras[a].model, &cameras[b].model);
+        }
+    }
+
+    let mut order = vec![params.reference_camera];
+    order.extend((0..n).filter(|&c| c != params.reference_camera));
+    let mut clusters: Vec<Cluster> = Vec::new();
+    for &camera in &order {
+        let candidates: Vec<usize> = (0..views.len())
+            .filter(|&i| views[i].camera == camera)
+            .collect();
+        if candidates.is_empty() {
+            continue;
+        }
+        let open: Vec<usize> = (0..clusters.len())
+            .filter(|&k| {
+                clusters[k].members.iter().all(|m| m.camera != camera)
+                    && sees_ground(
+                        &cameras[camera],
+                        clusters[k].fused_m,
+                        params.image_margin_px,
+                    )
+            })
+            .collect();
+        let searches: Vec<Search> = open
+            .iter()
+            .map(|&k| {
+                search_for(
+                    cameras,
+                    &views,
+                    &clusters[k],
+                    camera,
+                    images,
+                    params,
+                    &has_baseline,
+                )
+            })
+            .collect();
+        let pairs = min_cost_assignment(open.len(), candidates.len(), |r, c| {
+            let (cluster, search) = (&clusters[open[r]], &searches[r]);
+            match_cost(
+                &views,
+                cluster,
+                search,
+                candidates[c],
+                params,
+                &fundamental,
+                &has_baseline,
+                n,
+            )
+        });
+        let mut taken = vec![false; candidates.len()];
+        for (r, c) in pairs {
+            taken[c] = true;
+            let view = &views[candidates[c]];
+            let member = match searches[r].ncc_peak_px {
+                Some(peak_px) => {
+                    let camera_ref = &cameras[camera];
+                    let geometry = |what: &str| {
+                        let what = what.to_string();
+                        move |source| FusionError::Geometry {
+                            camera_id: camera_ref.camera_id.clone(),
+                            what,
+                            source,
+                        }
+                    };
+                    let ground_m = camera_ref
+                        .model
+                        .pixel_to_ground(peak_px)
+                        .map_err(geometry("NCC correspondence to ground"))?;
+                    let undistorted_px = camera_ref
+                        .model
+                        .undistort_pixel(peak_px)
+                        .map_err(geometry("undistorting the NCC correspondence"))?;
+                    let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)?
+                        + floor_covariance(params);
+                    Member {
+                        observation: candidates[c],
+                        camera,
+                        pixel_px: peak_px,
+                        undistorted_px,
+                        ground_m,
+                        covariance_m2,
+                    }
+                }
+                None => member_of(candidates[c], view),
+            };
+            let cluster = &mut clusters[open[r]];
+            cluster.members.push(member);
+            cluster.refit()?;
+        }
+        for (c, &observation) in candidates.iter().enumerate() {
+            if !taken[c] {
+                clusters.push(Cluster::new(member_of(observation, &views[observation])));
+            }
+        }
+    }
+
+    clusters
+        .into_iter()
+        .map(|cluster| fused_point(cameras, observations, &views, cluster, &has_baseline))
+        .collect()
+}
+
+/// The search of one fused point in one more camera: the seed's epipolar segment and, with
+/// images, the NCC peak along it.
+struct Search {
+    segment: Option<SearchSegment>,
+    ncc_peak_px: Option<[f64; 2]>,
+}
+
+fn search_for(
+    cameras: &[FusionCamera],
+    views: &[View],
+    cluster: &Cluster,
+    camera: usize,
+    images: Option<&[GrayImage<'_>]>,
+    params: &FusionParams,
+    has_baseline: &[bool],
+) -> Search {
+    let seed = &cluster.members[0];
+    let seed_view = &views[seed.observation];
+    let n = cameras.len();
+    if !has_baseline[seed.camera * n + camera] {
+        return Search {
+            segment: None,
+            ncc_peak_px: None,
+        };
+    }
+    let class = seed_view.class;
+    // A segment that cannot be computed (the point is the epipole, the line is at
+    // infinity on the ground) leaves the ground and epipolar gates to decide.
+    let segment = epipolar_search_segment(
+        &cameras[seed.camera],
+        &cameras[camera],
+        seed_view.decision_px,
+        params.theta(camera, class),
+        params.min_search_radius_m[class_index(class)],
+    )
+    .ok()
+    .flatten();
+    let ncc_peak_px = match (images, &segment) {
+        (Some(images), Some(segment)) => Template::cut(
+            &images[seed.camera],
+            seed_view.decision_px,
+            params.template_size_px,
+        )
+        .and_then(|template| best_ncc_along(&template, &images[camera], &segment.samples_px))
+        .filter(|(_, score)| *score >= params.ncc_min)
+        .map(|(index, _)| segment.samples_px[index]),
+        _ => None,
+    };
+    Search {
+        segment,
+        ncc_peak_px,
+    }
+}
+
+/// The cost of adding observation `candidate` to `cluster`, or `None` when a gate forbids it.
+#[allow(clippy::too_many_arguments)]
+fn match_cost(
+    views: &[View],
+    cluster: &Cluster,
+    search: &Search,
+    candidate: usize,
+    params: &FusionParams,
+    fundamental: &[Matrix3<f64>],
+    has_baseline: &[bool],
+    n: usize,
+) -> Option<f64> {
+    let view = &views[candidate];
+    let seed_view = &views[cluster.members[0].observation];
+    let gate_m = params.ground_gate_m[class_index(view.class)]
+        .max(params.ground_gate_m[class_index(seed_view.class)]);
+    let ground_m = distance(view.ground_m, cluster.fused_m);
+    if ground_m > gate_m {
+        return None;
+    }
+    let mut cost = (ground_m / gate_m).powi(2);
+    if let Some(segment) = &search.segment
+        && distance(view.ground_m, segment.point_on_ground_m) > segment.radius_m
+    {
+        return None;
+    }
+    let epipolar_gate_px =
+        params.epipolar_gate_px + params.epipolar_gate_height_fraction * view.height_px;
+    let (mut epipolar_sum, mut epipolar_count) = (0.0, 0usize);
+    for member in &cluster.members {
+        if !has_baseline[member.camera * n + view.camera] {
+            continue;
+        }
+        let f = fundamental[member.camera * n + view.camera];
+        let member_undistorted = member.undistorted_px;
+        let line = f * Vector3::new(member_undistorted[0], member_undistorted[1], 1.0);
+        let norm = line[0].hypot(line[1]);
+        if norm <= 0.0 {
+            continue;
+        }
+        let distance_px =
+            (line[0] * view.undistorted_px[0] + line[1] * view.undistorted_px[1] + line[2]).abs()
+                / norm;
+        if distance_px > epipolar_gate_px {
+            return None;
+        }
+        epipolar_sum += (distance_px / epipolar_gate_px).powi(2);
+        epipolar_count += 1;
+    }
+    if epipolar_count > 0 {
+        cost += epipolar_sum / epipolar_count as f64;
+    }
+    if let Some(peak_px) = search.ncc_peak_px {
+        let gate_px =
+            params.ncc_match_gate_px + params.ncc_match_gate_height_fraction * view.height_px;
+        let distance_px = distance(view.decision_px, peak_px);
+        if distance_px > gate_px {
+            return None;
+        }
+        cost += (distance_px / gate_px).powi(2);
+    }
+    if view.class != seed_view.class {
+        cost += params.class_mismatch_cost;
+    }
+    Some(cost)
+}
+
+fn member_of(observation: usize, view: &View) -> Member {
+    Member {
+        observation,
+        camera: view.camera,
+        pixel_px: view.decision_px,
+        undistorted_px: view.undistorted_px,
+        ground_m: view.ground_m,
+        covariance_m2: view.covariance_m2,
+    }
+}
+
+fn floor_covariance(params: &FusionParams) -> Matrix2<f64> {
+    Matrix2::identity() * params.ground_std_floor_m.powi(2)
+}
+
+fn view_of(
+    cameras: &[FusionCamera],
+    index: usize,
+    observation: &Observation,
+    params: &FusionParams,
+) -> Result<View> {
+    let what = || {
+        format!(
+            "observation {index} (camera {}, track {})",
+            observation.camera, observation.track_id
+        )
+    };
+    let camera = cameras.get(observation.camera).ok_or_else(|| {
+        FusionError::invalid_input(
+            what(),
+            format!("unknown camera index: there are {} cameras", cameras.len()),
+        )
+    })?;
+    let values = [
+        observation.left_px,
+        observation.top_px,
+        observation.width_px,
+        observation.height_px,
+    ];
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(FusionError::invalid_input(
+            what(),
+            format!("non-finite box {values:?} in camera {}", camera.camera_id),
+        ));
+    }
+    if observation.width_px <= 0.0 || observation.height_px <= 0.0 {
+        return Err(FusionError::invalid_input(
+            what(),
+            format!(
+                "empty box ({} × {} px) in camera {}",
+                observation.width_px, observation.height_px, camera.camera_id
+            ),
+        ));
+    }
+    let decision_px = bottom_centre_px(
+        observation.left_px,
+        observation.top_px,
+        observation.width_px,
+        observation.height_px,
+    );
+    let geometry = |what_failed: &str| {
+        let what_failed = format!("{} of {}", what_failed, what());
+        move |source| FusionError::Geometry {
+            camera_id: camera.camera_id.clone(),
+            what: what_failed,
+            source,
+        }
+    };
+    let ground_m = camera
+        .model
+        .pixel_to_ground(decision_px)
+        .map_err(geometry("decision point to ground"))?;
+    let undistorted_px = camera
+        .model
+        .undistort_pixel(decision_px)
+        .map_err(geometry("undistorting the decision point"))?;
+    let clipped = decision_px[1] >= f64::from(camera.image_size_px[1]) - 2.0;
+    let mut pixel_std_px = params.decision_point_std_px
+        + params.decision_point_std_height_fraction * observation.height_px;
+    if clipped {
+        pixel_std_px *= params.clipped_box_std_factor;
+    }
+    let covariance_m2 =
+        ground_covariance(camera, decision_px, pixel_std_px)? + floor_covariance(params);
+    Ok(View {
+        camera: observation.camera,
+        class: observation.class,
+        height_px: observation.height_px,
+        decision_px,
+        undistorted_px,
+        ground_m,
+        covariance_m2,
+        pixel_std_px,
+    })
+}
+
+fn validate_cameras(cameras: &[FusionCamera]) -> Result<()> {
+    for (i, camera) in cameras.iter().enumerate() {
+        if camera.image_size_px[0] == 0 || camera.image_size_px[1] == 0 {
+            return Err(FusionError::invalid_input(
+                format!("camera {i} ({})", camera.camera_id),
+                format!(
+                    "image size {} × {} px",
+                    camera.image_size_px[0], camera.image_size_px[1]
+                ),
+            ));
+        }
+        if cameras[..i].iter().any(|c| c.camera_id == camera.camera_id) {
+            return Err(FusionError::invalid_input(
+                format!("camera {i} ({})", camera.camera_id),
+                "camera id listed twice",
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn validate_images(cameras: &[FusionCamera], images: &[GrayImage<'_>]) -> Result<()> {
+    if images.len() != cameras.len() {
+        return Err(FusionError::invalid_input(
+            "images",
+            format!(
+                "{} images for {} cameras (one per camera, in camera order)",
+                images.len(),
+                cameras.len()
+            ),
+        ));
+    }
+    for (camera, image) in cameras.iter().zip(images) {
+        let what = format!("image of camera {}", camera.camera_id);
+        image.validate(&what)?;
+        if [image.width_px, image.height_px]
+            != [
+                camera.image_size_px[0] as usize,
+                camera.image_size_px[1] as usize,
+            ]
+        {
+            return Err(FusionError::invalid_input(
+                what,
+                format!(
+                    "{} × {} px but the camera's image size is {} × {} px",
+                    image.width_px,
+                    image.height_px,
+                    camera.image_size_px[0],
+                    camera.image_size_px[1]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn fused_point(
+    cameras: &[FusionCamera],
+    observations: &[Observation],
+    views: &[View],
+    cluster: Cluster,
+    has_baseline: &[bool],
+) -> Result<FusedPoint> {
+    let n = cameras.len();
+    let seed_class = views[cluster.members[0].observation].class;
+    let mut votes = [0usize; 4];
+    for m in &cluster.members {
+        votes[class_index(views[m.observation].class)] += 1;
+    }
+    let best_votes = votes.iter().copied().max().unwrap_or(0);
+    let class = if votes[class_index(seed_class)] == best_votes {
+        seed_class
+    } else {
+        RoadUserClass::ALL
+            .into_iter()
+            .find(|c| votes[class_index(*c)] == best_votes)
+            .unwrap_or(seed_class)
+    };
+    let mut cameras_seen: Vec<usize> = cluster.members.iter().map(|m| m.camera).collect();
+    cameras_seen.sort_unstable();
+    cameras_seen.dedup();
+    let any_baseline = cluster.members.iter().enumerate().any(|(i, a)| {
+        cluster.members[i + 1..]
+            .iter()
+            .any(|b| has_baseline[a.camera * n + b.camera])
+    });
+    let triangulated_m = if any_baseline {
+        let views_for_dlt: Vec<_> = cluster
+            .members
+            .iter()
+            .map(|m| (&cameras[m.camera].model, m.pixel_px))
+            .collect();
+        triangulate_dlt_views(&views_for_dlt).ok()
+    } else {
+        None
+    };
+    let mut members: Vec<(usize, u64)> = cluster
+        .members
+        .iter()
+        .map(|m| (m.camera, observations[m.observation].track_id))
+        .collect();
+    members.sort_unstable();
+    let mut observation_indices: Vec<usize> =
+        cluster.members.iter().map(|m| m.observation).collect();
+    observation_indices.sort_unstable();
+    let c = cluster.covariance_m2;
+    Ok(FusedPoint {
+        ground_m: cluster.fused_m,
+        std_m: (0.5 * c.trace()).max(0.0).sqrt(),
+        sigma: if cameras_seen.len() >= 2 { 1.0 } else { 0.0 },
+        class,
+        members,
+        observations: observation_indices,
+        covariance_m2: [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]],
+        triangulated_m,
+    })
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}

@@ -1,0 +1,202 @@
+//! Parameters of the per-frame fusion ([`FusionParams`]).
+
+use crosswatch_schema::RoadUserClass;
+
+use crate::error::{FusionError, Result};
+
+/// Index of a class in [`RoadUserClass::ALL`] (pedestrian, cyclist, vehicle, heavy vehicle):
+/// the order of every per-class array of this crate.
+pub fn class_index(class: RoadUserClass) -> usize {
+    match class {
+        RoadUserClass::Pedestrian => 0,
+        RoadUserClass::Cyclist => 1,
+        RoadUserClass::Vehicle => 2,
+        RoadUserClass::HeavyVehicle => 3,
+    }
+}
+
+/// Default θ per class (pedestrian, cyclist, vehicle, heavy vehicle). The thesis's Table 3.4
+/// gives θ between 5 and 30 per camera and class; larger road users get the larger values
+/// because their decision points differ more between views.
+pub const DEFAULT_THETA_BY_CLASS: [f64; 4] = [5.0, 10.0, 20.0, 30.0];
+
+/// Parameters of [`crate::fuse_frame`]. Per-class arrays are in [`RoadUserClass::ALL`] order
+/// (see [`class_index`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionParams {
+    /// The reference camera (C1 of the thesis): its observations seed the fused points first;
+    /// the other cameras follow in index order and seed points for what C1 does not see.
+    pub reference_camera: usize,
+    /// θ per class, used for every camera without an entry in `theta_by_camera`.
+    pub theta_by_class: [f64; 4],
+    /// θ per camera (index = camera) and class, overriding `theta_by_class`; may be shorter
+    /// than the camera list or empty.
+    pub theta_by_camera: Vec<Option<[f64; 4]>>,
+    /// Floor of the search radius d·θ on the ground plane, in metres, per class. With one
+    /// consistent calibration the warped point x̂ lies on the warped epipolar line (d ≈ 0),
+    /// so without a floor the search segment would collapse; d·θ only exceeds the floor
+    /// when the per-camera ground maps disagree (independently fitted homographies).
+    pub min_search_radius_m: [f64; 4],
+    /// Side α of the square NCC template, in pixels (odd; the template is centred on the
+    /// decision point).
+    pub template_size_px: usize,
+    /// Lowest normalised cross-correlation accepted as a match along the epipolar segment.
+    pub ncc_min: f64,
+    /// How far (px) a candidate's decision point may lie from the NCC peak, plus
+    /// `ncc_match_gate_height_fraction` × its box height.
+    pub ncc_match_gate_px: f64,
+    /// See `ncc_match_gate_px`.
+    pub ncc_match_gate_height_fraction: f64,
+    /// Ground gate per class: how far (m) a candidate's ground point may lie from the
+    /// current fused position of a point.
+    pub ground_gate_m: [f64; 4],
+    /// Epipolar gate: how far (px) a candidate's decision point may lie from the epipolar
+    /// line of each member of a point, plus `epipolar_gate_height_fraction` × its box height.
+    pub epipolar_gate_px: f64,
+    /// See `epipolar_gate_px`.
+    pub epipolar_gate_height_fraction: f64,
+    /// Camera pairs with a shorter baseline (m) have no usable epipolar geometry (CVLab1 and
+    /// CVLab4 of Wildtrack share a mast): they are matched on the ground plane only.
+    pub min_baseline_m: f64,
+    /// Added to the matching cost of a candidate of another class (costs are ≈ 0–2 within
+    /// the gates).
+    pub class_mismatch_cost: f64,
+    /// How far (px) outside the image a ground point may project and still count as seen
+    /// by a camera (a box cut by the frame edge has its decision point on the edge).
+    pub image_margin_px: f64,
+    /// Standard deviation of a decision point, in pixels: `decision_point_std_px` +
+    /// `decision_point_std_height_fraction` × box height. Propagated through each camera's
+    /// pixel → ground map into that view's ground covariance.
+    pub decision_point_std_px: f64,
+    /// See `decision_point_std_px`.
+    pub decision_point_std_height_fraction: f64,
+    /// Isotropic ground standard deviation (m) added to every view (the decision points of
+    /// two views are not the same physical point of the road user).
+    pub ground_std_floor_m: f64,
+    /// Decision-point standard deviation multiplier for a box whose bottom touches the
+    /// image's lower edge (the feet are cut off, the decision point is too high).
+    pub clipped_box_std_factor: f64,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        FusionParams {
+            reference_camera: 0,
+            theta_by_class: DEFAULT_THETA_BY_CLASS,
+            theta_by_camera: Vec::new(),
+            min_search_radius_m: [1.0, 1.5, 3.0, 4.0],
+            template_size_px: 21,
+            ncc_min: 0.6,
+            ncc_match_gate_px: 10.0,
+            ncc_match_gate_height_fraction: 0.1,
+            ground_gate_m: [1.0, 1.5, 3.0, 4.0],
+            epipolar_gate_px: 10.0,
+            epipolar_gate_height_fraction: 0.1,
+            min_baseline_m: 0.5,
+            class_mismatch_cost: 0.5,
+            image_margin_px: 20.0,
+            decision_point_std_px: 2.0,
+            decision_point_std_height_fraction: 0.02,
+            ground_std_floor_m: 0.05,
+            clipped_box_std_factor: 10.0,
+        }
+    }
+}
+
+impl FusionParams {
+    /// θ of a camera and class.
+    pub fn theta(&self, camera: usize, class: RoadUserClass) -> f64 {
+        let by_class = self
+            .theta_by_camera
+            .get(camera)
+            .copied()
+            .flatten()
+            .unwrap_or(self.theta_by_class);
+        by_class[class_index(class)]
+    }
+
+    /// Checks every value against its domain and the reference camera against the number
+    /// of cameras.
+    pub fn validate(&self, camera_count: usize) -> Result<()> {
+        if self.reference_camera >= camera_count {
+            return Err(FusionError::invalid_parameter(
+                "reference_camera",
+                format!(
+                    "camera index {} but there are {camera_count} cameras",
+                    self.reference_camera
+                ),
+            ));
+        }
+        let positive = |name: &str, value: f64| -> Result<()> {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(FusionError::invalid_parameter(
+                    name,
+                    format!("must be finite and > 0, got {value}"),
+                ))
+            }
+        };
+        let non_negative = |name: &str, value: f64| -> Result<()> {
+            if value.is_finite() && value >= 0.0 {
+                Ok(())
+            } else {
+                Err(FusionError::invalid_parameter(
+                    name,
+                    format!("must be finite and ≥ 0, got {value}"),
+                ))
+            }
+        };
+        for (i, class) in RoadUserClass::ALL.iter().enumerate() {
+            positive(&format!("theta_by_class[{class}]"), self.theta_by_class[i])?;
+            positive(
+                &format!("min_search_radius_m[{class}]"),
+                self.min_search_radius_m[i],
+            )?;
+            positive(&format!("ground_gate_m[{class}]"), self.ground_gate_m[i])?;
+            for (camera, row) in self.theta_by_camera.iter().enumerate() {
+                if let Some(row) = row {
+                    positive(&format!("theta_by_camera[{camera}][{class}]"), row[i])?;
+                }
+            }
+        }
+        if self.template_size_px < 3 || self.template_size_px % 2 == 0 {
+            return Err(FusionError::invalid_parameter(
+                "template_size_px",
+                format!("must be odd and ≥ 3, got {}", self.template_size_px),
+            ));
+        }
+        if !(-1.0..=1.0).contains(&self.ncc_min) {
+            return Err(FusionError::invalid_parameter(
+                "ncc_min",
+                format!("must be in [-1, 1], got {}", self.ncc_min),
+            ));
+        }
+        positive("ncc_match_gate_px", self.ncc_match_gate_px)?;
+        non_negative(
+            "ncc_match_gate_height_fraction",
+            self.ncc_match_gate_height_fraction,
+        )?;
+        positive("epipolar_gate_px", self.epipolar_gate_px)?;
+        non_negative(
+            "epipolar_gate_height_fraction",
+            self.epipolar_gate_height_fraction,
+        )?;
+        non_negative("min_baseline_m", self.min_baseline_m)?;
+        non_negative("class_mismatch_cost", self.class_mismatch_cost)?;
+        non_negative("image_margin_px", self.image_margin_px)?;
+        positive("decision_point_std_px", self.decision_point_std_px)?;
+        non_negative(
+            "decision_point_std_height_fraction",
+            self.decision_point_std_height_fraction,
+        )?;
+        non_negative("ground_std_floor_m", self.ground_std_floor_m)?;
+        if !(self.clipped_box_std_factor.is_finite() && self.clipped_box_std_factor >= 1.0) {
+            return Err(FusionError::invalid_parameter(
+                "clipped_box_std_factor",
+                format!("must be ≥ 1, got {}", self.clipped_box_std_factor),
+            ));
+        }
+        Ok(())
+    }
+}

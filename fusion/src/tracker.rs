@@ -1,0 +1,368 @@
+//! "Double tracking" (thesis 4.4): a constant-velocity Kalman filter per road user on the
+//! ground plane, in metres, associating fused points into fused objects with stable ids.
+
+use crosswatch_eval::min_cost_assignment;
+use crosswatch_schema::RoadUserClass;
+use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
+
+use crate::FusedPoint;
+use crate::error::{FusionError, Result};
+use crate::params::class_index;
+
+/// Parameters of the [`GroundTracker`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackerParams {
+    /// Process noise: standard deviation of the (white) acceleration, m/s².
+    pub acceleration_std_mps2: f64,
+    /// Standard deviation of the velocity of a new track, m/s.
+    pub initial_speed_std_mps: f64,
+    /// Lowest measurement standard deviation (m), whatever a fused point claims.
+    pub min_measurement_std_m: f64,
+    /// Mahalanobis gate: a point is associated with a track only when the innovation's
+    /// Mahalanobis distance is at most this (3 ≈ 99 % for two degrees of freedom).
+    pub gate_mahalanobis: f64,
+    /// Metric gate: and when the point lies at most this far (m) from the prediction.
+    pub gate_m: f64,
+    /// A confirmed track that has not been updated for longer than this (s) ends; until then
+    /// it is predicted (reported with `predicted = true`).
+    pub max_miss_s: f64,
+    /// A track is confirmed (gets its fused id and is reported) after this many
+    /// associated frames; a tentative track that misses one frame is dropped.
+    pub confirm_hits: u32,
+    /// Cost factor (< 1) for a point that shares a member (camera, track id) with a track's
+    /// latest members: single-view identity helps keep the fused id.
+    pub shared_member_cost_factor: f64,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        TrackerParams {
+            acceleration_std_mps2: 2.0,
+            initial_speed_std_mps: 3.0,
+            min_measurement_std_m: 0.1,
+            gate_mahalanobis: 3.0,
+            gate_m: 2.0,
+            max_miss_s: 1.5,
+            confirm_hits: 3,
+            shared_member_cost_factor: 0.5,
+        }
+    }
+}
+
+impl TrackerParams {
+    /// Checks every value against its domain.
+    pub fn validate(&self) -> Result<()> {
+        for (name, value) in [
+            ("acceleration_std_mps2", self.acceleration_std_mps2),
+            ("initial_speed_std_mps", self.initial_speed_std_mps),
+            ("min_measurement_std_m", self.min_measurement_std_m),
+            ("gate_mahalanobis", self.gate_mahalanobis),
+            ("gate_m", self.gate_m),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(FusionError::invalid_parameter(
+                    name,
+                    format!("must be finite and > 0, got {value}"),
+                ));
+            }
+        }
+        if !(self.max_miss_s.is_finite() && self.max_miss_s >= 0.0) {
+            return Err(FusionError::invalid_parameter(
+                "max_miss_s",
+                format!("must be finite and ≥ 0, got {}", self.max_miss_s),
+            ));
+        }
+        if self.confirm_hits == 0 {
+            return Err(FusionError::invalid_parameter(
+                "confirm_hits",
+                "must be ≥ 1",
+            ));
+        }
+        if !(self.shared_member_cost_factor > 0.0 && self.shared_member_cost_factor <= 1.0) {
+            return Err(FusionError::invalid_parameter(
+                "shared_member_cost_factor",
+                format!("must be in (0, 1], got {}", self.shared_member_cost_factor),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One fused object at one instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusedTrackPoint {
+    /// Stable id of the fused object (from 1, in order of confirmation).
+    pub fused_id: u64,
+    /// Time of the update, s.
+    pub t_s: f64,
+    /// Filtered position on the ground plane, m.
+    pub x_m: f64,
+    /// See `x_m`.
+    pub y_m: f64,
+    /// Filtered velocity, m/s.
+    pub vx_mps: f64,
+    /// See `vx_mps`.
+    pub vy_mps: f64,
+    /// 1 when the point was seen by ≥ 2 cameras at `t_s`, 0 when by one or predicted.
+    pub sigma: f64,
+    /// The class by vote over the object's history.
+    pub class: RoadUserClass,
+    /// The (camera, single-view track id) pairs that contributed at `t_s` (empty when
+    /// predicted).
+    pub members: Vec<(usize, u64)>,
+    /// No fused point was associated at `t_s`: the position is the filter's prediction.
+    pub predicted: bool,
+}
+
+struct Track {
+    fused_id: Option<u64>,
+    state: Vector4<f64>,
+    covariance: Matrix4<f64>,
+    hits: u32,
+    last_update_s: f64,
+    class_votes: [u32; 4],
+    members: Vec<(usize, u64)>,
+}
+
+impl Track {
+    fn class(&self) -> RoadUserClass {
+        let best = self.class_votes.iter().copied().max().unwrap_or(0);
+        RoadUserClass::ALL
+            .into_iter()
+            .find(|c| self.class_votes[class_index(*c)] == best)
+            .unwrap_or(RoadUserClass::Pedestrian)
+    }
+}
+
+/// The ground-plane tracker: feed it the fused points of each frame in time order.
+pub struct GroundTracker {
+    params: TrackerParams,
+    tracks: Vec<Track>,
+    last_t_s: Option<f64>,
+    next_id: u64,
+}
+
+const H: Matrix2x4<f64> = Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+
+impl GroundTracker {
+    /// A tracker without tracks. Panics when `params` are invalid (see
+    /// [`TrackerParams::validate`]; use [`GroundTracker::try_new`] to get an error instead).
+    pub fn new(params: TrackerParams) -> Self {
+        Self::try_new(params).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// A tracker without tracks; errors when `params` are invalid.
+    pub fn try_new(params: TrackerParams) -> Result<Self> {
+        params.validate()?;
+        Ok(GroundTracker {
+            params,
+            tracks: Vec::new(),
+            last_t_s: None,
+            next_id: 1,
+        })
+    }
+
+    /// Advances to `t_s` and associates the frame's fused points; returns every confirmed
+    /// object at `t_s` (updated or predicted). Panics when `t_s` is not finite or earlier
+    /// than the previous update (a caller bug; [`GroundTracker::try_update`] returns an
+    /// error instead).
+    pub fn update(&mut self, t_s: f64, points: &[FusedPoint]) -> Vec<FusedTrackPoint> {
+        self.try_update(t_s, points)
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// [`GroundTracker::update`] with an error for a non-finite or decreasing time or a
+    /// non-finite point.
+    pub fn try_update(&mut self, t_s: f64, points: &[FusedPoint]) -> Result<Vec<FusedTrackPoint>> {
+        if !t_s.is_finite() {
+            return Err(FusionError::invalid_input(
+                "tracker time",
+                format!("t = {t_s} s"),
+            ));
+        }
+        if let Some(last) = self.last_t_s
+            && t_s < last
+        {
+            return Err(FusionError::invalid_input(
+                "tracker time",
+                format!("t = {t_s} s is before the previous update at {last} s"),
+            ));
+        }
+        for (i, p) in points.iter().enumerate() {
+            if !(p.ground_m.iter().all(|v| v.is_finite()) && p.std_m.is_finite()) {
+                return Err(FusionError::invalid_input(
+                    format!("fused point {i} at t = {t_s} s"),
+                    "non-finite position or standard deviation",
+                ));
+            }
+        }
+        let dt_s = self.last_t_s.map_or(0.0, |last| t_s - last);
+        self.last_t_s = Some(t_s);
+        for track in &mut self.tracks {
+            predict(track, dt_s, self.params.acceleration_std_mps2);
+        }
+
+        let measurement_covariances: Vec<Matrix2<f64>> = points
+            .iter()
+            .map(|p| self.measurement_covariance(p))
+            .collect();
+        let params = &self.params;
+        let tracks = &self.tracks;
+        let pairs = min_cost_assignment(tracks.len(), points.len(), |r, c| {
+            let track = &tracks[r];
+            let point = &points[c];
+            let innovation = Vector2::from(point.ground_m) - H * track.state;
+            if innovation.norm() > params.gate_m {
+                return None;
+            }
+            let s = H * track.covariance * H.transpose() + measurement_covariances[c];
+            let d2 = (innovation.transpose() * s.try_inverse()? * innovation)[(0, 0)];
+            if d2 > params.gate_mahalanobis.powi(2) {
+                return None;
+            }
+            let shares = point.members.iter().any(|m| track.members.contains(m));
+            Some(if shares {
+                d2 * params.shared_member_cost_factor
+            } else {
+                d2
+            })
+        });
+
+        let mut point_of_track: Vec<Option<usize>> = vec![None; self.tracks.len()];
+        let mut used = vec![false; points.len()];
+        for (r, c) in pairs {
+            point_of_track[r] = Some(c);
+            used[c] = true;
+            let point = &points[c];
+            let track = &mut self.tracks[r];
+            correct(track, point.ground_m, measurement_covariances[c]);
+            track.hits += 1;
+            track.last_update_s = t_s;
+            track.class_votes[class_index(point.class)] += 1;
+            track.members = point.members.clone();
+            if track.fused_id.is_none() && track.hits >= self.params.confirm_hits {
+                track.fused_id = Some(self.next_id);
+                self.next_id += 1;
+            }
+        }
+
+        // Report confirmed tracks; drop tentative tracks that missed and confirmed tracks
+        // not updated for longer than `max_miss_s`.
+        let mut out = Vec::new();
+        let max_miss_s = self.params.max_miss_s;
+        let mut keep = Vec::with_capacity(self.tracks.len());
+        for (track, point) in self.tracks.iter().zip(&point_of_track) {
+            let alive = point.is_some()
+                || (track.fused_id.is_some() && t_s - track.last_update_s <= max_miss_s);
+            keep.push(alive);
+            let (Some(fused_id), true) = (track.fused_id, alive) else {
+                continue;
+            };
+            let point = point.map(|c| &points[c]);
+            out.push(FusedTrackPoint {
+                fused_id,
+                t_s,
+                x_m: track.state[0],
+                y_m: track.state[1],
+                vx_mps: track.state[2],
+                vy_mps: track.state[3],
+                sigma: point.map_or(0.0, |p| p.sigma),
+                class: track.class(),
+                members: point.map_or_else(Vec::new, |p| p.members.clone()),
+                predicted: point.is_none(),
+            });
+        }
+        let mut keep = keep.into_iter();
+        self.tracks.retain(|_| keep.next().unwrap_or(false));
+        for (c, point) in points.iter().enumerate() {
+            if used[c] {
+                continue;
+            }
+            let r = measurement_covariances[c];
+            let v = self.params.initial_speed_std_mps.powi(2);
+            let mut covariance = Matrix4::zeros();
+            covariance.fixed_view_mut::<2, 2>(0, 0).copy_from(&r);
+            covariance[(2, 2)] = v;
+            covariance[(3, 3)] = v;
+            let mut class_votes = [0; 4];
+            class_votes[class_index(point.class)] = 1;
+            let mut track = Track {
+                fused_id: None,
+                state: Vector4::new(point.ground_m[0], point.ground_m[1], 0.0, 0.0),
+                covariance,
+                hits: 1,
+                last_update_s: t_s,
+                class_votes,
+                members: point.members.clone(),
+            };
+            if self.params.confirm_hits <= 1 {
+                track.fused_id = Some(self.next_id);
+                self.next_id += 1;
+                out.push(FusedTrackPoint {
+                    fused_id: self.next_id - 1,
+                    t_s,
+                    x_m: point.ground_m[0],
+                    y_m: point.ground_m[1],
+                    vx_mps: 0.0,
+                    vy_mps: 0.0,
+                    sigma: point.sigma,
+                    class: point.class,
+                    members: point.members.clone(),
+                    predicted: false,
+                });
+            }
+            self.tracks.push(track);
+        }
+        out.sort_by_key(|p| p.fused_id);
+        Ok(out)
+    }
+
+    /// The measurement covariance of a fused point: its own covariance, with at least
+    /// `min_measurement_std_m` in every direction.
+    fn measurement_covariance(&self, point: &FusedPoint) -> Matrix2<f64> {
+        let c = point.covariance_m2;
+        let own = Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]);
+        let floor = Matrix2::identity() * self.params.min_measurement_std_m.powi(2);
+        let own_ok = own.iter().all(|v| v.is_finite()) && own.determinant() > 0.0;
+        if own_ok {
+            own + floor
+        } else {
+            floor + Matrix2::identity() * point.std_m.powi(2)
+        }
+    }
+}
+
+/// Kalman prediction with the constant-velocity model and white-acceleration noise.
+fn predict(track: &mut Track, dt_s: f64, acceleration_std_mps2: f64) {
+    if dt_s <= 0.0 {
+        return;
+    }
+    let mut f = Matrix4::identity();
+    f[(0, 2)] = dt_s;
+    f[(1, 3)] = dt_s;
+    let q = acceleration_std_mps2.powi(2);
+    let (dt2, dt3, dt4) = (dt_s * dt_s, dt_s.powi(3), dt_s.powi(4));
+    let mut noise = Matrix4::zeros();
+    for axis in 0..2 {
+        let (p, v) = (axis, axis + 2);
+        noise[(p, p)] = dt4 / 4.0 * q;
+        noise[(p, v)] = dt3 / 2.0 * q;
+        noise[(v, p)] = dt3 / 2.0 * q;
+        noise[(v, v)] = dt2 * q;
+    }
+    track.state = f * track.state;
+    track.covariance = f * track.covariance * f.transpose() + noise;
+}
+
+/// Kalman correction with a position measurement (Joseph form for symmetry).
+fn correct(track: &mut Track, measurement_m: [f64; 2], r: Matrix2<f64>) {
+    let s = H * track.covariance * H.transpose() + r;
+    let Some(s_inverse) = s.try_inverse() else {
+        return;
+    };
+    let gain = track.covariance * H.transpose() * s_inverse;
+    let innovation = Vector2::from(measurement_m) - H * track.state;
+    track.state += gain * innovation;
+    let i_kh = Matrix4::identity() - gain * H;
+    track.covariance = i_kh * track.covariance * i_kh.transpose() + gain * r * gain.transpose();
+}

@@ -1,0 +1,304 @@
+//! Synthetic scenes: known ground points seen by three distorted cameras.
+
+use crosswatch_fusion::{
+    FusionError, FusionParams, Observation, Template, best_ncc_along, cameras_seeing_ground,
+    epipolar_search_segment, fuse_frame,
+};
+use crosswatch_schema::RoadUserClass;
+
+use crate::common::{box_of, distance, gray, render_ground, stereo_pair, three_cameras};
+
+/// Road users ≥ 2 m apart inside the area every camera sees.
+const PEOPLE_M: [[f64; 2]; 6] = [
+    [0.0, 0.0],
+    [2.5, 1.0],
+    [-3.0, 2.0],
+    [1.0, -3.5],
+    [-2.0, -2.5],
+    [4.0, 4.0],
+];
+
+/// Observations of every person in every camera that sees it; track ids differ per camera
+/// (`100·camera + person`) so that nothing can match on ids.
+fn observe(people_m: &[[f64; 2]]) -> (Vec<Observation>, Vec<usize>) {
+    let cameras = three_cameras();
+    let mut observations = Vec::new();
+    let mut owner = Vec::new();
+    // Interleave the cameras' orders so that the input order says nothing either.
+    for (c, camera) in cameras.iter().enumerate() {
+        let mut order: Vec<usize> = (0..people_m.len()).collect();
+        order.rotate_left(c * 2 % people_m.len().max(1));
+        for p in order {
+            if let Some(o) = box_of(camera, c, 100 * c as u64 + p as u64, people_m[p], 1.7) {
+                observations.push(o);
+                owner.push(p);
+            }
+        }
+    }
+    (observations, owner)
+}
+
+#[test]
+fn every_camera_sees_the_centre_and_none_sees_behind_itself() {
+    let cameras = three_cameras();
+    for &p in &PEOPLE_M {
+        assert_eq!(
+            cameras_seeing_ground(&cameras, p, 0.0),
+            vec![0, 1, 2],
+            "{p:?}"
+        );
+    }
+    // Behind C1 (at (−14, −12)) and far outside the others' views.
+    assert_eq!(
+        cameras_seeing_ground(&cameras, [-30.0, -26.0], 0.0),
+        Vec::<usize>::new()
+    );
+    // Beside C3's mast: C3 looks away from it, C1 and C2 still see it.
+    let seen = cameras_seeing_ground(&cameras, [2.0, 17.0], 0.0);
+    assert!(!seen.contains(&2), "{seen:?}");
+}
+
+#[test]
+fn noise_free_boxes_fuse_to_the_true_ground_points() {
+    let cameras = three_cameras();
+    let (observations, owner) = observe(&PEOPLE_M);
+    assert_eq!(observations.len(), 3 * PEOPLE_M.len());
+    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    assert_eq!(fused.len(), PEOPLE_M.len(), "{fused:#?}");
+    for point in &fused {
+        let person = owner[point.observations[0]];
+        assert!(
+            point.observations.iter().all(|&i| owner[i] == person),
+            "mixed people in {point:?}"
+        );
+        assert_eq!(point.members.len(), 3);
+        assert_eq!(
+            point.members,
+            (0..3)
+                .map(|c| (c, 100 * c as u64 + person as u64))
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(point.sigma, 1.0);
+        assert_eq!(point.class, RoadUserClass::Pedestrian);
+        let error_m = distance(point.ground_m, PEOPLE_M[person]);
+        assert!(error_m < 1e-6, "person {person}: error {error_m} m");
+        let t = point.triangulated_m.expect("three views triangulate");
+        assert!(
+            distance([t[0], t[1]], PEOPLE_M[person]) < 1e-6 && t[2].abs() < 1e-6,
+            "{t:?}"
+        );
+        assert!(
+            point.std_m > 0.0 && point.std_m < 0.5,
+            "std {}",
+            point.std_m
+        );
+    }
+}
+
+#[test]
+fn close_neighbours_are_told_apart_by_the_epipolar_constraint() {
+    // Two people 0.6 m apart (inside each other's ground gate): the ground distance alone
+    // is ambiguous, the epipolar distances are not.
+    let people = [[0.0, 0.0], [0.6, 0.0], [-4.0, 3.0]];
+    let cameras = three_cameras();
+    let (observations, owner) = observe(&people);
+    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    assert_eq!(fused.len(), 3);
+    for point in &fused {
+        let person = owner[point.observations[0]];
+        assert!(point.observations.iter().all(|&i| owner[i] == person));
+        assert!(distance(point.ground_m, people[person]) < 1e-6);
+    }
+}
+
+#[test]
+fn a_user_seen_by_one_camera_stays_a_single_view_point() {
+    // Everyone sees (6, 6) but only C2 detects the road user there (missed by the others).
+    let cameras = three_cameras();
+    let (mut observations, _) = observe(&PEOPLE_M[..2]);
+    assert_eq!(
+        cameras_seeing_ground(&cameras, [6.0, 6.0], 0.0),
+        vec![0, 1, 2]
+    );
+    let lonely = box_of(&cameras[1], 1, 999, [6.0, 6.0], 1.7).expect("C2 sees it");
+    observations.push(lonely);
+    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    assert_eq!(fused.len(), 3);
+    let single: Vec<_> = fused
+        .iter()
+        .filter(|p| p.members == vec![(1, 999)])
+        .collect();
+    assert_eq!(single.len(), 1, "{fused:#?}");
+    assert_eq!(single[0].sigma, 0.0);
+    assert!(single[0].triangulated_m.is_none());
+    assert!(distance(single[0].ground_m, [6.0, 6.0]) < 1e-6);
+}
+
+#[test]
+fn three_perturbed_views_fuse_better_than_their_average_single_view() {
+    // Perturb the decision point of each view by the same 4 px: the fused error is smaller
+    // than the mean of the single-view errors.
+    let cameras = three_cameras();
+    let person = [5.0, -4.0];
+    let mut observations: Vec<Observation> = (0..3)
+        .map(|c| box_of(&cameras[c], c, c as u64, person, 1.7).unwrap())
+        .collect();
+    for o in &mut observations {
+        o.top_px += 4.0;
+    }
+    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    assert_eq!(fused.len(), 1);
+    let single_errors: Vec<f64> = observations
+        .iter()
+        .map(|o| {
+            let g = cameras[o.camera]
+                .model
+                .pixel_to_ground([o.left_px + 0.5 * o.width_px, o.top_px + o.height_px])
+                .unwrap();
+            distance(g, person)
+        })
+        .collect();
+    let mean_single = single_errors.iter().sum::<f64>() / 3.0;
+    let fused_error = distance(fused[0].ground_m, person);
+    assert!(
+        fused_error < mean_single,
+        "fused {fused_error} m vs single views {single_errors:?}"
+    );
+}
+
+#[test]
+fn the_search_segment_contains_the_true_correspondence() {
+    let cameras = three_cameras();
+    let person = [1.0, 2.0];
+    let o = box_of(&cameras[0], 0, 1, person, 1.7).unwrap();
+    let x_px = [o.left_px + 0.5 * o.width_px, o.top_px + o.height_px];
+    let segment = epipolar_search_segment(&cameras[0], &cameras[1], x_px, 5.0, 1.0)
+        .unwrap()
+        .expect("a segment");
+    // One consistent calibration: x̂ lies on l̂, the radius is the floor.
+    assert!(segment.d_m < 1e-6, "d = {}", segment.d_m);
+    assert_eq!(segment.radius_m, 1.0);
+    assert!(distance(segment.point_on_ground_m, person) < 1e-6);
+    let truth_px = cameras[1].model.ground_to_pixel(person).unwrap();
+    let nearest_px = segment
+        .samples_px
+        .iter()
+        .map(|p| distance(*p, truth_px))
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        nearest_px < 1.0,
+        "nearest sample {nearest_px} px from the truth"
+    );
+    let length_m = distance(segment.ground_endpoints_m[0], segment.ground_endpoints_m[1]);
+    assert!((length_m - 2.0).abs() < 1e-6, "{length_m}");
+}
+
+#[test]
+fn ncc_finds_the_correspondence_along_the_epipolar_segment_in_rendered_images() {
+    // A textured ground plane rendered through two distorted cameras: the template around
+    // a ground point in C1 peaks, along the epipolar segment in C2, at that point's pixel.
+    let cameras = stereo_pair();
+    let images: Vec<Vec<u8>> = cameras.iter().map(render_ground).collect();
+    let (first, second) = (gray(&cameras[0], &images[0]), gray(&cameras[1], &images[1]));
+    for person in [[0.5, 0.5], [-2.0, 1.5], [3.0, -2.0]] {
+        let x_px = cameras[0].model.ground_to_pixel(person).unwrap();
+        let segment = epipolar_search_segment(&cameras[0], &cameras[1], x_px, 5.0, 1.5)
+            .unwrap()
+            .unwrap();
+        let template = Template::cut(&first, x_px, 21).expect("textured");
+        let (index, score) = best_ncc_along(&template, &second, &segment.samples_px).unwrap();
+        let truth_px = cameras[1].model.ground_to_pixel(person).unwrap();
+        let error_px = distance(segment.samples_px[index], truth_px);
+        assert!(
+            error_px < 3.0,
+            "{person:?}: peak {error_px} px from the truth (score {score})"
+        );
+        assert!(score > 0.5, "{person:?}: score {score}");
+    }
+}
+
+#[test]
+fn with_images_the_ncc_correspondence_corrects_a_badly_placed_box() {
+    // C2's box of the person is 10 px too low (e.g. a shadow): geometry alone uses it, the
+    // NCC correspondence of C1's decision point does not.
+    let cameras = stereo_pair();
+    let person = [-1.0, 1.0];
+    let mut observations: Vec<Observation> = (0..2)
+        .map(|c| box_of(&cameras[c], c, c as u64, person, 1.7).unwrap())
+        .collect();
+    observations[1].height_px += 10.0;
+    let rendered: Vec<Vec<u8>> = cameras.iter().map(render_ground).collect();
+    let images = [
+        gray(&cameras[0], &rendered[0]),
+        gray(&cameras[1], &rendered[1]),
+    ];
+    let params = FusionParams::default();
+    let geometric = fuse_frame(&cameras, &observations, None, &params).unwrap();
+    let with_images = fuse_frame(&cameras, &observations, Some(&images[..]), &params).unwrap();
+    assert_eq!(geometric.len(), 1);
+    assert_eq!(with_images.len(), 1);
+    let (e_geometric, e_images) = (
+        distance(geometric[0].ground_m, person),
+        distance(with_images[0].ground_m, person),
+    );
+    assert!(
+        e_images < 0.05,
+        "with images {e_images} m (geometry only {e_geometric} m)"
+    );
+    assert!(e_images < 0.5 * e_geometric, "{e_images} vs {e_geometric}");
+}
+
+#[test]
+fn bad_input_is_refused_with_the_camera_named() {
+    let cameras = three_cameras();
+    let params = FusionParams::default();
+    let (mut observations, _) = observe(&PEOPLE_M[..1]);
+    observations[0].camera = 7;
+    let message = fuse_frame(&cameras, &observations, None, &params)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("unknown camera"), "{message}");
+
+    let (mut observations, _) = observe(&PEOPLE_M[..1]);
+    observations[0].width_px = f64::NAN;
+    assert!(matches!(
+        fuse_frame(&cameras, &observations, None, &params),
+        Err(FusionError::InvalidInput { .. })
+    ));
+
+    // A decision point above the horizon of C1.
+    let (mut observations, _) = observe(&PEOPLE_M[..1]);
+    observations[0].top_px = -400.0;
+    observations[0].height_px = 10.0;
+    let message = fuse_frame(&cameras, &observations, None, &params)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("camera C1"), "{message}");
+
+    let small = vec![0u8; 16];
+    let images: Vec<_> = cameras
+        .iter()
+        .map(|_| crosswatch_fusion::GrayImage {
+            width_px: 4,
+            height_px: 4,
+            data: &small,
+        })
+        .collect();
+    let (observations, _) = observe(&PEOPLE_M[..1]);
+    let message = fuse_frame(&cameras, &observations, Some(images.as_slice()), &params)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("camera C1") && message.contains("1280"),
+        "{message}"
+    );
+
+    let wrong = FusionParams {
+        reference_camera: 3,
+        ..FusionParams::default()
+    };
+    let message = fuse_frame(&cameras, &observations, None, &wrong)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("reference_camera"), "{message}");
+}

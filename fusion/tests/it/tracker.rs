@@ -1,0 +1,145 @@
+//! The ground tracker on synthetic constant-velocity road users.
+
+use crosswatch_fusion::{FusedPoint, GroundTracker, TrackerParams};
+use crosswatch_schema::RoadUserClass;
+
+fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
+    FusedPoint {
+        ground_m,
+        std_m: 0.1,
+        sigma: if members.len() >= 2 { 1.0 } else { 0.0 },
+        class: RoadUserClass::Pedestrian,
+        observations: (0..members.len()).collect(),
+        members,
+        covariance_m2: [[0.01, 0.0], [0.0, 0.01]],
+        triangulated_m: None,
+    }
+}
+
+/// A small deterministic jitter in [−a, a] (no random crate needed for the test).
+fn jitter(i: usize, a: f64) -> f64 {
+    let h = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+    (h as f64 / (1u64 << 24) as f64 * 2.0 - 1.0) * a
+}
+
+#[test]
+fn a_constant_velocity_target_keeps_one_id_through_a_one_second_gap() {
+    let mut tracker = GroundTracker::new(TrackerParams::default());
+    let (speed_x, speed_y) = (1.4, -0.5);
+    let mut ids = Vec::new();
+    let mut predicted_times = Vec::new();
+    let mut last = None;
+    for i in 0..60 {
+        let t_s = i as f64 * 0.1;
+        let truth = [2.0 + speed_x * t_s, 1.0 + speed_y * t_s];
+        // Occluded in every camera from 2.0 s to 3.0 s (ten frames without a point).
+        let points = if (2.0..3.0).contains(&(t_s + 1e-9)) {
+            Vec::new()
+        } else {
+            vec![point(
+                [
+                    truth[0] + jitter(2 * i, 0.05),
+                    truth[1] + jitter(2 * i + 1, 0.05),
+                ],
+                vec![(0, 7), (1, 3)],
+            )]
+        };
+        let out = tracker.update(t_s, &points);
+        for p in &out {
+            ids.push(p.fused_id);
+            if p.predicted {
+                predicted_times.push(t_s);
+                assert!(p.members.is_empty() && p.sigma == 0.0);
+                // The prediction stays on the true path through the gap.
+                let error_m = (p.x_m - truth[0]).hypot(p.y_m - truth[1]);
+                assert!(error_m < 0.3, "t = {t_s}: predicted {error_m} m off");
+            }
+        }
+        last = out.last().cloned();
+    }
+    ids.dedup();
+    assert_eq!(ids, vec![1], "one fused id");
+    assert_eq!(predicted_times.len(), 10, "{predicted_times:?}");
+    let last = last.unwrap();
+    assert!(
+        (last.vx_mps - speed_x).abs() < 0.2 && (last.vy_mps - speed_y).abs() < 0.2,
+        "{last:?}"
+    );
+    assert!(!last.predicted && last.sigma == 1.0);
+}
+
+#[test]
+fn tracks_start_after_confirmation_and_end_after_the_max_miss_time() {
+    let params = TrackerParams {
+        confirm_hits: 3,
+        max_miss_s: 0.5,
+        ..TrackerParams::default()
+    };
+    let mut tracker = GroundTracker::new(params);
+    let p = |t: f64| vec![point([t, 0.0], vec![(0, 1)])];
+    assert!(tracker.update(0.0, &p(0.0)).is_empty(), "tentative");
+    assert!(tracker.update(0.1, &p(0.1)).is_empty(), "tentative");
+    assert_eq!(
+        tracker.update(0.2, &p(0.2)).len(),
+        1,
+        "confirmed at the third hit"
+    );
+    // Predicted while the miss time is at most 0.5 s, then gone.
+    for t in [0.3, 0.4, 0.5, 0.6, 0.7] {
+        let out = tracker.update(t, &[]);
+        assert_eq!(out.len(), 1, "t = {t}");
+        assert!(out[0].predicted);
+    }
+    assert!(tracker.update(0.8, &[]).is_empty());
+    // Someone reappearing far later is a new object.
+    for t in [5.0, 5.1] {
+        assert!(tracker.update(t, &p(t - 5.0)).is_empty());
+    }
+    assert_eq!(tracker.update(5.2, &p(0.2))[0].fused_id, 2);
+}
+
+#[test]
+fn two_users_crossing_keep_their_ids() {
+    // Two pedestrians on crossing paths (they meet at t = 2.5 s), each seen by its own pair
+    // of cameras whose track ids stay the same: neither swaps ids.
+    let mut tracker = GroundTracker::new(TrackerParams::default());
+    let mut id_of = [None, None];
+    for i in 0..50 {
+        let t_s = i as f64 * 0.1;
+        let a = [-2.5 + 1.0 * t_s, 0.0];
+        let b = [0.0, -2.5 + 1.0 * t_s];
+        let points = vec![
+            point(a, vec![(0, 1), (1, 11)]),
+            point(b, vec![(0, 2), (2, 21)]),
+        ];
+        for p in tracker.update(t_s, &points) {
+            let who = if p.members.contains(&(0, 1)) {
+                0
+            } else if p.members.contains(&(0, 2)) {
+                1
+            } else {
+                continue;
+            };
+            match id_of[who] {
+                None => id_of[who] = Some(p.fused_id),
+                Some(id) => assert_eq!(id, p.fused_id, "user {who} changed id at t = {t_s}"),
+            }
+        }
+    }
+    assert!(id_of[0].is_some() && id_of[1].is_some() && id_of[0] != id_of[1]);
+}
+
+#[test]
+fn time_going_backwards_is_an_error() {
+    let mut tracker = GroundTracker::new(TrackerParams::default());
+    tracker.update(1.0, &[]);
+    let message = tracker.try_update(0.5, &[]).unwrap_err().to_string();
+    assert!(message.contains("before the previous update"), "{message}");
+    assert!(
+        GroundTracker::try_new(TrackerParams {
+            gate_m: -1.0,
+            ..TrackerParams::default()
+        })
+        .is_err()
+    );
+}
