@@ -24,10 +24,15 @@ use indicatif::{ProgressBar, ProgressStyle};
 #[derive(Args, Debug)]
 pub struct IngestArgs {
     /// The video file.
-    pub video: PathBuf,
+    #[arg(required_unless_present = "site")]
+    pub video: Option<PathBuf>,
     /// The camera file (TOML: id, site, frame size, fps override, calibration).
-    #[arg(long)]
-    pub camera: PathBuf,
+    #[arg(long, required_unless_present = "site")]
+    pub camera: Option<PathBuf>,
+    /// A site file listing several cameras: ingest them all in parallel and fuse them
+    /// on the ground plane (see `site_ingest_cmd`).
+    #[arg(long, conflicts_with_all = ["video", "camera"])]
+    pub site: Option<PathBuf>,
     /// The ONNX detector; without it (and with --motion-only) detection is by motion.
     #[arg(long, env = "CROSSWATCH_MODEL")]
     pub model: Option<PathBuf>,
@@ -58,7 +63,7 @@ pub struct IngestArgs {
 }
 
 /// sha256 of a file, streamed.
-fn file_sha256(path: &Path) -> Result<String> {
+pub(crate) fn file_sha256(path: &Path) -> Result<String> {
     use sha2::{Digest, Sha256};
     let mut file =
         std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
@@ -86,9 +91,12 @@ fn pixel_box(d: &Detection) -> PixelBox {
 }
 
 pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
-    let camera = CameraFile::load(&args.camera)?;
+    let (Some(video), Some(camera_file)) = (&args.video, &args.camera) else {
+        return crate::site_ingest_cmd::run(store_dir, args);
+    };
+    let camera = CameraFile::load(camera_file)?;
     layout::validate_site_name(&camera.site)
-        .with_context(|| format!("{}: site", args.camera.display()))?;
+        .with_context(|| format!("{}: site", camera_file.display()))?;
     let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
         format!(
             "--start {:?}: expected Unix seconds or RFC 3339 UTC",
@@ -126,19 +134,19 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     let calibration_json = LoggedCalibration::from_camera_file(&camera)?.to_json();
     // Open the video before anything is logged: an unreadable file (empty, not a
     // video) leaves no run behind.
-    let mut stream = DecodedStream::spawn(&args.video, &params.decode)?;
+    let mut stream = DecodedStream::spawn(video, &params.decode)?;
     if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
         bail!(
             "{}: frames are {}×{} px but {} says {}×{}",
-            args.video.display(),
+            video.display(),
             stream.width_px(),
             stream.height_px(),
-            args.camera.display(),
+            camera_file.display(),
             camera.width_px,
             camera.height_px
         );
     }
-    let content_sha256 = file_sha256(&args.video)?;
+    let content_sha256 = file_sha256(video)?;
     let mut store =
         Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
@@ -153,7 +161,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         kind: RunKind::IngestVideo,
         site: camera.site.clone(),
         camera: Some(camera.id.clone()),
-        source_path: args.video.display().to_string(),
+        source_path: video.display().to_string(),
         content_sha256,
         params_json: run_params.to_string(),
         software_version: SOFTWARE_VERSION.to_owned(),
@@ -230,7 +238,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         {
             bail!(
                 "{}: video: decoded {decoded} of the {announced} frames its container announces (truncated or corrupt)",
-                args.video.display()
+                video.display()
             );
         }
         Ok(())
@@ -266,7 +274,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     }
 }
 
-fn add_frame(
+pub(crate) fn add_frame(
     batch: &mut VideoBatch,
     out: &FrameOutput,
     start_unix_s: f64,
@@ -344,7 +352,7 @@ fn report(args: &IngestArgs, run_id: i64, what: &str, store: &Store) -> Result<(
     } else {
         println!(
             "{}: run {run_id} {what}: {} frames, {} detections, {} track points, {} world points",
-            args.video.display(),
+            args.video.as_deref().unwrap_or(Path::new("")).display(),
             d.frames,
             d.detections,
             d.track_points,

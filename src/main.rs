@@ -3,11 +3,13 @@
 mod bench;
 mod bench_ingest;
 mod calibrate_cmd;
+mod eval_wildtrack;
 mod eval_world;
 mod ingest_cmd;
 mod output;
 mod report_cmd;
 mod reproject;
+mod site_ingest_cmd;
 mod synth_cmd;
 
 use std::path::{Path, PathBuf};
@@ -49,7 +51,8 @@ enum Command {
     /// Calibrate cameras: chessboard intrinsics, stereo pairs, homographies.
     #[command(subcommand)]
     Calibrate(calibrate_cmd::CalibrateCommand),
-    /// Ingest one camera's video: detect, refine, track, map to the ground, log.
+    /// Ingest one camera's video: detect, refine, track, map to the ground, log; or, with
+    /// --site, every camera of a site in parallel, fused on the ground plane.
     Ingest(ingest_cmd::IngestArgs),
     /// Render a synthetic multi-camera scene with ground truth (videos, camera and
     /// site files, MOTChallenge and world ground truth).
@@ -164,6 +167,8 @@ enum EvalCommand {
     },
     /// Ground-plane MOTA, IDF1 and position error of a run against world ground truth.
     World(eval_world::EvalWorldArgs),
+    /// Multi-camera fusion on the Wildtrack annotations: ground error and association.
+    Wildtrack(eval_wildtrack::WildtrackArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -313,6 +318,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval(EvalCommand::World(args)) => eval_world::run(&open_store(&cli.store)?, &args),
         Command::Synth(args) => synth_cmd::run(&args),
+        Command::Eval(EvalCommand::Wildtrack(args)) => eval_wildtrack::run(&args),
         Command::Detect(args) => detect(&args),
         Command::Bench(args) => bench::run(&args),
     }

@@ -1,11 +1,6 @@
 //! `crosswatch ingest --site site.toml`: every camera of a site in parallel, fused on
 //! the ground plane.
 //!
-//! Written against the `crosswatch-fusion` API (`fuse_frame`, `GroundTracker`); the
-//! module joins the build (`mod site_ingest_cmd;` in `main.rs`, `--site` in
-//! `IngestArgs`, the fusion crate and opencv as dependencies) when that crate is in
-//! the workspace.
-//!
 //! - **Per camera** (one named thread each): decode → detect → track, exactly as
 //!   `crosswatch ingest` does for one camera (same pipeline, same run parameters, so
 //!   the per-camera run is the very run a single-camera ingest of that video would

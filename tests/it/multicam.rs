@@ -68,7 +68,6 @@ fn world_track(world_csv: &Path, id: &str) -> Vec<(f64, f64, f64)> {
 }
 
 #[test]
-#[ignore = "needs `ingest --site`, which waits for the crosswatch-fusion crate"]
 fn fused_cameras_beat_every_single_camera_and_bridge_an_occlusion() {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("crossing");
@@ -268,7 +267,6 @@ fn ingest_fails(case: &Path, needles: &[&str]) {
 }
 
 #[test]
-#[ignore = "needs `ingest --site`, which waits for the crosswatch-fusion crate"]
 fn bad_site_files_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("short");
