@@ -19,7 +19,7 @@
 //!   whose ground points feed one `GroundTracker`. The fused run (kind `ingest_video`,
 //!   camera NULL) logs the fused objects, their world points (sigma 1 when several
 //!   cameras saw the object, cameras = their ids; points the tracker only predicted
-//!   through a miss are logged with sigma 0 and no camera) and which per-camera track
+//!   through a miss are logged with sigma 0 and no camera, only between two observations) and which per-camera track
 //!   is part of which fused object. `positions` then takes the fused run's points in
 //!   place of its inputs' single-view points.
 
@@ -424,8 +424,19 @@ fn append_fused(
     let mut classes: BTreeMap<u64, HashMap<&'static str, u64>> = BTreeMap::new();
     let mut class_of: HashMap<&'static str, crosswatch_schema::RoadUserClass> = HashMap::new();
     let mut members: BTreeMap<(u64, usize, u64), (f64, f64, u64)> = BTreeMap::new();
+    // Predictions bridge a miss only when the object is seen again: the predicted tail
+    // after an object's last observation (a track coasting before it is dropped) is not
+    // logged, so that a departed road user leaves no trail of guessed positions.
+    let mut last_seen_s: HashMap<u64, f64> = HashMap::new();
+    for p in fused.iter().filter(|p| !p.predicted) {
+        let e = last_seen_s.entry(p.fused_id).or_insert(p.t_s);
+        *e = e.max(p.t_s);
+    }
     let mut points = Vec::with_capacity(fused.len());
     for p in fused {
+        if p.predicted && last_seen_s.get(&p.fused_id).is_none_or(|&t| p.t_s > t) {
+            continue;
+        }
         *classes
             .entry(p.fused_id)
             .or_default()
