@@ -7,6 +7,7 @@ mod corrupt;
 mod dataset;
 mod export;
 mod ingest;
+mod multicam;
 mod report;
 mod spark;
 
