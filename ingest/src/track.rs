@@ -320,6 +320,9 @@ pub struct Tracker {
     prev_pyramid: Option<Vector<Mat>>,
     /// The pyramid of the current frame built by `propagate`, kept for the next step.
     next_pyramid: Option<Vector<Mat>>,
+    /// The pyramid of two frames back, no longer needed: its buffers are reused for the next
+    /// one (every level and border is rewritten).
+    spare_pyramid: Option<Vector<Mat>>,
     frame_size: Size,
 }
 
@@ -335,6 +338,7 @@ impl Tracker {
             prev_gray: Mat::default(),
             prev_pyramid: None,
             next_pyramid: None,
+            spare_pyramid: None,
             frame_size: Size::default(),
         })
     }
@@ -483,8 +487,7 @@ impl Tracker {
             // so the result is the same; with the Scharr derivatives of every level stored
             // (zero border, as calcOpticalFlowPyrLK pads the ones it computes itself), so that
             // they too are computed once per frame instead of once per pass.
-            let pyramid = |image: &Mat| -> Result<Vector<Mat>> {
-                let mut levels: Vector<Mat> = Vector::new();
+            let pyramid = |image: &Mat, mut levels: Vector<Mat>| -> Result<Vector<Mat>> {
                 video::build_optical_flow_pyramid(
                     image,
                     &mut levels,
@@ -499,12 +502,13 @@ impl Tracker {
             };
             let previous = match self.prev_pyramid.take() {
                 Some(levels) => levels,
-                None => pyramid(&self.prev_gray)?,
+                None => pyramid(&self.prev_gray, Vector::new())?,
             };
-            let current = pyramid(gray)?;
+            let current = pyramid(gray, self.spare_pyramid.take().unwrap_or_default())?;
             (forward, status_f) = lk(&previous, &current, &prev_pts)?;
             (backward, status_b) = lk(&current, &previous, &forward)?;
             self.next_pyramid = Some(current);
+            self.spare_pyramid = Some(previous);
         }
 
         let max_err = self.params.fb_max_error_px;
