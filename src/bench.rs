@@ -1,8 +1,10 @@
-//! `crosswatch bench`: derive throughput on a generated scene and the log's append
-//! rate next to a raw SQLite insert loop, measured in the same run. Prints a table
-//! and keeps a JSON record under `bench/results/`. Nothing here is asserted.
+//! `crosswatch bench`: on generated scenes of one or more sizes, the log's append rate
+//! next to a raw SQLite insert loop, sealing, and derive per view; the planner query
+//! over 30 simulated days cold and hot (`bench_planner.rs`); the speeds view's SQL
+//! against DuckDB on the same Parquet (`bench_duckdb.rs`). Prints a table and the
+//! ratios and keeps a JSON record under `bench/results/`. Nothing here is asserted.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -16,12 +18,22 @@ use rand::{Rng, SeedableRng};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Positions in the generated scene.
-    #[arg(long, default_value_t = 1_000_000)]
-    positions: usize,
-    /// A small scene (100,000 positions) for a quick look.
+    /// Positions in the generated scenes: one or more sizes, comma-separated. The
+    /// DuckDB comparison runs on the last.
+    #[arg(long, value_delimiter = ',', default_values_t = [1_000_000usize, 10_000_000])]
+    positions: Vec<usize>,
+    /// Positions over 30 simulated days for the planner query.
+    #[arg(long, default_value_t = 3_000_000)]
+    planner_positions: usize,
+    /// Small scenes (100,000 positions; 200,000 for the planner) for a quick look.
     #[arg(long)]
     quick: bool,
+    /// The Python with DuckDB and pyarrow (scripts/setup.sh's venv).
+    #[arg(long, env = "CROSSWATCH_PYTHON")]
+    python: Option<PathBuf>,
+    /// The DuckDB side of the speeds comparison.
+    #[arg(long, default_value = crate::bench_duckdb::SCRIPT)]
+    duckdb_script: PathBuf,
     /// Print the result as JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -109,29 +121,64 @@ fn brute_force_pairs(tracks: &[ImportedTrack]) -> u64 {
         .sum()
 }
 
-pub fn run(args: &BenchArgs) -> Result<()> {
-    if let Some(video) = &args.ingest {
-        return crate::bench_ingest::run(
-            video,
-            args.model.as_deref(),
-            args.ort_lib.as_deref(),
-            args.frames,
-            args.json,
-            &args.results,
-        );
-    }
-    let positions = if args.quick { 100_000 } else { args.positions };
-    let tracks = generate_scene(positions, 60, args.seed);
-    let dir = tempfile_dir()?;
+/// One scene size's figures.
+struct SizeResult {
+    positions: usize,
+    tracks: usize,
+    append_s: f64,
+    raw_s: f64,
+    seal_s: f64,
+    derive_s: f64,
+    report: crosswatch_query::DeriveReport,
+    brute_pairs: u64,
+}
 
-    // Log append through the store's API.
+impl SizeResult {
+    fn json(&self) -> serde_json::Value {
+        let n = self.positions as f64;
+        let interactions = self.view_rows("interactions");
+        let stats = self.report.instant_stats.unwrap_or_default();
+        serde_json::json!({
+            "positions": self.positions,
+            "tracks": self.tracks,
+            "log_append_events_per_s": n / self.append_s,
+            "raw_sqlite_inserts_per_s": n / self.raw_s,
+            "log_append_vs_raw_ratio": self.raw_s / self.append_s,
+            "seal_rows_per_s": n / self.seal_s,
+            "derive_total_s": self.derive_s,
+            "derive_positions_per_s": n / self.derive_s,
+            "views": self.report.views.iter().map(|(v, rows, s)| serde_json::json!({
+                "view": v, "rows": rows, "seconds": s, "positions_per_s": n / s
+            })).collect::<Vec<_>>(),
+            "interaction_pairs_found": interactions,
+            "brute_force_same_instant_pairs": self.brute_pairs,
+            "pairs_found_vs_brute_force": interactions as f64 / self.brute_pairs.max(1) as f64,
+            "instant_pairs_examined": stats.pairs_examined,
+            "instant_pairs_examined_vs_brute_force":
+                stats.pairs_examined as f64 / self.brute_pairs.max(1) as f64,
+        })
+    }
+
+    fn view_rows(&self, view: &str) -> u64 {
+        self.report
+            .views
+            .iter()
+            .find(|v| v.0 == view)
+            .map_or(0, |v| v.1)
+    }
+}
+
+/// Generates a scene of `positions`, appends it through the log and a raw loop,
+/// seals and derives it. The store stays in `dir` for the comparisons.
+fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, Store)> {
+    let tracks = generate_scene(positions, 60, seed);
     let mut store = Store::open(&dir.join("store"))?;
     let run = NewRun {
         kind: RunKind::ImportTrajectories,
         site: "bench".into(),
         camera: None,
         source_path: "generated".into(),
-        content_sha256: format!("generated-{positions}-{}", args.seed),
+        content_sha256: format!("generated-{positions}-{seed}"),
         params_json: "{}".into(),
         software_version: SOFTWARE_VERSION.into(),
     };
@@ -144,6 +191,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 
     // The same rows through a bare rusqlite loop: one transaction, one prepared insert.
     let raw_s = raw_sqlite_insert(&dir.join("raw.sqlite"), &tracks)?;
+    let _ = std::fs::remove_file(dir.join("raw.sqlite"));
+    let brute_pairs = brute_force_pairs(&tracks);
+    let n_tracks = tracks.len();
+    drop(tracks);
 
     // Derive every view.
     let t = Instant::now();
@@ -156,31 +207,119 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             &mut |_| {},
         ))?;
     let derive_s = t.elapsed().as_secs_f64();
-    let interactions = report
-        .views
-        .iter()
-        .find(|v| v.0 == "interactions")
-        .map_or(0, |v| v.1);
-    let brute_pairs = brute_force_pairs(&tracks);
+    Ok((
+        SizeResult {
+            positions,
+            tracks: n_tracks,
+            append_s,
+            raw_s,
+            seal_s,
+            derive_s,
+            report,
+            brute_pairs,
+        },
+        store,
+    ))
+}
 
-    let result = serde_json::json!({
+/// The 1-, 5- and 15-minute load averages, when the system reports them.
+fn load_average() -> Option<[f64; 3]> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut it = text.split_whitespace().map(|v| v.parse::<f64>().ok());
+    Some([it.next()??, it.next()??, it.next()??])
+}
+
+pub fn run(args: &BenchArgs) -> Result<()> {
+    if let Some(video) = &args.ingest {
+        return crate::bench_ingest::run(
+            video,
+            args.model.as_deref(),
+            args.ort_lib.as_deref(),
+            args.frames,
+            args.json,
+            &args.results,
+        );
+    }
+    let sizes = if args.quick {
+        vec![100_000]
+    } else {
+        args.positions.clone()
+    };
+    let planner_positions = if args.quick {
+        200_000
+    } else {
+        args.planner_positions
+    };
+    let load_before = load_average();
+    let dir = tempfile_dir()?;
+    let mut results = Vec::new();
+    let mut duckdb = None;
+    for (k, &positions) in sizes.iter().enumerate() {
+        let size_dir = dir.join(format!("scene-{positions}"));
+        std::fs::create_dir_all(&size_dir)
+            .with_context(|| format!("creating {}", size_dir.display()))?;
+        let (result, store) = measure_size(&size_dir, positions, args.seed)?;
+        // The engines' comparison on the largest scene.
+        if k + 1 == sizes.len() {
+            duckdb = match &args.python {
+                Some(python) => Some(crate::bench_duckdb::run(
+                    &store,
+                    &size_dir,
+                    python,
+                    &args.duckdb_script,
+                    if args.quick { 3 } else { 2 },
+                )?),
+                None => {
+                    eprintln!(
+                        "bench: no Python (set CROSSWATCH_PYTHON or --python): no DuckDB comparison"
+                    );
+                    None
+                }
+            };
+        }
+        drop(store);
+        let _ = std::fs::remove_dir_all(&size_dir);
+        results.push(result);
+    }
+    let planner = crate::bench_planner::run(&dir, planner_positions, 30, args.seed)?;
+    let load_after = load_average();
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let headline = results.last().context("no scene size")?;
+    let mut result = headline.json();
+    let fields = result.as_object_mut().context("a JSON object")?;
+    let extra = serde_json::json!({
         "software_version": SOFTWARE_VERSION,
         "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
-        "positions": positions,
-        "tracks": tracks.len(),
-        "log_append_events_per_s": positions as f64 / append_s,
-        "raw_sqlite_inserts_per_s": positions as f64 / raw_s,
-        "log_append_vs_raw_ratio": raw_s / append_s,
-        "seal_rows_per_s": positions as f64 / seal_s,
-        "derive_total_s": derive_s,
-        "derive_positions_per_s": positions as f64 / derive_s,
-        "views": report.views.iter().map(|(v, rows, s)| serde_json::json!({
-            "view": v, "rows": rows, "seconds": s, "positions_per_s": positions as f64 / s
-        })).collect::<Vec<_>>(),
-        "interaction_pairs_found": interactions,
-        "brute_force_same_instant_pairs": brute_pairs,
-        "pairs_found_vs_brute_force": interactions as f64 / brute_pairs.max(1) as f64,
+        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+        "load_average_before": load_before,
+        "load_average_after": load_after,
+        "sizes": results.iter().map(SizeResult::json).collect::<Vec<_>>(),
+        "planner": {
+            "sql": crate::bench_planner::PLANNER_SQL,
+            "positions": planner.positions,
+            "days": planner.days,
+            "segments": planner.segments,
+            "result_rows": planner.result_rows,
+            "cold_new_process_s": planner.cold_process_s,
+            "cold_new_session_s": planner.cold_session_s,
+            "hot_s": planner.hot_s,
+            "hot_median_s": planner.hot_median_s(),
+        },
+        "duckdb": duckdb.as_ref().map(|d| serde_json::json!({
+            "duckdb_version": d.duckdb_version,
+            "threads": d.threads,
+            "positions": headline.positions,
+            "rows": d.rows,
+            "crosswatch_speeds_sql_s": d.datafusion_s,
+            "duckdb_speeds_sql_s": d.duckdb_s,
+            "crosswatch_vs_duckdb_time_ratio": d.ratio(),
+            "max_abs_speed_diff_mps": d.max_abs_speed_diff_mps,
+        })),
     });
+    for (k, v) in extra.as_object().context("a JSON object")? {
+        fields.insert(k.clone(), v.clone());
+    }
     std::fs::create_dir_all(&args.results)
         .with_context(|| format!("creating {}", args.results.display()))?;
     let record = args
@@ -188,55 +327,110 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         .join(format!("bench-{}.json", result["unix_time_s"]));
     std::fs::write(&record, serde_json::to_string_pretty(&result)?)
         .with_context(|| format!("writing {}", record.display()))?;
-    let _ = std::fs::remove_dir_all(&dir);
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&result)?);
         return Ok(());
     }
+    for r in &results {
+        print_size(r, args.seed);
+    }
     println!(
-        "scene: {positions} positions, {} tracks (seed {})",
-        tracks.len(),
-        args.seed
+        "planner query (counts per class and hour, {} positions over {} days, {} segments, {} rows):",
+        planner.positions, planner.days, planner.segments, planner.result_rows
+    );
+    println!(
+        "  {:<32} {:>14.3} s",
+        "cold, new process", planner.cold_process_s
+    );
+    println!(
+        "  {:<32} {:>14.3} s",
+        "cold, new session", planner.cold_session_s
+    );
+    println!(
+        "  {:<32} {:>14.3} s",
+        "hot, same session (median of 5)",
+        planner.hot_median_s()
+    );
+    if let Some(d) = &duckdb {
+        println!(
+            "speeds view SQL, {} rows, {} threads each (same Parquet, same result to 1e-9):",
+            d.rows, d.threads
+        );
+        println!(
+            "  {:<32} {:>14.3} s",
+            "crosswatch (DataFusion)", d.datafusion_s
+        );
+        println!(
+            "  {:<32} {:>14.3} s",
+            format!("DuckDB {}", d.duckdb_version),
+            d.duckdb_s
+        );
+        println!(
+            "  {:<32} {:>14.2}   (target <= 1.5)",
+            "crosswatch / DuckDB (time)",
+            d.ratio()
+        );
+    }
+    if let (Some(b), Some(a)) = (load_before, load_after) {
+        println!(
+            "load average before {:.1} {:.1} {:.1}, after {:.1} {:.1} {:.1}",
+            b[0], b[1], b[2], a[0], a[1], a[2]
+        );
+    }
+    println!("record: {}", record.display());
+    Ok(())
+}
+
+fn print_size(r: &SizeResult, seed: u64) {
+    let n = r.positions as f64;
+    println!(
+        "scene: {} positions, {} tracks (seed {seed})",
+        r.positions, r.tracks
     );
     println!("{:<34} {:>14}", "measure", "value");
     let row = |name: &str, v: f64, unit: &str| println!("{name:<34} {v:>14.0} {unit}");
-    row(
-        "log append (store API)",
-        positions as f64 / append_s,
-        "events/s",
-    );
-    row(
-        "raw rusqlite insert loop",
-        positions as f64 / raw_s,
-        "rows/s",
-    );
+    row("log append (store API)", n / r.append_s, "events/s");
+    row("raw rusqlite insert loop", n / r.raw_s, "rows/s");
     println!(
         "{:<34} {:>14.2}",
         "  log append / raw (speed ratio)",
-        raw_s / append_s
+        r.raw_s / r.append_s
     );
-    row("seal to Parquet", positions as f64 / seal_s, "rows/s");
-    row(
+    row("seal to Parquet", n / r.seal_s, "rows/s");
+    println!(
+        "{:<34} {:>14.0} positions/s  ({:.2} s)",
         "derive, all views",
-        positions as f64 / derive_s,
-        "positions/s",
+        n / r.derive_s,
+        r.derive_s
     );
-    for (v, rows, s) in &report.views {
+    for (v, rows, s) in &r.report.views {
+        let note = match v.as_str() {
+            "interactions" => "  (one pass with risk)",
+            "risk" => "  (written by the interactions pass)",
+            _ => "",
+        };
         println!(
-            "  {v:<32} {:>14.0} positions/s  ({rows} rows, {s:.2} s)",
-            positions as f64 / s
+            "  {v:<32} {:>14.0} positions/s  ({rows} rows, {s:.2} s){note}",
+            n / s
         );
     }
+    let interactions = r.view_rows("interactions");
+    let stats = r.report.instant_stats.unwrap_or_default();
     println!(
         "{:<34} {:>14} of {} same-instant pairs ({:.4})",
         "interaction pairs kept",
         interactions,
-        brute_pairs,
-        interactions as f64 / brute_pairs.max(1) as f64
+        r.brute_pairs,
+        interactions as f64 / r.brute_pairs.max(1) as f64
     );
-    println!("record: {}", record.display());
-    Ok(())
+    println!(
+        "{:<34} {:>14} of {} ({:.4}; eq 5.6 sums over all of them)",
+        "  pairs examined (risk's d)",
+        stats.pairs_examined,
+        r.brute_pairs,
+        stats.pairs_examined as f64 / r.brute_pairs.max(1) as f64
+    );
 }
 
 fn tempfile_dir() -> Result<PathBuf> {

@@ -1,7 +1,9 @@
 //! The `crosswatch` command: composes ingest, the store and the query side.
 
 mod bench;
+mod bench_duckdb;
 mod bench_ingest;
+mod bench_planner;
 mod calibrate_cmd;
 mod ingest_cmd;
 mod output;

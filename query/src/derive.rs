@@ -17,6 +17,7 @@ use futures::StreamExt;
 
 use crate::movements::{self, InteractionSample, SiteViews};
 use crate::pet::{PetEvent, Trajectory, observed_pet};
+use crate::risk::InstantStats;
 use crate::session::{new_context, register_files, register_inputs};
 use crate::views::{self, DERIVED_VIEWS, SITE_VIEWS};
 use crate::{QueryError, Result};
@@ -30,8 +31,12 @@ pub struct DeriveReport {
     /// Every view of this version was already derived from the same segments.
     pub up_to_date: bool,
     pub input_rows: u64,
-    /// (view, rows, seconds)
+    /// (view, rows, seconds). `interactions` and `risk` are one pass
+    /// ([`crate::risk`]): its time is the `interactions` entry's, and `risk`'s
+    /// entry is the time after it (listing the file).
     pub views: Vec<(String, u64, f64)>,
+    /// What the per-instant pass examined (None when nothing was derived).
+    pub instant_stats: Option<InstantStats>,
     pub elapsed_s: f64,
 }
 
@@ -95,6 +100,7 @@ pub async fn derive_with_site(
                 .iter()
                 .map(|d| (d.view_name.clone(), d.rows, 0.0))
                 .collect(),
+            instant_stats: None,
             elapsed_s: started.elapsed().as_secs_f64(),
         });
     }
@@ -107,6 +113,10 @@ pub async fn derive_with_site(
     let mut trajectories: Option<Vec<Trajectory>> = None;
     let mut pet_events: Vec<PetEvent> = Vec::new();
     let mut site_views: Option<SiteViews> = None;
+    let mut instant_stats = None;
+    let mut risk_info: Option<FileInfo> = None;
+    // The speeds the interactions pass read: every position, reused by PET.
+    let mut speeds_read: Option<crate::risk::SpeedSamples> = None;
     for &view in &all_views {
         progress(view);
         let t0 = Instant::now();
@@ -114,14 +124,34 @@ pub async fn derive_with_site(
         let path = store.dir().join(&relative);
         let info = match view {
             "pet" => {
-                let trajs = match trajectories.take() {
-                    Some(t) => t,
-                    None => load_trajectories(&ctx).await?,
+                let trajs = match (trajectories.take(), speeds_read.take()) {
+                    (Some(t), _) => t,
+                    (None, Some(speeds)) => speeds.trajectories(),
+                    (None, None) => load_trajectories(&ctx).await?,
                 };
                 pet_events = observed_pet(&trajs, &params.pet);
                 trajectories = Some(trajs);
                 write_batch(&pet_batch(&pet_events, version)?, &path)?
             }
+            "interactions" => {
+                let speeds = crate::risk::load_speeds(&ctx, "speeds_v").await?;
+                let risk_relative = layout::derived_path("risk", version, watermark);
+                let (info, risk, stats) = crate::risk::derive_interactions_and_risk(
+                    &speeds,
+                    params,
+                    version,
+                    &path,
+                    &store.dir().join(risk_relative),
+                    ctx.state().config().target_partitions(),
+                )?;
+                instant_stats = Some(stats);
+                risk_info = Some(risk);
+                speeds_read = Some(speeds);
+                info
+            }
+            "risk" => risk_info
+                .take()
+                .ok_or_else(|| QueryError::Internal("risk before interactions".into()))?,
             v if SITE_VIEWS.contains(&v) => {
                 let geometry = site.expect("site views only with a site");
                 if site_views.is_none() {
@@ -145,8 +175,6 @@ pub async fn derive_with_site(
             _ => {
                 let sql = match view {
                     "speeds" => views::speeds_sql(params, version),
-                    "interactions" => views::interactions_sql(params, version),
-                    "risk" => views::risk_sql(params, version),
                     "occupancy_grid" => views::occupancy_grid_sql(params, version),
                     "counts" => views::counts_sql(params, version),
                     other => return Err(QueryError::Internal(format!("no SQL for view {other}"))),
@@ -178,6 +206,7 @@ pub async fn derive_with_site(
         up_to_date: false,
         input_rows,
         views: timings,
+        instant_stats,
         elapsed_s: started.elapsed().as_secs_f64(),
     })
 }

@@ -8,6 +8,7 @@ pub mod export;
 pub mod kinematics;
 pub mod movements;
 pub mod pet;
+pub mod risk;
 pub mod session;
 pub mod udf;
 pub mod views;

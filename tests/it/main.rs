@@ -1,5 +1,6 @@
 //! End-to-end tests of the `crosswatch` binary on the shared sample data.
 
+mod bench;
 mod calibrate;
 mod cli;
 mod corrupt;

@@ -4,6 +4,7 @@
 mod movements;
 mod pruning;
 mod rederive;
+mod reference;
 mod scenarios;
 
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};

@@ -1,0 +1,679 @@
+//! Interactions and the thesis's risk factor in one Rust pass per instant.
+//!
+//! Both views are per-instant pair computations over the same speeds: `interactions`
+//! keeps the same-instant pairs within `interactions.radius_m` (with classical TTC,
+//! times to the crossing point, predicted PET and severity), and `risk` needs, for
+//! every user, the weighted distance to **every** other user of the instant (eq 5.6)
+//! and the most imminent pedestrian / non-pedestrian crossing among the
+//! interactions. The pass sorts the speeds once by (site, instant), walks each
+//! instant's users once, computes each pair's distance once and feeds it to both
+//! views. Instants are processed in chunks on one worker thread per core; the
+//! chunks are written in order, so the files are deterministic.
+//!
+//! Definitions (the SQL formulation they replace is kept in the query crate's tests
+//! as the reference):
+//! - an instant is (site, round(t_s · 1000)) — the millisecond;
+//! - `interactions`: every pair of rows of distinct objects at an instant with
+//!   distance ≤ `radius_m`; `object_a` is the smaller id, `t_s` is a's time;
+//! - `risk`: one row per speed sample with a known speed. n_users = 1 + the
+//!   number of (row, other-object row) pairs at the instant, weighted_sum =
+//!   Σ dist / |5 − ω_other|, d = n_users / weighted_sum (0 when the sum is not
+//!   positive or there is no other user); τ, p = the crossing with the smallest τ
+//!   (then p) among the user's interactions with both crossing times known and
+//!   exactly one pedestrian, 0 when there is none.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::mpsc::sync_channel;
+
+use arrow::array::{
+    Array, ArrayRef, Float64Array, Float64Builder, Int64Array, RecordBatch, StringArray,
+};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use crosswatch_schema::{FormulaParams, RoadUserClass};
+use crosswatch_store::{AtomicParquetWriter, FileInfo};
+use datafusion::prelude::SessionContext;
+use futures::StreamExt;
+
+use crate::kinematics;
+use crate::pet::Trajectory;
+use crate::{QueryError, Result};
+
+/// Rows per chunk of instants handed to a worker.
+const CHUNK_ROWS: usize = 1 << 17;
+
+/// The speeds of one formula version, column-wise. Strings are interned: `site[i]`
+/// indexes `sites`, `class[i]` indexes `classes`.
+#[derive(Debug, Default, Clone)]
+pub struct SpeedSamples {
+    pub sites: Vec<String>,
+    pub classes: Vec<String>,
+    pub site: Vec<u32>,
+    pub class: Vec<u32>,
+    pub object_id: Vec<i64>,
+    pub t_s: Vec<f64>,
+    pub x_m: Vec<f64>,
+    pub y_m: Vec<f64>,
+    /// 0 where unknown (see `has_velocity` / `has_speed`).
+    pub vx_mps: Vec<f64>,
+    pub vy_mps: Vec<f64>,
+    pub speed_mps: Vec<f64>,
+    pub has_velocity: Vec<bool>,
+    pub has_speed: Vec<bool>,
+}
+
+impl SpeedSamples {
+    pub fn len(&self) -> usize {
+        self.t_s.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+
+    /// The positions as trajectories, one per (site, object), in the order of
+    /// `ORDER BY site, object_id, t_s` (what [`crate::derive::load_trajectories`]
+    /// reads): the speeds carry every position, so PET need not sort them again.
+    pub fn trajectories(&self) -> Vec<Trajectory> {
+        let mut by_name: Vec<u32> = (0..self.sites.len() as u32).collect();
+        by_name.sort_by(|&a, &b| self.sites[a as usize].cmp(&self.sites[b as usize]));
+        let mut rank = vec![0u32; self.sites.len()];
+        for (r, &k) in by_name.iter().enumerate() {
+            rank[k as usize] = r as u32;
+        }
+        let mut order: Vec<u32> = (0..self.len() as u32).collect();
+        order.sort_unstable_by(|&i, &j| {
+            let (i, j) = (i as usize, j as usize);
+            (rank[self.site[i] as usize], self.object_id[i])
+                .cmp(&(rank[self.site[j] as usize], self.object_id[j]))
+                .then(self.t_s[i].total_cmp(&self.t_s[j]))
+        });
+        let mut out: Vec<Trajectory> = Vec::new();
+        for &i in &order {
+            let i = i as usize;
+            let same = out.last().is_some_and(|tr| {
+                tr.object_id == self.object_id[i] && tr.site == self.sites[self.site[i] as usize]
+            });
+            if !same {
+                out.push(Trajectory {
+                    site: self.sites[self.site[i] as usize].clone(),
+                    object_id: self.object_id[i],
+                    class: self.classes[self.class[i] as usize].clone(),
+                    t_s: Vec::new(),
+                    x_m: Vec::new(),
+                    y_m: Vec::new(),
+                });
+            }
+            let tr = out.last_mut().expect("pushed above");
+            tr.t_s.push(self.t_s[i]);
+            tr.x_m.push(self.x_m[i]);
+            tr.y_m.push(self.y_m[i]);
+        }
+        out
+    }
+}
+
+/// Interns consecutive equal strings cheaply (speeds arrive grouped by object).
+struct Interner {
+    index: std::collections::HashMap<String, u32>,
+    last: Option<(String, u32)>,
+}
+
+impl Interner {
+    fn new() -> Self {
+        Interner {
+            index: Default::default(),
+            last: None,
+        }
+    }
+
+    fn get(&mut self, s: &str, names: &mut Vec<String>) -> u32 {
+        if let Some((l, k)) = &self.last
+            && l == s
+        {
+            return *k;
+        }
+        let k = match self.index.get(s) {
+            Some(&k) => k,
+            None => {
+                let k = names.len() as u32;
+                names.push(s.to_owned());
+                self.index.insert(s.to_owned(), k);
+                k
+            }
+        };
+        self.last = Some((s.to_owned(), k));
+        k
+    }
+}
+
+fn downcast<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T> {
+    let a = b
+        .column_by_name(name)
+        .ok_or_else(|| QueryError::Internal(format!("no column {name}")))?;
+    a.as_any()
+        .downcast_ref::<T>()
+        .ok_or_else(|| QueryError::Internal(format!("unexpected type {} of {name}", a.data_type())))
+}
+
+/// Reads a speeds table (the `speeds` view's columns) into memory.
+pub async fn load_speeds(ctx: &SessionContext, table: &str) -> Result<SpeedSamples> {
+    let mut stream = ctx
+        .sql(&format!(
+            "SELECT site, object_id, class, t_s, x_m, y_m, vx_mps, vy_mps, speed_mps FROM {table}"
+        ))
+        .await?
+        .execute_stream()
+        .await?;
+    let mut out = SpeedSamples::default();
+    let (mut sites, mut classes) = (Interner::new(), Interner::new());
+    while let Some(batch) = stream.next().await {
+        let b = batch?;
+        let site = downcast::<StringArray>(&b, "site")?;
+        let class = downcast::<StringArray>(&b, "class")?;
+        let object = downcast::<Int64Array>(&b, "object_id")?;
+        let f = |n: &str| downcast::<Float64Array>(&b, n);
+        let (t, x, y, vx, vy, speed) = (
+            f("t_s")?,
+            f("x_m")?,
+            f("y_m")?,
+            f("vx_mps")?,
+            f("vy_mps")?,
+            f("speed_mps")?,
+        );
+        for i in 0..b.num_rows() {
+            out.site.push(sites.get(site.value(i), &mut out.sites));
+            out.class
+                .push(classes.get(class.value(i), &mut out.classes));
+        }
+        out.object_id.extend_from_slice(object.values());
+        out.t_s.extend_from_slice(t.values());
+        out.x_m.extend_from_slice(x.values());
+        out.y_m.extend_from_slice(y.values());
+        let value = |a: &Float64Array, i: usize| if a.is_valid(i) { a.value(i) } else { 0.0 };
+        for i in 0..b.num_rows() {
+            out.vx_mps.push(value(vx, i));
+            out.vy_mps.push(value(vy, i));
+            out.speed_mps.push(value(speed, i));
+            out.has_velocity.push(vx.is_valid(i) && vy.is_valid(i));
+            out.has_speed.push(speed.is_valid(i));
+        }
+    }
+    Ok(out)
+}
+
+/// Schema of the `interactions` view.
+pub fn interactions_schema() -> SchemaRef {
+    let f = |n: &str, t: DataType| Field::new(n, t, true);
+    Arc::new(Schema::new(vec![
+        f("site", DataType::Utf8),
+        f("object_a", DataType::Int64),
+        f("object_b", DataType::Int64),
+        f("class_a", DataType::Utf8),
+        f("class_b", DataType::Utf8),
+        f("t_s", DataType::Float64),
+        f("distance_m", DataType::Float64),
+        f("ttc_s", DataType::Float64),
+        f("ttcp_a_s", DataType::Float64),
+        f("ttcp_b_s", DataType::Float64),
+        f("pet_pred_s", DataType::Float64),
+        f("severity", DataType::Float64),
+        f("speed_a_mps", DataType::Float64),
+        f("speed_b_mps", DataType::Float64),
+        f("formula_version", DataType::Int64),
+    ]))
+}
+
+/// Schema of the `risk` view.
+pub fn risk_schema() -> SchemaRef {
+    let f = |n: &str, t: DataType| Field::new(n, t, true);
+    Arc::new(Schema::new(vec![
+        f("site", DataType::Utf8),
+        f("object_id", DataType::Int64),
+        f("class", DataType::Utf8),
+        f("t_s", DataType::Float64),
+        f("phi", DataType::Float64),
+        f("level", DataType::Utf8),
+        f("speed_kmh", DataType::Float64),
+        f("weighted_distance", DataType::Float64),
+        f("weight", DataType::Float64),
+        f("tau_s", DataType::Float64),
+        f("p_s", DataType::Float64),
+        f("n_users", DataType::Int64),
+        f("formula_version", DataType::Int64),
+    ]))
+}
+
+/// How much work the pass did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InstantStats {
+    /// Same-instant row pairs of distinct objects whose distance was computed:
+    /// every such pair, since the weighted distance (eq 5.6) sums over all of them.
+    pub pairs_examined: u64,
+    /// Of those, pairs within `interactions.radius_m`: the `interactions` rows.
+    pub interactions: u64,
+    pub risk_rows: u64,
+}
+
+/// Formula constants the pass uses, resolved once.
+struct Constants {
+    radius_m: f64,
+    collision_m: f64,
+    horizon_s: f64,
+    theta: [f64; 5],
+    /// Per interned class: weight, levels, is pedestrian.
+    weight: Vec<f64>,
+    levels: Vec<[f64; 3]>,
+    pedestrian: Vec<bool>,
+}
+
+impl Constants {
+    fn new(p: &FormulaParams, classes: &[String]) -> Self {
+        // As the SQL did: an unknown class name takes the heavy vehicle's values.
+        let class_of = |name: &str| {
+            name.parse::<RoadUserClass>()
+                .unwrap_or(RoadUserClass::HeavyVehicle)
+        };
+        let r = &p.risk;
+        Constants {
+            radius_m: p.interactions.radius_m,
+            collision_m: p.ttc.collision_distance_m,
+            horizon_s: p.ttc.horizon_s,
+            theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
+            weight: classes.iter().map(|c| *r.weight.get(class_of(c))).collect(),
+            levels: classes.iter().map(|c| *r.levels.get(class_of(c))).collect(),
+            pedestrian: classes.iter().map(|c| c == "pedestrian").collect(),
+        }
+    }
+}
+
+/// Column builders of one chunk's output.
+#[derive(Default)]
+struct InteractionCols {
+    site: Vec<u32>,
+    object_a: Vec<i64>,
+    object_b: Vec<i64>,
+    class_a: Vec<u32>,
+    class_b: Vec<u32>,
+    t_s: Vec<f64>,
+    distance_m: Vec<f64>,
+    ttc_s: Vec<Option<f64>>,
+    ttcp_a_s: Vec<Option<f64>>,
+    ttcp_b_s: Vec<Option<f64>>,
+    pet_pred_s: Vec<Option<f64>>,
+    severity: Vec<Option<f64>>,
+    speed_a_mps: Vec<Option<f64>>,
+    speed_b_mps: Vec<Option<f64>>,
+}
+
+#[derive(Default)]
+struct RiskCols {
+    row: Vec<u32>,
+    phi: Vec<f64>,
+    level: Vec<&'static str>,
+    speed_kmh: Vec<f64>,
+    weighted_distance: Vec<f64>,
+    weight: Vec<f64>,
+    tau_s: Vec<f64>,
+    p_s: Vec<f64>,
+    n_users: Vec<i64>,
+}
+
+/// Per-row accumulators inside one instant.
+#[derive(Clone, Copy)]
+struct Acc {
+    pairs: i64,
+    weighted_sum_m: f64,
+    /// (τ, p) of the most imminent crossing so far.
+    crit: Option<(f64, f64)>,
+}
+
+fn better(new: (f64, f64), old: Option<(f64, f64)>) -> bool {
+    match old {
+        None => true,
+        Some(o) => new.0 < o.0 || (new.0 == o.0 && new.1 < o.1),
+    }
+}
+
+/// One instant: `rows` are indices into `s`, sorted by object id.
+fn instant(
+    s: &SpeedSamples,
+    c: &Constants,
+    rows: &[u32],
+    acc: &mut Vec<Acc>,
+    out_i: &mut InteractionCols,
+    out_r: &mut RiskCols,
+    stats: &mut InstantStats,
+) {
+    let m = rows.len();
+    acc.clear();
+    acc.resize(
+        m,
+        Acc {
+            pairs: 0,
+            weighted_sum_m: 0.0,
+            crit: None,
+        },
+    );
+    for ia in 0..m {
+        let a = rows[ia] as usize;
+        let (ax, ay) = (s.x_m[a], s.y_m[a]);
+        for ib in ia + 1..m {
+            let b = rows[ib] as usize;
+            if s.object_id[a] == s.object_id[b] {
+                continue;
+            }
+            stats.pairs_examined += 1;
+            let (dx, dy) = (s.x_m[b] - ax, s.y_m[b] - ay);
+            let d = (dx * dx + dy * dy).sqrt();
+            if s.has_speed[a] && s.has_speed[b] {
+                // Each user's sum weighs the other user's class.
+                acc[ia].pairs += 1;
+                acc[ia].weighted_sum_m += d / (5.0 - c.weight[s.class[b] as usize]).abs();
+                acc[ib].pairs += 1;
+                acc[ib].weighted_sum_m += d / (5.0 - c.weight[s.class[a] as usize]).abs();
+            }
+            if d > c.radius_m {
+                continue;
+            }
+            stats.interactions += 1;
+            let velocities = s.has_velocity[a] && s.has_velocity[b];
+            let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
+            let (ttc, ta, tb) = if velocities {
+                (
+                    kinematics::ttc_constant_velocity_s(
+                        dx,
+                        dy,
+                        bvx - avx,
+                        bvy - avy,
+                        c.collision_m,
+                        c.horizon_s,
+                    ),
+                    kinematics::time_to_crossing_s(
+                        ax,
+                        ay,
+                        avx,
+                        avy,
+                        s.x_m[b],
+                        s.y_m[b],
+                        bvx,
+                        bvy,
+                        c.horizon_s,
+                    ),
+                    kinematics::time_to_crossing_s(
+                        s.x_m[b],
+                        s.y_m[b],
+                        bvx,
+                        bvy,
+                        ax,
+                        ay,
+                        avx,
+                        avy,
+                        c.horizon_s,
+                    ),
+                )
+            } else {
+                (None, None, None)
+            };
+            let (pet, severity) = match (ta, tb) {
+                (Some(ta), Some(tb)) => {
+                    let pet = (ta - tb).abs();
+                    (Some(pet), Some(kinematics::severity_index(ta.min(tb), pet)))
+                }
+                _ => (None, None),
+            };
+            // Rows are sorted by object id: a is the pair's object_a, as in the SQL's
+            // `a.object_id < b.object_id`, and all of a pair's quantities are from a's side.
+            out_i.site.push(s.site[a]);
+            out_i.object_a.push(s.object_id[a]);
+            out_i.object_b.push(s.object_id[b]);
+            out_i.class_a.push(s.class[a]);
+            out_i.class_b.push(s.class[b]);
+            out_i.t_s.push(s.t_s[a]);
+            out_i.distance_m.push(d);
+            out_i.ttc_s.push(ttc);
+            out_i.ttcp_a_s.push(ta);
+            out_i.ttcp_b_s.push(tb);
+            out_i.pet_pred_s.push(pet);
+            out_i.severity.push(severity);
+            out_i
+                .speed_a_mps
+                .push(s.has_speed[a].then(|| s.speed_mps[a]));
+            out_i
+                .speed_b_mps
+                .push(s.has_speed[b].then(|| s.speed_mps[b]));
+            let crossing = c.pedestrian[s.class[a] as usize] != c.pedestrian[s.class[b] as usize];
+            if let (true, Some(x), Some(y), Some(p)) = (crossing, ta, tb, pet) {
+                if better((x, p), acc[ia].crit) {
+                    acc[ia].crit = Some((x, p));
+                }
+                if better((y, p), acc[ib].crit) {
+                    acc[ib].crit = Some((y, p));
+                }
+            }
+        }
+    }
+    // Rows of the same object at one instant form one user: their sums and
+    // crossings are pooled (as the SQL's GROUP BY site, object_id, t_ms did).
+    let mut start = 0;
+    while start < m {
+        let object = s.object_id[rows[start] as usize];
+        let mut end = start + 1;
+        while end < m && s.object_id[rows[end] as usize] == object {
+            end += 1;
+        }
+        let (mut pairs, mut sum, mut crit) = (0i64, 0.0f64, None);
+        for (&row, a) in rows[start..end].iter().zip(&acc[start..end]) {
+            if !s.has_speed[row as usize] {
+                continue;
+            }
+            pairs += a.pairs;
+            sum += a.weighted_sum_m;
+            if let Some(x) = a.crit
+                && better(x, crit)
+            {
+                crit = Some(x);
+            }
+        }
+        for &row in &rows[start..end] {
+            let r = row as usize;
+            if !s.has_speed[r] {
+                continue;
+            }
+            let class = s.class[r] as usize;
+            let speed_kmh = s.speed_mps[r] * 3.6;
+            let (n_users, wd) = if pairs > 0 {
+                let n = pairs + 1;
+                (n, if sum > 0.0 { n as f64 / sum } else { 0.0 })
+            } else {
+                (1, 0.0)
+            };
+            let (tau, p) = crit.unwrap_or((0.0, 0.0));
+            let w = c.weight[class];
+            let t = &c.theta;
+            let phi = t[0] * speed_kmh + t[1] * wd + t[2] * w + t[3] * tau + t[4] * p;
+            out_r.row.push(row);
+            out_r.phi.push(phi);
+            out_r
+                .level
+                .push(kinematics::risk_level(phi, c.levels[class]));
+            out_r.speed_kmh.push(speed_kmh);
+            out_r.weighted_distance.push(wd);
+            out_r.weight.push(w);
+            out_r.tau_s.push(tau);
+            out_r.p_s.push(p);
+            out_r.n_users.push(n_users);
+            stats.risk_rows += 1;
+        }
+        start = end;
+    }
+}
+
+/// Processes the instants `groups[range]` (each a slice of `order`) into the two
+/// output batches.
+fn chunk(
+    s: &SpeedSamples,
+    c: &Constants,
+    order: &[u32],
+    groups: &[(usize, usize)],
+    version: i64,
+) -> Result<(RecordBatch, RecordBatch, InstantStats)> {
+    let mut out_i = InteractionCols::default();
+    let mut out_r = RiskCols::default();
+    let mut stats = InstantStats::default();
+    let mut acc = Vec::new();
+    let mut rows: Vec<u32> = Vec::new();
+    for &(a, b) in groups {
+        rows.clear();
+        rows.extend_from_slice(&order[a..b]);
+        rows.sort_unstable_by(|&i, &j| {
+            (s.object_id[i as usize], s.t_s[i as usize])
+                .partial_cmp(&(s.object_id[j as usize], s.t_s[j as usize]))
+                .unwrap_or(std::cmp::Ordering::Equal)
+                .then(i.cmp(&j))
+        });
+        instant(s, c, &rows, &mut acc, &mut out_i, &mut out_r, &mut stats);
+    }
+    let strs = |names: &[String], idx: &[u32]| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(
+            idx.iter().map(|&k| names[k as usize].as_str()),
+        ))
+    };
+    let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
+    let opt = |v: &[Option<f64>]| -> ArrayRef {
+        let mut b = Float64Builder::with_capacity(v.len());
+        for x in v {
+            b.append_option(*x);
+        }
+        Arc::new(b.finish())
+    };
+    let i64s = |v: Vec<i64>| -> ArrayRef { Arc::new(Int64Array::from(v)) };
+    let n_i = out_i.t_s.len();
+    let interactions = RecordBatch::try_new(
+        interactions_schema(),
+        vec![
+            strs(&s.sites, &out_i.site),
+            i64s(out_i.object_a),
+            i64s(out_i.object_b),
+            strs(&s.classes, &out_i.class_a),
+            strs(&s.classes, &out_i.class_b),
+            f(out_i.t_s),
+            f(out_i.distance_m),
+            opt(&out_i.ttc_s),
+            opt(&out_i.ttcp_a_s),
+            opt(&out_i.ttcp_b_s),
+            opt(&out_i.pet_pred_s),
+            opt(&out_i.severity),
+            opt(&out_i.speed_a_mps),
+            opt(&out_i.speed_b_mps),
+            Arc::new(Int64Array::from_value(version, n_i)),
+        ],
+    )?;
+    let rows = &out_r.row;
+    let pick_u32 = |col: &[u32]| -> Vec<u32> { rows.iter().map(|&r| col[r as usize]).collect() };
+    let n_r = rows.len();
+    let risk = RecordBatch::try_new(
+        risk_schema(),
+        vec![
+            strs(&s.sites, &pick_u32(&s.site)),
+            i64s(rows.iter().map(|&r| s.object_id[r as usize]).collect()),
+            strs(&s.classes, &pick_u32(&s.class)),
+            f(rows.iter().map(|&r| s.t_s[r as usize]).collect()),
+            f(out_r.phi),
+            Arc::new(StringArray::from_iter_values(out_r.level)),
+            f(out_r.speed_kmh),
+            f(out_r.weighted_distance),
+            f(out_r.weight),
+            f(out_r.tau_s),
+            f(out_r.p_s),
+            i64s(out_r.n_users),
+            Arc::new(Int64Array::from_value(version, n_r)),
+        ],
+    )?;
+    Ok((interactions, risk, stats))
+}
+
+/// The instants of `s`: row indices sorted by (site, millisecond), and each
+/// instant's range in that order.
+fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
+    let t_ms: Vec<i64> = s.t_s.iter().map(|t| (t * 1000.0).round() as i64).collect();
+    let mut keyed: Vec<(u32, i64, u32)> = (0..s.len())
+        .map(|i| (s.site[i], t_ms[i], i as u32))
+        .collect();
+    keyed.sort_unstable();
+    let order: Vec<u32> = keyed.iter().map(|k| k.2).collect();
+    let mut groups = Vec::new();
+    let mut start = 0;
+    for i in 1..=keyed.len() {
+        if i == keyed.len() || (keyed[i].0, keyed[i].1) != (keyed[start].0, keyed[start].1) {
+            groups.push((start, i));
+            start = i;
+        }
+    }
+    (order, groups)
+}
+
+/// Computes `interactions` and `risk` for `s` and writes them to the two paths.
+/// `workers` threads compute; the calling thread writes, chunk by chunk in order.
+pub fn derive_interactions_and_risk(
+    s: &SpeedSamples,
+    params: &FormulaParams,
+    version: i64,
+    interactions_path: &Path,
+    risk_path: &Path,
+    workers: usize,
+) -> Result<(FileInfo, FileInfo, InstantStats)> {
+    let c = Constants::new(params, &s.classes);
+    let (order, groups) = instants(s);
+    // Chunks of whole instants, about CHUNK_ROWS rows each.
+    let mut chunks: Vec<&[(usize, usize)]> = Vec::new();
+    let mut first = 0;
+    for (k, g) in groups.iter().enumerate() {
+        if g.1 - groups[first].0 >= CHUNK_ROWS || k + 1 == groups.len() {
+            chunks.push(&groups[first..=k]);
+            first = k + 1;
+        }
+    }
+    let mut wi = AtomicParquetWriter::create(interactions_path, interactions_schema())?;
+    let mut wr = AtomicParquetWriter::create(risk_path, risk_schema())?;
+    let mut stats = InstantStats::default();
+    let workers = workers.max(1);
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) =
+            sync_channel::<(usize, Result<(RecordBatch, RecordBatch, InstantStats)>)>(2 * workers);
+        for w in 0..workers {
+            let tx = tx.clone();
+            let (c, order, chunks) = (&c, &order, &chunks);
+            std::thread::Builder::new()
+                .name(format!("derive-instants-{w}"))
+                .spawn_scoped(scope, move || {
+                    for k in (w..chunks.len()).step_by(workers) {
+                        if tx
+                            .send((k, chunk(s, c, order, chunks[k], version)))
+                            .is_err()
+                        {
+                            return; // the writer stopped on an error
+                        }
+                    }
+                })
+                .map_err(|e| QueryError::Internal(format!("spawning a derive thread: {e}")))?;
+        }
+        drop(tx);
+        let mut pending = BTreeMap::new();
+        let mut next = 0;
+        for (k, result) in rx {
+            pending.insert(k, result?);
+            while let Some((bi, br, st)) = pending.remove(&next) {
+                wi.write(&bi)?;
+                wr.write(&br)?;
+                stats.pairs_examined += st.pairs_examined;
+                stats.interactions += st.interactions;
+                stats.risk_rows += st.risk_rows;
+                next += 1;
+            }
+        }
+        Ok(())
+    })?;
+    Ok((wi.finish()?, wr.finish()?, stats))
+}
