@@ -9,6 +9,7 @@ pub mod kinematics;
 pub mod manifest_table;
 pub mod movements;
 pub mod pet;
+pub mod risk;
 pub mod session;
 pub mod udf;
 pub mod views;

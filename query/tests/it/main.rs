@@ -5,6 +5,7 @@ mod dataset;
 mod movements;
 mod pruning;
 mod rederive;
+mod reference;
 mod scenarios;
 
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
