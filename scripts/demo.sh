@@ -40,3 +40,8 @@ cw render --run "$RUN" --out crosswatch-export/vtest_annotated.avi --max-frames 
 cw report summary --site pets2009 --interval 15m
 cw export parquet --out crosswatch-export
 cw check
+echo "== movements and screen-line counts through the scene's zones (examples/pets2009/site.toml)"
+cw derive --site examples/pets2009/site.toml && cw query "SELECT movement, turn, count(*) AS users FROM movements GROUP BY movement, turn ORDER BY users DESC"
+cw query "SELECT line, direction, sum(users) AS users FROM line_counts GROUP BY line, direction ORDER BY line, direction"
+cw report zones --site examples/pets2009/site.toml --over examples/pets2009/view001.toml \
+   --background "$DATA/video/vtest.avi" --trajectories --out crosswatch-export/pets_zones.png

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use crosswatch_geometry::{CameraFile, GroundMapper, Homography};
-use crosswatch_report::{Background, CameraView, GeoReference, HeatmapOptions, TrajectoryOptions};
+use crosswatch_report::{
+    Background, CameraView, GeoReference, HeatmapOptions, TrajectoryOptions, ZonesOptions,
+};
 use crosswatch_schema::{RoadUserClass, layout};
 use crosswatch_store::Store;
 
@@ -17,6 +19,26 @@ pub enum ReportCommand {
     Trajectories(TrajectoryArgs),
     /// Counts, speeds, interactions by risk level, lowest TTC/PET events.
     Summary(SummaryArgs),
+    /// A site file's zones and count lines over a camera frame as a PNG.
+    Zones(ZonesArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ZonesArgs {
+    /// The site geometry file (zones, count lines; docs/movements.md).
+    #[arg(long = "site", value_name = "SITE.toml")]
+    site_file: PathBuf,
+    /// The camera file (homography or Tsai calibration) …
+    #[arg(long)]
+    over: PathBuf,
+    /// … and a background: an image, or a video whose first frame is used.
+    #[arg(long)]
+    background: PathBuf,
+    /// Also draw the site's trajectories from the store, under the zones.
+    #[arg(long)]
+    trajectories: bool,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -348,6 +370,45 @@ pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
                 r.width_px,
                 r.height_px,
                 r.items_drawn
+            );
+        }
+        ReportCommand::Zones(a) => {
+            let geometry = crosswatch_schema::SiteGeometry::load(&a.site_file)?;
+            let over = Over {
+                over: Some(a.over.clone()),
+                background: Some(a.background.clone()),
+            };
+            let view =
+                camera_view(&over)?.context("a camera view needs --over and --background")?;
+            let options = ZonesOptions {
+                trajectories: a.trajectories,
+                ..ZonesOptions::default()
+            };
+            let common = Common {
+                site: geometry.site.clone(),
+                formula_version: None,
+            };
+            let (rt, s) = if a.trajectories {
+                let (rt, s) = session(store_dir, &common)?;
+                (rt, Some(s))
+            } else {
+                (tokio::runtime::Builder::new_current_thread().build()?, None)
+            };
+            let r = rt.block_on(crosswatch_report::zones_png(
+                &geometry,
+                &view,
+                s.as_ref(),
+                &a.out,
+                &options,
+            ))?;
+            println!(
+                "{}: {}×{} px, {} of {} zones drawn, {} count lines",
+                r.path.display(),
+                r.width_px,
+                r.height_px,
+                r.items_drawn,
+                geometry.zones.len(),
+                geometry.count_lines.len()
             );
         }
         ReportCommand::Summary(a) => {

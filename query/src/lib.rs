@@ -2,6 +2,7 @@
 //! UDFs, formula-versioned derivation into Parquet, and export. This crate never
 //! decodes video and never writes the log except through `crosswatch-store`.
 
+pub mod count_lines;
 pub mod derive;
 pub mod error;
 pub mod export;

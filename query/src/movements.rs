@@ -19,7 +19,10 @@
 //! - **conflict**: one row per pair: the instant of minimum `ttc_s` among the pair's
 //!   interaction instants with `ttc_s ≤ conflicts.ttc_max_s`, else the pair's observed
 //!   PET event if `pet_s ≤ conflicts.pet_max_s`; typed by the angle between the two
-//!   headings (SSAM: rear-end < 30°, crossing > 85°, lane change between).
+//!   headings (SSAM: rear-end < 30°, crossing > 85°, lane change between), located
+//!   (users' midpoint at the TTC instant, else the PET conflict point) and labelled
+//!   with the `conflict_area` zone containing that point.
+//! - **count lines**: see [`crate::count_lines`].
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -30,6 +33,7 @@ use crosswatch_schema::formula::ConflictParams;
 use crosswatch_schema::{SiteGeometry, ZoneKind};
 
 use crate::Result;
+use crate::count_lines::{self, LineCount, LineCrossing};
 use crate::pet::{PetEvent, Trajectory};
 
 /// Turn classes (and `crossing` for a crosswalk crossing).
@@ -361,6 +365,12 @@ pub struct Conflict {
     pub speed_b_mps: Option<f64>,
     /// `serious` or `slight`.
     pub severity: &'static str,
+    /// Where the conflict happened: the midpoint of the two users at `t_s` (TTC
+    /// rows) or the PET conflict point (PET-only rows).
+    pub x_m: f64,
+    pub y_m: f64,
+    /// The first listed `conflict_area` zone containing (x_m, y_m); None outside.
+    pub zone: Option<String>,
 }
 
 /// Index of the first sample at or after `t` (the last sample when none).
@@ -485,6 +495,13 @@ pub fn conflicts(
             _ => None,
         };
         let pet_s = pet.map(|e| e.pet_s);
+        let (x_m, y_m) = match (ttc_min_s, pet) {
+            (Some(_), _) | (None, None) => {
+                let (pa, pb) = (point(ta, sample_at(ta, t_s)), point(tb, sample_at(tb, t_s)));
+                ((pa[0] + pb[0]) / 2.0, (pa[1] + pb[1]) / 2.0)
+            }
+            (None, Some(e)) => (e.x_m, e.y_m),
+        };
         let serious = ttc_min_s.is_some_and(|t| t <= params.serious_ttc_max_s)
             || pet_s.is_some_and(|p| p <= params.serious_pet_max_s);
         out.push(Conflict {
@@ -502,6 +519,9 @@ pub fn conflicts(
             speed_a_mps: speed_a,
             speed_b_mps: speed_b,
             severity: if serious { "serious" } else { "slight" },
+            x_m,
+            y_m,
+            zone: None,
         });
     }
     out
@@ -633,6 +653,59 @@ pub fn rank_movement_pairs(movements: &[Movement], conflicts: &[Conflict]) -> Ve
     out
 }
 
+/// Labels each conflict with the first listed `conflict_area` zone containing its
+/// location (None outside every conflict area).
+pub fn label_conflict_areas(site: &SiteGeometry, conflicts: &mut [Conflict]) {
+    for c in conflicts {
+        c.zone = site
+            .zones
+            .iter()
+            .find(|z| z.kind == ZoneKind::ConflictArea && z.contains(c.x_m, c.y_m))
+            .map(|z| z.name.clone());
+    }
+}
+
+/// One row of `zone_conflict_counts`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ZoneConflictCount {
+    pub site: String,
+    pub zone: String,
+    pub interval_start_s: i64,
+    pub conflict_type: String,
+    pub severity: String,
+    pub conflicts: i64,
+}
+
+/// Conflicts inside a conflict area, by zone, interval of `t_s`, type and severity.
+/// Conflicts outside every conflict area are not counted here.
+pub fn zone_conflict_counts(conflicts: &[Conflict], interval_s: f64) -> Vec<ZoneConflictCount> {
+    let mut acc: BTreeMap<(String, String, i64, &str, &str), i64> = BTreeMap::new();
+    for c in conflicts {
+        let Some(zone) = &c.zone else { continue };
+        let start = interval_start(c.t_s, interval_s).round() as i64;
+        *acc.entry((
+            c.site.clone(),
+            zone.clone(),
+            start,
+            c.conflict_type.as_str(),
+            c.severity,
+        ))
+        .or_default() += 1;
+    }
+    acc.into_iter()
+        .map(
+            |((site, zone, interval_start_s, t, s), n)| ZoneConflictCount {
+                site,
+                zone,
+                interval_start_s,
+                conflict_type: t.to_owned(),
+                severity: s.to_owned(),
+                conflicts: n,
+            },
+        )
+        .collect()
+}
+
 /// Everything the site views hold, for one formula version.
 #[derive(Debug, Clone, Default)]
 pub struct SiteViews {
@@ -642,6 +715,9 @@ pub struct SiteViews {
     pub conflicts: Vec<Conflict>,
     pub conflict_counts: Vec<ConflictCount>,
     pub movement_pair_risk: Vec<PairRisk>,
+    pub line_crossings: Vec<LineCrossing>,
+    pub line_counts: Vec<LineCount>,
+    pub zone_conflict_counts: Vec<ZoneConflictCount>,
 }
 
 /// Computes every site view.
@@ -654,7 +730,7 @@ pub fn site_views(
 ) -> SiteViews {
     let movements = movements(site, trajs);
     let interval = params.counts.interval_s;
-    let conflicts = conflicts(
+    let mut conflicts = conflicts(
         trajs,
         interactions,
         pet_events,
@@ -662,7 +738,12 @@ pub fn site_views(
         &params.conflicts,
         params.speed.window_s,
     );
+    label_conflict_areas(site, &mut conflicts);
+    let line_crossings = count_lines::line_crossings(site, trajs);
     SiteViews {
+        line_counts: count_lines::line_counts(&line_crossings, interval),
+        line_crossings,
+        zone_conflict_counts: zone_conflict_counts(&conflicts, interval),
         tmc: tmc(&movements, interval),
         tmc_peaks: peak_periods(&movements),
         conflict_counts: conflict_counts(&conflicts, interval),
@@ -780,6 +861,9 @@ impl SiteViews {
                         ("speed_a_mps", fo(r, |c| c.speed_a_mps)),
                         ("speed_b_mps", fo(r, |c| c.speed_b_mps)),
                         ("severity", s(r, |c| c.severity.into())),
+                        ("x_m", fo(r, |c| Some(c.x_m))),
+                        ("y_m", fo(r, |c| Some(c.y_m))),
+                        ("zone", so(r, |c| c.zone.clone())),
                     ],
                     version,
                 )
@@ -814,6 +898,51 @@ impl SiteViews {
                             fo(r, |c| Some(c.conflicts_per_1000_users)),
                         ),
                         ("rank", i(r, |c| c.rank)),
+                    ],
+                    version,
+                )
+            }
+            "line_crossings" => {
+                let r = &self.line_crossings;
+                batch(
+                    vec![
+                        ("site", s(r, |c| c.site.clone())),
+                        ("line", s(r, |c| c.line.clone())),
+                        ("object_id", i(r, |c| c.object_id)),
+                        ("class", s(r, |c| c.class.clone())),
+                        ("direction", s(r, |c| c.direction.as_str().into())),
+                        ("t_s", fo(r, |c| Some(c.t_s))),
+                        ("x_m", fo(r, |c| Some(c.x_m))),
+                        ("y_m", fo(r, |c| Some(c.y_m))),
+                    ],
+                    version,
+                )
+            }
+            "line_counts" => {
+                let r = &self.line_counts;
+                batch(
+                    vec![
+                        ("site", s(r, |c| c.site.clone())),
+                        ("line", s(r, |c| c.line.clone())),
+                        ("class", s(r, |c| c.class.clone())),
+                        ("direction", s(r, |c| c.direction.clone())),
+                        ("interval_start_s", i(r, |c| c.interval_start_s)),
+                        ("users", i(r, |c| c.users)),
+                        ("crossings", i(r, |c| c.crossings)),
+                    ],
+                    version,
+                )
+            }
+            "zone_conflict_counts" => {
+                let r = &self.zone_conflict_counts;
+                batch(
+                    vec![
+                        ("site", s(r, |c| c.site.clone())),
+                        ("zone", s(r, |c| c.zone.clone())),
+                        ("interval_start_s", i(r, |c| c.interval_start_s)),
+                        ("type", s(r, |c| c.conflict_type.clone())),
+                        ("severity", s(r, |c| c.severity.clone())),
+                        ("conflicts", i(r, |c| c.conflicts)),
                     ],
                     version,
                 )

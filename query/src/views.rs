@@ -19,13 +19,16 @@ pub const DERIVED_VIEWS: [&str; 6] = [
 
 /// The views a derivation with a site geometry materialises in addition, computed
 /// in Rust by [`crate::movements`] (definitions in `docs/movements.md`).
-pub const SITE_VIEWS: [&str; 6] = [
+pub const SITE_VIEWS: [&str; 9] = [
     "movements",
     "tmc",
     "tmc_peaks",
     "conflicts",
     "conflict_counts",
     "movement_pair_risk",
+    "line_crossings",
+    "line_counts",
+    "zone_conflict_counts",
 ];
 
 /// A float literal DataFusion reads as Float64.

@@ -6,6 +6,7 @@
 //! | trajectories coloured by class (PNG, top-down or over a camera frame) | [`trajectories_png`] |
 //! | counts, dominant class, speed percentiles, risk levels, critical events (Markdown, CSV, JSON) | [`summary`] |
 //! | occupancy cells as GeoJSON polygons (site metres or WGS84) | [`geojson`] |
+//! | a site's zones and count lines over a camera frame (PNG) | [`zones_png`] |
 //!
 //! Every function reads the session's selected formula version (`Session::formula_version`)
 //! and `positions`; none writes the store. Top-down pictures have +y up and x to the
@@ -24,6 +25,7 @@ mod heatmap;
 mod render;
 mod summary;
 mod trajectories;
+mod zones;
 
 use std::path::PathBuf;
 
@@ -44,6 +46,7 @@ pub use summary::{
     summary_with,
 };
 pub use trajectories::{MAX_GAP_S, TrajectoryOptions, trajectories_png};
+pub use zones::{COUNT_LINE_BGR, ZonesOptions, zone_bgr, zones_png};
 
 /// A picture that was written, and how to find things in it.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -50,7 +50,7 @@ impl Default for TrajectoryOptions {
     }
 }
 
-struct Track {
+pub(crate) struct Track {
     class: RoadUserClass,
     points: Vec<(f64, f64, f64)>,
 }
@@ -63,7 +63,7 @@ const DRAW_ORDER: [RoadUserClass; 4] = [
     RoadUserClass::Pedestrian,
 ];
 
-async fn load_tracks(
+pub(crate) async fn load_tracks(
     session: &Session,
     site: &str,
     options: &TrajectoryOptions,
@@ -181,7 +181,7 @@ pub async fn trajectories_png(
 }
 
 /// Draws the tracks through `project` (None: not drawable).
-fn draw_tracks(
+pub(crate) fn draw_tracks(
     img: &mut impl ToInputOutputArray,
     tracks: &[Track],
     line_px: i32,

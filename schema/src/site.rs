@@ -15,6 +15,7 @@
 //! name = "stop bar N"
 //! from = [-10.0, 10.0]
 //! to = [10.0, 10.0]
+//! hysteresis_m = 0.5         # optional (default 0.5)
 //! ```
 //!
 //! Coordinates are metres, x east, y north (y-up), the same frame as the log's
@@ -38,8 +39,8 @@ pub enum ZoneKind {
     Exit,
     /// A pedestrian / cyclist crossing.
     Crosswalk,
-    /// An area of interest inside the intersection (kept in the geometry; not used
-    /// by the views yet).
+    /// An area of interest inside the intersection: conflicts located in it are
+    /// labelled with its name and counted per zone.
     ConflictArea,
 }
 
@@ -76,14 +77,29 @@ impl Zone {
     }
 }
 
-/// A screen line users are counted across (parsed and validated; not used by the
-/// views yet).
+/// A screen line users are counted across, oriented from `from` to `to`: a user
+/// passing from its right side to its left side (looking from `from` towards `to`,
+/// y-up) crosses `right_to_left`, the other way `left_to_right`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CountLine {
     pub name: String,
     pub from: [f64; 2],
     pub to: [f64; 2],
+    /// Half-width of the hysteresis band, m (default [`CountLine::DEFAULT_HYSTERESIS_M`]):
+    /// a side change counts only once the user is further than this from the line.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hysteresis_m: Option<f64>,
+}
+
+impl CountLine {
+    /// The hysteresis half-width when the file gives none.
+    pub const DEFAULT_HYSTERESIS_M: f64 = 0.5;
+
+    /// The hysteresis half-width in effect, m.
+    pub fn hysteresis_m(&self) -> f64 {
+        self.hysteresis_m.unwrap_or(Self::DEFAULT_HYSTERESIS_M)
+    }
 }
 
 /// A validated site geometry.
@@ -196,6 +212,11 @@ impl SiteGeometry {
             }
             if line.from == line.to {
                 return Err(bad("`from` and `to` are the same point"));
+            }
+            if let Some(h) = line.hysteresis_m
+                && !(h.is_finite() && h >= 0.0)
+            {
+                return Err(bad("`hysteresis_m` must be finite and ≥ 0"));
             }
         }
         Ok(())
@@ -390,6 +411,13 @@ to = [4.0, 0.0]
 
         let line = GOOD.replace("to = [4.0, 0.0]", "to = [0.0, 0.0]");
         assert!(err(&line).contains("count line \"bar\""));
+
+        let band = GOOD.replace("to = [4.0, 0.0]", "to = [4.0, 0.0]\nhysteresis_m = -1.0");
+        let e = err(&band);
+        assert!(
+            e.contains("count line \"bar\"") && e.contains("hysteresis_m"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -5,6 +5,7 @@ mod cli;
 mod corrupt;
 mod export;
 mod ingest;
+mod movements;
 mod report;
 
 use std::path::{Path, PathBuf};

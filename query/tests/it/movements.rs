@@ -283,7 +283,7 @@ fn movements_tmc_and_typed_conflicts() {
         report.new_formula_set,
         "the geometry makes a new formula version"
     );
-    assert_eq!(report.views.len(), 12);
+    assert_eq!(report.views.len(), 15);
     let start = starts(&store);
     let by_t0 = |t: f64| {
         expected
@@ -445,8 +445,8 @@ fn movements_tmc_and_typed_conflicts() {
     .unwrap();
     let v3 = derive_site(&mut store, &FormulaParams::default(), &moved);
     assert!(v3.new_formula_set && v3.formula_version > report.formula_version);
-    // The plain derivation's 6 views + 12 for each site version.
-    assert_eq!(store.derivations().unwrap().len(), 6 + 12 + 12);
+    // The plain derivation's 6 views + 15 for each site version.
+    assert_eq!(store.derivations().unwrap().len(), 6 + 15 + 15);
 }
 
 #[test]
@@ -494,4 +494,237 @@ fn bad_site_files_name_the_file_and_zone() {
         e.contains("dup.toml") && e.contains("\"east leg\"") && e.contains("duplicate"),
         "{e}"
     );
+}
+
+/// A track through `points` (t_s, x_m, y_m).
+fn through(id: &str, class: RoadUserClass, points: &[(f64, f64, f64)]) -> ImportedTrack {
+    ImportedTrack {
+        source_track_id: id.into(),
+        class,
+        points: points
+            .iter()
+            .map(|&(t_s, x_m, y_m)| GroundSample { t_s, x_m, y_m })
+            .collect(),
+    }
+}
+
+const LINES_SITE: &str = r#"
+site = "test"
+
+[[zones]]
+name = "box"
+kind = "conflict_area"
+polygon = [[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]]
+
+# Pointing north: west (−x) is its left.
+[[count_lines]]
+name = "y axis"
+from = [0.0, -20.0]
+to = [0.0, 20.0]
+
+[[count_lines]]
+name = "short"
+from = [20.0, -5.0]
+to = [20.0, 5.0]
+hysteresis_m = 1.0
+"#;
+
+#[test]
+fn count_lines_by_direction_with_hysteresis() {
+    let tracks = vec![
+        // Eastbound across the y axis at t = 5: left_to_right, interval 0.
+        line("east", Pedestrian, (-5.0, 0.0), (1.0, 0.0), 0.0, 10.0, 10.0),
+        // Westbound car at y = 3: crosses `short` (x = 20) at t = 1.5 and the y axis
+        // at t = 3.5, both right_to_left.
+        line(
+            "west car",
+            Vehicle,
+            (30.0, 3.0),
+            (-10.0, 0.0),
+            0.5,
+            6.5,
+            10.0,
+        ),
+        // Eastbound, then jitter of ±0.3 m around x = 0 (inside the 0.5 m band), then
+        // on: one crossing, where the path first meets the line after the last sample
+        // left of the band: between (1003, −0.6) and (1004, 0.3), at t = 1003 + 2/3.
+        through(
+            "jitter",
+            Pedestrian,
+            &[
+                (1000.0, -2.0, 10.0),
+                (1001.0, -1.5, 10.0),
+                (1002.0, -1.0, 10.0),
+                (1003.0, -0.6, 10.0),
+                (1004.0, 0.3, 10.0),
+                (1005.0, -0.3, 10.0),
+                (1006.0, 0.3, 10.0),
+                (1007.0, -0.3, 10.0),
+                (1008.0, 1.0, 10.0),
+                (1009.0, 2.0, 10.0),
+            ],
+        ),
+        // Over and back: left_to_right at 1103, right_to_left at 1109.
+        through(
+            "back and forth",
+            Pedestrian,
+            &[
+                (1100.0, -3.0, -5.0),
+                (1106.0, 3.0, -5.0),
+                (1112.0, -3.0, -5.0),
+            ],
+        ),
+        // Round the north end of the y axis (y = 25 > 20): changes side, no crossing.
+        line(
+            "round the end",
+            Pedestrian,
+            (-2.0, 25.0),
+            (1.0, 0.0),
+            1200.0,
+            1204.0,
+            10.0,
+        ),
+    ];
+    let (_d, mut store) = store_with(&tracks);
+    let site = SiteGeometry::from_toml(LINES_SITE, "lines site").unwrap();
+    let report = derive_site(&mut store, &FormulaParams::default(), &site);
+    let start = starts(&store);
+    let id_at = |t: f64| *start.iter().find(|(_, t0)| close(**t0, t, 1e-6)).unwrap().0;
+
+    let c = query(
+        &store,
+        "SELECT line, object_id, class, direction, t_s, x_m, y_m FROM line_crossings \
+         ORDER BY line, t_s",
+    );
+    let rows: Vec<(String, i64, String)> = (0..i64s(&c, "object_id").len())
+        .map(|k| {
+            (
+                strs(&c, "line")[k].clone(),
+                i64s(&c, "object_id")[k],
+                strs(&c, "direction")[k].clone(),
+            )
+        })
+        .collect();
+    let row = |l: &str, id: i64, d: &str| (l.to_owned(), id, d.to_owned());
+    assert_eq!(
+        rows,
+        vec![
+            row("short", id_at(0.5), "right_to_left"),
+            row("y axis", id_at(0.5), "right_to_left"),
+            row("y axis", id_at(0.0), "left_to_right"),
+            row("y axis", id_at(1000.0), "left_to_right"),
+            row("y axis", id_at(1100.0), "left_to_right"),
+            row("y axis", id_at(1100.0), "right_to_left"),
+        ]
+    );
+    let t = f64s(&c, "t_s");
+    let expected_t = [1.5, 3.5, 5.0, 1003.0 + 2.0 / 3.0, 1103.0, 1109.0];
+    for (k, e) in expected_t.iter().enumerate() {
+        assert!(
+            close(t[k].unwrap(), *e, 1e-6),
+            "crossing {k} at {:?}, expected {e}",
+            t[k]
+        );
+    }
+    let (x, y) = (f64s(&c, "x_m"), f64s(&c, "y_m"));
+    assert!(close(x[3].unwrap(), 0.0, 1e-9) && close(y[3].unwrap(), 10.0, 1e-9));
+
+    let n = query(
+        &store,
+        "SELECT line, class, direction, interval_start_s, users, crossings FROM line_counts \
+         ORDER BY line, interval_start_s, class, direction",
+    );
+    let counts: Vec<(String, String, String, i64, i64, i64)> = (0..i64s(&n, "users").len())
+        .map(|k| {
+            (
+                strs(&n, "line")[k].clone(),
+                strs(&n, "class")[k].clone(),
+                strs(&n, "direction")[k].clone(),
+                i64s(&n, "interval_start_s")[k],
+                i64s(&n, "users")[k],
+                i64s(&n, "crossings")[k],
+            )
+        })
+        .collect();
+    let r = |l: &str, c: &str, d: &str, i: i64, u: i64, n: i64| {
+        (l.to_owned(), c.to_owned(), d.to_owned(), i, u, n)
+    };
+    assert_eq!(
+        counts,
+        vec![
+            r("short", "vehicle", "right_to_left", 0, 1, 1),
+            r("y axis", "pedestrian", "left_to_right", 0, 1, 1),
+            r("y axis", "vehicle", "right_to_left", 0, 1, 1),
+            // The jittering pedestrian once, the back-and-forth one once each way.
+            r("y axis", "pedestrian", "left_to_right", 900, 2, 2),
+            r("y axis", "pedestrian", "right_to_left", 900, 1, 1),
+        ]
+    );
+
+    // A moved line is a new formula version, derived from the same log (no new run):
+    // `short` now spans y 5…10, which the car at y = 3 passes by.
+    let runs = store.runs().unwrap().len();
+    let moved = SiteGeometry::from_toml(
+        &LINES_SITE.replace("from = [20.0, -5.0]", "from = [20.0, 10.0]"),
+        "moved line",
+    )
+    .unwrap();
+    assert_ne!(moved.sha256(), site.sha256());
+    let v2 = derive_site(&mut store, &FormulaParams::default(), &moved);
+    assert!(v2.new_formula_set && v2.formula_version == report.formula_version + 1);
+    assert_eq!(store.runs().unwrap().len(), runs, "re-derivation only");
+    let per_version = query(
+        &store,
+        "SELECT formula_version, count(*) AS n FROM line_counts_all WHERE line = 'short' \
+         GROUP BY formula_version ORDER BY formula_version",
+    );
+    assert_eq!(
+        i64s(&per_version, "formula_version"),
+        vec![report.formula_version]
+    );
+}
+
+#[test]
+fn conflicts_are_labelled_with_their_conflict_area() {
+    // Two crossing near misses (PET 0.8 s, no TTC, as in the four-leg scene): one
+    // at (3, −3) inside the box, one at (43, 37) outside it.
+    let tracks = vec![
+        polyline("in e", Vehicle, &[(-50.0, -3.0), (50.0, -3.0)], 10.0, 38.6),
+        polyline("in n", Vehicle, &[(3.0, -50.0), (3.0, 50.0)], 10.0, 40.0),
+        polyline(
+            "out e",
+            Vehicle,
+            &[(-10.0, 37.0), (90.0, 37.0)],
+            10.0,
+            1138.6,
+        ),
+        polyline(
+            "out n",
+            Vehicle,
+            &[(43.0, -10.0), (43.0, 90.0)],
+            10.0,
+            1140.0,
+        ),
+    ];
+    let (_d, mut store) = store_with(&tracks);
+    let site = SiteGeometry::from_toml(LINES_SITE, "lines site").unwrap();
+    derive_site(&mut store, &FormulaParams::default(), &site);
+    let c = query(
+        &store,
+        "SELECT type, x_m, y_m, coalesce(zone, '-') AS zone, pet_s FROM conflicts ORDER BY t_s",
+    );
+    assert_eq!(strs(&c, "type"), vec!["crossing", "crossing"]);
+    assert_eq!(strs(&c, "zone"), vec!["box", "-"]);
+    let (x, y) = (f64s(&c, "x_m"), f64s(&c, "y_m"));
+    assert!(close(x[0].unwrap(), 3.0, 1e-6) && close(y[0].unwrap(), -3.0, 1e-6));
+    assert!(close(x[1].unwrap(), 43.0, 1e-6) && close(y[1].unwrap(), 37.0, 1e-6));
+    let z = query(
+        &store,
+        "SELECT zone, interval_start_s, type, severity, conflicts FROM zone_conflict_counts",
+    );
+    assert_eq!(strs(&z, "zone"), vec!["box"]);
+    assert_eq!(i64s(&z, "interval_start_s"), vec![0]);
+    assert_eq!(strs(&z, "type"), vec!["crossing"]);
+    assert_eq!(strs(&z, "severity"), vec!["serious"]);
+    assert_eq!(i64s(&z, "conflicts"), vec![1]);
 }
