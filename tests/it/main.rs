@@ -8,6 +8,7 @@ mod corrupt;
 mod dataset;
 mod export;
 mod ingest;
+mod movements;
 mod multicam;
 mod report;
 mod spark;
