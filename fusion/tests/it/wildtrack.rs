@@ -13,9 +13,22 @@ fn wildtrack_boxes_fuse_to_the_annotated_positions() {
     assert_eq!(report.frames, 400);
     assert_eq!(report.persons, 9518);
     assert_eq!(report.observations, 42721);
+    // Measured: median 0.071 m, p90 0.251 m, 86.06 % of persons associated, 99.95 % of
+    // fused points pure; the floors sit slightly below.
     assert!(
-        report.median_error_m <= 0.20,
+        report.median_error_m <= 0.08,
         "median {} m",
         report.median_error_m
     );
+    assert!(report.p90_error_m <= 0.27, "p90 {} m", report.p90_error_m);
+    assert!(
+        report.association_share >= 0.85,
+        "association {}",
+        report.association_share
+    );
+    assert!(report.pure_share >= 0.999, "pure {}", report.pure_share);
+    // The weighted ground-constrained estimate beats the thesis's (unweighted) midpoint and
+    // the DLT point on the same associations.
+    assert!(report.median_weighted_m < report.median_unweighted_m);
+    assert!(report.median_weighted_m < report.median_dlt_m);
 }
