@@ -160,7 +160,7 @@ impl FusionParams {
                 }
             }
         }
-        if self.template_size_px < 3 || self.template_size_px % 2 == 0 {
+        if self.template_size_px < 3 || self.template_size_px.is_multiple_of(2) {
             return Err(FusionError::invalid_parameter(
                 "template_size_px",
                 format!("must be odd and ≥ 3, got {}", self.template_size_px),
