@@ -275,14 +275,11 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         for c in &mut cameras {
             refill(c)?;
         }
-        loop {
-            let Some(t_min) = cameras
-                .iter()
-                .filter_map(|c| c.pending.as_ref().map(|f| c.time_offset_s + f.out.t_s))
-                .min_by(f64::total_cmp)
-            else {
-                break;
-            };
+        while let Some(t_min) = cameras
+            .iter()
+            .filter_map(|c| c.pending.as_ref().map(|f| c.time_offset_s + f.out.t_s))
+            .min_by(f64::total_cmp)
+        {
             let group: Vec<usize> = (0..cameras.len())
                 .filter(|&i| {
                     let c = &cameras[i];

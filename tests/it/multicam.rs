@@ -399,7 +399,10 @@ fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
     let precision = m["precision"].as_f64().unwrap();
     let median = m["median_error_m"].as_f64().unwrap();
     assert!(recall >= 0.22, "single-camera ground recall {recall}");
-    assert!(precision >= 0.40, "single-camera ground precision {precision}");
+    assert!(
+        precision >= 0.40,
+        "single-camera ground precision {precision}"
+    );
     assert!(median < 0.6, "single-camera median ground error {median} m");
     // A tighter match radius can only lose matches.
     let strict = json_line(&ok(&crosswatch(
