@@ -40,10 +40,15 @@ pub fn run(
     // crosswatch's session uses one partition per core; DuckDB gets as many threads.
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
     let sql = crosswatch_query::views::speeds_sql(&FormulaParams::default(), 1);
+    let dataset_dir = store
+        .dataset()
+        .local_dir()
+        .context("the DuckDB comparison needs the dataset in a local folder")?
+        .to_path_buf();
     let files: Vec<String> = store
         .segments("trajectory_points")?
         .iter()
-        .map(|s| store.dir().join(&s.path).to_string_lossy().into_owned())
+        .map(|s| dataset_dir.join(&s.path).to_string_lossy().into_owned())
         .collect();
     let sorted = dir.join("datafusion-speeds-sorted.parquet");
 

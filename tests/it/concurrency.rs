@@ -115,7 +115,7 @@ fn listed_segments(store: &Path) -> Vec<(PathBuf, u64)> {
     };
     stmt.query_map([], |r| {
         Ok((
-            store.join(r.get::<_, String>(0)?),
+            store.join("segments").join(r.get::<_, String>(0)?),
             r.get::<_, i64>(1)? as u64,
         ))
     })
@@ -125,9 +125,9 @@ fn listed_segments(store: &Path) -> Vec<(PathBuf, u64)> {
 
 /// What the final stores are compared on.
 const FINAL_QUERIES: [&str; 5] = [
-    "SELECT object_id, class, t_s, x_m, y_m, source FROM positions ORDER BY object_id, t_s",
+    "SELECT object_id, class, t_s, x_m, y_m, source FROM positions ORDER BY source, object_id, t_s",
     "SELECT object_id, t_s, round(speed_mps, 9) AS v FROM speeds ORDER BY object_id, t_s",
-    "SELECT class, interval_start_s, users, observations FROM counts ORDER BY class, interval_start_s",
+    "SELECT site, class, interval_start_s, users, observations FROM counts ORDER BY site, class, interval_start_s",
     "SELECT object_a, object_b, t_s, round(distance_m, 9) AS d FROM interactions ORDER BY object_a, object_b, t_s",
     "SELECT object_id, t_s, level FROM risk ORDER BY object_id, t_s",
 ];
@@ -267,6 +267,9 @@ fn queries_and_exports_run_while_an_ingest_writes_and_seals() {
         let (got, want) = (query_json(&store, sql), query_json(&sequential, sql));
         assert!(!want.is_empty(), "{sql}: empty");
         assert_eq!(got.len(), want.len(), "{sql}");
-        assert!(got == want, "{sql}: the concurrent store differs");
+        assert!(
+            got == want,
+            "{sql}: the concurrent store differs:\n{got:?}\nvs\n{want:?}"
+        );
     }
 }

@@ -150,7 +150,7 @@ pub(crate) fn assert_only_listed_segments(store: &Path) {
     let listed: std::collections::HashSet<PathBuf> = stmt
         .query_map([], |r| r.get::<_, String>(0))
         .unwrap()
-        .map(|p| store.join(p.unwrap()))
+        .map(|p| store.join("segments").join(p.unwrap()))
         .collect();
     let mut stack = vec![store.join("segments")];
     while let Some(dir) = stack.pop() {
@@ -160,7 +160,10 @@ pub(crate) fn assert_only_listed_segments(store: &Path) {
         for e in entries {
             let path = e.unwrap().path();
             if path.is_dir() {
-                stack.push(path);
+                // The dataset's `_manifest/` files name segments; they are not segments.
+                if path.file_name() != Some(std::ffi::OsStr::new("_manifest")) {
+                    stack.push(path);
+                }
             } else {
                 assert!(
                     listed.contains(&path),

@@ -231,7 +231,8 @@ fn rust_interactions_and_risk_equal_the_sql_formulation() {
                 async move { crosswatch_query::run_sql(&ctx, &sql).await.unwrap() }
             };
             run("CREATE VIEW speeds_v AS SELECT * FROM speeds".into()).await;
-            let i_order = "ORDER BY site, object_a, object_b, t_s";
+            // distance_m breaks ties: two samples of one user in one millisecond pair twice.
+            let i_order = "ORDER BY site, object_a, object_b, t_s, distance_m";
             let new_i = run(format!("SELECT * FROM interactions {i_order}")).await;
             let old_i = run(format!(
                 "SELECT * FROM ({}) {i_order}",
