@@ -410,10 +410,18 @@ fn print_size(r: &SizeResult, seed: u64) {
             "risk" => "  (written by the interactions pass)",
             _ => "",
         };
-        println!(
-            "  {v:<32} {:>14.0} positions/s  ({rows} rows, {s:.2} s){note}",
-            n / s
-        );
+        if v == "risk" {
+            // Its time is in the interactions pass: a throughput would be meaningless.
+            println!(
+                "  {v:<32} {:>14} positions/s  ({rows} rows, {s:.2} s){note}",
+                "—"
+            );
+        } else {
+            println!(
+                "  {v:<32} {:>14.0} positions/s  ({rows} rows, {s:.2} s){note}",
+                n / s
+            );
+        }
     }
     let interactions = r.view_rows("interactions");
     let stats = r.report.instant_stats.unwrap_or_default();
