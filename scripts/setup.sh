@@ -31,9 +31,9 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements" 2>/dev/null)" !
   echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
 fi
 
-# The other engine of the dataset tests (tests/it/spark.rs, Apache Spark in local mode on
-# Java 17), kept apart so that changing it does not rebuild the venv.
-PY_DATASET_REQUIREMENTS="pyspark==4.0.5"
+# The dataset tests' peers: Apache Spark in local mode on Java 17 (tests/it/spark.rs) and
+# moto's S3 server (tests/it/s3.rs), kept apart so that changing them does not rebuild the venv.
+PY_DATASET_REQUIREMENTS="pyspark==4.0.5 moto[server]==5.1.18"
 if [ "$(cat "$VENV/.requirements-dataset" 2>/dev/null)" != "$PY_DATASET_REQUIREMENTS" ]; then
   echo "setup: installing $PY_DATASET_REQUIREMENTS into $VENV" >&2
   # shellcheck disable=SC2086

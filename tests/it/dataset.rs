@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use crate::export::python;
 use crate::{crosswatch, ok, shared_data};
 
-const HOURS: [&str; 3] = [
+pub(crate) const HOURS: [&str; 3] = [
     "2009-03-31T12:00:00Z",
     "2009-03-31T13:00:00Z",
     "2009-03-31T14:00:00Z",
@@ -67,7 +67,7 @@ fn digest(dataset: &Path) -> (u64, String, u64) {
     )
 }
 
-fn csv_rows() -> u64 {
+pub(crate) fn csv_rows() -> u64 {
     let text = std::fs::read_to_string(shared_data("pets2009/s2l1_world_gt.csv")).unwrap();
     text.lines()
         .skip(1)
@@ -75,7 +75,7 @@ fn csv_rows() -> u64 {
         .count() as u64
 }
 
-fn job_file(dir: &Path, i: usize, dataset_url: &str) -> PathBuf {
+pub(crate) fn job_file(dir: &Path, i: usize, dataset_url: &str) -> PathBuf {
     let csv = shared_data("pets2009/s2l1_world_gt.csv");
     let path = dir.join(format!("job-{i}.toml"));
     std::fs::write(

@@ -11,6 +11,7 @@ mod ingest;
 mod movements;
 mod multicam;
 mod report;
+mod s3;
 mod spark;
 
 use std::path::{Path, PathBuf};

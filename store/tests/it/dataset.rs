@@ -92,10 +92,16 @@ fn a_bad_dataset_url_is_refused_by_name() {
         ("ftp://host/x", "unsupported scheme"),
         ("s3:///no-bucket", "bucket"),
         ("file://relative", "absolute"),
-        // This build has object_store's "fs" feature only (see docs/dataset.md).
-        ("s3://bucket/prefix", "without an S3 client"),
     ] {
         let err = Dataset::open(url, &[]).unwrap_err().to_string();
         assert!(err.contains(url) && err.contains(why), "{url}: {err}");
     }
+}
+
+#[test]
+fn an_s3_url_opens_an_s3_client_without_touching_the_network() {
+    // Opening only configures the client; the first request is the first seal or read.
+    let options = [("aws_region".to_owned(), "eu-west-1".to_owned())];
+    let dataset = Dataset::open("s3://bucket/prefix", &options).unwrap();
+    assert!(dataset.local_dir().is_none());
 }

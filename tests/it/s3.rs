@@ -1,0 +1,209 @@
+//! The dataset on an S3-compatible object store: moto's S3 server (PyPI `moto[server]`,
+//! installed by `scripts/setup.sh`) on 127.0.0.1, three independent jobs writing into
+//! one bucket at once, and readers with logs of their own querying and deriving from it.
+
+use std::net::{TcpListener, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::dataset::{HOURS, csv_rows, job_file};
+use crate::export::python;
+use crate::{crosswatch, ok, shared_data};
+
+const BUCKET: &str = "crosswatch-test";
+
+/// moto's server, stopped when dropped.
+struct S3Server {
+    child: Child,
+    endpoint: String,
+}
+
+impl Drop for S3Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start_s3() -> S3Server {
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let child = Command::new(python())
+        .args([
+            "-m",
+            "moto.server",
+            "-H",
+            "127.0.0.1",
+            "-p",
+            &port.to_string(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("moto's server starts (scripts/setup.sh installs moto[server])");
+    let server = S3Server {
+        child,
+        endpoint: format!("http://127.0.0.1:{port}"),
+    };
+    let started = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "moto's server did not listen on port {port}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let made = Command::new(python())
+        .arg("-c")
+        .arg(format!(
+            "import boto3; boto3.client('s3', endpoint_url='{}', aws_access_key_id='test', \
+             aws_secret_access_key='test', region_name='us-east-1').create_bucket(Bucket='{BUCKET}')",
+            server.endpoint
+        ))
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "creating the bucket: {}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    server
+}
+
+/// The settings object_store reads for an S3-compatible endpoint.
+fn with_s3_env(command: &mut Command, s3: &S3Server) {
+    command
+        .env("AWS_ENDPOINT_URL", &s3.endpoint)
+        .env("AWS_ALLOW_HTTP", "true")
+        .env("AWS_ACCESS_KEY_ID", "test")
+        .env("AWS_SECRET_ACCESS_KEY", "test")
+        .env("AWS_REGION", "us-east-1")
+        .env_remove("CROSSWATCH_STORE")
+        .env_remove("CROSSWATCH_DATASET_URL");
+}
+
+fn crosswatch_s3(s3: &S3Server, store: &Path, args: &[&str]) -> Output {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_crosswatch"));
+    command.arg("--store").arg(store).args(args);
+    with_s3_env(&mut command, s3);
+    command.output().expect("the crosswatch binary runs")
+}
+
+fn first_json(out: &str) -> serde_json::Value {
+    serde_json::from_str(out.lines().next().expect("a row")).expect("one JSON object per line")
+}
+
+const SPEEDS_SUMMARY: &str = "SELECT count(*) AS n, count(speed_mps) AS with_speed, \
+     round(sum(speed_mps), 6) AS total_mps FROM speeds";
+
+#[test]
+fn three_concurrent_jobs_write_one_s3_dataset_that_readers_query_and_derive() {
+    let s3 = start_s3();
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("s3://{BUCKET}/city");
+
+    // Three independent jobs, each with its own log, into one bucket at once.
+    let jobs: Vec<_> = (0..3).map(|i| job_file(dir.path(), i, &url)).collect();
+    let children: Vec<_> = jobs
+        .iter()
+        .map(|job| {
+            let mut command = Command::new(env!("CARGO_BIN_EXE_crosswatch"));
+            command.args(["job", "run"]).arg(job);
+            with_s3_env(&mut command, &s3);
+            command
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("crosswatch starts")
+        })
+        .collect();
+    for child in children {
+        ok(&child.wait_with_output().unwrap());
+    }
+
+    // A reader with a log of its own sees the union, and one day's partition alone.
+    let reader = dir.path().join("reader");
+    let all = first_json(&ok(&crosswatch_s3(
+        &s3,
+        &reader,
+        &[
+            "--dataset-url",
+            &url,
+            "query",
+            "--format",
+            "json",
+            "SELECT count(*) AS n, count(DISTINCT run_key) AS runs FROM trajectory_points",
+        ],
+    )));
+    assert_eq!(all["n"], 3 * csv_rows(), "no row lost or duplicated");
+    assert_eq!(all["runs"], 3);
+
+    // The same three imports into a local dataset, one after another.
+    let local_store = dir.path().join("local");
+    let local_dataset = dir.path().join("local-dataset");
+    for start in HOURS {
+        ok(&crosswatch(
+            &local_store,
+            &[
+                "--dataset-url",
+                local_dataset.to_str().unwrap(),
+                "import",
+                "trajectories",
+                shared_data("pets2009/s2l1_world_gt.csv").to_str().unwrap(),
+                "--site",
+                "pets2009",
+                "--start",
+                start,
+            ],
+        ));
+    }
+
+    // Deriving from the bucket gives what deriving from the local dataset gives.
+    ok(&crosswatch_s3(
+        &s3,
+        &reader,
+        &["--dataset-url", &url, "derive"],
+    ));
+    ok(&crosswatch(
+        &local_store,
+        &["--dataset-url", local_dataset.to_str().unwrap(), "derive"],
+    ));
+    let from_s3 = first_json(&ok(&crosswatch_s3(
+        &s3,
+        &reader,
+        &[
+            "--dataset-url",
+            &url,
+            "query",
+            "--format",
+            "json",
+            SPEEDS_SUMMARY,
+        ],
+    )));
+    let from_local = first_json(&ok(&crosswatch(
+        &local_store,
+        &[
+            "--dataset-url",
+            local_dataset.to_str().unwrap(),
+            "query",
+            "--format",
+            "json",
+            SPEEDS_SUMMARY,
+        ],
+    )));
+    assert_eq!(from_s3["n"], 3 * csv_rows());
+    assert!(from_s3["with_speed"].as_u64().unwrap() > 0);
+    assert_eq!(from_s3, from_local);
+
+    // The bucket's manifests and files check out (sizes and hashes).
+    let check = ok(&crosswatch_s3(
+        &s3,
+        &reader,
+        &["--dataset-url", &url, "check"],
+    ));
+    assert!(check.contains("consistent"), "{check}");
+}
