@@ -75,6 +75,26 @@ pub(crate) fn csv_rows() -> u64 {
         .count() as u64
 }
 
+/// The three hours' imports one after another into one store and its dataset folder.
+pub(crate) fn import_hours_one_after_another(store: &Path, dataset: &Path) {
+    for start in HOURS {
+        ok(&crosswatch(
+            store,
+            &[
+                "--dataset-url",
+                dataset.to_str().unwrap(),
+                "import",
+                "trajectories",
+                shared_data("pets2009/s2l1_world_gt.csv").to_str().unwrap(),
+                "--site",
+                "pets2009",
+                "--start",
+                start,
+            ],
+        ));
+    }
+}
+
 pub(crate) fn job_file(dir: &Path, i: usize, dataset_url: &str) -> PathBuf {
     let csv = shared_data("pets2009/s2l1_world_gt.csv");
     let path = dir.join(format!("job-{i}.toml"));
@@ -125,22 +145,7 @@ fn three_concurrent_jobs_equal_sequential_imports() {
     // The same three imports one after another into one store and its own dataset.
     let seq_store = dir.path().join("sequential");
     let seq_dataset = dir.path().join("sequential-dataset");
-    for start in HOURS {
-        ok(&crosswatch(
-            &seq_store,
-            &[
-                "--dataset-url",
-                seq_dataset.to_str().unwrap(),
-                "import",
-                "trajectories",
-                shared_data("pets2009/s2l1_world_gt.csv").to_str().unwrap(),
-                "--site",
-                "pets2009",
-                "--start",
-                start,
-            ],
-        ));
-    }
+    import_hours_one_after_another(&seq_store, &seq_dataset);
 
     let (rows_p, hash_p, files_p) = digest(&parallel);
     let (rows_s, hash_s, files_s) = digest(&seq_dataset);

@@ -7,9 +7,9 @@ use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::dataset::{HOURS, csv_rows, job_file};
+use crate::dataset::{csv_rows, import_hours_one_after_another, job_file};
 use crate::export::python;
-use crate::{crosswatch, ok, shared_data};
+use crate::{crosswatch, ok};
 
 const BUCKET: &str = "crosswatch-test";
 
@@ -145,22 +145,7 @@ fn three_concurrent_jobs_write_one_s3_dataset_that_readers_query_and_derive() {
     // The same three imports into a local dataset, one after another.
     let local_store = dir.path().join("local");
     let local_dataset = dir.path().join("local-dataset");
-    for start in HOURS {
-        ok(&crosswatch(
-            &local_store,
-            &[
-                "--dataset-url",
-                local_dataset.to_str().unwrap(),
-                "import",
-                "trajectories",
-                shared_data("pets2009/s2l1_world_gt.csv").to_str().unwrap(),
-                "--site",
-                "pets2009",
-                "--start",
-                start,
-            ],
-        ));
-    }
+    import_hours_one_after_another(&local_store, &local_dataset);
 
     // Deriving from the bucket gives what deriving from the local dataset gives.
     ok(&crosswatch_s3(
