@@ -53,6 +53,10 @@ pub struct BenchArgs {
     /// ONNX Runtime's shared library for the ingest benchmark.
     #[arg(long, env = "CROSSWATCH_ORT_LIB")]
     ort_lib: Option<PathBuf>,
+    /// Keep the generated scenes' stores in this folder (for profiling `crosswatch
+    /// derive` on them) instead of a temporary folder that is removed.
+    #[arg(long)]
+    keep_stores: Option<PathBuf>,
     /// Frames per ingest measurement.
     #[arg(long, default_value_t = 300)]
     frames: usize,
@@ -251,7 +255,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         args.planner_positions
     };
     let load_before = load_average();
-    let dir = tempfile_dir()?;
+    let dir = match &args.keep_stores {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+            d.clone()
+        }
+        None => tempfile_dir()?,
+    };
     let mut results = Vec::new();
     let mut duckdb = None;
     for (k, &positions) in sizes.iter().enumerate() {
@@ -278,12 +288,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             };
         }
         drop(store);
-        let _ = std::fs::remove_dir_all(&size_dir);
+        if args.keep_stores.is_none() {
+            let _ = std::fs::remove_dir_all(&size_dir);
+        }
         results.push(result);
     }
     let planner = crate::bench_planner::run(&dir, planner_positions, 30, args.seed)?;
     let load_after = load_average();
-    let _ = std::fs::remove_dir_all(&dir);
+    if args.keep_stores.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     let headline = results.last().context("no scene size")?;
     let mut result = headline.json();
@@ -311,7 +325,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "threads": d.threads,
             "positions": headline.positions,
             "rows": d.rows,
-            "crosswatch_speeds_sql_s": d.datafusion_s,
+            "crosswatch_speeds_pass_s": d.crosswatch_s,
+            "datafusion_speeds_sql_s": d.datafusion_sql_s,
             "duckdb_speeds_sql_s": d.duckdb_s,
             "crosswatch_vs_duckdb_time_ratio": d.ratio(),
             "max_abs_speed_diff_mps": d.max_abs_speed_diff_mps,
@@ -354,12 +369,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     );
     if let Some(d) = &duckdb {
         println!(
-            "speeds view SQL, {} rows, {} threads each (same Parquet, same result to 1e-9):",
+            "speeds view, {} rows, {} threads each (same Parquet, same result to 1e-9):",
             d.rows, d.threads
         );
         println!(
             "  {:<32} {:>14.3} s",
-            "crosswatch (DataFusion)", d.datafusion_s
+            "crosswatch (derive's pass)", d.crosswatch_s
+        );
+        println!(
+            "  {:<32} {:>14.3} s",
+            "DataFusion, the view's SQL", d.datafusion_sql_s
         );
         println!(
             "  {:<32} {:>14.3} s",

@@ -1,8 +1,11 @@
-//! The DuckDB comparison of `crosswatch bench`: the speeds view's SQL, as derive runs
-//! it, in DataFusion (crosswatch's session) and in DuckDB (`bench/duckdb_speeds.py`)
-//! over the same sealed Parquet segments, both with the same thread count. Both
-//! materialise the whole result in memory; the best of `runs` is kept. DuckDB's
-//! speeds are checked against crosswatch's to 1e-9, row by row.
+//! The DuckDB comparison of `crosswatch bench`: the speeds view over the same sealed
+//! Parquet segments, both with the same thread count, computed three ways: as
+//! derive computes it (the sorted Rust pass of `crosswatch_query::speeds`, read from
+//! Parquet through DataFusion), as SQL in DataFusion (`views::speeds_sql`, the
+//! reference formulation), and as the same SQL in DuckDB (`bench/duckdb_speeds.py`).
+//! Each materialises the whole result in memory (Arrow batches / a temp table); the
+//! best of `runs` is kept. DuckDB's speeds are checked against crosswatch's to 1e-9,
+//! row by row. The target ratio is derive's pass against DuckDB.
 
 use std::path::Path;
 use std::time::Instant;
@@ -17,7 +20,10 @@ pub const SCRIPT: &str = "bench/duckdb_speeds.py";
 pub struct DuckdbResult {
     pub rows: u64,
     pub threads: usize,
-    pub datafusion_s: f64,
+    /// Derive's speeds pass.
+    pub crosswatch_s: f64,
+    /// The SQL formulation in DataFusion.
+    pub datafusion_sql_s: f64,
     pub duckdb_s: f64,
     pub duckdb_version: String,
     pub max_abs_speed_diff_mps: f64,
@@ -26,7 +32,7 @@ pub struct DuckdbResult {
 impl DuckdbResult {
     /// crosswatch's time over DuckDB's (lower is better; the target is ≤ 1.5).
     pub fn ratio(&self) -> f64 {
-        self.datafusion_s / self.duckdb_s
+        self.crosswatch_s / self.duckdb_s
     }
 }
 
@@ -56,25 +62,37 @@ pub fn run(
         .worker_threads(threads)
         .enable_all()
         .build()?;
-    let (rows, datafusion_s) = rt.block_on(async {
+    let window_s = FormulaParams::default().speed.window_s;
+    let (rows, crosswatch_s, datafusion_sql_s) = rt.block_on(async {
         let ctx = crosswatch_query::session::new_context();
         crosswatch_query::session::register_inputs(&ctx, store).await?;
-        let mut best = f64::INFINITY;
+        let (mut best_pass, mut best_sql) = (f64::INFINITY, f64::INFINITY);
         let mut rows = 0;
         for _ in 0..runs {
             let t = Instant::now();
+            let speeds =
+                crosswatch_query::speeds::compute_speeds(&ctx, "positions", window_s).await?;
+            let batch = crosswatch_query::speeds::speeds_batch(&speeds, 0..speeds.len(), 1)?;
+            best_pass = best_pass.min(t.elapsed().as_secs_f64());
+            rows = batch.num_rows() as u64;
+            drop((speeds, batch));
+
+            let t = Instant::now();
             let batches = ctx.sql(&sql).await?.collect().await?;
-            best = best.min(t.elapsed().as_secs_f64());
-            rows = batches.iter().map(|b| b.num_rows() as u64).sum();
+            best_sql = best_sql.min(t.elapsed().as_secs_f64());
+            let sql_rows: u64 = batches.iter().map(|b| b.num_rows() as u64).sum();
+            if sql_rows != rows {
+                bail!("the speeds pass gives {rows} rows, the SQL {sql_rows}");
+            }
         }
-        // For the check (not timed): crosswatch's speeds in a stable order.
-        let df = ctx
-            .sql(&format!(
-                "SELECT object_id, t_s, speed_mps FROM ({sql}) ORDER BY object_id, t_s"
-            ))
-            .await?;
-        crosswatch_query::derive::write_df(df, &sorted).await?;
-        anyhow::Ok((rows, best))
+        // The pass's output is sorted by (site, object_id, t_s): what DuckDB checks against.
+        let speeds = crosswatch_query::speeds::compute_speeds(&ctx, "positions", window_s).await?;
+        let batch = crosswatch_query::speeds::speeds_batch(&speeds, 0..speeds.len(), 1)?;
+        let projected = batch.project(&[1, 3, 8])?;
+        let mut w = crosswatch_store::AtomicParquetWriter::create(&sorted, projected.schema())?;
+        w.write(&projected)?;
+        w.finish()?;
+        anyhow::Ok((rows, best_pass, best_sql))
     })?;
 
     let request = dir.join("duckdb-request.json");
@@ -124,7 +142,8 @@ pub fn run(
     Ok(DuckdbResult {
         rows,
         threads,
-        datafusion_s,
+        crosswatch_s,
+        datafusion_sql_s,
         duckdb_s,
         duckdb_version: v["duckdb_version"].as_str().unwrap_or("?").to_owned(),
         max_abs_speed_diff_mps: max_diff,

@@ -109,6 +109,7 @@ pub async fn derive_with_site(
     let ctx = new_context();
     register_inputs(&ctx, store).await?;
     let input_rows = count(&ctx, "positions").await?;
+    let threads = ctx.state().config().target_partitions();
     let mut records = Vec::new();
     let mut timings = Vec::new();
     let mut trajectories: Option<Vec<Trajectory>> = None;
@@ -116,7 +117,7 @@ pub async fn derive_with_site(
     let mut site_views: Option<SiteViews> = None;
     let mut instant_stats = None;
     let mut risk_info: Option<FileInfo> = None;
-    // The speeds the interactions pass read: every position, reused by PET.
+    // The speeds (every position), computed once and reused by interactions and PET.
     let mut speeds_read: Option<crate::risk::SpeedSamples> = None;
     for &view in &all_views {
         progress(view);
@@ -125,17 +126,27 @@ pub async fn derive_with_site(
         let path = store.dir().join(&relative);
         let info = match view {
             "pet" => {
-                let trajs = match (trajectories.take(), speeds_read.take()) {
+                let trajs = match (trajectories.take(), &speeds_read) {
                     (Some(t), _) => t,
                     (None, Some(speeds)) => speeds.trajectories(),
                     (None, None) => load_trajectories(&ctx).await?,
                 };
-                pet_events = observed_pet(&trajs, &params.pet);
+                pet_events = observed_pet(&trajs, &params.pet, threads);
                 trajectories = Some(trajs);
                 write_batch(&pet_batch(&pet_events, version)?, &path)?
             }
+            "speeds" => {
+                let speeds =
+                    crate::speeds::compute_speeds(&ctx, "positions", params.speed.window_s).await?;
+                let info = crate::speeds::write_speeds(&speeds, version, &path, threads)?;
+                speeds_read = Some(speeds);
+                info
+            }
             "interactions" => {
-                let speeds = crate::risk::load_speeds(&ctx, "speeds_v").await?;
+                let speeds = match speeds_read.take() {
+                    Some(s) => s,
+                    None => crate::risk::load_speeds(&ctx, "speeds_v").await?,
+                };
                 let risk_relative = layout::derived_path("risk", version, watermark);
                 let (info, risk, stats) = crate::risk::derive_interactions_and_risk(
                     &speeds,
@@ -143,7 +154,7 @@ pub async fn derive_with_site(
                     version,
                     &path,
                     &store.dir().join(risk_relative),
-                    ctx.state().config().target_partitions(),
+                    threads,
                 )?;
                 instant_stats = Some(stats);
                 risk_info = Some(risk);
@@ -153,6 +164,15 @@ pub async fn derive_with_site(
             "risk" => risk_info
                 .take()
                 .ok_or_else(|| QueryError::Internal("risk before interactions".into()))?,
+            "occupancy_grid" => {
+                let speeds = speeds_read
+                    .as_ref()
+                    .ok_or_else(|| QueryError::Internal("occupancy grid before speeds".into()))?;
+                write_batch(
+                    &crate::grid::occupancy_grid(speeds, params.grid.cell_m, version)?,
+                    &path,
+                )?
+            }
             v if SITE_VIEWS.contains(&v) => {
                 let geometry = site.expect("site views only with a site");
                 if site_views.is_none() {
@@ -175,8 +195,6 @@ pub async fn derive_with_site(
             }
             _ => {
                 let sql = match view {
-                    "speeds" => views::speeds_sql(params, version),
-                    "occupancy_grid" => views::occupancy_grid_sql(params, version),
                     "counts" => views::counts_sql(params, version),
                     other => return Err(QueryError::Internal(format!("no SQL for view {other}"))),
                 };

@@ -6,12 +6,14 @@ pub mod count_lines;
 pub mod derive;
 pub mod error;
 pub mod export;
+pub mod grid;
 pub mod kinematics;
 pub mod manifest_table;
 pub mod movements;
 pub mod pet;
 pub mod risk;
 pub mod session;
+pub mod speeds;
 pub mod udf;
 pub mod views;
 

@@ -12,7 +12,7 @@
 //! The pair search is pruned with a uniform grid over segment bounding boxes and a
 //! time sweep inside each cell; [`observed_pet_brute_force`] is the reference.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 
 use crosswatch_schema::formula::PetParams;
 
@@ -68,7 +68,7 @@ struct Best {
 }
 
 fn segments(trajs: &[Trajectory]) -> Vec<Segment> {
-    let mut out = Vec::new();
+    let mut out = Vec::with_capacity(trajs.iter().map(|t| t.t_s.len()).sum());
     for (traj, tr) in trajs.iter().enumerate() {
         let n = tr.t_s.len();
         if n == 1 {
@@ -102,15 +102,17 @@ fn endpoints(tr: &Trajectory, i: usize) -> ([f64; 2], [f64; 2], f64, f64) {
 }
 
 /// Compares one segment pair and keeps it if it is the pair's best so far.
+/// `site[k]` is trajectory k's site, interned.
 fn consider(
     trajs: &[Trajectory],
+    site: &[u32],
     s1: &Segment,
     s2: &Segment,
     params: &PetParams,
-    best: &mut HashMap<(usize, usize), Best>,
+    best: &mut BestMap,
 ) {
     let (ta, tb) = (&trajs[s1.traj], &trajs[s2.traj]);
-    if s1.traj == s2.traj || ta.site != tb.site || ta.object_id == tb.object_id {
+    if s1.traj == s2.traj || site[s1.traj] != site[s2.traj] || ta.object_id == tb.object_id {
         return;
     }
     let (s1, s2) = if ta.object_id < tb.object_id {
@@ -139,8 +141,17 @@ fn consider(
         x_m: 0.5 * (p1[0] + s * (q1[0] - p1[0]) + p2[0] + u * (q2[0] - p2[0])),
         y_m: 0.5 * (p1[1] + s * (q1[1] - p1[1]) + p2[1] + u * (q2[1] - p2[1])),
     };
+    keep_better(best, (s1.traj, s2.traj), candidate);
+}
+
+/// The pair's best encroachment so far, keyed by (trajectory a, trajectory b).
+type BestMap = FxHashMap<(usize, usize), Best>;
+
+/// Keeps `candidate` when it is closer than the pair's best (beyond 1 nm), or as
+/// close with a smaller time gap.
+fn keep_better(best: &mut BestMap, key: (usize, usize), candidate: Best) {
     const TIE_M: f64 = 1e-9;
-    best.entry((s1.traj, s2.traj))
+    best.entry(key)
         .and_modify(|b| {
             let closer = candidate.distance_m < b.distance_m - TIE_M;
             let tie = (candidate.distance_m - b.distance_m).abs() <= TIE_M;
@@ -151,7 +162,19 @@ fn consider(
         .or_insert(candidate);
 }
 
-fn events(trajs: &[Trajectory], best: HashMap<(usize, usize), Best>) -> Vec<PetEvent> {
+/// Interned site of each trajectory.
+fn site_ids(trajs: &[Trajectory]) -> Vec<u32> {
+    let mut names: FxHashMap<&str, u32> = FxHashMap::default();
+    trajs
+        .iter()
+        .map(|t| {
+            let next = names.len() as u32;
+            *names.entry(t.site.as_str()).or_insert(next)
+        })
+        .collect()
+}
+
+fn events(trajs: &[Trajectory], best: BestMap) -> Vec<PetEvent> {
     let mut out: Vec<PetEvent> = best
         .into_iter()
         .map(|((ia, ib), b)| {
@@ -180,37 +203,107 @@ fn events(trajs: &[Trajectory], best: HashMap<(usize, usize), Best>) -> Vec<PetE
     out
 }
 
-/// Observed PET of every encroaching pair, with the pruned search.
-pub fn observed_pet(trajs: &[Trajectory], params: &PetParams) -> Vec<PetEvent> {
+/// Observed PET of every encroaching pair, with the pruned search on `threads`
+/// threads. Space is cut into cells of max(2·distance, 1 m); a segment is listed in
+/// every cell its box, grown by half the distance, touches. Each thread owns the
+/// cells of one diagonal stripe class, lists its cells' segments (a counting sort
+/// into one flat array), sorts each cell by start time and sweeps it; the
+/// threads' bests per pair are merged by the same rule. The result does not
+/// depend on `threads` except, in an exact tie of distance and gap, on which of
+/// two equal encroachments is reported.
+pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) -> Vec<PetEvent> {
     let segs = segments(trajs);
+    let site = site_ids(trajs);
     let cell_m = (2.0 * params.distance_m).max(1.0);
     let half = 0.5 * params.distance_m;
-    let mut sites: HashMap<&str, u32> = HashMap::new();
-    let mut grid: HashMap<(u32, i64, i64), Vec<u32>> = HashMap::new();
-    for (k, seg) in segs.iter().enumerate() {
-        let tr = &trajs[seg.traj];
-        let next = sites.len() as u32;
-        let site = *sites.entry(tr.site.as_str()).or_insert(next);
-        let (p, q, _, _) = endpoints(tr, seg.i);
-        let cell = |v: f64| (v / cell_m).floor() as i64;
-        for cx in cell(p[0].min(q[0]) - half)..=cell(p[0].max(q[0]) + half) {
-            for cy in cell(p[1].min(q[1]) - half)..=cell(p[1].max(q[1]) + half) {
-                grid.entry((site, cx, cy)).or_default().push(k as u32);
+    let threads = threads.max(1);
+    let search = |w: usize| -> BestMap {
+        // The cells this thread owns, with their segments in start order.
+        let mut index: FxHashMap<(u32, i64, i64), u32> = FxHashMap::default();
+        let mut counts: Vec<u32> = Vec::new();
+        let mut entries: Vec<(u32, u32)> = Vec::new();
+        // In trajectory order: consecutive segments mostly hit the same cells.
+        for (k, seg) in segs.iter().enumerate() {
+            let k = k as u32;
+            let (p, q, _, _) = endpoints(&trajs[seg.traj], seg.i);
+            let cell = |v: f64| (v / cell_m).floor() as i64;
+            for cx in cell(p[0].min(q[0]) - half)..=cell(p[0].max(q[0]) + half) {
+                for cy in cell(p[1].min(q[1]) - half)..=cell(p[1].max(q[1]) + half) {
+                    if (cx + cy).rem_euclid(threads as i64) as usize != w {
+                        continue;
+                    }
+                    let c = *index.entry((site[seg.traj], cx, cy)).or_insert_with(|| {
+                        counts.push(0);
+                        counts.len() as u32 - 1
+                    });
+                    counts[c as usize] += 1;
+                    entries.push((c, k));
+                }
             }
         }
-    }
-    let mut best = HashMap::new();
-    for members in grid.values_mut() {
-        members.sort_by(|&a, &b| segs[a as usize].t0.total_cmp(&segs[b as usize].t0));
-        for (n, &i) in members.iter().enumerate() {
-            let si = &segs[i as usize];
-            for &j in &members[n + 1..] {
-                let sj = &segs[j as usize];
-                if sj.t0 > si.t1 + params.max_s {
-                    break; // sorted by start: every later segment starts later still
+        drop(index);
+        let mut start = Vec::with_capacity(counts.len() + 1);
+        let mut offset = 0usize;
+        for &n in &counts {
+            start.push(offset);
+            offset += n as usize;
+        }
+        start.push(offset);
+        let mut fill = start.clone();
+        let mut flat = vec![0u32; entries.len()];
+        for (c, k) in entries {
+            flat[fill[c as usize]] = k;
+            fill[c as usize] += 1;
+        }
+        let mut best = BestMap::default();
+        for c in 0..counts.len() {
+            let members = &mut flat[start[c]..start[c + 1]];
+            members.sort_unstable_by(|&a, &b| {
+                segs[a as usize]
+                    .t0
+                    .total_cmp(&segs[b as usize].t0)
+                    .then(a.cmp(&b))
+            });
+            let members = &*members;
+            for (n, &i) in members.iter().enumerate() {
+                let si = &segs[i as usize];
+                for &j in &members[n + 1..] {
+                    let sj = &segs[j as usize];
+                    if sj.t0 > si.t1 + params.max_s {
+                        break; // sorted by start: every later segment starts later still
+                    }
+                    consider(trajs, &site, si, sj, params, &mut best);
                 }
-                consider(trajs, si, sj, params, &mut best);
             }
+        }
+        best
+    };
+    let mut bests: Vec<BestMap> = if threads == 1 {
+        vec![search(0)]
+    } else {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (1..threads)
+                .map(|w| {
+                    let search = &search;
+                    std::thread::Builder::new()
+                        .name(format!("derive-pet-{w}"))
+                        .spawn_scoped(scope, move || search(w))
+                        .expect("spawning a PET thread")
+                })
+                .collect();
+            let mut out = vec![search(0)];
+            out.extend(
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("a PET thread panicked")),
+            );
+            out
+        })
+    };
+    let mut best = bests.remove(0);
+    for other in bests {
+        for (key, candidate) in other {
+            keep_better(&mut best, key, candidate);
         }
     }
     events(trajs, best)
@@ -219,10 +312,11 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams) -> Vec<PetEvent> {
 /// The same result by comparing every segment pair: the reference for tests.
 pub fn observed_pet_brute_force(trajs: &[Trajectory], params: &PetParams) -> Vec<PetEvent> {
     let segs = segments(trajs);
-    let mut best = HashMap::new();
+    let site = site_ids(trajs);
+    let mut best = BestMap::default();
     for (n, si) in segs.iter().enumerate() {
         for sj in &segs[n + 1..] {
-            consider(trajs, si, sj, params, &mut best);
+            consider(trajs, &site, si, sj, params, &mut best);
         }
     }
     events(trajs, best)

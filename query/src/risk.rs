@@ -8,7 +8,8 @@
 //! interactions. The pass sorts the speeds once by (site, instant), walks each
 //! instant's users once, computes each pair's distance once and feeds it to both
 //! views. Instants are processed in chunks on one worker thread per core; the
-//! chunks are written in order, so the files are deterministic.
+//! chunks are encoded on the workers and appended in order as row groups, so the
+//! files are deterministic.
 //!
 //! Definitions (the SQL formulation they replace is kept in the query crate's tests
 //! as the reference):
@@ -32,7 +33,7 @@ use arrow::array::{
 };
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, RoadUserClass};
-use crosswatch_store::{AtomicParquetWriter, FileInfo};
+use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
 use datafusion::prelude::SessionContext;
 use futures::StreamExt;
 
@@ -41,7 +42,7 @@ use crate::pet::Trajectory;
 use crate::{QueryError, Result};
 
 /// Rows per chunk of instants handed to a worker.
-const CHUNK_ROWS: usize = 1 << 17;
+const CHUNK_ROWS: usize = 1 << 18;
 
 /// The speeds of one formula version, column-wise. Strings are interned: `site[i]`
 /// indexes `sites`, `class[i]` indexes `classes`.
@@ -83,12 +84,16 @@ impl SpeedSamples {
             rank[k as usize] = r as u32;
         }
         let mut order: Vec<u32> = (0..self.len() as u32).collect();
-        order.sort_unstable_by(|&i, &j| {
+        let cmp = |&i: &u32, &j: &u32| {
             let (i, j) = (i as usize, j as usize);
             (rank[self.site[i] as usize], self.object_id[i])
                 .cmp(&(rank[self.site[j] as usize], self.object_id[j]))
                 .then(self.t_s[i].total_cmp(&self.t_s[j]))
-        });
+        };
+        // The speeds pass's output is in this order already.
+        if !order.is_sorted_by(|a, b| cmp(a, b).is_le()) {
+            order.sort_unstable_by(cmp);
+        }
         let mut out: Vec<Trajectory> = Vec::new();
         for &i in &order {
             let i = i as usize;
@@ -594,22 +599,32 @@ fn chunk(
     Ok((interactions, risk, stats))
 }
 
-/// The instants of `s`: row indices sorted by (site, millisecond), and each
-/// instant's range in that order.
+/// The instants of `s`: row indices grouped by (site, millisecond), instants in
+/// (site, millisecond) order and rows inside one in the order of `s`, and each
+/// instant's range in that order. A counting sort: the distinct instants are
+/// sorted, the rows are only placed.
 fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
-    let t_ms: Vec<i64> = s.t_s.iter().map(|t| (t * 1000.0).round() as i64).collect();
-    let mut keyed: Vec<(u32, i64, u32)> = (0..s.len())
-        .map(|i| (s.site[i], t_ms[i], i as u32))
-        .collect();
-    keyed.sort_unstable();
-    let order: Vec<u32> = keyed.iter().map(|k| k.2).collect();
-    let mut groups = Vec::new();
-    let mut start = 0;
-    for i in 1..=keyed.len() {
-        if i == keyed.len() || (keyed[i].0, keyed[i].1) != (keyed[start].0, keyed[start].1) {
-            groups.push((start, i));
-            start = i;
-        }
+    let key = |i: usize| (s.site[i], (s.t_s[i] * 1000.0).round() as i64);
+    let mut count: rustc_hash::FxHashMap<(u32, i64), usize> = Default::default();
+    for i in 0..s.len() {
+        *count.entry(key(i)).or_insert(0) += 1;
+    }
+    let mut distinct: Vec<((u32, i64), usize)> = count.into_iter().collect();
+    distinct.sort_unstable();
+    let mut start: rustc_hash::FxHashMap<(u32, i64), usize> = Default::default();
+    start.reserve(distinct.len());
+    let mut groups = Vec::with_capacity(distinct.len());
+    let mut offset = 0;
+    for (k, n) in distinct {
+        start.insert(k, offset);
+        groups.push((offset, offset + n));
+        offset += n;
+    }
+    let mut order = vec![0u32; s.len()];
+    for i in 0..s.len() {
+        let slot = start.get_mut(&key(i)).expect("counted above");
+        order[*slot] = i as u32;
+        *slot += 1;
     }
     (order, groups)
 }
@@ -635,24 +650,29 @@ pub fn derive_interactions_and_risk(
             first = k + 1;
         }
     }
-    let mut wi = AtomicParquetWriter::create(interactions_path, interactions_schema())?;
-    let mut wr = AtomicParquetWriter::create(risk_path, risk_schema())?;
+    // Workers compute a chunk and encode it as one row group of each file; this
+    // thread only appends the encoded row groups in order.
+    let (mut fi, ei) =
+        AtomicParquetWriter::create(interactions_path, interactions_schema())?.into_row_groups()?;
+    let (mut fr, er) = AtomicParquetWriter::create(risk_path, risk_schema())?.into_row_groups()?;
     let mut stats = InstantStats::default();
     let workers = workers.max(1);
+    type Encoded = (EncodedRowGroup, EncodedRowGroup, InstantStats);
     std::thread::scope(|scope| -> Result<()> {
-        let (tx, rx) =
-            sync_channel::<(usize, Result<(RecordBatch, RecordBatch, InstantStats)>)>(2 * workers);
+        let (tx, rx) = sync_channel::<(usize, Result<Encoded>)>(2 * workers);
         for w in 0..workers {
             let tx = tx.clone();
-            let (c, order, chunks) = (&c, &order, &chunks);
+            let (c, order, chunks, ei, er) = (&c, &order, &chunks, &ei, &er);
             std::thread::Builder::new()
                 .name(format!("derive-instants-{w}"))
                 .spawn_scoped(scope, move || {
                     for k in (w..chunks.len()).step_by(workers) {
-                        if tx
-                            .send((k, chunk(s, c, order, chunks[k], version)))
-                            .is_err()
-                        {
+                        let encoded = chunk(s, c, order, chunks[k], version).and_then(
+                            |(bi, br, st)| -> Result<Encoded> {
+                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st))
+                            },
+                        );
+                        if tx.send((k, encoded)).is_err() {
                             return; // the writer stopped on an error
                         }
                     }
@@ -664,9 +684,9 @@ pub fn derive_interactions_and_risk(
         let mut next = 0;
         for (k, result) in rx {
             pending.insert(k, result?);
-            while let Some((bi, br, st)) = pending.remove(&next) {
-                wi.write(&bi)?;
-                wr.write(&br)?;
+            while let Some((gi, gr, st)) = pending.remove(&next) {
+                fi.append(gi)?;
+                fr.append(gr)?;
                 stats.pairs_examined += st.pairs_examined;
                 stats.interactions += st.interactions;
                 stats.risk_rows += st.risk_rows;
@@ -675,5 +695,5 @@ pub fn derive_interactions_and_risk(
         }
         Ok(())
     })?;
-    Ok((wi.finish()?, wr.finish()?, stats))
+    Ok((fi.finish()?, fr.finish()?, stats))
 }

@@ -28,7 +28,9 @@ pub use dataset::{Dataset, DatasetManifest, ManifestFile};
 pub use error::{Result, StoreError};
 pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
 pub use migrations::{MIGRATIONS, latest_version};
-pub use parquet_file::{AtomicParquetWriter, FileInfo};
+pub use parquet_file::{
+    AtomicParquetWriter, EncodedRowGroup, FileInfo, RowGroupEncoder, RowGroupFile,
+};
 pub use seal::SegmentRecord;
 pub use video_run::{BatchCounts, LoggedTrackPoint, RunDigest, RunOutcome, RunState};
 

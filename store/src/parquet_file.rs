@@ -27,6 +27,7 @@ pub struct AtomicParquetWriter {
     final_path: PathBuf,
     tmp_path: PathBuf,
     writer: ArrowWriter<HashingFile>,
+    schema: SchemaRef,
     rows: u64,
 }
 
@@ -48,23 +49,38 @@ impl AtomicParquetWriter {
             path: tmp_path.clone(),
             source,
         })?;
-        let props = WriterProperties::builder()
+        // Dictionary encoding only for strings (site, class, …): hashing every
+        // float and id on the way costs more than it saves once zstd runs.
+        let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(
-                ZstdLevel::try_new(3)
+                ZstdLevel::try_new(1)
                     .map_err(|e| StoreError::Internal(format!("zstd level: {e}")))?,
             ))
             .set_max_row_group_row_count(Some(1 << 20))
-            .build();
-        let writer = ArrowWriter::try_new(HashingFile::new(file), schema, Some(props)).map_err(
-            |source| StoreError::Parquet {
+            .set_dictionary_enabled(false);
+        for field in schema.fields() {
+            use arrow::datatypes::DataType::*;
+            if matches!(
+                field.data_type(),
+                Utf8 | LargeUtf8 | Utf8View | Dictionary(..)
+            ) {
+                props = props.set_column_dictionary_enabled(
+                    parquet::schema::types::ColumnPath::from(field.name().as_str()),
+                    true,
+                );
+            }
+        }
+        let props = props.build();
+        let writer = ArrowWriter::try_new(HashingFile::new(file), schema.clone(), Some(props))
+            .map_err(|source| StoreError::Parquet {
                 path: tmp_path.clone(),
                 source,
-            },
-        )?;
+            })?;
         Ok(AtomicParquetWriter {
             final_path: final_path.to_owned(),
             tmp_path,
             writer,
+            schema,
             rows: 0,
         })
     }
@@ -86,28 +102,227 @@ impl AtomicParquetWriter {
             tmp_path,
             writer,
             rows,
+            ..
         } = self;
         let hashing = writer.into_inner().map_err(|source| StoreError::Parquet {
             path: tmp_path.clone(),
             source,
         })?;
-        let io = |source| StoreError::Io {
-            path: tmp_path.clone(),
+        finish_file(final_path, tmp_path, hashing, rows)
+    }
+
+    /// Turns the writer into a file that takes row groups encoded elsewhere: the
+    /// [`RowGroupEncoder`] is `Sync`, so worker threads can encode row groups while
+    /// the owner of the [`RowGroupFile`] appends them in order.
+    pub fn into_row_groups(self) -> Result<(RowGroupFile, RowGroupEncoder)> {
+        let AtomicParquetWriter {
+            final_path,
+            tmp_path,
+            writer,
+            schema,
+            rows,
+        } = self;
+        let (file_writer, factory) =
+            writer
+                .into_serialized_writer()
+                .map_err(|source| StoreError::Parquet {
+                    path: tmp_path.clone(),
+                    source,
+                })?;
+        Ok((
+            RowGroupFile {
+                final_path,
+                tmp_path: tmp_path.clone(),
+                file_writer,
+                rows,
+            },
+            RowGroupEncoder {
+                factory,
+                schema,
+                tmp_path,
+            },
+        ))
+    }
+
+    /// Writes `row_groups` row groups, the k-th made of the batches `row_group(k)`
+    /// returns, and finishes the file. Up to `threads` row groups are built and
+    /// encoded at once (each on its own thread, column by column); they are appended
+    /// in order, so the file does not depend on `threads`. For a file written all
+    /// at once from memory, where one thread's encoding would be the bottleneck.
+    pub fn write_row_groups_parallel<E>(
+        self,
+        threads: usize,
+        row_groups: usize,
+        row_group: impl Fn(usize) -> std::result::Result<Vec<RecordBatch>, E> + Sync,
+    ) -> std::result::Result<FileInfo, E>
+    where
+        E: From<StoreError> + Send,
+    {
+        use std::collections::BTreeMap;
+        use std::sync::mpsc::sync_channel;
+
+        let (mut file, encoder) = self.into_row_groups()?;
+        let threads = threads.clamp(1, row_groups.max(1));
+        let encode = |k: usize| -> std::result::Result<EncodedRowGroup, E> {
+            Ok(encoder.encode(k, &row_group(k)?)?)
+        };
+        std::thread::scope(|scope| -> std::result::Result<(), E> {
+            let (tx, rx) =
+                sync_channel::<(usize, std::result::Result<EncodedRowGroup, E>)>(threads);
+            for w in 0..threads {
+                let (tx, encode) = (tx.clone(), &encode);
+                std::thread::Builder::new()
+                    .name(format!("parquet-encode-{w}"))
+                    .spawn_scoped(scope, move || {
+                        for k in (w..row_groups).step_by(threads) {
+                            if tx.send((k, encode(k))).is_err() {
+                                return; // the writer stopped on an error
+                            }
+                        }
+                    })
+                    .map_err(|e| StoreError::Internal(format!("spawning an encoder: {e}")))?;
+            }
+            drop(tx);
+            let mut pending = BTreeMap::new();
+            let mut next = 0;
+            for (k, encoded) in rx {
+                pending.insert(k, encoded?);
+                while let Some(group) = pending.remove(&next) {
+                    file.append(group)?;
+                    next += 1;
+                }
+            }
+            Ok(())
+        })?;
+        Ok(file.finish()?)
+    }
+}
+
+/// Encodes row groups of one [`RowGroupFile`], on any thread.
+pub struct RowGroupEncoder {
+    factory: parquet::arrow::arrow_writer::ArrowRowGroupWriterFactory,
+    schema: SchemaRef,
+    tmp_path: PathBuf,
+}
+
+/// One row group's encoded (compressed) column chunks, ready to append.
+pub struct EncodedRowGroup {
+    chunks: Vec<parquet::arrow::arrow_writer::ArrowColumnChunk>,
+    rows: u64,
+}
+
+impl EncodedRowGroup {
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
+impl RowGroupEncoder {
+    /// Encodes `batches` (of the file's schema) as one row group; `index` is the
+    /// row group's position in the file.
+    pub fn encode(&self, index: usize, batches: &[RecordBatch]) -> Result<EncodedRowGroup> {
+        use parquet::arrow::arrow_writer::compute_leaves;
+        let parquet_err = |source| StoreError::Parquet {
+            path: self.tmp_path.clone(),
             source,
         };
-        let (file, bytes, sha256) = hashing.finish();
-        file.sync_all().map_err(io)?;
-        drop(file);
-        std::fs::rename(&tmp_path, &final_path).map_err(io)?;
-        if let Some(dir) = final_path.parent() {
-            sync_dir(dir)?;
+        let mut writers = self
+            .factory
+            .create_column_writers(index)
+            .map_err(parquet_err)?;
+        let mut rows = 0u64;
+        for batch in batches {
+            if batch.schema().fields() != self.schema.fields() {
+                return Err(StoreError::Internal(format!(
+                    "{}: a row group's schema differs from the file's",
+                    self.tmp_path.display()
+                )));
+            }
+            rows += batch.num_rows() as u64;
+            let mut leaves = writers.iter_mut();
+            for (field, column) in self.schema.fields().iter().zip(batch.columns()) {
+                for leaf in compute_leaves(field, column).map_err(parquet_err)? {
+                    let w = leaves.next().ok_or_else(|| {
+                        StoreError::Internal("more leaf columns than writers".into())
+                    })?;
+                    w.write(&leaf).map_err(parquet_err)?;
+                }
+            }
         }
-        Ok(FileInfo {
-            rows,
-            bytes,
-            sha256,
-        })
+        let chunks = writers
+            .into_iter()
+            .map(|w| w.close())
+            .collect::<parquet::errors::Result<Vec<_>>>()
+            .map_err(parquet_err)?;
+        Ok(EncodedRowGroup { chunks, rows })
     }
+}
+
+/// A Parquet file written from row groups encoded by its [`RowGroupEncoder`].
+pub struct RowGroupFile {
+    final_path: PathBuf,
+    tmp_path: PathBuf,
+    file_writer: parquet::file::writer::SerializedFileWriter<HashingFile>,
+    rows: u64,
+}
+
+impl RowGroupFile {
+    /// Appends the next row group (in file order). An empty one is skipped.
+    pub fn append(&mut self, group: EncodedRowGroup) -> Result<()> {
+        if group.rows == 0 {
+            return Ok(());
+        }
+        let parquet_err = |source| StoreError::Parquet {
+            path: self.tmp_path.clone(),
+            source,
+        };
+        let mut writer = self.file_writer.next_row_group().map_err(parquet_err)?;
+        for chunk in group.chunks {
+            chunk
+                .append_to_row_group(&mut writer)
+                .map_err(parquet_err)?;
+        }
+        writer.close().map_err(parquet_err)?;
+        self.rows += group.rows;
+        Ok(())
+    }
+
+    /// Writes the footer, fsyncs and renames into place.
+    pub fn finish(self) -> Result<FileInfo> {
+        let hashing = self
+            .file_writer
+            .into_inner()
+            .map_err(|source| StoreError::Parquet {
+                path: self.tmp_path.clone(),
+                source,
+            })?;
+        finish_file(self.final_path, self.tmp_path, hashing, self.rows)
+    }
+}
+
+/// fsync, rename into place, fsync of the folder.
+fn finish_file(
+    final_path: PathBuf,
+    tmp_path: PathBuf,
+    hashing: HashingFile,
+    rows: u64,
+) -> Result<FileInfo> {
+    let io = |source| StoreError::Io {
+        path: tmp_path.clone(),
+        source,
+    };
+    let (file, bytes, sha256) = hashing.finish();
+    file.sync_all().map_err(io)?;
+    drop(file);
+    std::fs::rename(&tmp_path, &final_path).map_err(io)?;
+    if let Some(dir) = final_path.parent() {
+        sync_dir(dir)?;
+    }
+    Ok(FileInfo {
+        rows,
+        bytes,
+        sha256,
+    })
 }
 
 /// fsync of a folder, so that a rename in it is durable.

@@ -128,7 +128,7 @@ fn pruned_pet_equals_brute_force_on_random_scenes() {
             distance_m: rng.random_range(0.5..3.0),
             max_s: rng.random_range(0.5..5.0),
         };
-        let fast = observed_pet(&trajs, &params);
+        let fast = observed_pet(&trajs, &params, 1 + (seed as usize % 3));
         let slow = observed_pet_brute_force(&trajs, &params);
         let key = |e: &crosswatch_query::pet::PetEvent| (e.site.clone(), e.object_a, e.object_b);
         assert_eq!(

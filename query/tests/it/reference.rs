@@ -312,3 +312,109 @@ fn rust_interactions_and_risk_equal_the_sql_formulation() {
     }
     assert!(checked_crossings > 0, "the scenes have crossings");
 }
+
+/// The Rust `speeds` pass equals the SQL window formulation (`views::speeds_sql`,
+/// which other engines run) row for row, on two sites with overlapping ids and times.
+#[test]
+fn rust_speeds_equal_the_sql_window_formulation() {
+    for seed in 0..4u64 {
+        let mut rng = StdRng::seed_from_u64(700 + seed);
+        let (_d, mut store) = two_site_store(&mut rng);
+        let mut params = FormulaParams::default();
+        params.speed.window_s = [0.1, 0.35, 0.5, 2.0][seed as usize];
+        let version = derive(&mut store, &params).formula_version;
+        let (new, old) = rt().block_on(async {
+            let s = crosswatch_query::open(&store, None).await.unwrap();
+            let order = "ORDER BY site, object_id, t_s";
+            let new = crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM speeds {order}"))
+                .await
+                .unwrap();
+            let sql = crosswatch_query::views::speeds_sql(&params, version);
+            let old = crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM ({sql}) {order}"))
+                .await
+                .unwrap();
+            (new, old)
+        });
+        let nulls = f64s(&old, "speed_mps")
+            .iter()
+            .filter(|v| v.is_none())
+            .count();
+        assert!(
+            nulls >= 60,
+            "seed {seed}: every track's first sample has no speed"
+        );
+        assert!(nulls < f64s(&old, "speed_mps").len() / 2, "seed {seed}");
+        for col in ["site", "class"] {
+            assert_eq!(strs(&new, col), strs(&old, col), "seed {seed}: {col}");
+        }
+        for col in ["object_id", "formula_version"] {
+            assert_eq!(i64s(&new, col), i64s(&old, col), "seed {seed}: {col}");
+        }
+        for col in ["t_s", "x_m", "y_m", "vx_mps", "vy_mps", "speed_mps"] {
+            // The same arithmetic in the same order: equal to the bit.
+            let (a, b) = (f64s(&new, col), f64s(&old, col));
+            assert_eq!(a.len(), b.len(), "seed {seed}: rows");
+            if let Some(k) = (0..a.len()).find(|&k| a[k] != b[k]) {
+                panic!(
+                    "seed {seed}: speeds.{col} row {k} ({} {} t {:?}): {:?} vs SQL {:?}",
+                    strs(&new, "site")[k],
+                    i64s(&new, "object_id")[k],
+                    f64s(&new, "t_s")[k],
+                    a[k],
+                    b[k]
+                );
+            }
+        }
+    }
+}
+
+/// The Rust occupancy grid equals the SQL formulation (`views::occupancy_grid_sql`).
+#[test]
+fn rust_occupancy_grid_equals_the_sql_formulation() {
+    for seed in 0..3u64 {
+        let mut rng = StdRng::seed_from_u64(800 + seed);
+        let (_d, mut store) = two_site_store(&mut rng);
+        let mut params = FormulaParams::default();
+        params.grid.cell_m = [1.0, 0.7, 5.0][seed as usize];
+        let version = derive(&mut store, &params).formula_version;
+        let (new, old) = rt().block_on(async {
+            let s = crosswatch_query::open(&store, None).await.unwrap();
+            let order = "ORDER BY site, class, cell_x, cell_y";
+            let new =
+                crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM occupancy_grid {order}"))
+                    .await
+                    .unwrap();
+            let sql = crosswatch_query::views::occupancy_grid_sql(&params, version);
+            let old = crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM ({sql}) {order}"))
+                .await
+                .unwrap();
+            (new, old)
+        });
+        assert!(
+            i64s(&old, "users").iter().any(|&u| u > 1),
+            "seed {seed}: cells shared by several users"
+        );
+        assert!(
+            i64s(&old, "observations")
+                .iter()
+                .zip(i64s(&old, "users"))
+                .any(|(&o, u)| o > u),
+            "seed {seed}: users seen several times in a cell"
+        );
+        for col in ["site", "class"] {
+            assert_eq!(strs(&new, col), strs(&old, col), "seed {seed}: {col}");
+        }
+        for col in [
+            "cell_x",
+            "cell_y",
+            "users",
+            "observations",
+            "formula_version",
+        ] {
+            assert_eq!(i64s(&new, col), i64s(&old, col), "seed {seed}: {col}");
+        }
+        for col in ["users_share", "observations_share", "cell_m"] {
+            assert_eq!(f64s(&new, col), f64s(&old, col), "seed {seed}: grid.{col}");
+        }
+    }
+}

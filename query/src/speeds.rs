@@ -1,0 +1,376 @@
+//! The `speeds` view as one sorted Rust pass.
+//!
+//! Definition (the SQL formulation, [`crate::views::speeds_sql`], is kept as the
+//! reference and for other engines; the query crate's tests check both agree): per
+//! (site, object), samples ordered by `t_s`, velocity by backward difference over
+//! `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀), with t₀ the earliest sample
+//! in [t − window − 1 µs, t]; NULL when t₀ = t (a track's first sample).
+//!
+//! The pass reads `positions` once, sorts row indices by (site, object, time), walks
+//! each track with two pointers and keeps the result in memory as [`SpeedSamples`],
+//! which the per-instant pass ([`crate::risk`]) and PET ([`crate::pet`]) reuse. The
+//! file's row groups are encoded on every core.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::buffer::NullBuffer;
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use crosswatch_store::{AtomicParquetWriter, FileInfo};
+use datafusion::prelude::SessionContext;
+use futures::StreamExt;
+
+use crate::risk::SpeedSamples;
+use crate::{QueryError, Result};
+
+/// Rows per record batch and per row group of the written file.
+const BATCH_ROWS: usize = 1 << 17;
+const ROW_GROUP_ROWS: usize = 1 << 20;
+
+/// Schema of the `speeds` view.
+pub fn speeds_schema() -> SchemaRef {
+    let f = |n: &str, t: DataType| Field::new(n, t, true);
+    Arc::new(Schema::new(vec![
+        f("site", DataType::Utf8),
+        f("object_id", DataType::Int64),
+        f("class", DataType::Utf8),
+        f("t_s", DataType::Float64),
+        f("x_m", DataType::Float64),
+        f("y_m", DataType::Float64),
+        f("vx_mps", DataType::Float64),
+        f("vy_mps", DataType::Float64),
+        f("speed_mps", DataType::Float64),
+        f("formula_version", DataType::Int64),
+    ]))
+}
+
+/// Positions, column-wise with interned strings (`site[i]` indexes `sites`).
+#[derive(Debug, Default)]
+struct Positions {
+    sites: Vec<String>,
+    classes: Vec<String>,
+    site: Vec<u32>,
+    class: Vec<u32>,
+    object_id: Vec<i64>,
+    t_s: Vec<f64>,
+    x_m: Vec<f64>,
+    y_m: Vec<f64>,
+}
+
+fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T> {
+    let a = b
+        .column_by_name(name)
+        .ok_or_else(|| QueryError::Internal(format!("no column {name}")))?;
+    a.as_any()
+        .downcast_ref::<T>()
+        .ok_or_else(|| QueryError::Internal(format!("unexpected type {} of {name}", a.data_type())))
+}
+
+/// Index of `s` in `names`, added when new. Consecutive rows mostly repeat the
+/// previous string, which is checked first.
+fn intern(
+    s: &str,
+    names: &mut Vec<String>,
+    index: &mut std::collections::HashMap<String, u32>,
+    last: &mut Option<u32>,
+) -> u32 {
+    if let Some(k) = *last
+        && names[k as usize] == s
+    {
+        return k;
+    }
+    let k = match index.get(s) {
+        Some(&k) => k,
+        None => {
+            let k = names.len() as u32;
+            names.push(s.to_owned());
+            index.insert(s.to_owned(), k);
+            k
+        }
+    };
+    *last = Some(k);
+    k
+}
+
+async fn load_positions(ctx: &SessionContext, table: &str) -> Result<Positions> {
+    let mut stream = ctx
+        .sql(&format!(
+            "SELECT site, object_id, class, t_s, x_m, y_m FROM {table}"
+        ))
+        .await?
+        .execute_stream()
+        .await?;
+    let mut p = Positions::default();
+    let (mut site_index, mut class_index) = (Default::default(), Default::default());
+    let (mut last_site, mut last_class) = (None, None);
+    while let Some(batch) = stream.next().await {
+        let b = batch?;
+        let site = column::<StringArray>(&b, "site")?;
+        let class = column::<StringArray>(&b, "class")?;
+        let object = column::<Int64Array>(&b, "object_id")?;
+        let (t, x, y) = (
+            column::<Float64Array>(&b, "t_s")?,
+            column::<Float64Array>(&b, "x_m")?,
+            column::<Float64Array>(&b, "y_m")?,
+        );
+        if [
+            object.null_count(),
+            t.null_count(),
+            x.null_count(),
+            y.null_count(),
+        ] != [0; 4]
+            || site.null_count() + class.null_count() > 0
+        {
+            return Err(QueryError::Internal(format!(
+                "{table} has NULL keys or coordinates"
+            )));
+        }
+        for i in 0..b.num_rows() {
+            p.site.push(intern(
+                site.value(i),
+                &mut p.sites,
+                &mut site_index,
+                &mut last_site,
+            ));
+            p.class.push(intern(
+                class.value(i),
+                &mut p.classes,
+                &mut class_index,
+                &mut last_class,
+            ));
+        }
+        p.object_id.extend_from_slice(object.values());
+        p.t_s.extend_from_slice(t.values());
+        p.x_m.extend_from_slice(x.values());
+        p.y_m.extend_from_slice(y.values());
+    }
+    Ok(p)
+}
+
+/// An order-preserving integer image of an f64 (IEEE total order).
+fn total_order_key(v: f64) -> i64 {
+    let b = v.to_bits() as i64;
+    b ^ (((b >> 63) as u64) >> 1) as i64
+}
+
+/// Reads `table` (positions' columns) and computes the speeds, sorted by (site
+/// name, object id, time; input order among equal times). Sites are renumbered so
+/// that `sites` is in name order.
+pub async fn compute_speeds(
+    ctx: &SessionContext,
+    table: &str,
+    window_s: f64,
+) -> Result<SpeedSamples> {
+    let p = load_positions(ctx, table).await?;
+    Ok(speeds_of(p, window_s))
+}
+
+fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
+    // Sites in name order.
+    let mut by_name: Vec<u32> = (0..p.sites.len() as u32).collect();
+    by_name.sort_by(|&a, &b| p.sites[a as usize].cmp(&p.sites[b as usize]));
+    let mut rank = vec![0u32; p.sites.len()];
+    for (r, &k) in by_name.iter().enumerate() {
+        rank[k as usize] = r as u32;
+    }
+    let n = p.t_s.len();
+    let mut keys: Vec<(u32, i64, i64, u32)> = (0..n)
+        .map(|i| {
+            (
+                rank[p.site[i] as usize],
+                p.object_id[i],
+                total_order_key(p.t_s[i]),
+                i as u32,
+            )
+        })
+        .collect();
+    // Stable sort: it merges the sorted runs the scan delivers (segments, row
+    // groups) instead of partitioning from scratch. Keys are unique (row index).
+    keys.sort();
+
+    // As the SQL's RANGE frame: the first sample with t ≥ t_i − w.
+    let w = window_s + 1e-6;
+    let mut s = SpeedSamples {
+        sites: by_name
+            .iter()
+            .map(|&k| p.sites[k as usize].clone())
+            .collect(),
+        classes: p.classes.clone(),
+        ..Default::default()
+    };
+    s.site.reserve(n);
+    s.class.reserve(n);
+    s.object_id.reserve(n);
+    for v in [
+        &mut s.t_s,
+        &mut s.x_m,
+        &mut s.y_m,
+        &mut s.vx_mps,
+        &mut s.vy_mps,
+        &mut s.speed_mps,
+    ] {
+        v.reserve(n);
+    }
+    let mut start = 0;
+    while start < n {
+        let (site, object) = (keys[start].0, keys[start].1);
+        let mut end = start + 1;
+        while end < n && keys[end].0 == site && keys[end].1 == object {
+            end += 1;
+        }
+        let mut first = start;
+        for k in start..end {
+            let i = keys[k].3 as usize;
+            let t = p.t_s[i];
+            while p.t_s[keys[first].3 as usize] < t - w {
+                first += 1;
+            }
+            let j = keys[first].3 as usize;
+            let t0 = p.t_s[j];
+            let (x, y) = (p.x_m[i], p.y_m[i]);
+            s.site.push(site);
+            s.class.push(p.class[i]);
+            s.object_id.push(object);
+            s.t_s.push(t);
+            s.x_m.push(x);
+            s.y_m.push(y);
+            if t > t0 {
+                let vx = (x - p.x_m[j]) / (t - t0);
+                let vy = (y - p.y_m[j]) / (t - t0);
+                s.vx_mps.push(vx);
+                s.vy_mps.push(vy);
+                s.speed_mps.push((vx * vx + vy * vy).sqrt());
+                s.has_velocity.push(true);
+                s.has_speed.push(true);
+            } else {
+                s.vx_mps.push(0.0);
+                s.vy_mps.push(0.0);
+                s.speed_mps.push(0.0);
+                s.has_velocity.push(false);
+                s.has_speed.push(false);
+            }
+        }
+        start = end;
+    }
+    s
+}
+
+/// The rows `range` of `s` as one batch of [`speeds_schema`].
+pub fn speeds_batch(
+    s: &SpeedSamples,
+    range: std::ops::Range<usize>,
+    version: i64,
+) -> Result<RecordBatch> {
+    let strs = |names: &[String], idx: &[u32]| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(
+            idx.iter().map(|&k| names[k as usize].as_str()),
+        ))
+    };
+    let f = |v: &[f64]| -> ArrayRef { Arc::new(Float64Array::from(v.to_vec())) };
+    let valid = NullBuffer::from(&s.has_velocity[range.clone()]);
+    let with_nulls = |v: &[f64]| -> ArrayRef {
+        Arc::new(Float64Array::new(v.to_vec().into(), Some(valid.clone())))
+    };
+    let r = range.clone();
+    Ok(RecordBatch::try_new(
+        speeds_schema(),
+        vec![
+            strs(&s.sites, &s.site[r.clone()]),
+            Arc::new(Int64Array::from(s.object_id[r.clone()].to_vec())),
+            strs(&s.classes, &s.class[r.clone()]),
+            f(&s.t_s[r.clone()]),
+            f(&s.x_m[r.clone()]),
+            f(&s.y_m[r.clone()]),
+            with_nulls(&s.vx_mps[r.clone()]),
+            with_nulls(&s.vy_mps[r.clone()]),
+            with_nulls(&s.speed_mps[r.clone()]),
+            Arc::new(Int64Array::from_value(version, r.len())),
+        ],
+    )?)
+}
+
+/// Writes the speeds to one Parquet file, encoding row groups on `threads` cores.
+pub fn write_speeds(
+    s: &SpeedSamples,
+    version: i64,
+    path: &Path,
+    threads: usize,
+) -> Result<FileInfo> {
+    let groups: Vec<_> = (0..s.len())
+        .step_by(ROW_GROUP_ROWS)
+        .map(|a| a..(a + ROW_GROUP_ROWS).min(s.len()))
+        .collect();
+    AtomicParquetWriter::create(path, speeds_schema())?.write_row_groups_parallel(
+        threads,
+        groups.len(),
+        |k| -> Result<Vec<RecordBatch>> {
+            let g = groups[k].clone();
+            (g.start..g.end)
+                .step_by(BATCH_ROWS)
+                .map(|a| speeds_batch(s, a..(a + BATCH_ROWS).min(g.end), version))
+                .collect()
+        },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn positions(rows: &[(&str, i64, f64, f64)]) -> Positions {
+        let mut p = Positions {
+            sites: vec!["b".into(), "a".into()],
+            classes: vec!["pedestrian".into()],
+            ..Default::default()
+        };
+        for &(site, object, t, x) in rows {
+            p.site.push(if site == "b" { 0 } else { 1 });
+            p.class.push(0);
+            p.object_id.push(object);
+            p.t_s.push(t);
+            p.x_m.push(x);
+            p.y_m.push(0.0);
+        }
+        p
+    }
+
+    #[test]
+    fn backward_difference_over_the_window_per_track_in_site_name_order() {
+        // Unsorted input; track b/1 and a/1 share an id but are different sites.
+        let p = positions(&[
+            ("b", 1, 0.2, 2.0),
+            ("b", 1, 0.0, 0.0),
+            ("a", 1, 5.0, 100.0),
+            ("b", 1, 0.1, 1.0),
+            ("b", 1, 1.0, 4.0),
+        ]);
+        let s = speeds_of(p, 0.5);
+        assert_eq!(s.sites, ["a", "b"]);
+        assert_eq!(s.site, [0, 1, 1, 1, 1]);
+        assert_eq!(s.t_s, [5.0, 0.0, 0.1, 0.2, 1.0]);
+        // First samples of each track, and t = 1.0 whose window [0.5, 1.0] holds only
+        // itself: no velocity.
+        assert_eq!(s.has_velocity, [false, false, true, true, false]);
+        assert!((s.vx_mps[2] - 10.0).abs() < 1e-12);
+        assert!((s.vx_mps[3] - 10.0).abs() < 1e-12, "from t = 0.0, not 0.1");
+        assert!((s.speed_mps[3] - 10.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_sample_exactly_one_window_earlier_is_inside() {
+        let s = speeds_of(positions(&[("a", 3, 0.0, 0.0), ("a", 3, 0.5, 1.0)]), 0.5);
+        assert_eq!(s.has_velocity, [false, true]);
+        assert!((s.vx_mps[1] - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_total_order_key_orders_like_f64() {
+        let mut v = [3.5, -1.0, 0.0, -0.0, 1e300, -1e-300, 2.0];
+        let mut k: Vec<i64> = v.iter().map(|&x| total_order_key(x)).collect();
+        k.sort_unstable();
+        v.sort_by(f64::total_cmp);
+        let back: Vec<i64> = v.iter().map(|&x| total_order_key(x)).collect();
+        assert_eq!(k, back);
+    }
+}
