@@ -8,19 +8,20 @@ use crosswatch_store::{FileInfo, Store};
 use crate::Result;
 use crate::derive::write_df;
 use crate::session;
-use crate::views::DERIVED_VIEWS;
+use crate::views::{DERIVED_VIEWS, SITE_VIEWS};
 
 /// Writes `positions.parquet`, `formula_sets.parquet` and `VIEW.parquet` for each
-/// derived view into `out`. Returns (file, info) per file written.
+/// derived view into `out` — the site views (movements, TMC, conflicts, …) too once a
+/// derivation with a site file made them. Returns (file, info) per file written.
 pub async fn export_parquet(store: &Store, out: &Path) -> Result<Vec<(PathBuf, FileInfo)>> {
     let s = session::open(store, None).await?;
     let mut tables = vec![
         ("positions".to_owned(), "positions".to_owned()),
         ("formula_sets".to_owned(), "formula_sets".to_owned()),
     ];
-    for view in DERIVED_VIEWS {
+    for view in DERIVED_VIEWS.iter().chain(&SITE_VIEWS) {
         if s.ctx.table_exist(format!("{view}_all"))? {
-            tables.push((view.to_owned(), format!("{view}_all")));
+            tables.push((view.to_string(), format!("{view}_all")));
         }
     }
     let mut written = Vec::new();

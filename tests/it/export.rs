@@ -29,6 +29,11 @@ fn exported_parquet_reads_in_pyarrow_and_duckdb() {
         ],
     ));
     ok(&crosswatch(&store, &["derive"]));
+    let site = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/site.toml");
+    ok(&crosswatch(
+        &store,
+        &["derive", "--site", site.to_str().unwrap()],
+    ));
     let out = dir.path().join("export");
     let listing = ok(&crosswatch(
         &store,
@@ -55,9 +60,17 @@ fn exported_parquet_reads_in_pyarrow_and_duckdb() {
         "occupancy_grid",
         "counts",
         "formula_sets",
+        "movements",
+        "tmc",
+        "conflicts",
+        "line_counts",
     ] {
         assert!(expected.contains_key(name), "{name} exported: {listing}");
     }
+    assert!(
+        expected["movements"].as_i64().unwrap() > 0,
+        "the PETS walkers make movements: {listing}"
+    );
     let script = r#"
 import json, sys, pyarrow.parquet as pq, duckdb
 out, segments, expected = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
