@@ -43,7 +43,7 @@
 //!
 //! **Measured** (PETS 2009 S2.L1 View 001, all 795 frames, YOLOX-nano, defaults with
 //! `fps_override` = 7, pedestrian track points against the MOTChallenge ground truth at
-//! IoU ≥ 0.5): MOTA 0.811, IDF1 0.752, precision 0.926, recall 0.888, 28 identity switches,
+//! IoU ≥ 0.5): MOTA 0.812, IDF1 0.761, precision 0.926, recall 0.889, 29 identity switches,
 //! ≈ 40–75 frames/s in the dev profile on 2 cores (the test
 //! `pipeline_tracks_the_pets_pedestrians_above_the_baseline`). The baseline of a greedy IoU
 //! tracker on the same detections: MOTA 0.636, IDF1 0.459.

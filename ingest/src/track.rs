@@ -141,8 +141,20 @@ pub struct TrackParams {
     pub use_foreground_mask: bool,
     /// Lucas–Kanade: side of the search window, pixels.
     pub lk_window_px: i32,
-    /// Lucas–Kanade: pyramid levels above the base.
+    /// Lucas–Kanade: pyramid levels above the base. 2 (a quarter of the resolution at the
+    /// top: with the 15 px window, motions up to about ±30 px per frame) rather than 3: on
+    /// PETS S2.L1 at 7 fps the third level never changed a result (identical MOTA and IDF1 at
+    /// k = 2, 3, 4, 5, 8; MOTA +0.001 at k = 6) and cost a quarter of the tracking thread's LK
+    /// time.
     pub lk_max_level: i32,
+    /// Lucas–Kanade: iterations per pyramid level at most.
+    pub lk_max_iterations: i32,
+    /// Lucas–Kanade: a level's iterations stop when the point moves less than this, pixels
+    /// of that level. 0.03 (OpenCV's `lk_track.py` sample) rather than OpenCV's default 0.01:
+    /// about a tenth less LK time, and on PETS S2.L1 MOTA equal or higher at k = 2, 3, 4, 5,
+    /// 6 and 8, IDF1 within ±0.02 (the box moves by the median of its points, which needs no
+    /// hundredth of a pixel).
+    pub lk_epsilon_px: f64,
     /// Forward–backward check: largest distance of a back-tracked point from its start, px.
     pub fb_max_error_px: f32,
     /// Fewest surviving points that move a box.
@@ -202,7 +214,9 @@ impl Default for TrackParams {
             corner_box_shrink: 0.1,
             use_foreground_mask: true,
             lk_window_px: 15,
-            lk_max_level: 3,
+            lk_max_level: 2,
+            lk_max_iterations: 30,
+            lk_epsilon_px: 0.03,
             fb_max_error_px: 1.0,
             min_points: 3,
             reseed_points: 8,
@@ -248,6 +262,9 @@ impl TrackParams {
         }
         if !(0.0..0.5).contains(&self.corner_box_shrink) {
             return bad("corner_box_shrink must be in [0, 0.5)");
+        }
+        if self.lk_max_iterations < 1 || self.lk_epsilon_px.is_nan() || self.lk_epsilon_px < 0.0 {
+            return bad("lk_max_iterations must be ≥ 1 and lk_epsilon_px ≥ 0");
         }
         if !(self.fb_max_error_px >= 0.0 && self.edge_margin_px >= 0.0) {
             return bad("fb_max_error_px and edge_margin_px must be ≥ 0");
@@ -455,8 +472,8 @@ impl Tracker {
         if !prev_pts.is_empty() {
             let criteria = TermCriteria {
                 typ: core::TermCriteria_COUNT + core::TermCriteria_EPS,
-                max_count: 30,
-                epsilon: 0.01,
+                max_count: self.params.lk_max_iterations,
+                epsilon: self.params.lk_epsilon_px,
             };
             let window = Size::new(self.params.lk_window_px, self.params.lk_window_px);
             let lk = |from: &Vector<Mat>,

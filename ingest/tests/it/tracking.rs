@@ -196,7 +196,7 @@ fn pipeline_tracks_the_pets_pedestrians_above_the_baseline() {
         "IDF1 {:.3} is not above the baseline {BASELINE_IDF1}",
         metrics.idf1
     );
-    // Regression guards below what the defaults reach (MOTA 0.811, IDF1 0.752; target 0.80 and
+    // Regression guards below what the defaults reach (MOTA 0.812, IDF1 0.761; target 0.80 and
     // 0.70): IDF1 on one 19-person sequence moves by a few hundredths with any change.
     assert!(metrics.mota >= 0.78, "MOTA {:.3} regressed", metrics.mota);
     assert!(metrics.idf1 >= 0.68, "IDF1 {:.3} regressed", metrics.idf1);
