@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use opencv::core::{self, CV_8UC3, CV_32F, Mat, MatTraitConst, MatTraitConstManual, Size};
+use opencv::core::{CV_8UC3, Mat, MatTraitConst, MatTraitConstManual, Size};
 use opencv::imgproc;
 use ort::environment::Environment;
 use ort::session::Session;
@@ -167,8 +167,6 @@ pub struct YoloxDetector {
     input: Vec<f32>,
     /// The resized frame, reused across frames.
     resized: Mat,
-    /// One channel of it, as 32-bit floats, reused across frames.
-    channel: Mat,
     /// Width and height of the resized frame last written into `input`, whose padding
     /// (everything else) then still holds the pad value.
     letterboxed: Option<(usize, usize)>,
@@ -281,7 +279,6 @@ impl YoloxDetector {
             grid,
             input: vec![PAD_VALUE; 3 * INPUT_SIDE_PX * INPUT_SIDE_PX],
             resized: Mat::default(),
-            channel: Mat::default(),
             letterboxed: None,
             times: DetectTimes::default(),
         })
@@ -341,17 +338,21 @@ impl YoloxDetector {
             self.input.fill(PAD_VALUE);
             self.letterboxed = Some((resized_w, resized_h));
         }
-        // Each channel converted to f32 by OpenCV (exact for 8-bit values), copied row by
-        // row into its plane.
-        for c in 0..3 {
-            core::extract_channel(&self.resized, &mut self.channel, c)?;
-            let mut values = Mat::default();
-            self.channel.convert_to(&mut values, CV_32F, 1.0, 0.0)?;
-            let values = values.data_typed::<f32>()?;
-            let base = c as usize * plane;
-            for (y, row) in values.chunks_exact(resized_w).enumerate() {
-                let at = base + y * INPUT_SIDE_PX;
-                self.input[at..at + resized_w].copy_from_slice(row);
+        // One pass over the interleaved BGR rows, each byte converted to f32 (exact) into
+        // the top-left of its channel's plane: no per-channel intermediate images.
+        let (blue, rest) = self.input.split_at_mut(plane);
+        let (green, red) = rest.split_at_mut(plane);
+        for (y, row) in pixels.chunks_exact(resized_w * 3).enumerate() {
+            let at = y * INPUT_SIDE_PX;
+            let planes = (
+                &mut blue[at..at + resized_w],
+                &mut green[at..at + resized_w],
+                &mut red[at..at + resized_w],
+            );
+            for (x, bgr) in row.chunks_exact(3).enumerate() {
+                planes.0[x] = f32::from(bgr[0]);
+                planes.1[x] = f32::from(bgr[1]);
+                planes.2[x] = f32::from(bgr[2]);
             }
         }
         Ok(r)
