@@ -121,7 +121,8 @@ fn quick_bench_writes_a_complete_record() {
         "threads",
         "positions",
         "rows",
-        "crosswatch_speeds_sql_s",
+        "crosswatch_speeds_pass_s",
+        "datafusion_speeds_sql_s",
         "duckdb_speeds_sql_s",
         "crosswatch_vs_duckdb_time_ratio",
         "max_abs_speed_diff_mps",
@@ -130,4 +131,9 @@ fn quick_bench_writes_a_complete_record() {
     }
     assert_eq!(number(duck, "rows"), 100_000.0, "one speed per position");
     assert!(number(duck, "max_abs_speed_diff_mps") <= 1e-9);
+    let ratio = number(duck, "crosswatch_speeds_pass_s") / number(duck, "duckdb_speeds_sql_s");
+    assert!(
+        (ratio - number(duck, "crosswatch_vs_duckdb_time_ratio")).abs() <= 1e-9 * ratio,
+        "the ratio is derive's pass over DuckDB"
+    );
 }
