@@ -37,13 +37,15 @@ fn lit(v: f64) -> String {
 
 /// `positions`: every ground-plane position in the log, imported or from video. An
 /// object's world points are taken from its newest calibration only: re-projecting
-/// with a corrected calibration appends new world points, and `world_points` keeps
-/// the old ones queryable.
+/// with a corrected calibration appends new world points (of the same run), and
+/// `world_points` keeps the old ones queryable. The newest is chosen per
+/// `(run_key, object_id)`: object and calibration ids are numbered by each writer's
+/// log, so another writer's object with the same id is another object.
 pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
     SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'import' AS source FROM trajectory_points \
     UNION ALL \
     SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'video' AS source FROM ( \
-      SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY object_id) AS newest_calibration \
+      SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY run_key, object_id) AS newest_calibration \
       FROM world_points WHERE run_id NOT IN (SELECT run_id FROM fused_camera_runs)) \
     WHERE coalesce(calibration_id, -1) = newest_calibration";
 

@@ -171,3 +171,107 @@ fn a_segment_sealed_before_a_column_existed_reads_it_as_null() {
         vec![252, 252]
     );
 }
+
+/// Two writers' logs both number their objects and calibrations from 1. Writer a's
+/// object 1 was mapped with its second calibration, writer b's object 1 with its
+/// first: `positions` keeps each object's newest calibration per run, so neither
+/// hides the other (the choice is per `(run_key, object_id)`, not per `object_id`).
+#[test]
+fn one_object_id_in_two_writers_logs_keeps_both_objects_positions() {
+    use crosswatch_schema::{
+        FrameEvent, PixelBox, PointSource, TrackPointEvent, VideoBatch, WorldPointEvent,
+    };
+    use crosswatch_store::{RunOutcome, RunState};
+
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = Dataset::local(&dir.path().join("dataset")).unwrap();
+    let mut stores = Vec::new();
+    for (writer, calibrations, t0) in [("a", 2, 0.0), ("b", 1, 3600.0)] {
+        let mut store = Store::open(&dir.path().join(writer)).unwrap();
+        store.set_dataset(dataset.clone());
+        let mut calibration_id = 0;
+        for v in 0..calibrations {
+            let model = format!("{{\"writer\":\"{writer}\",\"version\":{v}}}");
+            calibration_id = store
+                .append_calibration("s", "cam1", &model)
+                .unwrap()
+                .0
+                .calibration_id;
+        }
+        assert_eq!(calibration_id, calibrations, "each log numbers from 1");
+        let run = NewRun {
+            kind: RunKind::IngestVideo,
+            site: "s".into(),
+            camera: Some("cam1".into()),
+            source_path: format!("{writer}.avi"),
+            content_sha256: format!("video-{writer}"),
+            params_json: "{}".into(),
+            software_version: "test".into(),
+        };
+        let RunState::New { run_id } = store.begin_run(&run).unwrap() else {
+            panic!("a new run")
+        };
+        let bbox = PixelBox {
+            left_px: 10.0,
+            top_px: 20.0,
+            width_px: 5.0,
+            height_px: 15.0,
+        };
+        let mut batch = VideoBatch::default();
+        for f in 0..10u64 {
+            let t_s = t0 + f as f64 / 10.0;
+            batch.frames.push(FrameEvent {
+                frame_index: f,
+                t_s,
+            });
+            batch.track_points.push(TrackPointEvent {
+                track_id: "1".into(),
+                class: RoadUserClass::Pedestrian,
+                frame_index: f,
+                t_s,
+                bbox,
+                foot_u_px: 12.5,
+                foot_v_px: 35.0,
+                source: PointSource::Cnn,
+            });
+            batch.world_points.push(WorldPointEvent {
+                track_id: "1".into(),
+                t_s,
+                x_m: f as f64,
+                y_m: 0.0,
+                sigma: 0.0,
+                cameras: "cam1".into(),
+                calibration_id: Some(calibration_id),
+            });
+        }
+        store.append_video_batch(run_id, &batch).unwrap();
+        store
+            .finish_run(run_id, RunOutcome::Completed, "10 frames")
+            .unwrap();
+        store.seal().unwrap();
+        stores.push(store);
+    }
+    let rows = query(
+        &stores[1],
+        "SELECT run_key, count(*) AS n, min(object_id) AS o FROM world_points GROUP BY run_key",
+    );
+    assert_eq!(
+        rows.iter().map(|b| b.num_rows()).sum::<usize>(),
+        2,
+        "both writers' world points are in the dataset"
+    );
+    let both = query(
+        &stores[1],
+        "SELECT t_s FROM positions WHERE object_id = 1 ORDER BY t_s",
+    );
+    let t = f64s(&both, "t_s");
+    assert_eq!(
+        t.len(),
+        20,
+        "ten positions of each writer's object 1: {t:?}"
+    );
+    assert!(
+        t.iter().flatten().any(|&t| t >= 3600.0),
+        "writer b's object"
+    );
+}
