@@ -117,24 +117,18 @@ pub async fn derive_with_site(
     let mut site_views: Option<SiteViews> = None;
     let mut instant_stats = None;
     let mut risk_info: Option<FileInfo> = None;
-    // The speeds (every position), computed once and reused by interactions and PET.
+    // The speeds (every position), computed first and reused by every later pass.
+    // Inside the passes objects are the derivation's own numbers (unique across
+    // writers, see `SpeedSamples`); the files carry the log's ids and run keys.
     let mut speeds_read: Option<crate::risk::SpeedSamples> = None;
+    let mut conflict_samples: Vec<InteractionSample> = Vec::new();
+    let missing = |what: &str| QueryError::Internal(format!("{what} before speeds"));
     for &view in &all_views {
         progress(view);
         let t0 = Instant::now();
         let relative = layout::derived_path(view, version, watermark);
         let path = store.dir().join(&relative);
         let info = match view {
-            "pet" => {
-                let trajs = match (trajectories.take(), &speeds_read) {
-                    (Some(t), _) => t,
-                    (None, Some(speeds)) => speeds.trajectories(),
-                    (None, None) => load_trajectories(&ctx).await?,
-                };
-                pet_events = observed_pet(&trajs, &params.pet, threads);
-                trajectories = Some(trajs);
-                write_batch(&pet_batch(&pet_events, version)?, &path)?
-            }
             "speeds" => {
                 let speeds =
                     crate::speeds::compute_speeds(&ctx, "positions", params.speed.window_s).await?;
@@ -142,14 +136,24 @@ pub async fn derive_with_site(
                 speeds_read = Some(speeds);
                 info
             }
-            "interactions" => {
-                let speeds = match speeds_read.take() {
-                    Some(s) => s,
-                    None => crate::risk::load_speeds(&ctx, "speeds_v").await?,
+            "pet" => {
+                let speeds = speeds_read.as_ref().ok_or_else(|| missing("pet"))?;
+                let trajs = match trajectories.take() {
+                    Some(t) => t,
+                    None => speeds.trajectories(),
                 };
+                pet_events = observed_pet(&trajs, &params.pet, threads);
+                trajectories = Some(trajs);
+                let batch = pet_batch(&pet_events, version)?;
+                write_batch(&with_log_object_ids(&batch, speeds)?, &path)?
+            }
+            "interactions" => {
+                let speeds = speeds_read
+                    .as_ref()
+                    .ok_or_else(|| missing("interactions"))?;
                 let risk_relative = layout::derived_path("risk", version, watermark);
-                let (info, risk, stats) = crate::risk::derive_interactions_and_risk(
-                    &speeds,
+                let (info, risk, stats, samples) = crate::risk::derive_interactions_and_risk(
+                    speeds,
                     params,
                     version,
                     &path,
@@ -158,7 +162,7 @@ pub async fn derive_with_site(
                 )?;
                 instant_stats = Some(stats);
                 risk_info = Some(risk);
-                speeds_read = Some(speeds);
+                conflict_samples = samples;
                 info
             }
             "risk" => risk_info
@@ -167,7 +171,7 @@ pub async fn derive_with_site(
             "occupancy_grid" => {
                 let speeds = speeds_read
                     .as_ref()
-                    .ok_or_else(|| QueryError::Internal("occupancy grid before speeds".into()))?;
+                    .ok_or_else(|| missing("occupancy grid"))?;
                 write_batch(
                     &crate::grid::occupancy_grid(speeds, params.grid.cell_m, version)?,
                     &path,
@@ -175,23 +179,26 @@ pub async fn derive_with_site(
             }
             v if SITE_VIEWS.contains(&v) => {
                 let geometry = site.expect("site views only with a site");
+                let speeds = speeds_read.as_ref().ok_or_else(|| missing("site views"))?;
                 if site_views.is_none() {
                     let trajs = match trajectories.take() {
                         Some(t) => t,
-                        None => load_trajectories(&ctx).await?,
+                        None => speeds.trajectories(),
                     };
-                    let samples = load_conflict_samples(&ctx, params).await?;
                     site_views = Some(movements::site_views(
                         geometry,
                         &trajs,
-                        &samples,
+                        &conflict_samples,
                         &pet_events,
                         params,
                     ));
                     trajectories = Some(trajs);
                 }
                 let views = site_views.as_ref().expect("computed above");
-                write_batch(&views.batch(v, version)?, &path)?
+                write_batch(
+                    &with_log_object_ids(&views.batch(v, version)?, speeds)?,
+                    &path,
+                )?
             }
             _ => {
                 let sql = match view {
@@ -242,47 +249,6 @@ pub async fn write_df(df: DataFrame, path: &Path) -> Result<FileInfo> {
         writer.write(&batch?)?;
     }
     Ok(writer.finish()?)
-}
-
-/// Reads `positions` as trajectories, one per (site, object), samples in time order.
-pub async fn load_trajectories(ctx: &SessionContext) -> Result<Vec<Trajectory>> {
-    let batches = ctx
-        .sql("SELECT site, object_id, class, t_s, x_m, y_m FROM positions ORDER BY site, object_id, t_s")
-        .await?
-        .collect()
-        .await?;
-    let mut out: Vec<Trajectory> = Vec::new();
-    for b in &batches {
-        let col = |i: usize| b.column(i);
-        let site = downcast::<StringArray>(col(0))?;
-        let object = downcast::<Int64Array>(col(1))?;
-        let class = downcast::<StringArray>(col(2))?;
-        let (t, x, y) = (
-            downcast::<Float64Array>(col(3))?,
-            downcast::<Float64Array>(col(4))?,
-            downcast::<Float64Array>(col(5))?,
-        );
-        for i in 0..b.num_rows() {
-            let same = out
-                .last()
-                .is_some_and(|tr| tr.object_id == object.value(i) && tr.site == site.value(i));
-            if !same {
-                out.push(Trajectory {
-                    site: site.value(i).to_owned(),
-                    object_id: object.value(i),
-                    class: class.value(i).to_owned(),
-                    t_s: Vec::new(),
-                    x_m: Vec::new(),
-                    y_m: Vec::new(),
-                });
-            }
-            let tr = out.last_mut().expect("pushed above");
-            tr.t_s.push(t.value(i));
-            tr.x_m.push(x.value(i));
-            tr.y_m.push(y.value(i));
-        }
-    }
-    Ok(out)
 }
 
 fn downcast<T: 'static>(a: &arrow::array::ArrayRef) -> Result<&T> {
@@ -344,39 +310,46 @@ fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
     Ok(writer.finish()?)
 }
 
-/// The interaction instants that can be conflicts (`ttc_s ≤ conflicts.ttc_max_s`)
-/// of the version being derived (`interactions_v`).
-async fn load_conflict_samples(
-    ctx: &SessionContext,
-    params: &FormulaParams,
-) -> Result<Vec<InteractionSample>> {
-    let sql = format!(
-        "SELECT site, object_a, object_b, t_s, ttc_s, pet_pred_s, speed_a_mps, speed_b_mps          FROM interactions_v WHERE ttc_s IS NOT NULL AND ttc_s <= CAST({:?} AS DOUBLE)          ORDER BY site, object_a, object_b, t_s",
-        params.conflicts.ttc_max_s
-    );
-    let batches = ctx.sql(&sql).await?.collect().await?;
-    let mut out = Vec::new();
-    for b in &batches {
-        let site = downcast::<StringArray>(b.column(0))?;
-        let (a, bb) = (
-            downcast::<Int64Array>(b.column(1))?,
-            downcast::<Int64Array>(b.column(2))?,
-        );
-        let f = |i: usize| downcast::<Float64Array>(b.column(i));
-        let (t, ttc, pet, sa, sb) = (f(3)?, f(4)?, f(5)?, f(6)?, f(7)?);
-        let opt = |c: &Float64Array, i: usize| (!c.is_null(i)).then(|| c.value(i));
-        for i in 0..b.num_rows() {
-            out.push(InteractionSample {
-                site: site.value(i).to_owned(),
-                object_a: a.value(i),
-                object_b: bb.value(i),
-                t_s: t.value(i),
-                ttc_s: opt(ttc, i),
-                pet_pred_s: opt(pet, i),
-                speed_a_mps: opt(sa, i),
-                speed_b_mps: opt(sb, i),
-            });
+/// `batch` with its object columns (`object_id`, `object_a`, `object_b`,
+/// `first_object`), which hold the derivation's object numbers, turned into the
+/// log's ids, and each object's run key appended (`run_key`, `run_key_a`,
+/// `run_key_b`): an object is (run_key, object_id) across writers.
+fn with_log_object_ids(
+    batch: &RecordBatch,
+    speeds: &crate::risk::SpeedSamples,
+) -> Result<RecordBatch> {
+    let schema = batch.schema();
+    let mut fields: Vec<Field> = Vec::new();
+    let mut columns: Vec<arrow::array::ArrayRef> = Vec::new();
+    let mut runs: Vec<(Field, arrow::array::ArrayRef)> = Vec::new();
+    for (field, column) in schema.fields().iter().zip(batch.columns()) {
+        let run_name = match field.name().as_str() {
+            "object_id" => Some("run_key"),
+            "object_a" => Some("run_key_a"),
+            "object_b" => Some("run_key_b"),
+            "first_object" => None,
+            _ => {
+                fields.push(field.as_ref().clone());
+                columns.push(column.clone());
+                continue;
+            }
+        };
+        let uids = downcast::<Int64Array>(column)?;
+        let ids: Int64Array = uids
+            .iter()
+            .map(|u| u.map(|u| speeds.log_object_id(u)))
+            .collect();
+        fields.push(field.as_ref().clone());
+        columns.push(Arc::new(ids));
+        if let Some(name) = run_name {
+            let keys: StringArray = uids.iter().map(|u| u.map(|u| speeds.run_key(u))).collect();
+            runs.push((Field::new(name, DataType::Utf8, true), Arc::new(keys)));
         }
     }
-    Ok(out)
+    for (field, column) in runs {
+        fields.push(field);
+        columns.push(column);
+    }
+    let schema = Arc::new(Schema::new_with_metadata(fields, schema.metadata().clone()));
+    Ok(RecordBatch::try_new(schema, columns)?)
 }

@@ -28,16 +28,13 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
 
-use arrow::array::{
-    Array, ArrayRef, Float64Array, Float64Builder, Int64Array, RecordBatch, StringArray,
-};
+use arrow::array::{ArrayRef, Float64Array, Float64Builder, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, RoadUserClass};
 use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
-use datafusion::prelude::SessionContext;
-use futures::StreamExt;
 
 use crate::kinematics;
+use crate::movements::InteractionSample;
 use crate::pet::Trajectory;
 use crate::{QueryError, Result};
 
@@ -46,10 +43,19 @@ const CHUNK_ROWS: usize = 1 << 18;
 
 /// The speeds of one formula version, column-wise. Strings are interned: `site[i]`
 /// indexes `sites`, `class[i]` indexes `classes`.
+///
+/// `object_id` is the derivation's own object number, unique across writers: object
+/// ids in the log are numbered by each writer, so an object is `(run_key, object_id)`
+/// in the dataset. `objects[uid]` gives the log's id and run back; the files written
+/// carry the log's ids (and the run key).
 #[derive(Debug, Default, Clone)]
 pub struct SpeedSamples {
     pub sites: Vec<String>,
     pub classes: Vec<String>,
+    /// Interned run keys.
+    pub runs: Vec<String>,
+    /// Per derivation object number: (the log's object id, index into `runs`).
+    pub objects: Vec<(i64, u32)>,
     pub site: Vec<u32>,
     pub class: Vec<u32>,
     pub object_id: Vec<i64>,
@@ -65,6 +71,16 @@ pub struct SpeedSamples {
 }
 
 impl SpeedSamples {
+    /// The log's object id of derivation object `uid`.
+    pub fn log_object_id(&self, uid: i64) -> i64 {
+        self.objects[uid as usize].0
+    }
+
+    /// The run key of derivation object `uid`.
+    pub fn run_key(&self, uid: i64) -> &str {
+        &self.runs[self.objects[uid as usize].1 as usize]
+    }
+
     pub fn len(&self) -> usize {
         self.t_s.len()
     }
@@ -73,9 +89,9 @@ impl SpeedSamples {
         self.t_s.is_empty()
     }
 
-    /// The positions as trajectories, one per (site, object), in the order of
-    /// `ORDER BY site, object_id, t_s` (what [`crate::derive::load_trajectories`]
-    /// reads): the speeds carry every position, so PET need not sort them again.
+    /// The positions as trajectories, one per object (in the derivation's object
+    /// numbers), ordered by site, the log's object id, run key and time: the speeds
+    /// carry every position in that order, so PET need not sort them again.
     pub fn trajectories(&self) -> Vec<Trajectory> {
         let mut by_name: Vec<u32> = (0..self.sites.len() as u32).collect();
         by_name.sort_by(|&a, &b| self.sites[a as usize].cmp(&self.sites[b as usize]));
@@ -119,95 +135,6 @@ impl SpeedSamples {
     }
 }
 
-/// Interns consecutive equal strings cheaply (speeds arrive grouped by object).
-struct Interner {
-    index: std::collections::HashMap<String, u32>,
-    last: Option<(String, u32)>,
-}
-
-impl Interner {
-    fn new() -> Self {
-        Interner {
-            index: Default::default(),
-            last: None,
-        }
-    }
-
-    fn get(&mut self, s: &str, names: &mut Vec<String>) -> u32 {
-        if let Some((l, k)) = &self.last
-            && l == s
-        {
-            return *k;
-        }
-        let k = match self.index.get(s) {
-            Some(&k) => k,
-            None => {
-                let k = names.len() as u32;
-                names.push(s.to_owned());
-                self.index.insert(s.to_owned(), k);
-                k
-            }
-        };
-        self.last = Some((s.to_owned(), k));
-        k
-    }
-}
-
-fn downcast<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T> {
-    let a = b
-        .column_by_name(name)
-        .ok_or_else(|| QueryError::Internal(format!("no column {name}")))?;
-    a.as_any()
-        .downcast_ref::<T>()
-        .ok_or_else(|| QueryError::Internal(format!("unexpected type {} of {name}", a.data_type())))
-}
-
-/// Reads a speeds table (the `speeds` view's columns) into memory.
-pub async fn load_speeds(ctx: &SessionContext, table: &str) -> Result<SpeedSamples> {
-    let mut stream = ctx
-        .sql(&format!(
-            "SELECT site, object_id, class, t_s, x_m, y_m, vx_mps, vy_mps, speed_mps FROM {table}"
-        ))
-        .await?
-        .execute_stream()
-        .await?;
-    let mut out = SpeedSamples::default();
-    let (mut sites, mut classes) = (Interner::new(), Interner::new());
-    while let Some(batch) = stream.next().await {
-        let b = batch?;
-        let site = downcast::<StringArray>(&b, "site")?;
-        let class = downcast::<StringArray>(&b, "class")?;
-        let object = downcast::<Int64Array>(&b, "object_id")?;
-        let f = |n: &str| downcast::<Float64Array>(&b, n);
-        let (t, x, y, vx, vy, speed) = (
-            f("t_s")?,
-            f("x_m")?,
-            f("y_m")?,
-            f("vx_mps")?,
-            f("vy_mps")?,
-            f("speed_mps")?,
-        );
-        for i in 0..b.num_rows() {
-            out.site.push(sites.get(site.value(i), &mut out.sites));
-            out.class
-                .push(classes.get(class.value(i), &mut out.classes));
-        }
-        out.object_id.extend_from_slice(object.values());
-        out.t_s.extend_from_slice(t.values());
-        out.x_m.extend_from_slice(x.values());
-        out.y_m.extend_from_slice(y.values());
-        let value = |a: &Float64Array, i: usize| if a.is_valid(i) { a.value(i) } else { 0.0 };
-        for i in 0..b.num_rows() {
-            out.vx_mps.push(value(vx, i));
-            out.vy_mps.push(value(vy, i));
-            out.speed_mps.push(value(speed, i));
-            out.has_velocity.push(vx.is_valid(i) && vy.is_valid(i));
-            out.has_speed.push(speed.is_valid(i));
-        }
-    }
-    Ok(out)
-}
-
 /// Schema of the `interactions` view.
 pub fn interactions_schema() -> SchemaRef {
     let f = |n: &str, t: DataType| Field::new(n, t, true);
@@ -227,6 +154,8 @@ pub fn interactions_schema() -> SchemaRef {
         f("speed_a_mps", DataType::Float64),
         f("speed_b_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
+        f("run_key_a", DataType::Utf8),
+        f("run_key_b", DataType::Utf8),
     ]))
 }
 
@@ -247,6 +176,7 @@ pub fn risk_schema() -> SchemaRef {
         f("p_s", DataType::Float64),
         f("n_users", DataType::Int64),
         f("formula_version", DataType::Int64),
+        f("run_key", DataType::Utf8),
     ]))
 }
 
@@ -264,6 +194,8 @@ pub struct InstantStats {
 /// Formula constants the pass uses, resolved once.
 struct Constants {
     radius_m: f64,
+    /// Interactions with a TTC up to this are kept in memory for the conflicts.
+    conflict_ttc_max_s: f64,
     collision_m: f64,
     horizon_s: f64,
     theta: [f64; 5],
@@ -283,6 +215,7 @@ impl Constants {
         let r = &p.risk;
         Constants {
             radius_m: p.interactions.radius_m,
+            conflict_ttc_max_s: p.conflicts.ttc_max_s,
             collision_m: p.ttc.collision_distance_m,
             horizon_s: p.ttc.horizon_s,
             theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
@@ -523,7 +456,12 @@ fn chunk(
     order: &[u32],
     groups: &[(usize, usize)],
     version: i64,
-) -> Result<(RecordBatch, RecordBatch, InstantStats)> {
+) -> Result<(
+    RecordBatch,
+    RecordBatch,
+    InstantStats,
+    Vec<InteractionSample>,
+)> {
     let mut out_i = InteractionCols::default();
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
@@ -540,9 +478,36 @@ fn chunk(
         });
         instant(s, c, &rows, &mut acc, &mut out_i, &mut out_r, &mut stats);
     }
+    // The interactions the conflicts may use, in derivation object numbers.
+    let mut samples = Vec::new();
+    for k in 0..out_i.t_s.len() {
+        if out_i.ttc_s[k].is_some_and(|t| t <= c.conflict_ttc_max_s) {
+            samples.push(InteractionSample {
+                site: s.sites[out_i.site[k] as usize].clone(),
+                object_a: out_i.object_a[k],
+                object_b: out_i.object_b[k],
+                t_s: out_i.t_s[k],
+                ttc_s: out_i.ttc_s[k],
+                pet_pred_s: out_i.pet_pred_s[k],
+                speed_a_mps: out_i.speed_a_mps[k],
+                speed_b_mps: out_i.speed_b_mps[k],
+            });
+        }
+    }
     let strs = |names: &[String], idx: &[u32]| -> ArrayRef {
         Arc::new(StringArray::from_iter_values(
             idx.iter().map(|&k| names[k as usize].as_str()),
+        ))
+    };
+    // The files carry the log's object ids and the run keys.
+    let log_ids = |uids: &[i64]| -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(
+            uids.iter().map(|&u| s.log_object_id(u)),
+        ))
+    };
+    let run_keys = |uids: &[i64]| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(
+            uids.iter().map(|&u| s.run_key(u)),
         ))
     };
     let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
@@ -559,8 +524,8 @@ fn chunk(
         interactions_schema(),
         vec![
             strs(&s.sites, &out_i.site),
-            i64s(out_i.object_a),
-            i64s(out_i.object_b),
+            log_ids(&out_i.object_a),
+            log_ids(&out_i.object_b),
             strs(&s.classes, &out_i.class_a),
             strs(&s.classes, &out_i.class_b),
             f(out_i.t_s),
@@ -573,16 +538,19 @@ fn chunk(
             opt(&out_i.speed_a_mps),
             opt(&out_i.speed_b_mps),
             Arc::new(Int64Array::from_value(version, n_i)),
+            run_keys(&out_i.object_a),
+            run_keys(&out_i.object_b),
         ],
     )?;
     let rows = &out_r.row;
     let pick_u32 = |col: &[u32]| -> Vec<u32> { rows.iter().map(|&r| col[r as usize]).collect() };
     let n_r = rows.len();
+    let uids: Vec<i64> = rows.iter().map(|&r| s.object_id[r as usize]).collect();
     let risk = RecordBatch::try_new(
         risk_schema(),
         vec![
             strs(&s.sites, &pick_u32(&s.site)),
-            i64s(rows.iter().map(|&r| s.object_id[r as usize]).collect()),
+            log_ids(&uids),
             strs(&s.classes, &pick_u32(&s.class)),
             f(rows.iter().map(|&r| s.t_s[r as usize]).collect()),
             f(out_r.phi),
@@ -594,9 +562,10 @@ fn chunk(
             f(out_r.p_s),
             i64s(out_r.n_users),
             Arc::new(Int64Array::from_value(version, n_r)),
+            run_keys(&uids),
         ],
     )?;
-    Ok((interactions, risk, stats))
+    Ok((interactions, risk, stats, samples))
 }
 
 /// The instants of `s`: row indices grouped by (site, millisecond), instants in
@@ -631,6 +600,9 @@ fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
 
 /// Computes `interactions` and `risk` for `s` and writes them to the two paths.
 /// `workers` threads compute; the calling thread writes, chunk by chunk in order.
+/// Also returns the interactions with a TTC up to `conflicts.ttc_max_s` (what the
+/// conflicts read), in `s`'s object numbers and ordered by site, pair and time.
+#[allow(clippy::type_complexity)]
 pub fn derive_interactions_and_risk(
     s: &SpeedSamples,
     params: &FormulaParams,
@@ -638,7 +610,7 @@ pub fn derive_interactions_and_risk(
     interactions_path: &Path,
     risk_path: &Path,
     workers: usize,
-) -> Result<(FileInfo, FileInfo, InstantStats)> {
+) -> Result<(FileInfo, FileInfo, InstantStats, Vec<InteractionSample>)> {
     let c = Constants::new(params, &s.classes);
     let (order, groups) = instants(s);
     // Chunks of whole instants, about CHUNK_ROWS rows each.
@@ -657,7 +629,13 @@ pub fn derive_interactions_and_risk(
     let (mut fr, er) = AtomicParquetWriter::create(risk_path, risk_schema())?.into_row_groups()?;
     let mut stats = InstantStats::default();
     let workers = workers.max(1);
-    type Encoded = (EncodedRowGroup, EncodedRowGroup, InstantStats);
+    type Encoded = (
+        EncodedRowGroup,
+        EncodedRowGroup,
+        InstantStats,
+        Vec<InteractionSample>,
+    );
+    let mut samples = Vec::new();
     std::thread::scope(|scope| -> Result<()> {
         let (tx, rx) = sync_channel::<(usize, Result<Encoded>)>(2 * workers);
         for w in 0..workers {
@@ -668,8 +646,8 @@ pub fn derive_interactions_and_risk(
                 .spawn_scoped(scope, move || {
                     for k in (w..chunks.len()).step_by(workers) {
                         let encoded = chunk(s, c, order, chunks[k], version).and_then(
-                            |(bi, br, st)| -> Result<Encoded> {
-                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st))
+                            |(bi, br, st, sa)| -> Result<Encoded> {
+                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa))
                             },
                         );
                         if tx.send((k, encoded)).is_err() {
@@ -684,9 +662,10 @@ pub fn derive_interactions_and_risk(
         let mut next = 0;
         for (k, result) in rx {
             pending.insert(k, result?);
-            while let Some((gi, gr, st)) = pending.remove(&next) {
+            while let Some((gi, gr, st, sa)) = pending.remove(&next) {
                 fi.append(gi)?;
                 fr.append(gr)?;
+                samples.extend(sa);
                 stats.pairs_examined += st.pairs_examined;
                 stats.interactions += st.interactions;
                 stats.risk_rows += st.risk_rows;
@@ -695,5 +674,10 @@ pub fn derive_interactions_and_risk(
         }
         Ok(())
     })?;
-    Ok((fi.finish()?, fr.finish()?, stats))
+    samples.sort_by(|a, b| {
+        (&a.site, a.object_a, a.object_b)
+            .cmp(&(&b.site, b.object_a, b.object_b))
+            .then(a.t_s.total_cmp(&b.t_s))
+    });
+    Ok((fi.finish()?, fr.finish()?, stats, samples))
 }

@@ -2,7 +2,8 @@
 //!
 //! Definition (the SQL formulation, [`crate::views::speeds_sql`], is kept as the
 //! reference and for other engines; the query crate's tests check both agree): per
-//! (site, object), samples ordered by `t_s`, velocity by backward difference over
+//! object — (site, run_key, object_id), since each writer's log numbers its own
+//! objects — samples ordered by `t_s`, velocity by backward difference over
 //! `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀), with t₀ the earliest sample
 //! in [t − window − 1 µs, t]; NULL when t₀ = t (a track's first sample).
 //!
@@ -42,6 +43,7 @@ pub fn speeds_schema() -> SchemaRef {
         f("vy_mps", DataType::Float64),
         f("speed_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
+        f("run_key", DataType::Utf8),
     ]))
 }
 
@@ -50,8 +52,10 @@ pub fn speeds_schema() -> SchemaRef {
 struct Positions {
     sites: Vec<String>,
     classes: Vec<String>,
+    runs: Vec<String>,
     site: Vec<u32>,
     class: Vec<u32>,
+    run: Vec<u32>,
     object_id: Vec<i64>,
     t_s: Vec<f64>,
     x_m: Vec<f64>,
@@ -96,18 +100,20 @@ fn intern(
 async fn load_positions(ctx: &SessionContext, table: &str) -> Result<Positions> {
     let mut stream = ctx
         .sql(&format!(
-            "SELECT site, object_id, class, t_s, x_m, y_m FROM {table}"
+            "SELECT site, object_id, class, t_s, x_m, y_m, coalesce(run_key, '') AS run_key FROM {table}"
         ))
         .await?
         .execute_stream()
         .await?;
     let mut p = Positions::default();
-    let (mut site_index, mut class_index) = (Default::default(), Default::default());
-    let (mut last_site, mut last_class) = (None, None);
+    let (mut site_index, mut class_index, mut run_index) =
+        (Default::default(), Default::default(), Default::default());
+    let (mut last_site, mut last_class, mut last_run) = (None, None, None);
     while let Some(batch) = stream.next().await {
         let b = batch?;
         let site = column::<StringArray>(&b, "site")?;
         let class = column::<StringArray>(&b, "class")?;
+        let run = column::<StringArray>(&b, "run_key")?;
         let object = column::<Int64Array>(&b, "object_id")?;
         let (t, x, y) = (
             column::<Float64Array>(&b, "t_s")?,
@@ -139,6 +145,12 @@ async fn load_positions(ctx: &SessionContext, table: &str) -> Result<Positions> 
                 &mut class_index,
                 &mut last_class,
             ));
+            p.run.push(intern(
+                run.value(i),
+                &mut p.runs,
+                &mut run_index,
+                &mut last_run,
+            ));
         }
         p.object_id.extend_from_slice(object.values());
         p.t_s.extend_from_slice(t.values());
@@ -166,20 +178,30 @@ pub async fn compute_speeds(
     Ok(speeds_of(p, window_s))
 }
 
-fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
-    // Sites in name order.
-    let mut by_name: Vec<u32> = (0..p.sites.len() as u32).collect();
-    by_name.sort_by(|&a, &b| p.sites[a as usize].cmp(&p.sites[b as usize]));
-    let mut rank = vec![0u32; p.sites.len()];
+/// `names` in name order, and each interned index's rank in that order.
+fn name_order(names: &[String]) -> (Vec<String>, Vec<u32>) {
+    let mut by_name: Vec<u32> = (0..names.len() as u32).collect();
+    by_name.sort_by(|&a, &b| names[a as usize].cmp(&names[b as usize]));
+    let mut rank = vec![0u32; names.len()];
     for (r, &k) in by_name.iter().enumerate() {
         rank[k as usize] = r as u32;
     }
+    let sorted = by_name.iter().map(|&k| names[k as usize].clone()).collect();
+    (sorted, rank)
+}
+
+fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
+    // Sites and runs in name order.
+    let (sites, rank) = name_order(&p.sites);
+    let (runs, run_rank) = name_order(&p.runs);
     let n = p.t_s.len();
-    let mut keys: Vec<(u32, i64, i64, u32)> = (0..n)
+    // An object is (site, object id, run): the log's ids are per writer.
+    let mut keys: Vec<(u32, i64, u32, i64, u32)> = (0..n)
         .map(|i| {
             (
                 rank[p.site[i] as usize],
                 p.object_id[i],
+                run_rank[p.run[i] as usize],
                 total_order_key(p.t_s[i]),
                 i as u32,
             )
@@ -192,11 +214,9 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     // As the SQL's RANGE frame: the first sample with t ≥ t_i − w.
     let w = window_s + 1e-6;
     let mut s = SpeedSamples {
-        sites: by_name
-            .iter()
-            .map(|&k| p.sites[k as usize].clone())
-            .collect(),
+        sites,
         classes: p.classes.clone(),
+        runs,
         ..Default::default()
     };
     s.site.reserve(n);
@@ -214,24 +234,26 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     }
     let mut start = 0;
     while start < n {
-        let (site, object) = (keys[start].0, keys[start].1);
+        let (site, object, run) = (keys[start].0, keys[start].1, keys[start].2);
         let mut end = start + 1;
-        while end < n && keys[end].0 == site && keys[end].1 == object {
+        while end < n && (keys[end].0, keys[end].1, keys[end].2) == (site, object, run) {
             end += 1;
         }
+        let uid = s.objects.len() as i64;
+        s.objects.push((object, run));
         let mut first = start;
         for k in start..end {
-            let i = keys[k].3 as usize;
+            let i = keys[k].4 as usize;
             let t = p.t_s[i];
-            while p.t_s[keys[first].3 as usize] < t - w {
+            while p.t_s[keys[first].4 as usize] < t - w {
                 first += 1;
             }
-            let j = keys[first].3 as usize;
+            let j = keys[first].4 as usize;
             let t0 = p.t_s[j];
             let (x, y) = (p.x_m[i], p.y_m[i]);
             s.site.push(site);
             s.class.push(p.class[i]);
-            s.object_id.push(object);
+            s.object_id.push(uid);
             s.t_s.push(t);
             s.x_m.push(x);
             s.y_m.push(y);
@@ -277,7 +299,9 @@ pub fn speeds_batch(
         speeds_schema(),
         vec![
             strs(&s.sites, &s.site[r.clone()]),
-            Arc::new(Int64Array::from(s.object_id[r.clone()].to_vec())),
+            Arc::new(Int64Array::from_iter_values(
+                s.object_id[r.clone()].iter().map(|&u| s.log_object_id(u)),
+            )),
             strs(&s.classes, &s.class[r.clone()]),
             f(&s.t_s[r.clone()]),
             f(&s.x_m[r.clone()]),
@@ -286,6 +310,9 @@ pub fn speeds_batch(
             with_nulls(&s.vy_mps[r.clone()]),
             with_nulls(&s.speed_mps[r.clone()]),
             Arc::new(Int64Array::from_value(version, r.len())),
+            Arc::new(StringArray::from_iter_values(
+                s.object_id[r.clone()].iter().map(|&u| s.run_key(u)),
+            )),
         ],
     )?)
 }
@@ -322,11 +349,13 @@ mod tests {
         let mut p = Positions {
             sites: vec!["b".into(), "a".into()],
             classes: vec!["pedestrian".into()],
+            runs: vec!["run".into()],
             ..Default::default()
         };
         for &(site, object, t, x) in rows {
             p.site.push(if site == "b" { 0 } else { 1 });
             p.class.push(0);
+            p.run.push(0);
             p.object_id.push(object);
             p.t_s.push(t);
             p.x_m.push(x);

@@ -42,30 +42,31 @@ fn lit(v: f64) -> String {
 /// `(run_key, object_id)`: object and calibration ids are numbered by each writer's
 /// log, so another writer's object with the same id is another object.
 pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
-    SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'import' AS source FROM trajectory_points \
+    SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'import' AS source FROM trajectory_points \
     UNION ALL \
-    SELECT site, object_id, class, t_s, x_m, y_m, run_id, 'video' AS source FROM ( \
+    SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'video' AS source FROM ( \
       SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY run_key, object_id) AS newest_calibration \
       FROM world_points WHERE run_id NOT IN (SELECT run_id FROM fused_camera_runs)) \
     WHERE coalesce(calibration_id, -1) = newest_calibration";
 
 /// Velocity by backward difference over `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀)
 /// with t₀ the earliest sample in [t − window, t]. NULL for a track's first sample.
+/// An object is (site, run_key, object_id): each writer's log numbers its own.
 pub fn speeds_sql(p: &FormulaParams, version: i64) -> String {
     // A micro-second of slack so that a sample exactly window_s earlier is inside.
     // RANGE offsets must be plain numeric literals.
     let w = format!("{:?}", p.speed.window_s + 1e-6);
     let over = format!(
-        "OVER (PARTITION BY site, object_id ORDER BY t_s RANGE BETWEEN {w} PRECEDING AND CURRENT ROW)"
+        "OVER (PARTITION BY site, run_key, object_id ORDER BY t_s RANGE BETWEEN {w} PRECEDING AND CURRENT ROW)"
     );
     format!(
         "SELECT site, object_id, class, t_s, x_m, y_m, vx_mps, vy_mps, \
                 sqrt(vx_mps * vx_mps + vy_mps * vy_mps) AS speed_mps, \
-                CAST({version} AS BIGINT) AS formula_version \
-         FROM (SELECT site, object_id, class, t_s, x_m, y_m, \
+                CAST({version} AS BIGINT) AS formula_version, run_key \
+         FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, \
                  CASE WHEN t_s > t0_s THEN (x_m - x0_m) / (t_s - t0_s) END AS vx_mps, \
                  CASE WHEN t_s > t0_s THEN (y_m - y0_m) / (t_s - t0_s) END AS vy_mps \
-               FROM (SELECT site, object_id, class, t_s, x_m, y_m, \
+               FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, \
                        first_value(t_s) {over} AS t0_s, \
                        first_value(x_m) {over} AS x0_m, \
                        first_value(y_m) {over} AS y0_m \
@@ -84,7 +85,7 @@ pub fn occupancy_grid_sql(p: &FormulaParams, version: i64) -> String {
                 {c} AS cell_m, CAST({version} AS BIGINT) AS formula_version \
          FROM (SELECT site, class, CAST(floor(x_m / {c}) AS BIGINT) AS cell_x, \
                       CAST(floor(y_m / {c}) AS BIGINT) AS cell_y, \
-                      count(DISTINCT object_id) AS users, count(*) AS observations \
+                      count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations \
                FROM positions GROUP BY site, class, cell_x, cell_y)"
     )
 }
@@ -96,7 +97,7 @@ pub fn counts_sql(p: &FormulaParams, version: i64) -> String {
         "SELECT site, class, to_timestamp_millis(CAST(round(interval_start_s * 1000.0) AS BIGINT)) AS interval_start, \
                 interval_start_s, {i} AS interval_s, users, observations, CAST({version} AS BIGINT) AS formula_version \
          FROM (SELECT site, class, floor(t_s / {i}) * {i} AS interval_start_s, \
-                      count(DISTINCT object_id) AS users, count(*) AS observations \
+                      count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations \
                FROM positions GROUP BY site, class, floor(t_s / {i}) * {i})"
     )
 }

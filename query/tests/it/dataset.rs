@@ -275,3 +275,70 @@ fn one_object_id_in_two_writers_logs_keeps_both_objects_positions() {
         "writer b's object"
     );
 }
+
+/// Two jobs with fresh logs for two hours of one site both number their objects
+/// from one. Derived over the dataset, each (run_key, object_id) is its own user: the
+/// occupancy grid counts both pedestrians that crossed the origin's cell, the speeds
+/// restart for each, and every derived row names its run.
+#[test]
+fn derived_views_keep_two_writers_objects_of_one_id_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = Dataset::local(&dir.path().join("dataset")).unwrap();
+    let mut stores = Vec::new();
+    for (writer, t0) in [("a", 0.0), ("b", 3600.0)] {
+        let mut store = Store::open(&dir.path().join(writer)).unwrap();
+        store.set_dataset(dataset.clone());
+        import(&mut store, "s", t0);
+        store.seal().unwrap();
+        stores.push(store);
+    }
+    let store = &mut stores[1];
+    derive(store, &FormulaParams::default());
+    let one = |sql: &str| -> i64 {
+        let b = query(store, sql);
+        b[0].column(0)
+            .as_any()
+            .downcast_ref::<arrow::array::Int64Array>()
+            .unwrap()
+            .value(0)
+    };
+    assert_eq!(
+        one("SELECT count(DISTINCT run_key) AS n FROM positions WHERE object_id = 1"),
+        2,
+        "both logs have an object 1"
+    );
+    assert_eq!(
+        one(
+            "SELECT users FROM occupancy_grid WHERE class = 'pedestrian' AND cell_x = 0 AND cell_y = 0"
+        ),
+        2,
+        "two pedestrians crossed the origin's cell"
+    );
+    assert_eq!(
+        one("SELECT count(*) AS n FROM speeds WHERE object_id = 1 AND speed_mps IS NULL"),
+        2,
+        "each object's first sample has no speed"
+    );
+    assert_eq!(
+        one("SELECT count(DISTINCT run_key) AS n FROM speeds WHERE object_id = 1"),
+        2
+    );
+    for (view, column) in [
+        ("risk", "run_key"),
+        ("interactions", "run_key_a"),
+        ("interactions", "run_key_b"),
+    ] {
+        assert_eq!(
+            one(&format!(
+                "SELECT count(*) AS n FROM {view} WHERE {column} IS NULL OR {column} = ''"
+            )),
+            0,
+            "{view}.{column} names the run"
+        );
+    }
+    assert_eq!(
+        one("SELECT sum(users) AS n FROM counts WHERE class = 'pedestrian'"),
+        2,
+        "one pedestrian per hour"
+    );
+}
