@@ -342,8 +342,16 @@ fn with_log_object_ids(
         fields.push(field.as_ref().clone());
         columns.push(Arc::new(ids));
         if let Some(name) = run_name {
-            let keys: StringArray = uids.iter().map(|u| u.map(|u| speeds.run_key(u))).collect();
-            runs.push((Field::new(name, DataType::Utf8, true), Arc::new(keys)));
+            if uids.null_count() > 0 {
+                return Err(QueryError::Internal(format!(
+                    "{} has NULL objects",
+                    field.name()
+                )));
+            }
+            runs.push((
+                Field::new(name, crate::risk::run_key_type(), true),
+                crate::risk::run_key_column(speeds, uids.values()),
+            ));
         }
     }
     for (field, column) in runs {

@@ -154,8 +154,8 @@ pub fn interactions_schema() -> SchemaRef {
         f("speed_a_mps", DataType::Float64),
         f("speed_b_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
-        f("run_key_a", DataType::Utf8),
-        f("run_key_b", DataType::Utf8),
+        f("run_key_a", run_key_type()),
+        f("run_key_b", run_key_type()),
     ]))
 }
 
@@ -176,8 +176,26 @@ pub fn risk_schema() -> SchemaRef {
         f("p_s", DataType::Float64),
         f("n_users", DataType::Int64),
         f("formula_version", DataType::Int64),
-        f("run_key", DataType::Utf8),
+        f("run_key", run_key_type()),
     ]))
+}
+
+/// Run keys in derived files: dictionary-encoded (a file has few runs and each key
+/// is 64 characters); engines read them as strings.
+pub fn run_key_type() -> DataType {
+    DataType::Dictionary(Box::new(DataType::Int32), Box::new(DataType::Utf8))
+}
+
+/// The run keys of derivation objects `uids`, as a [`run_key_type`] column.
+pub fn run_key_column(s: &SpeedSamples, uids: &[i64]) -> ArrayRef {
+    let keys = arrow::array::Int32Array::from_iter_values(
+        uids.iter().map(|&u| s.objects[u as usize].1 as i32),
+    );
+    let values: ArrayRef = Arc::new(StringArray::from_iter_values(s.runs.iter()));
+    Arc::new(
+        arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
+            .expect("every object's run is interned"),
+    )
 }
 
 /// How much work the pass did.
@@ -505,11 +523,7 @@ fn chunk(
             uids.iter().map(|&u| s.log_object_id(u)),
         ))
     };
-    let run_keys = |uids: &[i64]| -> ArrayRef {
-        Arc::new(StringArray::from_iter_values(
-            uids.iter().map(|&u| s.run_key(u)),
-        ))
-    };
+    let run_keys = |uids: &[i64]| run_key_column(s, uids);
     let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
     let opt = |v: &[Option<f64>]| -> ArrayRef {
         let mut b = Float64Builder::with_capacity(v.len());

@@ -43,7 +43,7 @@ pub fn speeds_schema() -> SchemaRef {
         f("vy_mps", DataType::Float64),
         f("speed_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
-        f("run_key", DataType::Utf8),
+        f("run_key", crate::risk::run_key_type()),
     ]))
 }
 
@@ -310,9 +310,7 @@ pub fn speeds_batch(
             with_nulls(&s.vy_mps[r.clone()]),
             with_nulls(&s.speed_mps[r.clone()]),
             Arc::new(Int64Array::from_value(version, r.len())),
-            Arc::new(StringArray::from_iter_values(
-                s.object_id[r.clone()].iter().map(|&u| s.run_key(u)),
-            )),
+            crate::risk::run_key_column(s, &s.object_id[r.clone()]),
         ],
     )?)
 }
