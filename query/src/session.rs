@@ -5,7 +5,7 @@
 //! |---|---|
 //! | `trajectory_points`, `world_points` | sealed segments the dataset's manifests name; partition columns `site`, `date`, `camera` |
 //! | `positions` | view: every ground-plane position (per-camera runs of a fused run excluded: the fused run's points stand for them) |
-//! | `fused_camera_runs` | run_id of every per-camera run some fused run combines |
+//! | `fused_camera_runs` | run_key of every per-camera run some fused run combines |
 //! | `formula_sets` | formula_version, params_sha256, params_json |
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
 //! | `VIEW` | the selected formula version (default: the newest derived) |
@@ -127,13 +127,13 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
     // Per-camera runs combined by a fused run: their single-view world points stay
     // queryable in `world_points`, but `positions` takes the fused ones instead.
     let fused_inputs = Arc::new(Schema::new(vec![Field::new(
-        "run_id",
-        DataType::Int64,
+        "run_key",
+        DataType::Utf8,
         false,
     )]));
     let runs = RecordBatch::try_new(
         fused_inputs.clone(),
-        vec![Arc::new(Int64Array::from(store.fused_camera_runs()?))],
+        vec![Arc::new(StringArray::from(store.fused_camera_runs()?))],
     )?;
     let table = MemTable::try_new(fused_inputs, vec![vec![runs]])?;
     ctx.register_table("fused_camera_runs", Arc::new(table))?;

@@ -46,7 +46,7 @@ pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
     UNION ALL \
     SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'video' AS source FROM ( \
       SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY run_key, object_id) AS newest_calibration \
-      FROM world_points WHERE run_id NOT IN (SELECT run_id FROM fused_camera_runs)) \
+      FROM world_points WHERE coalesce(run_key, '') NOT IN (SELECT run_key FROM fused_camera_runs)) \
     WHERE coalesce(calibration_id, -1) = newest_calibration";
 
 /// Velocity by backward difference over `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀)

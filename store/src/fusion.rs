@@ -167,16 +167,21 @@ impl Store {
         })
     }
 
-    /// The per-camera runs that are inputs of some fused run: their world points are
-    /// single-view and superseded by the fused run's (see `positions`).
-    pub fn fused_camera_runs(&self) -> Result<Vec<i64>> {
+    /// The run keys of the per-camera runs that are inputs of some fused run: their
+    /// world points are single-view and superseded by the fused run's (see
+    /// `positions`). Run keys, not ids: the dataset may hold other writers' runs.
+    pub fn fused_camera_runs(&self) -> Result<Vec<String>> {
         let sql = sql_error(self.log_path());
         let mut stmt = self
             .conn_ref()
-            .prepare("SELECT DISTINCT camera_run_id FROM fusion_inputs ORDER BY camera_run_id")
+            .prepare(
+                "SELECT DISTINCT r.run_key FROM fusion_inputs f JOIN runs r ON r.run_id = f.camera_run_id \
+                 ORDER BY r.run_key",
+            )
             .map_err(&sql)?;
         let rows = stmt.query_map([], |r| r.get(0)).map_err(&sql)?;
-        rows.collect::<rusqlite::Result<Vec<i64>>>().map_err(&sql)
+        rows.collect::<rusqlite::Result<Vec<String>>>()
+            .map_err(&sql)
     }
 
     /// The fused run's inputs (empty for any other run).

@@ -46,7 +46,7 @@ for table, schema in empty.items():
 # DataFusion's to_timestamp_millis is Spark's timestamp_millis.
 # `positions` leaves out camera runs that a fused run stands for. That list lives in the
 # log, not the dataset; this dataset holds imports only, so it is empty here.
-spark.sql("CREATE OR REPLACE TEMPORARY VIEW fused_camera_runs AS SELECT CAST(1 AS BIGINT) AS run_id WHERE 1 = 0")
+spark.sql("CREATE OR REPLACE TEMPORARY VIEW fused_camera_runs AS SELECT CAST('' AS STRING) AS run_key WHERE 1 = 0")
 spark.sql(positions_sql.replace("CREATE VIEW", "CREATE TEMPORARY VIEW", 1))
 
 def close(a, b):
