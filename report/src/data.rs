@@ -207,7 +207,7 @@ pub(crate) async fn load_grid(
             format!(
                 "SELECT class, CAST(floor(x_m / {c}) AS BIGINT) AS cell_x, \
                         CAST(floor(y_m / {c}) AS BIGINT) AS cell_y, \
-                        count(DISTINCT object_id) AS users, count(*) AS observations \
+                        count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations \
                  FROM positions WHERE site = {s} AND t_s >= {a} AND t_s < {b}{class_filter} \
                  GROUP BY class, CAST(floor(x_m / {c}) AS BIGINT), CAST(floor(y_m / {c}) AS BIGINT)",
                 s = quote(site),

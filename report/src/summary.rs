@@ -216,7 +216,7 @@ pub async fn summary_with(
     let b = data::sql(
         session,
         &format!(
-            "SELECT class, count(DISTINCT object_id) AS users, count(*) AS observations, \
+            "SELECT class, count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations, \
                     min(t_s) AS t0, max(t_s) AS t1 \
              FROM positions WHERE site = {s} GROUP BY class"
         ),
@@ -261,7 +261,7 @@ pub async fn summary_with(
         session,
         &format!(
             "SELECT floor(t_s / {i}) * {i} AS interval_start_s, class, \
-                    count(DISTINCT object_id) AS users, count(*) AS observations \
+                    count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations \
              FROM positions WHERE site = {s} GROUP BY floor(t_s / {i}) * {i}, class"
         ),
     )

@@ -88,25 +88,31 @@ pub(crate) async fn load_tracks(
     let batches = data::sql(
         session,
         &format!(
-            "SELECT object_id, class, t_s, x_m, y_m FROM positions WHERE {filter} \
-             ORDER BY object_id, t_s"
+            "SELECT object_id, coalesce(run_key, '') AS run_key, class, t_s, x_m, y_m \
+             FROM positions WHERE {filter} ORDER BY run_key, object_id, t_s"
         ),
     )
     .await?;
+    // An object is (run_key, object_id): each writer's log numbers its own.
     let ids = data::i64s_nn(&batches, "object_id")?;
+    let runs: Vec<String> = data::strs(&batches, "run_key")?
+        .into_iter()
+        .map(Option::unwrap_or_default)
+        .collect();
     let classes = data::classes(&batches, "class")?;
     let ts = data::f64s_nn(&batches, "t_s")?;
     let xs = data::f64s_nn(&batches, "x_m")?;
     let ys = data::f64s_nn(&batches, "y_m")?;
     let mut tracks: Vec<Track> = Vec::new();
-    let mut last_id = None;
+    let mut last_id: Option<(&str, i64)> = None;
     for i in 0..ids.len() {
-        if last_id != Some(ids[i]) {
+        let id = (runs[i].as_str(), ids[i]);
+        if last_id != Some(id) {
             tracks.push(Track {
                 class: classes[i],
                 points: Vec::new(),
             });
-            last_id = Some(ids[i]);
+            last_id = Some(id);
         }
         if let Some(t) = tracks.last_mut() {
             t.points.push((ts[i], xs[i], ys[i]));
