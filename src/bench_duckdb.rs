@@ -67,15 +67,16 @@ pub fn run(
         let ctx = crosswatch_query::session::new_context();
         crosswatch_query::session::register_inputs(&ctx, store).await?;
         let (mut best_pass, mut best_sql) = (f64::INFINITY, f64::INFINITY);
-        let mut rows = 0;
+        let mut last = None;
         for _ in 0..runs {
             let t = Instant::now();
             let speeds =
                 crosswatch_query::speeds::compute_speeds(&ctx, "positions", window_s).await?;
             let batch = crosswatch_query::speeds::speeds_batch(&speeds, 0..speeds.len(), 1)?;
             best_pass = best_pass.min(t.elapsed().as_secs_f64());
-            rows = batch.num_rows() as u64;
-            drop((speeds, batch));
+            drop(speeds);
+            let rows = batch.num_rows() as u64;
+            last = Some(batch);
 
             let t = Instant::now();
             let batches = ctx.sql(&sql).await?.collect().await?;
@@ -86,8 +87,8 @@ pub fn run(
             }
         }
         // The pass's output is sorted by (site, object_id, t_s): what DuckDB checks against.
-        let speeds = crosswatch_query::speeds::compute_speeds(&ctx, "positions", window_s).await?;
-        let batch = crosswatch_query::speeds::speeds_batch(&speeds, 0..speeds.len(), 1)?;
+        let batch = last.context("at least one run")?;
+        let rows = batch.num_rows() as u64;
         let projected = batch.project(&[1, 3, 8])?;
         let mut w = crosswatch_store::AtomicParquetWriter::create(&sorted, projected.schema())?;
         w.write(&projected)?;

@@ -94,13 +94,9 @@ fn pixel_box(d: &Detection) -> PixelBox {
     }
 }
 
-pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
-    let (Some(video), Some(camera_file)) = (&args.video, &args.camera) else {
-        return crate::site_ingest_cmd::run(store_dir, args);
-    };
-    let camera = CameraFile::load(camera_file)?;
-    layout::validate_site_name(&camera.site)
-        .with_context(|| format!("{}: site", camera_file.display()))?;
+/// `--start` as Unix seconds, after the checks both ingest forms make on their
+/// common arguments.
+pub(crate) fn checked_start_unix_s(args: &IngestArgs) -> Result<f64> {
     let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
         format!(
             "--start {:?}: expected Unix seconds or RFC 3339 UTC",
@@ -110,14 +106,34 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     if args.batch_frames == 0 {
         bail!("--batch-frames must be at least 1");
     }
+    Ok(start_unix_s)
+}
 
+/// One camera's pipeline parameters from the arguments and its camera file's
+/// frame-rate override, validated.
+pub(crate) fn pipeline_params(
+    args: &IngestArgs,
+    fps_override: Option<f64>,
+) -> Result<PipelineParams> {
     let mut params = PipelineParams {
         detect_every: args.detect_every,
         ..PipelineParams::default()
     };
-    params.decode.fps_override = camera.fps_override;
+    params.decode.fps_override = fps_override;
     params.decode.target_fps = args.fps;
     params.validate()?;
+    Ok(params)
+}
+
+pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
+    let (Some(video), Some(camera_file)) = (&args.video, &args.camera) else {
+        return crate::site_ingest_cmd::run(store_dir, args);
+    };
+    let camera = CameraFile::load(camera_file)?;
+    layout::validate_site_name(&camera.site)
+        .with_context(|| format!("{}: site", camera_file.display()))?;
+    let start_unix_s = checked_start_unix_s(args)?;
+    let params = pipeline_params(args, camera.fps_override)?;
 
     let detector: Option<Box<dyn Detector + Send>> = match (&args.model, args.motion_only) {
         (Some(model), false) => {

@@ -35,7 +35,7 @@ use crosswatch_fusion::{
 use crosswatch_geometry::{LoggedCalibration, SiteCameras};
 use crosswatch_ingest::decode::DecodedStream;
 use crosswatch_ingest::detect::Detector;
-use crosswatch_ingest::pipeline::{FrameOutput, Pipeline, PipelineParams};
+use crosswatch_ingest::pipeline::{FrameOutput, Pipeline};
 use crosswatch_schema::{NewRun, RunKind, SOFTWARE_VERSION, VideoBatch, WorldPointEvent, layout};
 use crosswatch_store::{
     AppendOutcome, FusedMember, FusedObject, FusionInput, RunOutcome, RunState, Store,
@@ -92,15 +92,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     let site = SiteCameras::load(site_path)?;
     layout::validate_site_name(&site.site)
         .with_context(|| format!("{}: site", site_path.display()))?;
-    let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
-        format!(
-            "--start {:?}: expected Unix seconds or RFC 3339 UTC",
-            args.start
-        )
-    })?;
-    if args.batch_frames == 0 {
-        bail!("--batch-frames must be at least 1");
-    }
+    let start_unix_s = crate::ingest_cmd::checked_start_unix_s(args)?;
     if args.model.is_some() && !args.motion_only && args.ort_lib.is_none() {
         bail!("--ort-lib (or CROSSWATCH_ORT_LIB) is needed to run the ONNX detector");
     }
@@ -112,13 +104,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     // Open every video before anything is logged, and check sizes and frame rates.
     let mut streams = Vec::new();
     for cam in &site.cameras {
-        let mut params = PipelineParams {
-            detect_every: args.detect_every,
-            ..PipelineParams::default()
-        };
-        params.decode.fps_override = cam.camera.fps_override;
-        params.decode.target_fps = args.fps;
-        params.validate()?;
+        let params = crate::ingest_cmd::pipeline_params(args, cam.camera.fps_override)?;
         let stream = DecodedStream::spawn(&cam.video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
         if (stream.width_px(), stream.height_px()) != (cam.camera.width_px, cam.camera.height_px) {

@@ -18,7 +18,7 @@ use futures::StreamExt;
 use crate::movements::{self, InteractionSample, SiteViews};
 use crate::pet::{PetEvent, Trajectory, observed_pet};
 use crate::risk::InstantStats;
-use crate::session::{new_context, register_files, register_inputs};
+use crate::session::{new_context, register_inputs};
 use crate::views::{self, DERIVED_VIEWS, SITE_VIEWS};
 use crate::{QueryError, Result};
 
@@ -208,11 +208,6 @@ pub async fn derive_with_site(
                 write_df(ctx.sql(&sql).await?, &path).await?
             }
         };
-        if matches!(view, "speeds" | "interactions") {
-            let schema = crate::session::parquet_schema(&path)?;
-            let files = [path.to_string_lossy().into_owned()];
-            register_files(&ctx, &format!("{view}_v"), &files, schema).await?;
-        }
         timings.push((view.to_owned(), info.rows, t0.elapsed().as_secs_f64()));
         records.push(DerivationRecord {
             formula_version: version,

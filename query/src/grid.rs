@@ -66,24 +66,8 @@ pub fn occupancy_grid(s: &SpeedSamples, cell_m: f64, version: i64) -> Result<Rec
         }
     }
     let mut rows: Vec<((u32, u32, i64, i64), Cell)> = cells.into_iter().collect();
-    let rank = |names: &[String]| -> Vec<u32> {
-        let mut by_name: Vec<u32> = (0..names.len() as u32).collect();
-        by_name.sort_by(|&a, &b| names[a as usize].cmp(&names[b as usize]));
-        let mut rank = vec![0u32; names.len()];
-        for (r, &k) in by_name.iter().enumerate() {
-            rank[k as usize] = r as u32;
-        }
-        rank
-    };
-    let (site_rank, class_rank) = (rank(&s.sites), rank(&s.classes));
-    rows.sort_unstable_by_key(|((site, class, cx, cy), _)| {
-        (
-            site_rank[*site as usize],
-            class_rank[*class as usize],
-            *cx,
-            *cy,
-        )
-    });
+    // Interned in name order (see `SpeedSamples`): index order is name order.
+    rows.sort_unstable_by_key(|(key, _)| *key);
     let mut busiest: FxHashMap<(u32, u32), (i64, i64)> = FxHashMap::default();
     for ((site, class, _, _), c) in &rows {
         let b = busiest.entry((*site, *class)).or_insert((0, 0));

@@ -41,8 +41,10 @@ use crate::{QueryError, Result};
 /// Rows per chunk of instants handed to a worker.
 const CHUNK_ROWS: usize = 1 << 18;
 
-/// The speeds of one formula version, column-wise. Strings are interned: `site[i]`
-/// indexes `sites`, `class[i]` indexes `classes`.
+/// The speeds of one formula version, column-wise, as [`crate::speeds::compute_speeds`]
+/// makes them. Strings are interned in name order: `site[i]` indexes `sites`,
+/// `class[i]` indexes `classes`, and index order is name order. Rows are sorted by
+/// (site, object, time), objects numbered in (site, log object id, run key) order.
 ///
 /// `object_id` is the derivation's own object number, unique across writers: object
 /// ids in the log are numbered by each writer, so an object is `(run_key, object_id)`
@@ -76,11 +78,6 @@ impl SpeedSamples {
         self.objects[uid as usize].0
     }
 
-    /// The run key of derivation object `uid`.
-    pub fn run_key(&self, uid: i64) -> &str {
-        &self.runs[self.objects[uid as usize].1 as usize]
-    }
-
     pub fn len(&self) -> usize {
         self.t_s.len()
     }
@@ -90,29 +87,11 @@ impl SpeedSamples {
     }
 
     /// The positions as trajectories, one per object (in the derivation's object
-    /// numbers), ordered by site, the log's object id, run key and time: the speeds
-    /// carry every position in that order, so PET need not sort them again.
+    /// numbers), in the samples' order: by site, the log's object id, run key and
+    /// time, so PET need not sort them again.
     pub fn trajectories(&self) -> Vec<Trajectory> {
-        let mut by_name: Vec<u32> = (0..self.sites.len() as u32).collect();
-        by_name.sort_by(|&a, &b| self.sites[a as usize].cmp(&self.sites[b as usize]));
-        let mut rank = vec![0u32; self.sites.len()];
-        for (r, &k) in by_name.iter().enumerate() {
-            rank[k as usize] = r as u32;
-        }
-        let mut order: Vec<u32> = (0..self.len() as u32).collect();
-        let cmp = |&i: &u32, &j: &u32| {
-            let (i, j) = (i as usize, j as usize);
-            (rank[self.site[i] as usize], self.object_id[i])
-                .cmp(&(rank[self.site[j] as usize], self.object_id[j]))
-                .then(self.t_s[i].total_cmp(&self.t_s[j]))
-        };
-        // The speeds pass's output is in this order already.
-        if !order.is_sorted_by(|a, b| cmp(a, b).is_le()) {
-            order.sort_unstable_by(cmp);
-        }
         let mut out: Vec<Trajectory> = Vec::new();
-        for &i in &order {
-            let i = i as usize;
+        for i in 0..self.len() {
             let same = out.last().is_some_and(|tr| {
                 tr.object_id == self.object_id[i] && tr.site == self.sites[self.site[i] as usize]
             });
@@ -484,17 +463,11 @@ fn chunk(
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
     let mut acc = Vec::new();
-    let mut rows: Vec<u32> = Vec::new();
     for &(a, b) in groups {
-        rows.clear();
-        rows.extend_from_slice(&order[a..b]);
-        rows.sort_unstable_by(|&i, &j| {
-            (s.object_id[i as usize], s.t_s[i as usize])
-                .partial_cmp(&(s.object_id[j as usize], s.t_s[j as usize]))
-                .unwrap_or(std::cmp::Ordering::Equal)
-                .then(i.cmp(&j))
-        });
-        instant(s, c, &rows, &mut acc, &mut out_i, &mut out_r, &mut stats);
+        // In the samples' order, hence by object and time.
+        let rows = &order[a..b];
+        debug_assert!(rows.is_sorted_by_key(|&i| s.object_id[i as usize]));
+        instant(s, c, rows, &mut acc, &mut out_i, &mut out_r, &mut stats);
     }
     // The interactions the conflicts may use, in derivation object numbers.
     let mut samples = Vec::new();

@@ -191,8 +191,9 @@ fn name_order(names: &[String]) -> (Vec<String>, Vec<u32>) {
 }
 
 fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
-    // Sites and runs in name order.
+    // Sites, classes and runs renumbered in name order.
     let (sites, rank) = name_order(&p.sites);
+    let (classes, class_rank) = name_order(&p.classes);
     let (runs, run_rank) = name_order(&p.runs);
     let n = p.t_s.len();
     // An object is (site, object id, run): the log's ids are per writer.
@@ -215,7 +216,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     let w = window_s + 1e-6;
     let mut s = SpeedSamples {
         sites,
-        classes: p.classes.clone(),
+        classes,
         runs,
         ..Default::default()
     };
@@ -252,7 +253,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
             let t0 = p.t_s[j];
             let (x, y) = (p.x_m[i], p.y_m[i]);
             s.site.push(site);
-            s.class.push(p.class[i]);
+            s.class.push(class_rank[p.class[i] as usize]);
             s.object_id.push(uid);
             s.t_s.push(t);
             s.x_m.push(x);

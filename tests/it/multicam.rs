@@ -46,6 +46,17 @@ fn synth(out: &Path, seconds: Option<&str>) {
         args.extend(["--seconds", s]);
     }
     ok(&crosswatch(&out.join("unused-store"), &args));
+    for f in [
+        "site.toml",
+        "world.csv",
+        "south.avi",
+        "east.avi",
+        "north.avi",
+        "cameras/south.toml",
+        "gt/south/gt.txt",
+    ] {
+        assert!(out.join(f).is_file(), "synth wrote {f}");
+    }
 }
 
 /// World ground truth rows `(t, x, y)` of one ground-truth id.
@@ -72,17 +83,6 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("crossing");
     synth(&scene, None);
-    for f in [
-        "site.toml",
-        "world.csv",
-        "south.avi",
-        "east.avi",
-        "north.avi",
-        "cameras/south.toml",
-        "gt/south/gt.txt",
-    ] {
-        assert!(scene.join(f).is_file(), "synth wrote {f}");
-    }
     // The scene hides pedestrian 2 from the south camera for at least a second while it
     // is in that camera's field of view: its visible share there drops to (almost) zero.
     let south_gt = std::fs::read_to_string(scene.join("gt/south/gt.txt")).unwrap();
@@ -360,17 +360,6 @@ fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("crossing");
     synth(&scene, Some("8"));
-    for f in [
-        "site.toml",
-        "world.csv",
-        "south.avi",
-        "east.avi",
-        "north.avi",
-        "cameras/south.toml",
-        "gt/south/gt.txt",
-    ] {
-        assert!(scene.join(f).is_file(), "synth wrote {f}");
-    }
     let store = dir.path().join("store");
     let video = scene.join("east.avi");
     let camera = scene.join("cameras/east.toml");
