@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use crosswatch_fusion::FusionParams;
-use crosswatch_fusion::wildtrack::evaluate_wildtrack;
+use crosswatch_fusion::wildtrack::{evaluate_wildtrack, wildtrack_params};
 
 #[derive(Args, Debug)]
 pub struct WildtrackArgs {
@@ -33,7 +33,7 @@ pub fn run(args: &WildtrackArgs) -> Result<()> {
     }
     let params = FusionParams {
         reference_camera: args.reference_camera,
-        ..FusionParams::default()
+        ..wildtrack_params()
     };
     let report = evaluate_wildtrack(&args.dir, &params)
         .with_context(|| format!("evaluating the fusion on {}", args.dir.display()))?;

@@ -252,6 +252,8 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         .collect();
     let fusion_params = FusionParams {
         reference_camera: site.reference,
+        // Motion blobs are classed by pixel size; fusion knows each camera's scale.
+        classify_by_size: model_sha256.is_none(),
         ..FusionParams::default()
     };
     let mut tracker = GroundTracker::new(TrackerParams::default());
@@ -347,6 +349,8 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             )?;
         }
     }
+    // A track confirmed late reports its earlier points then: log in time order.
+    fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let fused_run = append_fused(
         &mut store,
         &site,

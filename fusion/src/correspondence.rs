@@ -3,7 +3,7 @@
 //! each view's ground-position uncertainty.
 
 use crosswatch_geometry::{CameraModel, epipolar_line, fundamental_matrix};
-use nalgebra::{Matrix2, Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::FusionCamera;
 use crate::error::{FusionError, Result};
@@ -239,4 +239,96 @@ pub fn ground_covariance(
         (dv_plus[1] - dv_minus[1]) / (2.0 * STEP_PX),
     );
     Ok(j * j.transpose() * (pixel_std_px * pixel_std_px))
+}
+
+/// The unit vector on the ground from a camera's foot point (its centre dropped to z = 0)
+/// towards a ground point: the direction in which that camera sees the point. `None` for a
+/// point at the camera's foot (a camera looking straight down sees no depth there).
+pub fn viewing_direction_on_ground(camera: &CameraModel, ground_m: [f64; 2]) -> Option<[f64; 2]> {
+    let [cx, cy, _] = camera.centre_in_world();
+    let (dx, dy) = (ground_m[0] - cx, ground_m[1] - cy);
+    let length_m = dx.hypot(dy);
+    (length_m > 1e-9).then(|| [dx / length_m, dy / length_m])
+}
+
+/// The footprint centre of a road user whose near edge, seen from `camera`, is the ground
+/// point `near_m` (its box's decision point on the ground): `near_m` moved `half_depth_m`
+/// further along the camera's viewing direction, with the covariance that
+/// `half_depth_std_m` adds along that direction (m²).
+pub fn footprint_centre(
+    camera: &CameraModel,
+    near_m: [f64; 2],
+    half_depth_m: f64,
+    half_depth_std_m: f64,
+) -> ([f64; 2], Matrix2<f64>) {
+    match viewing_direction_on_ground(camera, near_m) {
+        Some([ux, uy]) => {
+            let u = Vector2::new(ux, uy);
+            (
+                [near_m[0] + half_depth_m * ux, near_m[1] + half_depth_m * uy],
+                u * u.transpose() * half_depth_std_m.powi(2),
+            )
+        }
+        None => (near_m, Matrix2::identity() * half_depth_std_m.powi(2)),
+    }
+}
+
+/// A box's size in metres at the ground point `near_m` of its decision point (see
+/// [`box_size_m`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoxSize {
+    /// Width across the camera's viewing direction, metres.
+    pub width_m: f64,
+    /// Height as a vertical extent standing at `near_m`, metres; a road user's top seen
+    /// from above adds its depth × `tan_elevation`.
+    pub height_m: f64,
+    /// Tangent of the angle under which the camera looks down at `near_m`.
+    pub tan_elevation: f64,
+}
+
+/// The metric size of a box whose decision point is on the ground at `near_m`. `None` when
+/// the scale cannot be measured there (the point at the camera's foot, or projections
+/// behind the camera).
+pub fn box_size_m(
+    camera: &CameraModel,
+    near_m: [f64; 2],
+    width_px: f64,
+    height_px: f64,
+) -> Option<BoxSize> {
+    let [ux, uy] = viewing_direction_on_ground(camera, near_m)?;
+    let [cx, cy, cz] = camera.centre_in_world();
+    let (across_x, across_y) = (-uy, ux);
+    let at = |dx: f64, dy: f64, z: f64| camera.project([near_m[0] + dx, near_m[1] + dy, z]);
+    let left = at(-0.5 * across_x, -0.5 * across_y, 0.0)?;
+    let right = at(0.5 * across_x, 0.5 * across_y, 0.0)?;
+    let foot = at(0.0, 0.0, 0.0)?;
+    let head = at(0.0, 0.0, 1.0)?;
+    let across_px_per_m = (right[0] - left[0]).hypot(right[1] - left[1]);
+    let up_px_per_m = (head[0] - foot[0]).hypot(head[1] - foot[1]);
+    (across_px_per_m > 1e-9 && up_px_per_m > 1e-9).then(|| BoxSize {
+        width_m: width_px / across_px_per_m,
+        height_m: height_px / up_px_per_m,
+        tan_elevation: cz / (near_m[0] - cx).hypot(near_m[1] - cy),
+    })
+}
+
+/// A road user's class from its box's metric size ([`box_size_m`]), for detectors that
+/// cannot tell classes apart (motion blobs). Narrower than 1.1 m across the view: a
+/// pedestrian (a cyclist seen end-on too: a blob cannot tell them apart). Wider: a heavy
+/// vehicle when at least 5.2 m wide (more than a car's 4.5 × 1.8 m diagonal), or taller than
+/// a car can look (1.5 m plus its longest depth, 4.85 m, seen from above, plus 0.3 m); else
+/// a vehicle (a cyclist seen side-on too).
+pub fn class_by_size(size: BoxSize) -> crosswatch_schema::RoadUserClass {
+    use crosswatch_schema::RoadUserClass;
+    const CAR_TALLEST_M: f64 = 1.8;
+    const CAR_DEEPEST_M: f64 = 4.85;
+    if size.width_m < 1.1 {
+        RoadUserClass::Pedestrian
+    } else if size.width_m >= 5.2
+        || size.height_m > CAR_TALLEST_M + CAR_DEEPEST_M * size.tan_elevation
+    {
+        RoadUserClass::HeavyVehicle
+    } else {
+        RoadUserClass::Vehicle
+    }
 }

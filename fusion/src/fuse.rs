@@ -6,7 +6,8 @@ use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::correspondence::{
-    SearchSegment, epipolar_search_segment, ground_covariance, sees_ground,
+    SearchSegment, box_size_m, class_by_size, epipolar_search_segment, footprint_centre,
+    ground_covariance, image_from_ground, sees_ground,
 };
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
@@ -19,7 +20,9 @@ struct View {
     class: RoadUserClass,
     height_px: f64,
     decision_px: [f64; 2],
+    /// `ground_m` projected into this camera's undistorted image (for the epipolar gate).
     undistorted_px: [f64; 2],
+    /// The footprint centre on the ground ([`footprint_centre`] of the decision point).
     ground_m: [f64; 2],
     covariance_m2: Matrix2<f64>,
     pixel_std_px: f64,
@@ -32,7 +35,7 @@ struct Member {
     /// The pixel used for triangulation: the NCC correspondence when there is one, else the
     /// observation's decision point.
     pixel_px: [f64; 2],
-    /// `pixel_px` undistorted (for the epipolar gate).
+    /// `ground_m` projected into the member's undistorted image (for the epipolar gate).
     undistorted_px: [f64; 2],
     ground_m: [f64; 2],
     covariance_m2: Matrix2<f64>,
@@ -206,15 +209,24 @@ pub fn fuse_frame(
                             source,
                         }
                     };
-                    let ground_m = camera_ref
+                    // The peak is the seed's decision point (the near edge as the
+                    // seed's camera sees it) found in this camera's image: its footprint
+                    // centre lies along the seed camera's viewing direction.
+                    let near_m = camera_ref
                         .model
                         .pixel_to_ground(peak_px)
                         .map_err(geometry("NCC correspondence to ground"))?;
-                    let undistorted_px = camera_ref
-                        .model
-                        .undistort_pixel(peak_px)
-                        .map_err(geometry("undistorting the NCC correspondence"))?;
+                    let seed = &clusters[open[r]].members[0];
+                    let k = class_index(views[seed.observation].class);
+                    let (ground_m, depth_covariance_m2) = footprint_centre(
+                        &cameras[seed.camera].model,
+                        near_m,
+                        params.footprint_half_depth_m[k],
+                        params.footprint_half_depth_std_m[k],
+                    );
+                    let undistorted_px = undistorted_of_ground(&camera_ref.model, ground_m);
                     let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)?
+                        + depth_covariance_m2
                         + floor_covariance(params);
                     Member {
                         observation: candidates[c],
@@ -319,8 +331,10 @@ fn match_cost(
         return None;
     }
     let mut cost = (ground_m / gate_m).powi(2);
+    // The d·θ circle is centred on the seed's warped point x̂; both that point and the
+    // candidate's are moved to their footprint centres, so compare those.
     if let Some(segment) = &search.segment
-        && distance(view.ground_m, segment.point_on_ground_m) > segment.radius_m
+        && distance(view.ground_m, seed_view.ground_m) > segment.radius_m
     {
         return None;
     }
@@ -374,6 +388,12 @@ fn member_of(observation: usize, view: &View) -> Member {
         ground_m: view.ground_m,
         covariance_m2: view.covariance_m2,
     }
+}
+
+/// A ground point's pixel in a camera's undistorted image (`image_from_ground`).
+fn undistorted_of_ground(model: &crosswatch_geometry::CameraModel, ground_m: [f64; 2]) -> [f64; 2] {
+    let p = image_from_ground(model) * Vector3::new(ground_m[0], ground_m[1], 1.0);
+    [p[0] / p[2], p[1] / p[2]]
 }
 
 fn floor_covariance(params: &FusionParams) -> Matrix2<f64> {
@@ -433,10 +453,28 @@ fn view_of(
             source,
         }
     };
-    let ground_m = camera
+    let near_m = camera
         .model
         .pixel_to_ground(decision_px)
         .map_err(geometry("decision point to ground"))?;
+    let class = if params.classify_by_size {
+        box_size_m(
+            &camera.model,
+            near_m,
+            observation.width_px,
+            observation.height_px,
+        )
+        .map_or(observation.class, class_by_size)
+    } else {
+        observation.class
+    };
+    let k = class_index(class);
+    let (ground_m, depth_covariance_m2) = footprint_centre(
+        &camera.model,
+        near_m,
+        params.footprint_half_depth_m[k],
+        params.footprint_half_depth_std_m[k],
+    );
     let undistorted_px = camera
         .model
         .undistort_pixel(decision_px)
@@ -447,11 +485,12 @@ fn view_of(
     if clipped {
         pixel_std_px *= params.clipped_box_std_factor;
     }
-    let covariance_m2 =
-        ground_covariance(camera, decision_px, pixel_std_px)? + floor_covariance(params);
+    let covariance_m2 = ground_covariance(camera, decision_px, pixel_std_px)?
+        + depth_covariance_m2
+        + floor_covariance(params);
     Ok(View {
         camera: observation.camera,
-        class: observation.class,
+        class,
         height_px: observation.height_px,
         decision_px,
         undistorted_px,

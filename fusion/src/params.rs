@@ -76,6 +76,23 @@ pub struct FusionParams {
     /// Decision-point standard deviation multiplier for a box whose bottom touches the
     /// image's lower edge (the feet are cut off, the decision point is too high).
     pub clipped_box_std_factor: f64,
+    /// How far (m) a road user's footprint centre lies beyond its decision point, along the
+    /// camera's viewing direction on the ground, per class. The bottom centre of a box is
+    /// the near edge of the footprint as seen from that camera, so two cameras on opposite
+    /// sides of a bus see ground points 10 m apart; moving each view's ground point by half
+    /// the footprint's depth makes every view estimate the same point, the footprint centre
+    /// (what a road user's position means in the log). Defaults: the heading-averaged half
+    /// depth (L + W)/π of a typical L × W footprint (pedestrian a 0.5 m disc: 0.25; cyclist
+    /// 1.8 × 0.6: 0.76; vehicle 4.5 × 1.8: 2.0; heavy vehicle 10 × 2.5: 4.0). Zeros give the
+    /// thesis's plain decision point.
+    pub footprint_half_depth_m: [f64; 4],
+    /// Standard deviation (m) of `footprint_half_depth_m` per class (over headings and
+    /// sizes), added to each view's ground covariance along its viewing direction.
+    pub footprint_half_depth_std_m: [f64; 4],
+    /// Replace each observation's class by one from its metric size on the ground (see
+    /// [`crate::class_by_size`]): for detectors whose classes come from pixel sizes (the
+    /// motion detector), whose thresholds cannot suit every distance and camera.
+    pub classify_by_size: bool,
 }
 
 impl Default for FusionParams {
@@ -99,6 +116,9 @@ impl Default for FusionParams {
             decision_point_std_height_fraction: 0.02,
             ground_std_floor_m: 0.05,
             clipped_box_std_factor: 10.0,
+            footprint_half_depth_m: [0.15, 0.76, 2.0, 4.0],
+            footprint_half_depth_std_m: [0.05, 0.25, 0.5, 1.2],
+            classify_by_size: false,
         }
     }
 }
@@ -154,6 +174,14 @@ impl FusionParams {
                 self.min_search_radius_m[i],
             )?;
             positive(&format!("ground_gate_m[{class}]"), self.ground_gate_m[i])?;
+            non_negative(
+                &format!("footprint_half_depth_m[{class}]"),
+                self.footprint_half_depth_m[i],
+            )?;
+            non_negative(
+                &format!("footprint_half_depth_std_m[{class}]"),
+                self.footprint_half_depth_std_m[i],
+            )?;
             for (camera, row) in self.theta_by_camera.iter().enumerate() {
                 if let Some(row) = row {
                     positive(&format!("theta_by_camera[{camera}][{class}]"), row[i])?;

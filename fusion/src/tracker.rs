@@ -32,6 +32,17 @@ pub struct TrackerParams {
     /// Cost factor (< 1) for a point that shares a member (camera, track id) with a track's
     /// latest members: single-view identity helps keep the fused id.
     pub shared_member_cost_factor: f64,
+    /// Footprint length and width (m) per class ([`RoadUserClass::ALL`] order): the ground a
+    /// confirmed track occupies, as a rectangle along its heading (a disc of the width when
+    /// it moves slower than `heading_min_speed_mps`). A point left over by the assignment
+    /// inside another confirmed track's footprint is a fragment of that road user (the
+    /// motion detector splits a bus into several blobs, and each camera sees a different
+    /// part of it): it starts no track, and a tentative track inside one is dropped.
+    pub footprint_length_m: [f64; 4],
+    /// See `footprint_length_m`.
+    pub footprint_width_m: [f64; 4],
+    /// Below this speed (m/s) a track's heading is unknown.
+    pub heading_min_speed_mps: f64,
 }
 
 impl Default for TrackerParams {
@@ -43,8 +54,11 @@ impl Default for TrackerParams {
             gate_mahalanobis: 3.0,
             gate_m: 2.0,
             max_miss_s: 1.5,
-            confirm_hits: 3,
+            confirm_hits: 5,
             shared_member_cost_factor: 0.5,
+            footprint_length_m: [0.5, 1.8, 4.5, 10.0],
+            footprint_width_m: [0.5, 0.6, 1.8, 2.5],
+            heading_min_speed_mps: 1.0,
         }
     }
 }
@@ -58,7 +72,15 @@ impl TrackerParams {
             ("min_measurement_std_m", self.min_measurement_std_m),
             ("gate_mahalanobis", self.gate_mahalanobis),
             ("gate_m", self.gate_m),
-        ] {
+            ("heading_min_speed_mps", self.heading_min_speed_mps),
+        ]
+        .into_iter()
+        .chain(
+            self.footprint_length_m
+                .iter()
+                .chain(&self.footprint_width_m)
+                .map(|&v| ("footprint_length_m / footprint_width_m", v)),
+        ) {
             if !(value.is_finite() && value > 0.0) {
                 return Err(FusionError::invalid_parameter(
                     name,
@@ -122,6 +144,8 @@ struct Track {
     last_update_s: f64,
     class_votes: [u32; 4],
     members: Vec<(usize, u64)>,
+    /// The points of a tentative track, reported with its fused id once it is confirmed.
+    tentative: Vec<FusedTrackPoint>,
 }
 
 impl Track {
@@ -163,7 +187,8 @@ impl GroundTracker {
     }
 
     /// Advances to `t_s` and associates the frame's fused points; returns every confirmed
-    /// object at `t_s` (updated or predicted). Panics when `t_s` is not finite or earlier
+    /// object at `t_s` (updated or predicted) and, for a track confirmed at `t_s`, its
+    /// earlier tentative points (sorted by fused id, then time). Panics when `t_s` is not finite or earlier
     /// than the previous update (a caller bug; [`GroundTracker::try_update`] returns an
     /// error instead).
     pub fn update(&mut self, t_s: f64, points: &[FusedPoint]) -> Vec<FusedTrackPoint> {
@@ -251,14 +276,28 @@ impl GroundTracker {
         let mut out = Vec::new();
         let max_miss_s = self.params.max_miss_s;
         let mut keep = Vec::with_capacity(self.tracks.len());
-        for (track, point) in self.tracks.iter().zip(&point_of_track) {
+        for (track, point) in self.tracks.iter_mut().zip(&point_of_track) {
             let alive = point.is_some()
                 || (track.fused_id.is_some() && t_s - track.last_update_s <= max_miss_s);
             keep.push(alive);
-            let (Some(fused_id), true) = (track.fused_id, alive) else {
+            let point = point.map(|c| &points[c]);
+            if !alive {
+                continue;
+            }
+            let Some(fused_id) = track.fused_id else {
+                if let Some(point) = point {
+                    track.tentative.push(track_point(track, 0, t_s, point));
+                }
                 continue;
             };
-            let point = point.map(|c| &points[c]);
+            // Just confirmed: its tentative points are the road user's too (the run is
+            // logged after the last frame, so they can still be reported).
+            let class = track.class();
+            out.extend(track.tentative.drain(..).map(|p| FusedTrackPoint {
+                fused_id,
+                class,
+                ..p
+            }));
             out.push(FusedTrackPoint {
                 fused_id,
                 t_s,
@@ -274,8 +313,18 @@ impl GroundTracker {
         }
         let mut keep = keep.into_iter();
         self.tracks.retain(|_| keep.next().unwrap_or(false));
+        // Fragments: leftovers and tentative tracks inside a confirmed road user's footprint.
+        let footprints: Vec<Footprint> = self
+            .tracks
+            .iter()
+            .filter(|t| t.fused_id.is_some())
+            .map(|t| Footprint::of(t, &self.params))
+            .collect();
+        let in_footprint = |p: [f64; 2]| footprints.iter().any(|f| f.contains(p));
+        self.tracks
+            .retain(|t| t.fused_id.is_some() || !in_footprint([t.state[0], t.state[1]]));
         for (c, point) in points.iter().enumerate() {
-            if used[c] {
+            if used[c] || in_footprint(point.ground_m) {
                 continue;
             }
             let r = measurement_covariances[c];
@@ -294,8 +343,11 @@ impl GroundTracker {
                 last_update_s: t_s,
                 class_votes,
                 members: point.members.clone(),
+                tentative: Vec::new(),
             };
-            if self.params.confirm_hits <= 1 {
+            if self.params.confirm_hits > 1 {
+                track.tentative.push(track_point(&track, 0, t_s, point));
+            } else {
                 track.fused_id = Some(self.next_id);
                 self.next_id += 1;
                 out.push(FusedTrackPoint {
@@ -313,7 +365,7 @@ impl GroundTracker {
             }
             self.tracks.push(track);
         }
-        out.sort_by_key(|p| p.fused_id);
+        out.sort_by(|a, b| a.fused_id.cmp(&b.fused_id).then(a.t_s.total_cmp(&b.t_s)));
         Ok(out)
     }
 
@@ -333,6 +385,57 @@ impl GroundTracker {
 }
 
 /// Kalman prediction with the constant-velocity model and white-acceleration noise.
+/// The track's state at `t_s` as a reported point, measured by `point`.
+fn track_point(track: &Track, fused_id: u64, t_s: f64, point: &FusedPoint) -> FusedTrackPoint {
+    FusedTrackPoint {
+        fused_id,
+        t_s,
+        x_m: track.state[0],
+        y_m: track.state[1],
+        vx_mps: track.state[2],
+        vy_mps: track.state[3],
+        sigma: point.sigma,
+        class: track.class(),
+        members: point.members.clone(),
+        predicted: false,
+    }
+}
+
+/// The ground a confirmed track occupies (see [`TrackerParams::footprint_length_m`]).
+struct Footprint {
+    centre_m: [f64; 2],
+    /// Unit heading, or `None` for a disc.
+    heading: Option<[f64; 2]>,
+    half_length_m: f64,
+    half_width_m: f64,
+}
+
+impl Footprint {
+    fn of(track: &Track, params: &TrackerParams) -> Footprint {
+        let k = class_index(track.class());
+        let (vx, vy) = (track.state[2], track.state[3]);
+        let speed_mps = vx.hypot(vy);
+        Footprint {
+            centre_m: [track.state[0], track.state[1]],
+            heading: (speed_mps >= params.heading_min_speed_mps)
+                .then(|| [vx / speed_mps, vy / speed_mps]),
+            half_length_m: 0.5 * params.footprint_length_m[k],
+            half_width_m: 0.5 * params.footprint_width_m[k],
+        }
+    }
+
+    fn contains(&self, p: [f64; 2]) -> bool {
+        let (dx, dy) = (p[0] - self.centre_m[0], p[1] - self.centre_m[1]);
+        match self.heading {
+            Some([hx, hy]) => {
+                (dx * hx + dy * hy).abs() <= self.half_length_m
+                    && (-dx * hy + dy * hx).abs() <= self.half_width_m
+            }
+            None => dx.hypot(dy) <= self.half_width_m,
+        }
+    }
+}
+
 fn predict(track: &mut Track, dt_s: f64, acceleration_std_mps2: f64) {
     if dt_s <= 0.0 {
         return;

@@ -228,6 +228,19 @@ impl fmt::Display for WildtrackReport {
     }
 }
 
+/// The fusion parameters for Wildtrack's boxes: the defaults without footprint depth.
+/// Wildtrack's boxes are drawn around the annotated position, so their bottom centre maps to
+/// it (single-view median 0.091 m), not to a near edge as a detector's box of a real road
+/// user does; adding the pedestrian footprint depth there would measure the annotation
+/// convention, not the fusion.
+pub fn wildtrack_params() -> FusionParams {
+    FusionParams {
+        footprint_half_depth_m: [0.0; 4],
+        footprint_half_depth_std_m: [0.0; 4],
+        ..FusionParams::default()
+    }
+}
+
 /// Fuses every annotated frame of a Wildtrack folder (`annotations_positions/`,
 /// `calibrations/`) and compares the result with the annotations. Each box becomes an
 /// [`Observation`] of class pedestrian whose track id is the person id (fusion never looks

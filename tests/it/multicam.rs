@@ -136,32 +136,38 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
 
     let world = scene.join("world.csv");
     let fused = eval_world(&store, &world, fused_run);
-    let (mut best_recall, mut best_median) = (0.0_f64, f64::INFINITY);
+    let (mut best_recall, mut best_median, mut best_mota) =
+        (0.0_f64, f64::INFINITY, f64::NEG_INFINITY);
     let mut report = format!("fused: {fused}\n");
     for (camera, run) in &camera_runs {
         let m = eval_world(&store, &world, *run);
         report.push_str(&format!("{camera}: {m}\n"));
         best_recall = best_recall.max(m["recall"].as_f64().unwrap());
         best_median = best_median.min(m["median_error_m"].as_f64().unwrap());
+        best_mota = best_mota.max(m["mota"].as_f64().unwrap());
     }
     eprintln!("{report}");
-    // Measured (seed 7, 14 s): fused recall 0.532, median 0.392 m; cameras' recall
-    // 0.323–0.342, median 0.415–0.525 m. (Fused MOTA −0.355 is still below the best
-    // camera's 0.187: unmatched duplicates across views are the false positives.)
+    // Measured (seed 7, 14 s): fused MOTA 0.391, recall 0.627, precision 0.741, median
+    // 0.226 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
+    let mota = fused["mota"].as_f64().unwrap();
+    assert!(
+        mota > best_mota + 0.1,
+        "fused MOTA {mota} vs best camera {best_mota}\n{report}"
+    );
     let recall = fused["recall"].as_f64().unwrap();
     assert!(
-        recall >= 0.45 && recall > best_recall + 0.1,
+        recall >= 0.55 && recall > best_recall + 0.2,
         "fused recall {recall} vs best camera {best_recall}\n{report}"
     );
     let median = fused["median_error_m"].as_f64().unwrap();
     assert!(
-        median <= 0.45 && median < best_median,
+        median <= 0.25 && median < best_median,
         "fused median error {median} m vs best camera {best_median} m\n{report}"
     );
 
-    // Pedestrian 2 stays covered through the occlusion: at every ground-truth frame from
-    // 1 s before to 1 s after it, a fused point lies within 1 m (measured: 31 of 31
-    // frames; the fused ids: 23, 6 and 2 frames — not yet one continuous id).
+    // Pedestrian 2 stays one fused object through the occlusion: at every ground-truth
+    // frame from 1 s before to 1 s after it, a point of the same fused id lies within 1 m
+    // (measured: 31 of 31 frames, one id).
     let rows = query_json(
         &store,
         &format!("SELECT object_id, t_s, x_m, y_m FROM world_points WHERE run_id = {fused_run}"),
@@ -199,13 +205,8 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         "pedestrian 2 is in the scene during the occlusion ({frames} frames)"
     );
     assert!(
-        missing <= 2,
-        "{missing} of {frames} frames without a fused point near pedestrian 2 ({ids:?})"
-    );
-    let dominant = ids.values().copied().max().unwrap_or(0);
-    assert!(
-        dominant * 10 >= frames * 7,
-        "one fused id covers most of the occlusion: {ids:?}"
+        missing == 0 && ids.len() == 1,
+        "{missing} of {frames} frames without a fused point near pedestrian 2, fused ids {ids:?}"
     );
 
     // Derived views see fused objects only: positions hold the fused run's points and

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crosswatch_fusion::{FusionCamera, GrayImage, Observation};
+use crosswatch_fusion::{FusionCamera, FusionParams, GrayImage, Observation};
 use crosswatch_geometry::{CameraModel, Distortion, Intrinsics};
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix3, Vector3};
@@ -184,4 +184,60 @@ pub fn gray<'a>(camera: &FusionCamera, data: &'a [u8]) -> GrayImage<'a> {
 
 pub fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// Fusion parameters for the fixtures' road users ([`box_of`]): vertical segments without
+/// depth, whose box's bottom centre is their position, so no footprint depth is added.
+pub fn point_targets() -> FusionParams {
+    FusionParams {
+        footprint_half_depth_m: [0.0; 4],
+        footprint_half_depth_std_m: [0.0; 4],
+        ..FusionParams::default()
+    }
+}
+
+/// The box of a cuboid road user (`length_m` along `heading_rad`, `width_m` across,
+/// `height_m` tall) centred on `centre_m`: the bounding box of its eight projected corners.
+/// `None` when a corner is behind the camera or the box leaves the image.
+#[allow(clippy::too_many_arguments)]
+pub fn cuboid_box_of(
+    camera: &FusionCamera,
+    camera_index: usize,
+    track_id: u64,
+    class: RoadUserClass,
+    centre_m: [f64; 2],
+    [length_m, width_m, height_m]: [f64; 3],
+    heading_rad: f64,
+) -> Option<Observation> {
+    let (c, s) = (heading_rad.cos(), heading_rad.sin());
+    let (mut min, mut max) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for along in [-0.5, 0.5] {
+        for across in [-0.5, 0.5] {
+            for z in [0.0, height_m] {
+                let (a, b) = (along * length_m, across * width_m);
+                let corner = [centre_m[0] + a * c - b * s, centre_m[1] + a * s + b * c, z];
+                let p = camera.model.project(corner)?;
+                for i in 0..2 {
+                    min[i] = min[i].min(p[i]);
+                    max[i] = max[i].max(p[i]);
+                }
+            }
+        }
+    }
+    let [w, h] = [
+        f64::from(camera.image_size_px[0]),
+        f64::from(camera.image_size_px[1]),
+    ];
+    if !(min[0] > 0.0 && min[1] > 0.0 && max[0] < w && max[1] < h - 3.0) {
+        return None;
+    }
+    Some(Observation {
+        camera: camera_index,
+        track_id,
+        class,
+        left_px: min[0],
+        top_px: min[1],
+        width_px: max[0] - min[0],
+        height_px: max[1] - min[1],
+    })
 }

@@ -6,7 +6,9 @@ use crosswatch_fusion::{
 };
 use crosswatch_schema::RoadUserClass;
 
-use crate::common::{box_of, distance, gray, render_ground, stereo_pair, three_cameras};
+use crate::common::{
+    box_of, cuboid_box_of, distance, gray, point_targets, render_ground, stereo_pair, three_cameras,
+};
 
 /// Road users ≥ 2 m apart inside the area every camera sees.
 const PEOPLE_M: [[f64; 2]; 6] = [
@@ -60,7 +62,7 @@ fn noise_free_boxes_fuse_to_the_true_ground_points() {
     let cameras = three_cameras();
     let (observations, owner) = observe(&PEOPLE_M);
     assert_eq!(observations.len(), 3 * PEOPLE_M.len());
-    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
     assert_eq!(fused.len(), PEOPLE_M.len(), "{fused:#?}");
     for point in &fused {
         let person = owner[point.observations[0]];
@@ -99,7 +101,7 @@ fn close_neighbours_are_told_apart_by_the_epipolar_constraint() {
     let people = [[0.0, 0.0], [0.6, 0.0], [-4.0, 3.0]];
     let cameras = three_cameras();
     let (observations, owner) = observe(&people);
-    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
     assert_eq!(fused.len(), 3);
     for point in &fused {
         let person = owner[point.observations[0]];
@@ -119,7 +121,7 @@ fn a_user_seen_by_one_camera_stays_a_single_view_point() {
     );
     let lonely = box_of(&cameras[1], 1, 999, [6.0, 6.0], 1.7).expect("C2 sees it");
     observations.push(lonely);
-    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
     assert_eq!(fused.len(), 3);
     let single: Vec<_> = fused
         .iter()
@@ -143,7 +145,7 @@ fn three_perturbed_views_fuse_better_than_their_average_single_view() {
     for o in &mut observations {
         o.top_px += 4.0;
     }
-    let fused = fuse_frame(&cameras, &observations, None, &FusionParams::default()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
     assert_eq!(fused.len(), 1);
     let single_errors: Vec<f64> = observations
         .iter()
@@ -232,7 +234,7 @@ fn with_images_the_ncc_correspondence_corrects_a_badly_placed_box() {
     // The two views see the texture under different perspective: peaks score ≈ 0.5.
     let params = FusionParams {
         ncc_min: 0.4,
-        ..FusionParams::default()
+        ..point_targets()
     };
     let geometric = fuse_frame(&cameras, &observations, None, &params).unwrap();
     let with_images = fuse_frame(&cameras, &observations, Some(&images[..]), &params).unwrap();
@@ -296,10 +298,84 @@ fn bad_input_is_refused_with_the_camera_named() {
 
     let wrong = FusionParams {
         reference_camera: 3,
-        ..FusionParams::default()
+        ..point_targets()
     };
     let message = fuse_frame(&cameras, &observations, None, &wrong)
         .unwrap_err()
         .to_string();
     assert!(message.contains("reference_camera"), "{message}");
+}
+
+/// Each camera's box bottom centre is the near edge of a car as that camera sees it; the
+/// footprint depth moves every view to the same point, the car's centre.
+#[test]
+fn a_car_seen_from_three_sides_fuses_to_its_footprint_centre() {
+    let cameras = three_cameras();
+    let car_m = [1.0, -1.0];
+    let size_m = [4.5, 1.8, 1.5];
+    let observations: Vec<Observation> = (0..cameras.len())
+        .filter_map(|c| {
+            cuboid_box_of(
+                &cameras[c],
+                c,
+                c as u64,
+                RoadUserClass::Vehicle,
+                car_m,
+                size_m,
+                0.5,
+            )
+        })
+        .collect();
+    assert_eq!(observations.len(), 3);
+    let fused_error_m = |observations: &[Observation], params: &FusionParams| {
+        let fused = fuse_frame(&cameras, observations, None, params).unwrap();
+        assert_eq!(fused.len(), 1, "one car: {fused:#?}");
+        distance(fused[0].ground_m, car_m)
+    };
+    // Wide enough gates for the near edges of three sides to meet at all.
+    let without_depth = FusionParams {
+        ground_gate_m: [8.0; 4],
+        min_search_radius_m: [8.0; 4],
+        ..point_targets()
+    };
+    let all_views_m = fused_error_m(&observations, &FusionParams::default());
+    assert!(all_views_m < 0.5, "{all_views_m} m");
+    // One view at a time: the near edge alone is metres off, the footprint centre is not.
+    for o in &observations {
+        let with_m = fused_error_m(std::slice::from_ref(o), &FusionParams::default());
+        let without_m = fused_error_m(std::slice::from_ref(o), &without_depth);
+        assert!(
+            with_m < 0.5 * without_m && with_m < 1.0,
+            "camera {}: {with_m} m vs {without_m} m",
+            o.camera
+        );
+    }
+}
+
+/// Classes from metric size: a pedestrian, a car and a bus, whatever class the detector
+/// said.
+#[test]
+fn classify_by_size_tells_pedestrians_vehicles_and_buses_apart() {
+    let cameras = three_cameras();
+    let params = FusionParams {
+        classify_by_size: true,
+        ..FusionParams::default()
+    };
+    let users: [([f64; 2], [f64; 3], RoadUserClass); 3] = [
+        ([-3.0, 2.0], [0.5, 0.5, 1.7], RoadUserClass::Pedestrian),
+        ([1.0, -1.0], [4.5, 1.8, 1.5], RoadUserClass::Vehicle),
+        ([3.0, 5.0], [10.0, 2.5, 3.2], RoadUserClass::HeavyVehicle),
+    ];
+    for (c, camera) in cameras.iter().enumerate() {
+        for (centre_m, size_m, class) in users {
+            // The detector's class is wrong on purpose: size decides.
+            let Some(o) =
+                cuboid_box_of(camera, c, 1, RoadUserClass::Cyclist, centre_m, size_m, 0.3)
+            else {
+                continue;
+            };
+            let fused = fuse_frame(&cameras, &[o], None, &params).unwrap();
+            assert_eq!(fused[0].class, class, "camera {c}, {size_m:?}");
+        }
+    }
 }

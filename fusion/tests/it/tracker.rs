@@ -79,11 +79,11 @@ fn tracks_start_after_confirmation_and_end_after_the_max_miss_time() {
     let p = |t: f64| vec![point([t, 0.0], vec![(0, 1)])];
     assert!(tracker.update(0.0, &p(0.0)).is_empty(), "tentative");
     assert!(tracker.update(0.1, &p(0.1)).is_empty(), "tentative");
-    assert_eq!(
-        tracker.update(0.2, &p(0.2)).len(),
-        1,
-        "confirmed at the third hit"
-    );
+    // Confirmed at the third hit, which also reports the two tentative points.
+    let confirmed = tracker.update(0.2, &p(0.2));
+    let times: Vec<f64> = confirmed.iter().map(|q| q.t_s).collect();
+    assert_eq!(times, vec![0.0, 0.1, 0.2], "{confirmed:?}");
+    assert!(confirmed.iter().all(|q| q.fused_id == 1 && !q.predicted));
     // Predicted while the miss time is at most 0.5 s, then gone.
     for t in [0.3, 0.4, 0.5, 0.6, 0.7] {
         let out = tracker.update(t, &[]);

@@ -1,13 +1,12 @@
 //! Wildtrack acceptance: the annotated boxes of the seven real views, fused by geometry.
 
-use crosswatch_fusion::FusionParams;
-use crosswatch_fusion::wildtrack::evaluate_wildtrack;
+use crosswatch_fusion::wildtrack::{evaluate_wildtrack, wildtrack_params};
 
 use crate::common::shared_data;
 
 #[test]
 fn wildtrack_boxes_fuse_to_the_annotated_positions() {
-    let report = evaluate_wildtrack(&shared_data("wildtrack"), &FusionParams::default())
+    let report = evaluate_wildtrack(&shared_data("wildtrack"), &wildtrack_params())
         .expect("Wildtrack evaluation");
     println!("{report}");
     assert_eq!(report.frames, 400);
