@@ -289,6 +289,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                         top_px: f64::from(p.top_px),
                         width_px: f64::from(p.width_px),
                         height_px: f64::from(p.height_px),
+                        heading_rad: tracker.heading_of_member((i, p.track_id)),
                     });
                 }
                 log_camera_frame(&mut store, c, &frame.out)?;

@@ -7,7 +7,7 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::correspondence::{
     SearchSegment, box_size_m, class_by_size, epipolar_search_segment, footprint_centre,
-    ground_covariance, image_from_ground, sees_ground,
+    ground_covariance, image_from_ground, sees_ground, viewing_direction_on_ground,
 };
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
@@ -26,6 +26,7 @@ struct View {
     ground_m: [f64; 2],
     covariance_m2: Matrix2<f64>,
     pixel_std_px: f64,
+    heading_rad: Option<f64>,
 }
 
 /// One contribution to a fused point.
@@ -217,13 +218,17 @@ pub fn fuse_frame(
                         .pixel_to_ground(peak_px)
                         .map_err(geometry("NCC correspondence to ground"))?;
                     let seed = &clusters[open[r]].members[0];
-                    let k = class_index(views[seed.observation].class);
-                    let (ground_m, depth_covariance_m2) = footprint_centre(
-                        &cameras[seed.camera].model,
+                    let seed_view = &views[seed.observation];
+                    let seed_model = &cameras[seed.camera].model;
+                    let (half_depth_m, half_depth_std_m) = half_depth(
+                        params,
+                        seed_view.class,
+                        seed_model,
                         near_m,
-                        params.footprint_half_depth_m[k],
-                        params.footprint_half_depth_std_m[k],
+                        seed_view.heading_rad,
                     );
+                    let (ground_m, depth_covariance_m2) =
+                        footprint_centre(seed_model, near_m, half_depth_m, half_depth_std_m);
                     let undistorted_px = undistorted_of_ground(&camera_ref.model, ground_m);
                     let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)?
                         + depth_covariance_m2
@@ -468,13 +473,15 @@ fn view_of(
     } else {
         observation.class
     };
-    let k = class_index(class);
-    let (ground_m, depth_covariance_m2) = footprint_centre(
+    let (half_depth_m, half_depth_std_m) = half_depth(
+        params,
+        class,
         &camera.model,
         near_m,
-        params.footprint_half_depth_m[k],
-        params.footprint_half_depth_std_m[k],
+        observation.heading_rad,
     );
+    let (ground_m, depth_covariance_m2) =
+        footprint_centre(&camera.model, near_m, half_depth_m, half_depth_std_m);
     let undistorted_px = camera
         .model
         .undistort_pixel(decision_px)
@@ -497,7 +504,36 @@ fn view_of(
         ground_m,
         covariance_m2,
         pixel_std_px,
+        heading_rad: observation.heading_rad,
     })
+}
+
+/// The half depth (m) of a road user along a camera's view at `near_m`, and its standard
+/// deviation: from the heading for an elongated class whose heading is known, else the
+/// class's heading-averaged value (see [`FusionParams::footprint_m`]).
+fn half_depth(
+    params: &FusionParams,
+    class: RoadUserClass,
+    model: &crosswatch_geometry::CameraModel,
+    near_m: [f64; 2],
+    heading_rad: Option<f64>,
+) -> (f64, f64) {
+    let k = class_index(class);
+    let [length_m, width_m] = params.footprint_m[k];
+    match (heading_rad, viewing_direction_on_ground(model, near_m)) {
+        (Some(heading), Some([ux, uy])) if length_m > width_m => {
+            let cos = (ux * heading.cos() + uy * heading.sin()).abs().min(1.0);
+            let sin = (1.0 - cos * cos).sqrt();
+            (
+                0.5 * (length_m * cos + width_m * sin),
+                0.5 * params.footprint_half_depth_std_m[k],
+            )
+        }
+        _ => (
+            params.footprint_half_depth_m[k],
+            params.footprint_half_depth_std_m[k],
+        ),
+    }
 }
 
 fn validate_cameras(cameras: &[FusionCamera]) -> Result<()> {

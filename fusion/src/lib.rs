@@ -35,7 +35,7 @@ pub use correspondence::{
 pub use error::{FusionError, Result};
 pub use fuse::fuse_frame;
 pub use ncc::{Template, best_ncc_along};
-pub use params::{DEFAULT_THETA_BY_CLASS, FusionParams, class_index};
+pub use params::{DEFAULT_THETA_BY_CLASS, FusionParams, TYPICAL_FOOTPRINT_M, class_index};
 pub use tracker::{FusedTrackPoint, GroundTracker, TrackerParams};
 
 /// One calibrated camera of a site.
@@ -70,6 +70,11 @@ pub struct Observation {
     pub top_px: f64,
     pub width_px: f64,
     pub height_px: f64,
+    /// The road user's heading on the ground (radians from the x axis), when known — the
+    /// ground tracker's estimate for the fused object this track belonged to last frame
+    /// ([`GroundTracker::heading_of_member`]). Makes an elongated road user's footprint
+    /// depth along each view exact instead of heading-averaged.
+    pub heading_rad: Option<f64>,
 }
 
 /// One road user at one frame, fused over the cameras that see it.

@@ -20,6 +20,10 @@ pub fn class_index(class: RoadUserClass) -> usize {
 /// because their decision points differ more between views.
 pub const DEFAULT_THETA_BY_CLASS: [f64; 4] = [5.0, 10.0, 20.0, 30.0];
 
+/// Typical footprint length and width (m) per class: pedestrian 0.5 × 0.5, cyclist
+/// 1.8 × 0.6, vehicle 4.5 × 1.8, heavy vehicle 10 × 2.5.
+pub const TYPICAL_FOOTPRINT_M: [[f64; 2]; 4] = [[0.5, 0.5], [1.8, 0.6], [4.5, 1.8], [10.0, 2.5]];
+
 /// Parameters of [`crate::fuse_frame`]. Per-class arrays are in [`RoadUserClass::ALL`] order
 /// (see [`class_index`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +93,11 @@ pub struct FusionParams {
     /// Standard deviation (m) of `footprint_half_depth_m` per class (over headings and
     /// sizes), added to each view's ground covariance along its viewing direction.
     pub footprint_half_depth_std_m: [f64; 4],
+    /// Footprint length and width (m) per class. For an elongated class (length > width)
+    /// whose heading is known ([`crate::Observation::heading_rad`]), the half depth along a
+    /// view at angle φ to the heading is (L·|cos φ| + W·|sin φ|)/2 instead of
+    /// `footprint_half_depth_m`, with half its standard deviation.
+    pub footprint_m: [[f64; 2]; 4],
     /// Replace each observation's class by one from its metric size on the ground (see
     /// [`crate::class_by_size`]): for detectors whose classes come from pixel sizes (the
     /// motion detector), whose thresholds cannot suit every distance and camera.
@@ -118,6 +127,7 @@ impl Default for FusionParams {
             clipped_box_std_factor: 10.0,
             footprint_half_depth_m: [0.15, 0.76, 2.0, 4.0],
             footprint_half_depth_std_m: [0.05, 0.25, 0.5, 1.2],
+            footprint_m: TYPICAL_FOOTPRINT_M,
             classify_by_size: false,
         }
     }
@@ -181,6 +191,14 @@ impl FusionParams {
             non_negative(
                 &format!("footprint_half_depth_std_m[{class}]"),
                 self.footprint_half_depth_std_m[i],
+            )?;
+            positive(
+                &format!("footprint_m[{class}] length"),
+                self.footprint_m[i][0],
+            )?;
+            positive(
+                &format!("footprint_m[{class}] width"),
+                self.footprint_m[i][1],
             )?;
             for (camera, row) in self.theta_by_camera.iter().enumerate() {
                 if let Some(row) = row {

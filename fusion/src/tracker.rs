@@ -7,7 +7,7 @@ use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 
 use crate::FusedPoint;
 use crate::error::{FusionError, Result};
-use crate::params::class_index;
+use crate::params::{TYPICAL_FOOTPRINT_M, class_index};
 
 /// Parameters of the [`GroundTracker`].
 #[derive(Debug, Clone, PartialEq)]
@@ -56,8 +56,8 @@ impl Default for TrackerParams {
             max_miss_s: 1.5,
             confirm_hits: 5,
             shared_member_cost_factor: 0.5,
-            footprint_length_m: [0.5, 1.8, 4.5, 10.0],
-            footprint_width_m: [0.5, 0.6, 1.8, 2.5],
+            footprint_length_m: TYPICAL_FOOTPRINT_M.map(|[length_m, _]| length_m),
+            footprint_width_m: TYPICAL_FOOTPRINT_M.map(|[_, width_m]| width_m),
             heading_min_speed_mps: 1.0,
         }
     }
@@ -371,6 +371,17 @@ impl GroundTracker {
 
     /// The measurement covariance of a fused point: its own covariance, with at least
     /// `min_measurement_std_m` in every direction.
+    /// The heading (radians from the x axis) of the confirmed object whose latest point
+    /// holds `member` (camera index, single-view track id), when it moves at least
+    /// `heading_min_speed_mps`.
+    pub fn heading_of_member(&self, member: (usize, u64)) -> Option<f64> {
+        self.tracks
+            .iter()
+            .find(|t| t.fused_id.is_some() && t.members.contains(&member))
+            .filter(|t| t.state[2].hypot(t.state[3]) >= self.params.heading_min_speed_mps)
+            .map(|t| t.state[3].atan2(t.state[2]))
+    }
+
     fn measurement_covariance(&self, point: &FusedPoint) -> Matrix2<f64> {
         let c = point.covariance_m2;
         let own = Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]);

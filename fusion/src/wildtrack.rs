@@ -279,6 +279,7 @@ pub fn evaluate_wildtrack(dataset_dir: &Path, params: &FusionParams) -> Result<W
                     top_px,
                     width_px,
                     height_px,
+                    heading_rad: None,
                 });
                 owner.push(p);
             }

@@ -147,8 +147,8 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         best_mota = best_mota.max(m["mota"].as_f64().unwrap());
     }
     eprintln!("{report}");
-    // Measured (seed 7, 14 s): fused MOTA 0.391, recall 0.627, precision 0.741, median
-    // 0.226 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
+    // Measured (seed 7, 14 s): fused MOTA 0.343, recall 0.615, precision 0.700, median
+    // 0.221 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
         mota > best_mota + 0.1,

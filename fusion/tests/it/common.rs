@@ -133,6 +133,7 @@ pub fn box_of(
         top_px: foot[1] - height_px,
         width_px,
         height_px,
+        heading_rad: None,
     })
 }
 
@@ -239,5 +240,6 @@ pub fn cuboid_box_of(
         top_px: min[1],
         width_px: max[0] - min[0],
         height_px: max[1] - min[1],
+        heading_rad: None,
     })
 }

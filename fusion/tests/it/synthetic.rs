@@ -340,7 +340,9 @@ fn a_car_seen_from_three_sides_fuses_to_its_footprint_centre() {
     };
     let all_views_m = fused_error_m(&observations, &FusionParams::default());
     assert!(all_views_m < 0.5, "{all_views_m} m");
-    // One view at a time: the near edge alone is metres off, the footprint centre is not.
+    // One view at a time: the near edge alone is metres off, the footprint centre is not;
+    // with the heading known, the depth along each view is the car's own.
+    let (mut sum_without_heading_m, mut sum_with_heading_m) = (0.0, 0.0);
     for o in &observations {
         let with_m = fused_error_m(std::slice::from_ref(o), &FusionParams::default());
         let without_m = fused_error_m(std::slice::from_ref(o), &without_depth);
@@ -349,7 +351,25 @@ fn a_car_seen_from_three_sides_fuses_to_its_footprint_centre() {
             "camera {}: {with_m} m vs {without_m} m",
             o.camera
         );
+        let heading = Observation {
+            heading_rad: Some(0.5),
+            ..o.clone()
+        };
+        let with_heading_m = fused_error_m(&[heading], &FusionParams::default());
+        assert!(
+            with_heading_m < 0.35,
+            "camera {}: {with_heading_m} m",
+            o.camera
+        );
+        sum_without_heading_m += with_m;
+        sum_with_heading_m += with_heading_m;
     }
+    assert!(
+        sum_with_heading_m < sum_without_heading_m,
+        "mean error {} m with the heading vs {} m without",
+        sum_with_heading_m / 3.0,
+        sum_without_heading_m / 3.0
+    );
 }
 
 /// Classes from metric size: a pedestrian, a car and a bus, whatever class the detector
