@@ -435,3 +435,60 @@ fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
     );
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("roundabout"));
 }
+
+/// The four-camera `intersection` scene (four legs, turning vehicles): fusion beats every
+/// single camera there too, and places road users within 0.2 m (median).
+#[test]
+fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("intersection");
+    ok(&crosswatch(
+        &dir.path().join("unused-store"),
+        &[
+            "synth",
+            "--scene",
+            "intersection",
+            "--out",
+            scene.to_str().unwrap(),
+            "--seed",
+            "7",
+        ],
+    ));
+    let store = dir.path().join("store");
+    let site = scene.join("site.toml");
+    let summary = json_line(&ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--motion-only",
+            "--json",
+        ],
+    )));
+    let world = scene.join("world.csv");
+    let fused = eval_world(&store, &world, summary["fused_run_id"].as_i64().unwrap());
+    let cameras = summary["cameras"].as_array().unwrap();
+    assert_eq!(cameras.len(), 4);
+    let mut report = format!("fused: {fused}\n");
+    let (mut best_mota, mut best_median) = (f64::NEG_INFINITY, f64::INFINITY);
+    for c in cameras {
+        let m = eval_world(&store, &world, c["run_id"].as_i64().unwrap());
+        report.push_str(&format!("{}: {m}\n", c["camera"]));
+        best_mota = best_mota.max(m["mota"].as_f64().unwrap());
+        best_median = best_median.min(m["median_error_m"].as_f64().unwrap());
+    }
+    eprintln!("{report}");
+    // Measured (seed 7): fused MOTA 0.204, median 0.182 m; the cameras' MOTA −0.073–0.002,
+    // median 0.490–0.662 m.
+    let mota = fused["mota"].as_f64().unwrap();
+    assert!(
+        mota > best_mota + 0.1,
+        "fused MOTA {mota} vs best camera {best_mota}\n{report}"
+    );
+    let median = fused["median_error_m"].as_f64().unwrap();
+    assert!(
+        median <= 0.2 && median < best_median,
+        "fused median {median} m vs best camera {best_median} m\n{report}"
+    );
+}
