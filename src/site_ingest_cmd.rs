@@ -350,6 +350,8 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             )?;
         }
     }
+    // The log is written after the last frame: every point can use later measurements.
+    tracker.smooth(&mut fused);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let fused_run = append_fused(

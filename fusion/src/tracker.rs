@@ -146,6 +146,19 @@ struct Track {
     members: Vec<(usize, u64)>,
     /// The points of a tentative track, reported with its fused id once it is confirmed.
     tentative: Vec<FusedTrackPoint>,
+    /// One filter step per update the track lived through, for [`GroundTracker::smooth`].
+    steps: Vec<Step>,
+}
+
+/// One Kalman step of a track: the transition into it, the prior and the posterior.
+#[derive(Debug, Clone)]
+struct Step {
+    t_s: f64,
+    transition: Matrix4<f64>,
+    prior: Vector4<f64>,
+    prior_covariance: Matrix4<f64>,
+    posterior: Vector4<f64>,
+    posterior_covariance: Matrix4<f64>,
 }
 
 impl Track {
@@ -162,6 +175,8 @@ impl Track {
 pub struct GroundTracker {
     params: TrackerParams,
     tracks: Vec<Track>,
+    /// The filter steps of confirmed tracks that have ended, by fused id.
+    ended: Vec<(u64, Vec<Step>)>,
     last_t_s: Option<f64>,
     next_id: u64,
 }
@@ -181,6 +196,7 @@ impl GroundTracker {
         Ok(GroundTracker {
             params,
             tracks: Vec::new(),
+            ended: Vec::new(),
             last_t_s: None,
             next_id: 1,
         })
@@ -224,7 +240,15 @@ impl GroundTracker {
         let dt_s = self.last_t_s.map_or(0.0, |last| t_s - last);
         self.last_t_s = Some(t_s);
         for track in &mut self.tracks {
-            predict(track, dt_s, self.params.acceleration_std_mps2);
+            let transition = predict(track, dt_s, self.params.acceleration_std_mps2);
+            track.steps.push(Step {
+                t_s,
+                transition,
+                prior: track.state,
+                prior_covariance: track.covariance,
+                posterior: track.state,
+                posterior_covariance: track.covariance,
+            });
         }
 
         let measurement_covariances: Vec<Matrix2<f64>> = points
@@ -261,6 +285,10 @@ impl GroundTracker {
             let point = &points[c];
             let track = &mut self.tracks[r];
             correct(track, point.ground_m, measurement_covariances[c]);
+            if let Some(step) = track.steps.last_mut() {
+                step.posterior = track.state;
+                step.posterior_covariance = track.covariance;
+            }
             track.hits += 1;
             track.last_update_s = t_s;
             track.class_votes[class_index(point.class)] += 1;
@@ -311,6 +339,14 @@ impl GroundTracker {
                 predicted: point.is_none(),
             });
         }
+        for (track, &alive) in self.tracks.iter_mut().zip(&keep) {
+            if let (false, Some(fused_id)) = (alive, track.fused_id) {
+                // The last step is the miss that ended it; it was not reported.
+                track.steps.pop();
+                self.ended
+                    .push((fused_id, std::mem::take(&mut track.steps)));
+            }
+        }
         let mut keep = keep.into_iter();
         self.tracks.retain(|_| keep.next().unwrap_or(false));
         // Fragments: leftovers and tentative tracks inside a confirmed road user's footprint.
@@ -344,6 +380,14 @@ impl GroundTracker {
                 class_votes,
                 members: point.members.clone(),
                 tentative: Vec::new(),
+                steps: vec![Step {
+                    t_s,
+                    transition: Matrix4::identity(),
+                    prior: Vector4::new(point.ground_m[0], point.ground_m[1], 0.0, 0.0),
+                    prior_covariance: covariance,
+                    posterior: Vector4::new(point.ground_m[0], point.ground_m[1], 0.0, 0.0),
+                    posterior_covariance: covariance,
+                }],
             };
             if self.params.confirm_hits > 1 {
                 track.tentative.push(track_point(&track, 0, t_s, point));
@@ -371,6 +415,31 @@ impl GroundTracker {
 
     /// The measurement covariance of a fused point: its own covariance, with at least
     /// `min_measurement_std_m` in every direction.
+    /// Replaces the positions and velocities of `points` (this tracker's output) by the
+    /// fixed-interval (Rauch–Tung–Striebel) smoothed states: each point then uses the
+    /// measurements after it as well as before, which a log written after the last frame
+    /// can afford. Predictions through a miss become interpolations between both sides.
+    /// Points of unknown (fused id, time) are left as they are.
+    pub fn smooth(&self, points: &mut [FusedTrackPoint]) {
+        let mut smoothed: std::collections::HashMap<(u64, u64), Vector4<f64>> =
+            std::collections::HashMap::new();
+        let alive = self
+            .tracks
+            .iter()
+            .filter_map(|t| t.fused_id.map(|id| (id, t.steps.as_slice())));
+        let ended = self.ended.iter().map(|(id, s)| (*id, s.as_slice()));
+        for (fused_id, steps) in alive.chain(ended) {
+            for (t_s, state) in rts(steps) {
+                smoothed.insert((fused_id, t_s.to_bits()), state);
+            }
+        }
+        for p in points {
+            if let Some(s) = smoothed.get(&(p.fused_id, p.t_s.to_bits())) {
+                (p.x_m, p.y_m, p.vx_mps, p.vy_mps) = (s[0], s[1], s[2], s[3]);
+            }
+        }
+    }
+
     /// The heading (radians from the x axis) of the confirmed object whose latest point
     /// holds `member` (camera index, single-view track id), when it moves at least
     /// `heading_min_speed_mps`.
@@ -447,9 +516,33 @@ impl Footprint {
     }
 }
 
-fn predict(track: &mut Track, dt_s: f64, acceleration_std_mps2: f64) {
+/// The Rauch–Tung–Striebel backward pass over one track's steps: (time, smoothed state).
+/// A step whose prior covariance cannot be inverted keeps its filtered state.
+fn rts(steps: &[Step]) -> Vec<(f64, Vector4<f64>)> {
+    let Some(last) = steps.last() else {
+        return Vec::new();
+    };
+    let mut out = vec![(last.t_s, last.posterior); steps.len()];
+    for k in (0..steps.len() - 1).rev() {
+        let (now, next) = (&steps[k], &steps[k + 1]);
+        let smoothed_next = out[k + 1].1;
+        let state = match next.prior_covariance.try_inverse() {
+            Some(prior_inverse) => {
+                let gain = now.posterior_covariance * next.transition.transpose() * prior_inverse;
+                now.posterior + gain * (smoothed_next - next.prior)
+            }
+            None => now.posterior,
+        };
+        out[k] = (now.t_s, state);
+    }
+    out
+}
+
+/// Kalman prediction over `dt_s` (constant velocity, white acceleration); returns the
+/// transition matrix used (the identity for `dt_s` ≤ 0, when nothing moves).
+fn predict(track: &mut Track, dt_s: f64, acceleration_std_mps2: f64) -> Matrix4<f64> {
     if dt_s <= 0.0 {
-        return;
+        return Matrix4::identity();
     }
     let mut f = Matrix4::identity();
     f[(0, 2)] = dt_s;
@@ -466,6 +559,7 @@ fn predict(track: &mut Track, dt_s: f64, acceleration_std_mps2: f64) {
     }
     track.state = f * track.state;
     track.covariance = f * track.covariance * f.transpose() + noise;
+    f
 }
 
 /// Kalman correction with a position measurement (Joseph form for symmetry).

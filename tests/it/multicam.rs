@@ -147,8 +147,8 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         best_mota = best_mota.max(m["mota"].as_f64().unwrap());
     }
     eprintln!("{report}");
-    // Measured (seed 7, 14 s): fused MOTA 0.343, recall 0.615, precision 0.700, median
-    // 0.221 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
+    // Measured (seed 7, 14 s): fused MOTA 0.371, recall 0.630, precision 0.717, median
+    // 0.171 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
         mota > best_mota + 0.1,
@@ -161,7 +161,7 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
     );
     let median = fused["median_error_m"].as_f64().unwrap();
     assert!(
-        median <= 0.25 && median < best_median,
+        median <= 0.2 && median < best_median,
         "fused median error {median} m vs best camera {best_median} m\n{report}"
     );
 
@@ -479,7 +479,7 @@ fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
         best_median = best_median.min(m["median_error_m"].as_f64().unwrap());
     }
     eprintln!("{report}");
-    // Measured (seed 7): fused MOTA 0.204, median 0.182 m; the cameras' MOTA −0.073–0.002,
+    // Measured (seed 7): fused MOTA 0.260, median 0.167 m; the cameras' MOTA −0.073–0.002,
     // median 0.490–0.662 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(

@@ -143,3 +143,50 @@ fn time_going_backwards_is_an_error() {
         .is_err()
     );
 }
+
+/// Smoothing uses later measurements too: on a turning, noisy target the smoothed track is
+/// closer to the truth than the filtered one, most of all through a gap.
+#[test]
+fn smoothing_brings_the_track_closer_to_the_truth_than_filtering() {
+    let mut tracker = GroundTracker::new(TrackerParams::default());
+    let truth = |t_s: f64| [5.0 * (0.3 * t_s).sin(), 5.0 * (1.0 - (0.3 * t_s).cos())];
+    let mut out = Vec::new();
+    for i in 0..80 {
+        let t_s = i as f64 * 0.1;
+        let [x, y] = truth(t_s);
+        let points = if (4.0..5.0).contains(&(t_s + 1e-9)) {
+            Vec::new()
+        } else {
+            vec![point(
+                [x + jitter(2 * i, 0.15), y + jitter(2 * i + 1, 0.15)],
+                vec![(0, 1)],
+            )]
+        };
+        out.extend(tracker.update(t_s, &points));
+    }
+    let rms_m = |points: &[crosswatch_fusion::FusedTrackPoint], gap_only: bool| {
+        let errors: Vec<f64> = points
+            .iter()
+            .filter(|p| !gap_only || p.predicted)
+            .map(|p| {
+                let [x, y] = truth(p.t_s);
+                (p.x_m - x).powi(2) + (p.y_m - y).powi(2)
+            })
+            .collect();
+        assert!(!errors.is_empty());
+        (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
+    };
+    let mut smoothed = out.clone();
+    tracker.smooth(&mut smoothed);
+    assert_eq!(smoothed.len(), out.len());
+    let (filtered_m, smoothed_m) = (rms_m(&out, false), rms_m(&smoothed, false));
+    assert!(
+        smoothed_m < 0.8 * filtered_m,
+        "RMS {smoothed_m} m smoothed vs {filtered_m} m filtered"
+    );
+    let (filtered_gap_m, smoothed_gap_m) = (rms_m(&out, true), rms_m(&smoothed, true));
+    assert!(
+        smoothed_gap_m < 0.5 * filtered_gap_m,
+        "gap RMS {smoothed_gap_m} m smoothed vs {filtered_gap_m} m filtered"
+    );
+}
