@@ -607,10 +607,13 @@ mod tests {
     use super::*;
     use crate::decode::DecodedStream;
 
-    const SHARED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
-
     fn shared(relative: &str) -> PathBuf {
-        let path = Path::new(SHARED_DATA).join(relative);
+        let path = Path::new(
+            &std::env::var_os("CARGO_MANIFEST_DIR")
+                .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+        )
+        .join("../../shared/data")
+        .join(relative);
         assert!(
             path.is_file(),
             "shared data file {} is missing",

@@ -15,7 +15,10 @@ fn quick_bench_writes_a_complete_record() {
         .arg(&results)
         .arg("--python")
         .arg(&python)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .current_dir(
+            std::env::var_os("CARGO_MANIFEST_DIR")
+                .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+        )
         .output()
         .expect("the crosswatch binary runs");
     let stdout = String::from_utf8_lossy(&out.stdout);

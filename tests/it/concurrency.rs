@@ -35,10 +35,13 @@ fn ingest_args(seal_every_batches: &str) -> Vec<String> {
         "ingest",
         shared_data("video/vtest.avi").to_str().unwrap(),
         "--camera",
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("examples/pets2009/view001.toml")
-            .to_str()
-            .unwrap(),
+        Path::new(
+            &std::env::var_os("CARGO_MANIFEST_DIR")
+                .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+        )
+        .join("examples/pets2009/view001.toml")
+        .to_str()
+        .unwrap(),
         "--model",
         shared_data("models/yolox_nano_416.onnx").to_str().unwrap(),
         "--ort-lib",

@@ -13,7 +13,10 @@ fn ort_lib() -> String {
 }
 
 fn example_camera() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/view001.toml")
+    Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("examples/pets2009/view001.toml")
 }
 
 /// Asserts the run failed and its stderr names `file` and mentions `problem`

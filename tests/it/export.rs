@@ -29,7 +29,10 @@ fn exported_parquet_reads_in_pyarrow_and_duckdb() {
         ],
     ));
     ok(&crosswatch(&store, &["derive"]));
-    let site = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/site.toml");
+    let site = std::path::Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("examples/pets2009/site.toml");
     ok(&crosswatch(
         &store,
         &["derive", "--site", site.to_str().unwrap()],

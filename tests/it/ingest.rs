@@ -15,7 +15,10 @@ fn ort_lib() -> String {
 }
 
 fn camera_file() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/view001.toml")
+    Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("examples/pets2009/view001.toml")
 }
 
 fn ingest_args(max_frames: &str) -> Vec<String> {

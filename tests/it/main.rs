@@ -19,9 +19,11 @@ use std::process::{Command, Output};
 
 /// `../shared/data` beside the repository; a test that needs it fails clearly without it.
 pub fn shared_data(relative: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(relative);
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../shared/data")
+    .join(relative);
     assert!(
         path.exists(),
         "{} is missing: the tests need the shared data folder beside the repository",

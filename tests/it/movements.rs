@@ -10,7 +10,10 @@ use std::path::{Path, PathBuf};
 use crate::*;
 
 fn repo(relative: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(relative)
+    Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join(relative)
 }
 
 /// A zone of the site file, read with the TOML crate only.

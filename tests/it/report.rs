@@ -29,8 +29,10 @@ fn reports_geojson_and_notebooks_on_pets() {
     ));
 
     let heat = dir.path().join("heat.png");
-    let camera =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/view001.toml");
+    let camera = std::path::Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("examples/pets2009/view001.toml");
     let video = shared_data("video/vtest.avi");
     let out = ok(&crosswatch(
         &store,
@@ -136,7 +138,13 @@ fn reports_geojson_and_notebooks_on_pets() {
     let python = std::env::var("CROSSWATCH_PYTHON")
         .expect("CROSSWATCH_PYTHON: run the tests through scripts/test.sh");
     let run = Command::new(python)
-        .arg(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("notebooks/run_all.py"))
+        .arg(
+            std::path::Path::new(
+                &std::env::var_os("CARGO_MANIFEST_DIR")
+                    .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+            )
+            .join("notebooks/run_all.py"),
+        )
         .env("CROSSWATCH_EXPORT", &export)
         .env("CROSSWATCH_FIGURES", dir.path().join("figures"))
         .output()

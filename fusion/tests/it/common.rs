@@ -10,9 +10,11 @@ use nalgebra::{Matrix3, Vector3};
 /// A folder under the shared data folder beside the repository; panics clearly when missing
 /// (the tests never skip).
 pub fn shared_data(relative: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data")
-        .join(relative);
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data")
+    .join(relative);
     assert!(
         path.exists(),
         "missing shared data {}: these tests need the shared data folder beside the repository",

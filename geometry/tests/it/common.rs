@@ -9,9 +9,11 @@ use rand::Rng;
 /// A file or folder under the shared data folder (`/work/shared/data`, beside the
 /// repository root). Panics with a clear message when it is missing: tests never skip.
 pub fn shared_data(relative: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data")
-        .join(relative);
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data")
+    .join(relative);
     assert!(
         path.exists(),
         "missing shared data {}: these tests need the shared data folder beside the \
@@ -23,9 +25,11 @@ pub fn shared_data(relative: &str) -> PathBuf {
 
 /// A file of the workspace (relative to the workspace root).
 pub fn workspace_file(relative: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join(relative);
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("..")
+    .join(relative);
     assert!(path.exists(), "missing workspace file {}", path.display());
     path
 }

@@ -5,10 +5,12 @@ use std::path::Path;
 
 use crosswatch_geometry::{parse_opencv_extrinsics, parse_opencv_intrinsics};
 
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/fuzz");
-
 fn data(name: &str) -> String {
-    std::fs::read_to_string(Path::new(DATA).join(name)).expect("regression input")
+    let dir = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("tests/data/fuzz");
+    std::fs::read_to_string(dir.join(name)).expect("regression input")
 }
 
 /// `rows × cols` of an `opencv-matrix` overflowed `usize` (a panic in debug builds).
@@ -38,12 +40,12 @@ fn opencv_matrix_with_huge_rows_and_cols_is_an_error() {
 /// The text readers agree with the file readers on a real calibration.
 #[test]
 fn text_readers_match_the_file_readers() {
-    let dir = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/data/wildtrack/calibrations"
-    );
-    let intr = Path::new(dir).join("intrinsic_original/intr_CVLab1.xml");
-    let extr = Path::new(dir).join("extrinsic/extr_CVLab1.xml");
+    let dir = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data/wildtrack/calibrations");
+    let intr = dir.join("intrinsic_original/intr_CVLab1.xml");
+    let extr = dir.join("extrinsic/extr_CVLab1.xml");
     let from_file = crosswatch_geometry::read_opencv_intrinsics(&intr).unwrap();
     let text = std::fs::read_to_string(&intr).unwrap();
     assert_eq!(parse_opencv_intrinsics(&text, &intr).unwrap(), from_file);

@@ -13,8 +13,6 @@ use crosswatch_ingest::detect::{Detection, Detector, YoloxDetector, iou_ltwh};
 use crosswatch_ingest::video::{Frame, VideoSource};
 use crosswatch_schema::RoadUserClass;
 use opencv::core::{CV_8UC3, Mat, MatTraitConst, Scalar};
-
-const SHARED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
 /// ONNX Runtime from the PyPI wheel in the project's venv; tests (only) accept an override.
 const DEFAULT_ORT_LIB: &str = "/root/.cache/crosswatch/venv/lib/python3.11/site-packages/onnxruntime/capi/libonnxruntime.so.1.32.0";
 const SCORE_THRESHOLD: f32 = 0.3;
@@ -22,7 +20,11 @@ const NMS_IOU: f32 = 0.45;
 
 /// A file under the shared data directory; panics with a clear message when it is missing.
 fn shared(relative: &str) -> PathBuf {
-    let path = Path::new(SHARED_DATA).join(relative);
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data")
+    .join(relative);
     assert!(
         path.is_file(),
         "shared data file {} is missing (see /work/shared/data/README.md)",

@@ -19,9 +19,11 @@ use crate::*;
 const PETS_START: f64 = 1_238_500_800.0;
 
 fn shared(rel: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data")
-        .join(rel);
+    let p = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data")
+    .join(rel);
     assert!(
         p.is_file(),
         "{}: missing shared sample data (expected beside the repository)",

@@ -10,7 +10,10 @@ use opencv::prelude::VideoCaptureTrait;
 use opencv::videoio::{self, VideoCapture};
 
 fn vtest() -> std::path::PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/video/vtest.avi");
+    let p = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data/video/vtest.avi");
     assert!(
         p.is_file(),
         "{} is missing: the tests need the shared data folder",

@@ -36,7 +36,10 @@ fn track(id: &str, t0_s: f64, n: usize) -> ImportedTrack {
 
 #[test]
 fn migrations_folder_matches_the_embedded_list() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../migrations");
+    let dir = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../migrations");
     let mut files: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
