@@ -200,13 +200,17 @@ pub async fn derive_with_site(
                     &path,
                 )?
             }
-            _ => {
-                let sql = match view {
-                    "counts" => views::counts_sql(params, version),
-                    other => return Err(QueryError::Internal(format!("no SQL for view {other}"))),
-                };
-                write_df(ctx.sql(&sql).await?, &path).await?
+            "counts" => {
+                let speeds = speeds_read.as_ref().ok_or_else(|| missing("counts"))?;
+                // The file keeps the SQL formulation's schema (planned, not run).
+                let sql = views::counts_sql(params, version);
+                let schema = Arc::new(ctx.sql(&sql).await?.schema().as_arrow().clone());
+                write_batch(
+                    &crate::counts::counts(speeds, params.counts.interval_s, version, schema)?,
+                    &path,
+                )?
             }
+            other => return Err(QueryError::Internal(format!("no pass for view {other}"))),
         };
         timings.push((view.to_owned(), info.rows, t0.elapsed().as_secs_f64()));
         records.push(DerivationRecord {

@@ -3,6 +3,7 @@
 //! decodes video and never writes the log except through `crosswatch-store`.
 
 pub mod count_lines;
+pub mod counts;
 pub mod derive;
 pub mod error;
 pub mod export;

@@ -271,17 +271,82 @@ fn better(new: (f64, f64), old: Option<(f64, f64)>) -> bool {
     }
 }
 
+/// One instant's rows gathered into dense lanes (reused from instant to instant),
+/// so that the all-pairs loops run over contiguous `f64`s without branches.
+#[derive(Default)]
+struct Lanes {
+    x_m: Vec<f64>,
+    y_m: Vec<f64>,
+    /// The row's user (its run of rows of one object) as a float, NaN when the row
+    /// has no speed: `|user_r − user_j| > 0.5` is "rows of two users, both with a
+    /// speed" in one comparison (false for NaN).
+    user: Vec<f64>,
+    /// |5 − ω| of the row's class: the weighted distance's divisor (eq 5.6).
+    divisor: Vec<f64>,
+    /// Rows with a speed per user.
+    speed_rows: Vec<usize>,
+    /// dist(j, ·) for the current row j.
+    dist_m: Vec<f64>,
+    weighted_sum_m: Vec<f64>,
+}
+
 /// One instant: `rows` are indices into `s`, sorted by object id.
+#[allow(clippy::too_many_arguments)]
 fn instant(
     s: &SpeedSamples,
     c: &Constants,
     rows: &[u32],
+    l: &mut Lanes,
     acc: &mut Vec<Acc>,
     out_i: &mut InteractionCols,
     out_r: &mut RiskCols,
     stats: &mut InstantStats,
 ) {
     let m = rows.len();
+    let same_object =
+        |p: usize, q: usize| s.object_id[rows[p] as usize] == s.object_id[rows[q] as usize];
+    l.x_m.clear();
+    l.y_m.clear();
+    l.user.clear();
+    l.divisor.clear();
+    l.speed_rows.clear();
+    // Users are runs of rows of one object; pairs within a run are no pairs.
+    let mut same_object_pairs = 0u64;
+    let mut run = 0u64;
+    for (k, &row) in rows.iter().enumerate() {
+        let r = row as usize;
+        if k == 0 || !same_object(k, k - 1) {
+            same_object_pairs += run * run.saturating_sub(1) / 2;
+            run = 0;
+            l.speed_rows.push(0);
+        }
+        run += 1;
+        let user = l.speed_rows.len() - 1;
+        l.x_m.push(s.x_m[r]);
+        l.y_m.push(s.y_m[r]);
+        if s.has_speed[r] {
+            l.speed_rows[user] += 1;
+            l.user.push(user as f64);
+        } else {
+            l.user.push(f64::NAN);
+        }
+        l.divisor.push((5.0 - c.weight[s.class[r] as usize]).abs());
+    }
+    same_object_pairs += run * run.saturating_sub(1) / 2;
+    let m64 = m as u64;
+    stats.pairs_examined += m64 * m64.saturating_sub(1) / 2 - same_object_pairs;
+
+    // Per row j: the distances to every row, row j's interactions (the pairs
+    // (j, r > j) within the radius, in (a, b) order as before), and j's share of
+    // every row r's weighted sum Σ_j dist(r, j) / |5 − ω_j| over the other users'
+    // rows with a speed. The sums run over j in ascending order, as the pair loop
+    // added them, so they are the same floats; adding 0.0 for the rows left out
+    // changes nothing (a sum is never −0). The lanes are the rows r.
+    // dist(j, r) is dist(r, j) to the bit: x_r − x_j = −(x_j − x_r) exactly.
+    l.dist_m.clear();
+    l.dist_m.resize(m, 0.0);
+    l.weighted_sum_m.clear();
+    l.weighted_sum_m.resize(m, 0.0);
     acc.clear();
     acc.resize(
         m,
@@ -291,104 +356,145 @@ fn instant(
             crit: None,
         },
     );
-    for ia in 0..m {
-        let a = rows[ia] as usize;
-        let (ax, ay) = (s.x_m[a], s.y_m[a]);
-        for ib in ia + 1..m {
-            let b = rows[ib] as usize;
-            if s.object_id[a] == s.object_id[b] {
-                continue;
-            }
-            stats.pairs_examined += 1;
-            let (dx, dy) = (s.x_m[b] - ax, s.y_m[b] - ay);
-            let d = (dx * dx + dy * dy).sqrt();
-            if s.has_speed[a] && s.has_speed[b] {
-                // Each user's sum weighs the other user's class.
-                acc[ia].pairs += 1;
-                acc[ia].weighted_sum_m += d / (5.0 - c.weight[s.class[b] as usize]).abs();
-                acc[ib].pairs += 1;
-                acc[ib].weighted_sum_m += d / (5.0 - c.weight[s.class[a] as usize]).abs();
-            }
-            if d > c.radius_m {
-                continue;
-            }
-            stats.interactions += 1;
-            let velocities = s.has_velocity[a] && s.has_velocity[b];
-            let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
-            let (ttc, ta, tb) = if velocities {
-                (
-                    kinematics::ttc_constant_velocity_s(
-                        dx,
-                        dy,
-                        bvx - avx,
-                        bvy - avy,
-                        c.collision_m,
-                        c.horizon_s,
-                    ),
-                    kinematics::time_to_crossing_s(
-                        ax,
-                        ay,
-                        avx,
-                        avy,
-                        s.x_m[b],
-                        s.y_m[b],
-                        bvx,
-                        bvy,
-                        c.horizon_s,
-                    ),
-                    kinematics::time_to_crossing_s(
-                        s.x_m[b],
-                        s.y_m[b],
-                        bvx,
-                        bvy,
-                        ax,
-                        ay,
-                        avx,
-                        avy,
-                        c.horizon_s,
-                    ),
-                )
-            } else {
-                (None, None, None)
-            };
-            let (pet, severity) = match (ta, tb) {
-                (Some(ta), Some(tb)) => {
-                    let pet = (ta - tb).abs();
-                    (Some(pet), Some(kinematics::severity_index(ta.min(tb), pet)))
-                }
-                _ => (None, None),
-            };
-            // Rows are sorted by object id: a is the pair's object_a, as in the SQL's
-            // `a.object_id < b.object_id`, and all of a pair's quantities are from a's side.
-            out_i.site.push(s.site[a]);
-            out_i.object_a.push(s.object_id[a]);
-            out_i.object_b.push(s.object_id[b]);
-            out_i.class_a.push(s.class[a]);
-            out_i.class_b.push(s.class[b]);
-            out_i.t_s.push(s.t_s[a]);
-            out_i.distance_m.push(d);
-            out_i.ttc_s.push(ttc);
-            out_i.ttcp_a_s.push(ta);
-            out_i.ttcp_b_s.push(tb);
-            out_i.pet_pred_s.push(pet);
-            out_i.severity.push(severity);
-            out_i
-                .speed_a_mps
-                .push(s.has_speed[a].then(|| s.speed_mps[a]));
-            out_i
-                .speed_b_mps
-                .push(s.has_speed[b].then(|| s.speed_mps[b]));
-            let crossing = c.pedestrian[s.class[a] as usize] != c.pedestrian[s.class[b] as usize];
-            if let (true, Some(x), Some(y), Some(p)) = (crossing, ta, tb, pet) {
-                if better((x, p), acc[ia].crit) {
-                    acc[ia].crit = Some((x, p));
-                }
-                if better((y, p), acc[ib].crit) {
-                    acc[ib].crit = Some((y, p));
-                }
+    for j in 0..m {
+        let (xj, yj, uj, wj) = (l.x_m[j], l.y_m[j], l.user[j], l.divisor[j]);
+        for ((d, &x), &y) in l.dist_m.iter_mut().zip(&l.x_m).zip(&l.y_m) {
+            let (dx, dy) = (x - xj, y - yj);
+            *d = (dx * dx + dy * dy).sqrt();
+        }
+        if !uj.is_nan() {
+            for ((sum, &d), &u) in l.weighted_sum_m.iter_mut().zip(&l.dist_m).zip(&l.user) {
+                let term = d / wj;
+                *sum += if (u - uj).abs() > 0.5 { term } else { 0.0 };
             }
         }
+        for ib in j + 1..m {
+            // Not `<=`: a NaN distance is not skipped, as before.
+            if l.dist_m[ib] > c.radius_m || same_object(j, ib) {
+                continue;
+            }
+            interaction(s, c, rows, j, ib, l.dist_m[ib], acc, out_i, stats);
+        }
     }
+    let speed_rows: usize = l.speed_rows.iter().sum();
+    let mut user = 0usize;
+    for (k, a) in acc.iter_mut().enumerate() {
+        if k > 0 && !same_object(k, k - 1) {
+            user += 1;
+        }
+        // The other users' rows with a speed, when this row has one.
+        if s.has_speed[rows[k] as usize] {
+            a.pairs = (speed_rows - l.speed_rows[user]) as i64;
+        }
+        a.weighted_sum_m = l.weighted_sum_m[k];
+    }
+    pool_users(s, c, rows, acc, out_r, stats);
+}
+
+/// One pair within the radius: its `interactions` row, and its crossing for both
+/// users' risk.
+#[allow(clippy::too_many_arguments)]
+fn interaction(
+    s: &SpeedSamples,
+    c: &Constants,
+    rows: &[u32],
+    ia: usize,
+    ib: usize,
+    d: f64,
+    acc: &mut [Acc],
+    out_i: &mut InteractionCols,
+    stats: &mut InstantStats,
+) {
+    let (a, b) = (rows[ia] as usize, rows[ib] as usize);
+    let (ax, ay) = (s.x_m[a], s.y_m[a]);
+    let (dx, dy) = (s.x_m[b] - ax, s.y_m[b] - ay);
+    stats.interactions += 1;
+    let velocities = s.has_velocity[a] && s.has_velocity[b];
+    let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
+    let (ttc, ta, tb) = if velocities {
+        (
+            kinematics::ttc_constant_velocity_s(
+                dx,
+                dy,
+                bvx - avx,
+                bvy - avy,
+                c.collision_m,
+                c.horizon_s,
+            ),
+            kinematics::time_to_crossing_s(
+                ax,
+                ay,
+                avx,
+                avy,
+                s.x_m[b],
+                s.y_m[b],
+                bvx,
+                bvy,
+                c.horizon_s,
+            ),
+            kinematics::time_to_crossing_s(
+                s.x_m[b],
+                s.y_m[b],
+                bvx,
+                bvy,
+                ax,
+                ay,
+                avx,
+                avy,
+                c.horizon_s,
+            ),
+        )
+    } else {
+        (None, None, None)
+    };
+    let (pet, severity) = match (ta, tb) {
+        (Some(ta), Some(tb)) => {
+            let pet = (ta - tb).abs();
+            (Some(pet), Some(kinematics::severity_index(ta.min(tb), pet)))
+        }
+        _ => (None, None),
+    };
+    // Rows are sorted by object id: a is the pair's object_a, as in the SQL's
+    // `a.object_id < b.object_id`, and all of a pair's quantities are from a's side.
+    out_i.site.push(s.site[a]);
+    out_i.object_a.push(s.object_id[a]);
+    out_i.object_b.push(s.object_id[b]);
+    out_i.class_a.push(s.class[a]);
+    out_i.class_b.push(s.class[b]);
+    out_i.t_s.push(s.t_s[a]);
+    out_i.distance_m.push(d);
+    out_i.ttc_s.push(ttc);
+    out_i.ttcp_a_s.push(ta);
+    out_i.ttcp_b_s.push(tb);
+    out_i.pet_pred_s.push(pet);
+    out_i.severity.push(severity);
+    out_i
+        .speed_a_mps
+        .push(s.has_speed[a].then(|| s.speed_mps[a]));
+    out_i
+        .speed_b_mps
+        .push(s.has_speed[b].then(|| s.speed_mps[b]));
+    let crossing = c.pedestrian[s.class[a] as usize] != c.pedestrian[s.class[b] as usize];
+    if let (true, Some(x), Some(y), Some(p)) = (crossing, ta, tb, pet) {
+        if better((x, p), acc[ia].crit) {
+            acc[ia].crit = Some((x, p));
+        }
+        if better((y, p), acc[ib].crit) {
+            acc[ib].crit = Some((y, p));
+        }
+    }
+}
+
+/// The `risk` rows of one instant from its rows' accumulators.
+fn pool_users(
+    s: &SpeedSamples,
+    c: &Constants,
+    rows: &[u32],
+    acc: &[Acc],
+    out_r: &mut RiskCols,
+    stats: &mut InstantStats,
+) {
+    let m = rows.len();
     // Rows of the same object at one instant form one user: their sums and
     // crossings are pooled (as the SQL's GROUP BY site, object_id, t_ms did).
     let mut start = 0;
@@ -463,11 +569,14 @@ fn chunk(
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
     let mut acc = Vec::new();
+    let mut lanes = Lanes::default();
     for &(a, b) in groups {
         // In the samples' order, hence by object and time.
         let rows = &order[a..b];
         debug_assert!(rows.is_sorted_by_key(|&i| s.object_id[i as usize]));
-        instant(s, c, rows, &mut acc, &mut out_i, &mut out_r, &mut stats);
+        instant(
+            s, c, rows, &mut lanes, &mut acc, &mut out_i, &mut out_r, &mut stats,
+        );
     }
     // The interactions the conflicts may use, in derivation object numbers.
     let mut samples = Vec::new();

@@ -1,8 +1,10 @@
 //! The SQL of every derived view, generated from a formula set. Formula parameters
 //! enter as literals, so the SQL text of a view is itself versioned by the set.
 //!
-//! Input: `positions`. `interactions` and `risk` are per-instant pair passes in Rust
-//! ([`crate::risk`]), `pet` a pruned segment search ([`crate::pet`]).
+//! Input: `positions`. Derivation computes every view in Rust (`speeds`, the grid and
+//! the counts are tested equal to the SQL here); `interactions` and `risk` are
+//! per-instant pair passes ([`crate::risk`]), `pet` a pruned segment search
+//! ([`crate::pet`]).
 
 use crosswatch_schema::FormulaParams;
 

@@ -418,3 +418,66 @@ fn rust_occupancy_grid_equals_the_sql_formulation() {
         }
     }
 }
+
+/// The Rust counts equal the SQL formulation (`views::counts_sql`), schema included.
+#[test]
+fn rust_counts_equal_the_sql_formulation() {
+    for seed in 0..3u64 {
+        let mut rng = StdRng::seed_from_u64(900 + seed);
+        let (_d, mut store) = two_site_store(&mut rng);
+        let mut params = FormulaParams::default();
+        params.counts.interval_s = [1.0, 2.5, 0.3][seed as usize];
+        let version = derive(&mut store, &params).formula_version;
+        let (new, old) = rt().block_on(async {
+            let s = crosswatch_query::open(&store, None).await.unwrap();
+            let order = "ORDER BY site, class, interval_start_s";
+            let new = crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM counts {order}"))
+                .await
+                .unwrap();
+            let sql = crosswatch_query::views::counts_sql(&params, version);
+            let old = crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM ({sql}) {order}"))
+                .await
+                .unwrap();
+            (new, old)
+        });
+        assert_eq!(new[0].schema(), old[0].schema(), "seed {seed}: schema");
+        assert!(
+            i64s(&old, "users").iter().any(|&u| u > 1),
+            "seed {seed}: intervals with several users"
+        );
+        assert!(
+            i64s(&old, "observations")
+                .iter()
+                .zip(i64s(&old, "users"))
+                .any(|(&o, u)| o > u),
+            "seed {seed}: users seen several times in an interval"
+        );
+        for col in ["site", "class"] {
+            assert_eq!(strs(&new, col), strs(&old, col), "seed {seed}: {col}");
+        }
+        for col in ["users", "observations", "formula_version"] {
+            assert_eq!(i64s(&new, col), i64s(&old, col), "seed {seed}: {col}");
+        }
+        for col in ["interval_start_s", "interval_s"] {
+            assert_eq!(
+                f64s(&new, col),
+                f64s(&old, col),
+                "seed {seed}: counts.{col}"
+            );
+        }
+        let ms = |batches: &[arrow::array::RecordBatch]| -> Vec<Option<i64>> {
+            let mut out = Vec::new();
+            for b in batches {
+                let c = b.column_by_name("interval_start").unwrap();
+                let c = arrow::compute::cast(c, &arrow::datatypes::DataType::Int64).unwrap();
+                let c = c
+                    .as_any()
+                    .downcast_ref::<arrow::array::Int64Array>()
+                    .unwrap();
+                out.extend(c.iter());
+            }
+            out
+        };
+        assert_eq!(ms(&new), ms(&old), "seed {seed}: interval_start");
+    }
+}
