@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use arrow::datatypes::SchemaRef;
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
 use crate::{Result, StoreError};
@@ -58,16 +58,20 @@ impl AtomicParquetWriter {
             ))
             .set_max_row_group_row_count(Some(1 << 20))
             .set_dictionary_enabled(false);
+        // Integers (ids, counts, versions) delta-encoded: a constant or sorted column
+        // shrinks to a few bits per value before zstd sees it, which costs less than
+        // compressing eight plain bytes per row.
         for field in schema.fields() {
             use arrow::datatypes::DataType::*;
-            if matches!(
-                field.data_type(),
-                Utf8 | LargeUtf8 | Utf8View | Dictionary(..)
-            ) {
-                props = props.set_column_dictionary_enabled(
-                    parquet::schema::types::ColumnPath::from(field.name().as_str()),
-                    true,
-                );
+            let column = parquet::schema::types::ColumnPath::from(field.name().as_str());
+            match field.data_type() {
+                Utf8 | LargeUtf8 | Utf8View | Dictionary(..) => {
+                    props = props.set_column_dictionary_enabled(column, true);
+                }
+                Int32 | Int64 => {
+                    props = props.set_column_encoding(column, Encoding::DELTA_BINARY_PACKED);
+                }
+                _ => {}
             }
         }
         let props = props.build();
