@@ -15,8 +15,8 @@ use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
 use datafusion::prelude::{DataFrame, SessionContext};
 use futures::StreamExt;
 
-use crate::movements::{self, InteractionSample, SiteViews};
-use crate::pet::{PetEvent, Trajectory, observed_pet};
+use crate::movements::{self, SiteViews};
+use crate::pet::{PetEvent, observed_pet};
 use crate::risk::InstantStats;
 use crate::session::{new_context, register_inputs};
 use crate::views::{self, DERIVED_VIEWS, SITE_VIEWS};
@@ -110,114 +110,134 @@ pub async fn derive_with_site(
     register_inputs(&ctx, store).await?;
     let input_rows = count(&ctx, "positions").await?;
     let threads = ctx.state().config().target_partitions();
-    let mut records = Vec::new();
-    let mut timings = Vec::new();
-    let mut trajectories: Option<Vec<Trajectory>> = None;
-    let mut pet_events: Vec<PetEvent> = Vec::new();
-    let mut site_views: Option<SiteViews> = None;
-    let mut instant_stats = None;
-    let mut risk_info: Option<FileInfo> = None;
+    let dir = store.dir().to_path_buf();
+    let path_of = |view: &str| {
+        let relative = layout::derived_path(view, version, watermark);
+        let path = dir.join(&relative);
+        (relative, path)
+    };
     // The speeds (every position), computed first and reused by every later pass.
     // Inside the passes objects are the derivation's own numbers (unique across
     // writers, see `SpeedSamples`); the files carry the log's ids and run keys.
-    let mut speeds_read: Option<crate::risk::SpeedSamples> = None;
-    let mut conflict_samples: Vec<InteractionSample> = Vec::new();
-    let missing = |what: &str| QueryError::Internal(format!("{what} before speeds"));
-    for &view in &all_views {
+    progress("speeds");
+    let t0 = Instant::now();
+    let speeds = crate::speeds::compute_speeds(&ctx, "positions", params.speed.window_s).await?;
+    let speeds_compute_s = t0.elapsed().as_secs_f64();
+    // The counts file keeps the SQL formulation's schema (planned, not run).
+    let counts_schema = Arc::new(
+        ctx.sql(&views::counts_sql(params, version))
+            .await?
+            .schema()
+            .as_arrow()
+            .clone(),
+    );
+    for view in &DERIVED_VIEWS[1..] {
+        progress(view);
+    }
+    // The passes over the speeds are independent: they run at once, so that one
+    // pass's single-threaded stretches (sorting, grouping, building arrays) overlap
+    // another's. Each pass is deterministic, so the files do not depend on how the
+    // threads interleave.
+    let timed = |f: &dyn Fn() -> Result<FileInfo>| -> Result<(FileInfo, f64)> {
+        let t0 = Instant::now();
+        let info = f()?;
+        Ok((info, t0.elapsed().as_secs_f64()))
+    };
+    let s = &speeds;
+    let (speeds_file, grid_file, counts_file, pet_result, risk_result) =
+        std::thread::scope(|scope| -> Result<_> {
+            let speeds_file = spawn_pass(scope, "speeds", || {
+                timed(&|| crate::speeds::write_speeds(s, version, &path_of("speeds").1, threads))
+            })?;
+            let grid_file = spawn_pass(scope, "grid", || {
+                timed(&|| {
+                    write_batch(
+                        &crate::grid::occupancy_grid(s, params.grid.cell_m, version)?,
+                        &path_of("occupancy_grid").1,
+                    )
+                })
+            })?;
+            let counts_file = spawn_pass(scope, "counts", || {
+                timed(&|| {
+                    write_batch(
+                        &crate::counts::counts(
+                            s,
+                            params.counts.interval_s,
+                            version,
+                            counts_schema.clone(),
+                        )?,
+                        &path_of("counts").1,
+                    )
+                })
+            })?;
+            let pet = spawn_pass(scope, "pet", || {
+                let t0 = Instant::now();
+                let trajs = s.trajectories();
+                let events = observed_pet(&trajs, &params.pet, threads);
+                let batch = pet_batch(&events, version)?;
+                let info = write_batch(&with_log_object_ids(&batch, s)?, &path_of("pet").1)?;
+                Ok((info, t0.elapsed().as_secs_f64(), trajs, events))
+            })?;
+            let t0 = Instant::now();
+            let risk = crate::risk::derive_interactions_and_risk(
+                s,
+                params,
+                version,
+                &path_of("interactions").1,
+                &path_of("risk").1,
+                threads,
+            )
+            .map(|r| (r, t0.elapsed().as_secs_f64()));
+            // Every pass is joined before any error is returned.
+            let speeds_file = join_pass(speeds_file);
+            let grid_file = join_pass(grid_file);
+            let counts_file = join_pass(counts_file);
+            let pet = join_pass(pet);
+            Ok((speeds_file?, grid_file?, counts_file?, pet?, risk?))
+        })?;
+    let (pet_info, pet_s, trajectories, pet_events) = pet_result;
+    let ((interactions_info, risk_info, stats, conflict_samples), interactions_s) = risk_result;
+    let instant_stats = Some(stats);
+    let mut done: Vec<(&str, FileInfo, f64)> = vec![
+        ("speeds", speeds_file.0, speeds_compute_s + speeds_file.1),
+        ("interactions", interactions_info, interactions_s),
+        ("pet", pet_info, pet_s),
+        ("risk", risk_info, 0.0),
+        ("occupancy_grid", grid_file.0, grid_file.1),
+        ("counts", counts_file.0, counts_file.1),
+    ];
+    debug_assert!(done.iter().map(|d| d.0).eq(DERIVED_VIEWS));
+
+    // The site views, from the trajectories, conflicts and PET events above.
+    let mut site_views: Option<SiteViews> = None;
+    for &view in &all_views[DERIVED_VIEWS.len()..] {
         progress(view);
         let t0 = Instant::now();
-        let relative = layout::derived_path(view, version, watermark);
-        let path = store.dir().join(&relative);
-        let info = match view {
-            "speeds" => {
-                let speeds =
-                    crate::speeds::compute_speeds(&ctx, "positions", params.speed.window_s).await?;
-                let info = crate::speeds::write_speeds(&speeds, version, &path, threads)?;
-                speeds_read = Some(speeds);
-                info
-            }
-            "pet" => {
-                let speeds = speeds_read.as_ref().ok_or_else(|| missing("pet"))?;
-                let trajs = match trajectories.take() {
-                    Some(t) => t,
-                    None => speeds.trajectories(),
-                };
-                pet_events = observed_pet(&trajs, &params.pet, threads);
-                trajectories = Some(trajs);
-                let batch = pet_batch(&pet_events, version)?;
-                write_batch(&with_log_object_ids(&batch, speeds)?, &path)?
-            }
-            "interactions" => {
-                let speeds = speeds_read
-                    .as_ref()
-                    .ok_or_else(|| missing("interactions"))?;
-                let risk_relative = layout::derived_path("risk", version, watermark);
-                let (info, risk, stats, samples) = crate::risk::derive_interactions_and_risk(
-                    speeds,
-                    params,
-                    version,
-                    &path,
-                    &store.dir().join(risk_relative),
-                    threads,
-                )?;
-                instant_stats = Some(stats);
-                risk_info = Some(risk);
-                conflict_samples = samples;
-                info
-            }
-            "risk" => risk_info
-                .take()
-                .ok_or_else(|| QueryError::Internal("risk before interactions".into()))?,
-            "occupancy_grid" => {
-                let speeds = speeds_read
-                    .as_ref()
-                    .ok_or_else(|| missing("occupancy grid"))?;
-                write_batch(
-                    &crate::grid::occupancy_grid(speeds, params.grid.cell_m, version)?,
-                    &path,
-                )?
-            }
-            v if SITE_VIEWS.contains(&v) => {
-                let geometry = site.expect("site views only with a site");
-                let speeds = speeds_read.as_ref().ok_or_else(|| missing("site views"))?;
-                if site_views.is_none() {
-                    let trajs = match trajectories.take() {
-                        Some(t) => t,
-                        None => speeds.trajectories(),
-                    };
-                    site_views = Some(movements::site_views(
-                        geometry,
-                        &trajs,
-                        &conflict_samples,
-                        &pet_events,
-                        params,
-                    ));
-                    trajectories = Some(trajs);
-                }
-                let views = site_views.as_ref().expect("computed above");
-                write_batch(
-                    &with_log_object_ids(&views.batch(v, version)?, speeds)?,
-                    &path,
-                )?
-            }
-            "counts" => {
-                let speeds = speeds_read.as_ref().ok_or_else(|| missing("counts"))?;
-                // The file keeps the SQL formulation's schema (planned, not run).
-                let sql = views::counts_sql(params, version);
-                let schema = Arc::new(ctx.sql(&sql).await?.schema().as_arrow().clone());
-                write_batch(
-                    &crate::counts::counts(speeds, params.counts.interval_s, version, schema)?,
-                    &path,
-                )?
-            }
-            other => return Err(QueryError::Internal(format!("no pass for view {other}"))),
-        };
-        timings.push((view.to_owned(), info.rows, t0.elapsed().as_secs_f64()));
+        let geometry = site.expect("site views only with a site");
+        let views = site_views.get_or_insert_with(|| {
+            movements::site_views(
+                geometry,
+                &trajectories,
+                &conflict_samples,
+                &pet_events,
+                params,
+            )
+        });
+        let info = write_batch(
+            &with_log_object_ids(&views.batch(view, version)?, s)?,
+            &path_of(view).1,
+        )?;
+        done.push((view, info, t0.elapsed().as_secs_f64()));
+    }
+    let mut records = Vec::new();
+    let mut timings = Vec::new();
+    for (view, info, seconds) in done {
+        timings.push((view.to_owned(), info.rows, seconds));
         records.push(DerivationRecord {
             formula_version: version,
             view_name: view.to_owned(),
             input_watermark: watermark,
-            path: relative,
+            path: path_of(view).0,
             rows: info.rows,
             bytes: info.bytes,
             sha256: info.sha256,
@@ -234,6 +254,24 @@ pub async fn derive_with_site(
         instant_stats,
         elapsed_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Runs one pass of a derivation on its own named thread of `scope`.
+fn spawn_pass<'scope, T: Send + 'scope>(
+    scope: &'scope std::thread::Scope<'scope, '_>,
+    name: &str,
+    pass: impl FnOnce() -> Result<T> + Send + 'scope,
+) -> Result<std::thread::ScopedJoinHandle<'scope, Result<T>>> {
+    std::thread::Builder::new()
+        .name(format!("derive-{name}"))
+        .spawn_scoped(scope, pass)
+        .map_err(|e| QueryError::Internal(format!("spawning the {name} pass: {e}")))
+}
+
+fn join_pass<T>(handle: std::thread::ScopedJoinHandle<'_, Result<T>>) -> Result<T> {
+    handle
+        .join()
+        .map_err(|_| QueryError::Internal("a derive pass panicked".into()))?
 }
 
 async fn count(ctx: &SessionContext, table: &str) -> Result<u64> {
