@@ -250,29 +250,26 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
         }
         start.push(offset);
         let mut fill = start.clone();
-        let mut flat = vec![0u32; entries.len()];
+        // Each member with its start time, so that sorting and sweeping a cell do
+        // not look every segment up.
+        let mut flat = vec![(0.0f64, 0u32); entries.len()];
         for (c, k) in entries {
-            flat[fill[c as usize]] = k;
+            flat[fill[c as usize]] = (segs[k as usize].t0, k);
             fill[c as usize] += 1;
         }
         let mut best = BestMap::default();
         for c in 0..counts.len() {
             let members = &mut flat[start[c]..start[c + 1]];
-            members.sort_unstable_by(|&a, &b| {
-                segs[a as usize]
-                    .t0
-                    .total_cmp(&segs[b as usize].t0)
-                    .then(a.cmp(&b))
-            });
+            members.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             let members = &*members;
-            for (n, &i) in members.iter().enumerate() {
+            for (n, &(_, i)) in members.iter().enumerate() {
                 let si = &segs[i as usize];
-                for &j in &members[n + 1..] {
-                    let sj = &segs[j as usize];
-                    if sj.t0 > si.t1 + params.max_s {
+                let until_s = si.t1 + params.max_s;
+                for &(t0, j) in &members[n + 1..] {
+                    if t0 > until_s {
                         break; // sorted by start: every later segment starts later still
                     }
-                    consider(trajs, &site, si, sj, params, &mut best);
+                    consider(trajs, &site, si, &segs[j as usize], params, &mut best);
                 }
             }
         }
