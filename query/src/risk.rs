@@ -159,6 +159,27 @@ pub fn risk_schema() -> SchemaRef {
     ]))
 }
 
+/// The risk pyramid's levels, as [`kinematics::risk_level`] names them.
+const LEVELS: [&str; 4] = ["none", "moderate", "high", "fatal_injury"];
+
+/// `schema` with its string columns as dictionaries of `Int32` keys: the batches a
+/// pass hands to the encoder (the file keeps `schema`, see
+/// [`crosswatch_store::RowGroupEncoder::encode`]).
+fn with_dictionary_strings(schema: &SchemaRef) -> SchemaRef {
+    let fields: Vec<Field> = schema
+        .fields()
+        .iter()
+        .map(|f| match f.data_type() {
+            DataType::Utf8 => f.as_ref().clone().with_data_type(DataType::Dictionary(
+                Box::new(DataType::Int32),
+                Box::new(DataType::Utf8),
+            )),
+            _ => f.as_ref().clone(),
+        })
+        .collect();
+    Arc::new(Schema::new_with_metadata(fields, schema.metadata().clone()))
+}
+
 /// Run keys in derived files: dictionary-encoded (a file has few runs and each key
 /// is 64 characters); engines read them as strings.
 pub fn run_key_type() -> DataType {
@@ -246,7 +267,8 @@ struct InteractionCols {
 struct RiskCols {
     row: Vec<u32>,
     phi: Vec<f64>,
-    level: Vec<&'static str>,
+    /// Index into [`LEVELS`].
+    level: Vec<u32>,
     speed_kmh: Vec<f64>,
     weighted_distance: Vec<f64>,
     weight: Vec<f64>,
@@ -536,9 +558,13 @@ fn pool_users(
             let phi = t[0] * speed_kmh + t[1] * wd + t[2] * w + t[3] * tau + t[4] * p;
             out_r.row.push(row);
             out_r.phi.push(phi);
-            out_r
-                .level
-                .push(kinematics::risk_level(phi, c.levels[class]));
+            let level = kinematics::risk_level(phi, c.levels[class]);
+            out_r.level.push(
+                LEVELS
+                    .iter()
+                    .position(|&l| l == level)
+                    .expect("a risk level") as u32,
+            );
             out_r.speed_kmh.push(speed_kmh);
             out_r.weighted_distance.push(wd);
             out_r.weight.push(w);
@@ -594,10 +620,15 @@ fn chunk(
             });
         }
     }
+    // Strings as dictionaries of the interned names: the encoder takes them for the
+    // files' string columns and interns each name once, not every row's copy.
     let strs = |names: &[String], idx: &[u32]| -> ArrayRef {
-        Arc::new(StringArray::from_iter_values(
-            idx.iter().map(|&k| names[k as usize].as_str()),
-        ))
+        let keys = arrow::array::Int32Array::from_iter_values(idx.iter().map(|&k| k as i32));
+        let values: ArrayRef = Arc::new(StringArray::from_iter_values(names.iter()));
+        Arc::new(
+            arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
+                .expect("interned indices are in range"),
+        )
     };
     // The files carry the log's object ids and the run keys.
     let log_ids = |uids: &[i64]| -> ArrayRef {
@@ -617,7 +648,7 @@ fn chunk(
     let i64s = |v: Vec<i64>| -> ArrayRef { Arc::new(Int64Array::from(v)) };
     let n_i = out_i.t_s.len();
     let interactions = RecordBatch::try_new(
-        interactions_schema(),
+        with_dictionary_strings(&interactions_schema()),
         vec![
             strs(&s.sites, &out_i.site),
             log_ids(&out_i.object_a),
@@ -643,14 +674,14 @@ fn chunk(
     let n_r = rows.len();
     let uids: Vec<i64> = rows.iter().map(|&r| s.object_id[r as usize]).collect();
     let risk = RecordBatch::try_new(
-        risk_schema(),
+        with_dictionary_strings(&risk_schema()),
         vec![
             strs(&s.sites, &pick_u32(&s.site)),
             log_ids(&uids),
             strs(&s.classes, &pick_u32(&s.class)),
             f(rows.iter().map(|&r| s.t_s[r as usize]).collect()),
             f(out_r.phi),
-            Arc::new(StringArray::from_iter_values(out_r.level)),
+            strs(&LEVELS.map(str::to_owned), &out_r.level),
             f(out_r.speed_kmh),
             f(out_r.weighted_distance),
             f(out_r.weight),

@@ -222,8 +222,9 @@ impl EncodedRowGroup {
 }
 
 impl RowGroupEncoder {
-    /// Encodes `batches` (of the file's schema) as one row group; `index` is the
-    /// row group's position in the file.
+    /// Encodes `batches` (of the file's schema; string columns may come as
+    /// dictionaries of `Int32` keys) as one row group; `index` is the row group's
+    /// position in the file.
     pub fn encode(&self, index: usize, batches: &[RecordBatch]) -> Result<EncodedRowGroup> {
         use parquet::arrow::arrow_writer::compute_leaves;
         let parquet_err = |source| StoreError::Parquet {
@@ -236,7 +237,14 @@ impl RowGroupEncoder {
             .map_err(parquet_err)?;
         let mut rows = 0u64;
         for batch in batches {
-            if batch.schema().fields() != self.schema.fields() {
+            let schema = batch.schema();
+            if schema.fields().len() != self.schema.fields().len()
+                || !schema
+                    .fields()
+                    .iter()
+                    .zip(self.schema.fields())
+                    .all(|(b, f)| writes_as(b, f))
+            {
                 return Err(StoreError::Internal(format!(
                     "{}: a row group's schema differs from the file's",
                     self.tmp_path.display()
@@ -260,6 +268,24 @@ impl RowGroupEncoder {
             .map_err(parquet_err)?;
         Ok(EncodedRowGroup { chunks, rows })
     }
+}
+
+/// Whether a batch's `field` can be written to a file's column `file`: the same
+/// field, or a string column given as a dictionary of those strings. Parquet stores
+/// both alike (a dictionary page and indices; the file's schema says string), and
+/// the writer then interns each distinct string once instead of hashing every row's.
+fn writes_as(field: &arrow::datatypes::Field, file: &arrow::datatypes::Field) -> bool {
+    use arrow::datatypes::DataType;
+    let strings = matches!(
+        (field.data_type(), file.data_type()),
+        (DataType::Dictionary(key, value), DataType::Utf8)
+            if **key == DataType::Int32 && **value == DataType::Utf8
+    );
+    field == file
+        || (strings
+            && field.name() == file.name()
+            && field.is_nullable() == file.is_nullable()
+            && field.metadata() == file.metadata())
 }
 
 /// A Parquet file written from row groups encoded by its [`RowGroupEncoder`].
