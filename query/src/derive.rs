@@ -31,9 +31,10 @@ pub struct DeriveReport {
     /// Every view of this version was already derived from the same segments.
     pub up_to_date: bool,
     pub input_rows: u64,
-    /// (view, rows, seconds). `interactions` and `risk` are one pass
-    /// ([`crate::risk`]): its time is the `interactions` entry's, and `risk`'s
-    /// entry is the time after it (listing the file).
+    /// (view, rows, seconds). The passes after the speeds run at once, so their
+    /// seconds overlap; `speeds`' are computing and writing them. `interactions` and
+    /// `risk` are one pass ([`crate::risk`]): its time is the `interactions` entry's,
+    /// and `risk`'s entry is 0.
     pub views: Vec<(String, u64, f64)>,
     /// What the per-instant pass examined (None when nothing was derived).
     pub instant_stats: Option<InstantStats>,
