@@ -34,7 +34,7 @@ pub struct DeriveReport {
     /// (view, rows, seconds). The passes after the speeds run at once, so their
     /// seconds overlap; `speeds`' are computing and writing them. `interactions` and
     /// `risk` are one pass ([`crate::risk`]): its time is the `interactions` entry's,
-    /// and `risk`'s entry is 0.
+    /// and `risk`'s entry is the time after it (taking the file's record).
     pub views: Vec<(String, u64, f64)>,
     /// What the per-instant pass examined (None when nothing was derived).
     pub instant_stats: Option<InstantStats>,
@@ -199,11 +199,16 @@ pub async fn derive_with_site(
     let (pet_info, pet_s, trajectories, pet_events) = pet_result;
     let ((interactions_info, risk_info, stats, conflict_samples), interactions_s) = risk_result;
     let instant_stats = Some(stats);
+    // `risk` was written by the interactions pass: its entry is the time after it
+    // (taking the file's record), as before.
+    let t0 = Instant::now();
+    let risk_entry = ("risk", risk_info);
+    let risk_s = t0.elapsed().as_secs_f64();
     let mut done: Vec<(&str, FileInfo, f64)> = vec![
         ("speeds", speeds_file.0, speeds_compute_s + speeds_file.1),
         ("interactions", interactions_info, interactions_s),
         ("pet", pet_info, pet_s),
-        ("risk", risk_info, 0.0),
+        (risk_entry.0, risk_entry.1, risk_s),
         ("occupancy_grid", grid_file.0, grid_file.1),
         ("counts", counts_file.0, counts_file.1),
     ];
