@@ -165,7 +165,7 @@ const LEVELS: [&str; 4] = ["none", "moderate", "high", "fatal_injury"];
 /// `schema` with its string columns as dictionaries of `Int32` keys: the batches a
 /// pass hands to the encoder (the file keeps `schema`, see
 /// [`crosswatch_store::RowGroupEncoder::encode`]).
-fn with_dictionary_strings(schema: &SchemaRef) -> SchemaRef {
+pub(crate) fn with_dictionary_strings(schema: &SchemaRef) -> SchemaRef {
     let fields: Vec<Field> = schema
         .fields()
         .iter()
@@ -178,6 +178,17 @@ fn with_dictionary_strings(schema: &SchemaRef) -> SchemaRef {
         })
         .collect();
     Arc::new(Schema::new_with_metadata(fields, schema.metadata().clone()))
+}
+
+/// `names[idx[i]]` as a dictionary of the interned names: the encoder takes it for a
+/// file's string column and interns each name once, not every row's copy.
+pub(crate) fn interned_column(names: &[String], idx: &[u32]) -> ArrayRef {
+    let keys = arrow::array::Int32Array::from_iter_values(idx.iter().map(|&k| k as i32));
+    let values: ArrayRef = Arc::new(StringArray::from_iter_values(names.iter()));
+    Arc::new(
+        arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
+            .expect("interned indices are in range"),
+    )
 }
 
 /// Run keys in derived files: dictionary-encoded (a file has few runs and each key
@@ -620,16 +631,7 @@ fn chunk(
             });
         }
     }
-    // Strings as dictionaries of the interned names: the encoder takes them for the
-    // files' string columns and interns each name once, not every row's copy.
-    let strs = |names: &[String], idx: &[u32]| -> ArrayRef {
-        let keys = arrow::array::Int32Array::from_iter_values(idx.iter().map(|&k| k as i32));
-        let values: ArrayRef = Arc::new(StringArray::from_iter_values(names.iter()));
-        Arc::new(
-            arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
-                .expect("interned indices are in range"),
-        )
-    };
+    let strs = interned_column;
     // The files carry the log's object ids and the run keys.
     let log_ids = |uids: &[i64]| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(

@@ -290,6 +290,27 @@ pub fn speeds_batch(
             idx.iter().map(|&k| names[k as usize].as_str()),
         ))
     };
+    speeds_batch_with(s, range, version, speeds_schema(), &strs)
+}
+
+/// [`speeds_batch`] with the string columns as dictionaries of the interned names,
+/// for the file's encoder (see [`crate::risk::interned_column`]).
+fn speeds_batch_for_file(
+    s: &SpeedSamples,
+    range: std::ops::Range<usize>,
+    version: i64,
+) -> Result<RecordBatch> {
+    let schema = crate::risk::with_dictionary_strings(&speeds_schema());
+    speeds_batch_with(s, range, version, schema, &crate::risk::interned_column)
+}
+
+fn speeds_batch_with(
+    s: &SpeedSamples,
+    range: std::ops::Range<usize>,
+    version: i64,
+    schema: SchemaRef,
+    strs: &dyn Fn(&[String], &[u32]) -> ArrayRef,
+) -> Result<RecordBatch> {
     let f = |v: &[f64]| -> ArrayRef { Arc::new(Float64Array::from(v.to_vec())) };
     let valid = NullBuffer::from(&s.has_velocity[range.clone()]);
     let with_nulls = |v: &[f64]| -> ArrayRef {
@@ -297,7 +318,7 @@ pub fn speeds_batch(
     };
     let r = range.clone();
     Ok(RecordBatch::try_new(
-        speeds_schema(),
+        schema,
         vec![
             strs(&s.sites, &s.site[r.clone()]),
             Arc::new(Int64Array::from_iter_values(
@@ -334,7 +355,7 @@ pub fn write_speeds(
             let g = groups[k].clone();
             (g.start..g.end)
                 .step_by(BATCH_ROWS)
-                .map(|a| speeds_batch(s, a..(a + BATCH_ROWS).min(g.end), version))
+                .map(|a| speeds_batch_for_file(s, a..(a + BATCH_ROWS).min(g.end), version))
                 .collect()
         },
     )
