@@ -101,6 +101,15 @@ fn endpoints(tr: &Trajectory, i: usize) -> ([f64; 2], [f64; 2], f64, f64) {
     )
 }
 
+/// A segment listed in a cell of the pruned search.
+#[derive(Clone, Copy, Default)]
+struct Member {
+    t0: f64,
+    t1: f64,
+    seg: u32,
+    traj: u32,
+}
+
 /// Compares one segment pair and keeps it if it is the pair's best so far.
 /// `site[k]` is trajectory k's site, interned.
 fn consider(
@@ -222,6 +231,8 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
         let mut index: FxHashMap<(u32, i64, i64), u32> = FxHashMap::default();
         let mut counts: Vec<u32> = Vec::new();
         let mut entries: Vec<(u32, u32)> = Vec::new();
+        let mut recent = [((u32::MAX, 0i64, 0i64), 0u32); 8];
+        let mut next_recent = 0;
         // In trajectory order: consecutive segments mostly hit the same cells.
         for (k, seg) in segs.iter().enumerate() {
             let k = k as u32;
@@ -232,10 +243,21 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
                     if (cx + cy).rem_euclid(threads as i64) as usize != w {
                         continue;
                     }
-                    let c = *index.entry((site[seg.traj], cx, cy)).or_insert_with(|| {
-                        counts.push(0);
-                        counts.len() as u32 - 1
-                    });
+                    let key = (site[seg.traj], cx, cy);
+                    // Consecutive segments mostly touch the previous ones' cells: a
+                    // few recent cells are checked before hashing.
+                    let c = match recent.iter().find(|r| r.0 == key) {
+                        Some(r) => r.1,
+                        None => {
+                            let c = *index.entry(key).or_insert_with(|| {
+                                counts.push(0);
+                                counts.len() as u32 - 1
+                            });
+                            recent[next_recent] = (key, c);
+                            next_recent = (next_recent + 1) % recent.len();
+                            c
+                        }
+                    };
                     counts[c as usize] += 1;
                     entries.push((c, k));
                 }
@@ -250,26 +272,35 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
         }
         start.push(offset);
         let mut fill = start.clone();
-        // Each member with its start time, so that sorting and sweeping a cell do
-        // not look every segment up.
-        let mut flat = vec![(0.0f64, 0u32); entries.len()];
+        // Each member with its times and trajectory, so that sorting and sweeping a
+        // cell do not look every segment up (a trajectory's own segments, most of a
+        // cell's pairs, are skipped right away).
+        let mut flat = vec![Member::default(); entries.len()];
         for (c, k) in entries {
-            flat[fill[c as usize]] = (segs[k as usize].t0, k);
+            let seg = &segs[k as usize];
+            flat[fill[c as usize]] = Member {
+                t0: seg.t0,
+                t1: seg.t1,
+                seg: k,
+                traj: seg.traj as u32,
+            };
             fill[c as usize] += 1;
         }
         let mut best = BestMap::default();
         for c in 0..counts.len() {
             let members = &mut flat[start[c]..start[c + 1]];
-            members.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            members.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0).then(a.seg.cmp(&b.seg)));
             let members = &*members;
-            for (n, &(_, i)) in members.iter().enumerate() {
-                let si = &segs[i as usize];
-                let until_s = si.t1 + params.max_s;
-                for &(t0, j) in &members[n + 1..] {
-                    if t0 > until_s {
+            for (n, mi) in members.iter().enumerate() {
+                let until_s = mi.t1 + params.max_s;
+                for mj in &members[n + 1..] {
+                    if mj.t0 > until_s {
                         break; // sorted by start: every later segment starts later still
                     }
-                    consider(trajs, &site, si, &segs[j as usize], params, &mut best);
+                    if mj.traj != mi.traj {
+                        let (si, sj) = (&segs[mi.seg as usize], &segs[mj.seg as usize]);
+                        consider(trajs, &site, si, sj, params, &mut best);
+                    }
                 }
             }
         }
