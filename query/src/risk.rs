@@ -28,7 +28,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
 
-use arrow::array::{ArrayRef, Float64Array, Float64Builder, Int64Array, RecordBatch, StringArray};
+use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, RoadUserClass};
 use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
@@ -256,7 +256,6 @@ impl Constants {
 }
 
 /// Column builders of one chunk's output.
-#[derive(Default)]
 struct InteractionCols {
     site: Vec<u32>,
     object_a: Vec<i64>,
@@ -272,6 +271,29 @@ struct InteractionCols {
     severity: Vec<Option<f64>>,
     speed_a_mps: Vec<Option<f64>>,
     speed_b_mps: Vec<Option<f64>>,
+}
+
+impl InteractionCols {
+    /// Room for `n` rows: a worker's chunks have about as many interactions each,
+    /// and growing sixteen columns by doubling copies and faults in every page again.
+    fn with_capacity(n: usize) -> Self {
+        InteractionCols {
+            site: Vec::with_capacity(n),
+            object_a: Vec::with_capacity(n),
+            object_b: Vec::with_capacity(n),
+            class_a: Vec::with_capacity(n),
+            class_b: Vec::with_capacity(n),
+            t_s: Vec::with_capacity(n),
+            distance_m: Vec::with_capacity(n),
+            ttc_s: Vec::with_capacity(n),
+            ttcp_a_s: Vec::with_capacity(n),
+            ttcp_b_s: Vec::with_capacity(n),
+            pet_pred_s: Vec::with_capacity(n),
+            severity: Vec::with_capacity(n),
+            speed_a_mps: Vec::with_capacity(n),
+            speed_b_mps: Vec::with_capacity(n),
+        }
+    }
 }
 
 #[derive(Default)]
@@ -596,13 +618,14 @@ fn chunk(
     order: &[u32],
     groups: &[(usize, usize)],
     version: i64,
+    interactions_hint: &mut usize,
 ) -> Result<(
     RecordBatch,
     RecordBatch,
     InstantStats,
     Vec<InteractionSample>,
 )> {
-    let mut out_i = InteractionCols::default();
+    let mut out_i = InteractionCols::with_capacity(*interactions_hint + *interactions_hint / 8);
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
     let mut acc = Vec::new();
@@ -641,14 +664,13 @@ fn chunk(
     let run_keys = |uids: &[i64]| run_key_column(s, uids);
     let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
     let opt = |v: &[Option<f64>]| -> ArrayRef {
-        let mut b = Float64Builder::with_capacity(v.len());
-        for x in v {
-            b.append_option(*x);
-        }
-        Arc::new(b.finish())
+        let values: Vec<f64> = v.iter().map(|x| x.unwrap_or(0.0)).collect();
+        let valid = arrow::buffer::NullBuffer::from_iter(v.iter().map(Option::is_some));
+        Arc::new(Float64Array::new(values.into(), Some(valid)))
     };
     let i64s = |v: Vec<i64>| -> ArrayRef { Arc::new(Int64Array::from(v)) };
     let n_i = out_i.t_s.len();
+    *interactions_hint = n_i;
     let interactions = RecordBatch::try_new(
         with_dictionary_strings(&interactions_schema()),
         vec![
@@ -773,8 +795,10 @@ pub fn derive_interactions_and_risk(
             std::thread::Builder::new()
                 .name(format!("derive-instants-{w}"))
                 .spawn_scoped(scope, move || {
+                    // The previous chunk's interactions: room for the next one's.
+                    let mut hint = 0;
                     for k in (w..chunks.len()).step_by(workers) {
-                        let encoded = chunk(s, c, order, chunks[k], version).and_then(
+                        let encoded = chunk(s, c, order, chunks[k], version, &mut hint).and_then(
                             |(bi, br, st, sa)| -> Result<Encoded> {
                                 Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa))
                             },
