@@ -46,9 +46,31 @@ pub fn time_to_crossing_s(
     bvy_mps: f64,
     horizon_s: f64,
 ) -> Option<f64> {
+    time_to_crossing_with_speeds_s(
+        [ax_m, ay_m],
+        [avx_mps, avy_mps],
+        avx_mps.hypot(avy_mps),
+        [bx_m, by_m],
+        [bvx_mps, bvy_mps],
+        bvx_mps.hypot(bvy_mps),
+        horizon_s,
+    )
+}
+
+/// [`time_to_crossing_s`] given each user's speed ‖v‖ as `vx.hypot(vy)`: for a
+/// caller that pairs each user with many others and takes the norms once per user.
+pub fn time_to_crossing_with_speeds_s(
+    [ax_m, ay_m]: [f64; 2],
+    [avx_mps, avy_mps]: [f64; 2],
+    speed_a_mps: f64,
+    [bx_m, by_m]: [f64; 2],
+    [bvx_mps, bvy_mps]: [f64; 2],
+    speed_b_mps: f64,
+    horizon_s: f64,
+) -> Option<f64> {
     let cross = |x1: f64, y1: f64, x2: f64, y2: f64| x1 * y2 - y1 * x2;
     let denom = cross(avx_mps, avy_mps, bvx_mps, bvy_mps);
-    let scale = avx_mps.hypot(avy_mps) * bvx_mps.hypot(bvy_mps);
+    let scale = speed_a_mps * speed_b_mps;
     if scale <= f64::EPSILON || denom.abs() <= 1e-9 * scale {
         return None; // a user is stopped, or the paths are parallel
     }

@@ -338,6 +338,9 @@ struct Lanes {
     user: Vec<f64>,
     /// |5 − ω| of the row's class: the weighted distance's divisor (eq 5.6).
     divisor: Vec<f64>,
+    /// ‖v‖ as the time to the crossing point takes it (`hypot`), once per row
+    /// instead of twice per interaction.
+    hypot_mps: Vec<f64>,
     /// Rows with a speed per user.
     speed_rows: Vec<usize>,
     /// dist(j, ·) for the current row j.
@@ -364,6 +367,7 @@ fn instant(
     l.y_m.clear();
     l.user.clear();
     l.divisor.clear();
+    l.hypot_mps.clear();
     l.speed_rows.clear();
     // Users are runs of rows of one object; pairs within a run are no pairs.
     let mut same_object_pairs = 0u64;
@@ -379,6 +383,7 @@ fn instant(
         let user = l.speed_rows.len() - 1;
         l.x_m.push(s.x_m[r]);
         l.y_m.push(s.y_m[r]);
+        l.hypot_mps.push(s.vx_mps[r].hypot(s.vy_mps[r]));
         if s.has_speed[r] {
             l.speed_rows[user] += 1;
             l.user.push(user as f64);
@@ -428,7 +433,18 @@ fn instant(
             if l.dist_m[ib] > c.radius_m || same_object(j, ib) {
                 continue;
             }
-            interaction(s, c, rows, j, ib, l.dist_m[ib], acc, out_i, stats);
+            interaction(
+                s,
+                c,
+                rows,
+                j,
+                ib,
+                l.dist_m[ib],
+                &l.hypot_mps,
+                acc,
+                out_i,
+                stats,
+            );
         }
     }
     let speed_rows: usize = l.speed_rows.iter().sum();
@@ -456,6 +472,7 @@ fn interaction(
     ia: usize,
     ib: usize,
     d: f64,
+    speeds_mps: &[f64],
     acc: &mut [Acc],
     out_i: &mut InteractionCols,
     stats: &mut InstantStats,
@@ -476,26 +493,22 @@ fn interaction(
                 c.collision_m,
                 c.horizon_s,
             ),
-            kinematics::time_to_crossing_s(
-                ax,
-                ay,
-                avx,
-                avy,
-                s.x_m[b],
-                s.y_m[b],
-                bvx,
-                bvy,
+            kinematics::time_to_crossing_with_speeds_s(
+                [ax, ay],
+                [avx, avy],
+                speeds_mps[ia],
+                [s.x_m[b], s.y_m[b]],
+                [bvx, bvy],
+                speeds_mps[ib],
                 c.horizon_s,
             ),
-            kinematics::time_to_crossing_s(
-                s.x_m[b],
-                s.y_m[b],
-                bvx,
-                bvy,
-                ax,
-                ay,
-                avx,
-                avy,
+            kinematics::time_to_crossing_with_speeds_s(
+                [s.x_m[b], s.y_m[b]],
+                [bvx, bvy],
+                speeds_mps[ib],
+                [ax, ay],
+                [avx, avy],
+                speeds_mps[ia],
                 c.horizon_s,
             ),
         )
