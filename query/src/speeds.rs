@@ -190,6 +190,9 @@ fn name_order(names: &[String]) -> (Vec<String>, Vec<u32>) {
     (sorted, rank)
 }
 
+/// A row's sort key: (site rank, object id, run rank, time, row).
+type Key = (u32, i64, u32, i64, u32);
+
 fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     // Sites, classes and runs renumbered in name order.
     let (sites, rank) = name_order(&p.sites);
@@ -197,7 +200,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     let (runs, run_rank) = name_order(&p.runs);
     let n = p.t_s.len();
     // An object is (site, object id, run): the log's ids are per writer.
-    let mut keys: Vec<(u32, i64, u32, i64, u32)> = (0..n)
+    let mut keys: Vec<Key> = (0..n)
         .map(|i| {
             (
                 rank[p.site[i] as usize],
@@ -208,18 +211,84 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
             )
         })
         .collect();
-    // Stable sort: it merges the sorted runs the scan delivers (segments, row
-    // groups) instead of partitioning from scratch. Keys are unique (row index).
-    keys.sort();
+    // Keys are unique (row index): any sort gives the same order. The halves are
+    // sorted on two threads and merged; the stable sort merges the sorted runs the
+    // scan delivers (segments, row groups) instead of partitioning from scratch.
+    let mid = n / 2;
+    let (lo, hi) = keys.split_at_mut(mid);
+    std::thread::scope(|scope| {
+        let lo = scope.spawn(|| lo.sort());
+        hi.sort();
+        lo.join().expect("sorting half of the speeds' keys");
+    });
+    let keys = merge_sorted(&keys[..mid], &keys[mid..]);
 
+    // Tracks are independent: two halves, split between objects, are walked on two
+    // threads and appended in order (the same rows and numbers as one walk).
+    let mut split = n / 2;
+    while split > 0 && split < n && same_object(&keys[split - 1], &keys[split]) {
+        split += 1;
+    }
+    let p = &p;
+    let class_rank = &class_rank;
+    let (mut s, tail) = std::thread::scope(|scope| {
+        let head = scope.spawn(|| walk_tracks(p, class_rank, &keys[..split], window_s));
+        let tail = walk_tracks(p, class_rank, &keys[split..], window_s);
+        (head.join().expect("walking half of the tracks"), tail)
+    });
+    let offset = s.objects.len() as i64;
+    s.objects.extend_from_slice(&tail.objects);
+    s.site.extend_from_slice(&tail.site);
+    s.class.extend_from_slice(&tail.class);
+    s.object_id
+        .extend(tail.object_id.iter().map(|&uid| uid + offset));
+    for (v, t) in [
+        (&mut s.t_s, &tail.t_s),
+        (&mut s.x_m, &tail.x_m),
+        (&mut s.y_m, &tail.y_m),
+        (&mut s.vx_mps, &tail.vx_mps),
+        (&mut s.vy_mps, &tail.vy_mps),
+        (&mut s.speed_mps, &tail.speed_mps),
+    ] {
+        v.extend_from_slice(t);
+    }
+    s.has_velocity.extend_from_slice(&tail.has_velocity);
+    s.has_speed.extend_from_slice(&tail.has_speed);
+    s.sites = sites;
+    s.classes = classes;
+    s.runs = runs;
+    s
+}
+
+fn same_object(a: &Key, b: &Key) -> bool {
+    (a.0, a.1, a.2) == (b.0, b.1, b.2)
+}
+
+/// The two sorted slices as one sorted vector.
+fn merge_sorted(a: &[Key], b: &[Key]) -> Vec<Key> {
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if a[i] <= b[j] {
+            out.push(a[i]);
+            i += 1;
+        } else {
+            out.push(b[j]);
+            j += 1;
+        }
+    }
+    out.extend_from_slice(&a[i..]);
+    out.extend_from_slice(&b[j..]);
+    out
+}
+
+/// The speeds of the whole tracks `keys` (sorted, starting at an object), objects
+/// numbered from 0. Names are left empty.
+fn walk_tracks(p: &Positions, class_rank: &[u32], keys: &[Key], window_s: f64) -> SpeedSamples {
+    let n = keys.len();
     // As the SQL's RANGE frame: the first sample with t ≥ t_i − w.
     let w = window_s + 1e-6;
-    let mut s = SpeedSamples {
-        sites,
-        classes,
-        runs,
-        ..Default::default()
-    };
+    let mut s = SpeedSamples::default();
     s.site.reserve(n);
     s.class.reserve(n);
     s.object_id.reserve(n);
@@ -237,7 +306,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     while start < n {
         let (site, object, run) = (keys[start].0, keys[start].1, keys[start].2);
         let mut end = start + 1;
-        while end < n && (keys[end].0, keys[end].1, keys[end].2) == (site, object, run) {
+        while end < n && same_object(&keys[end], &keys[start]) {
             end += 1;
         }
         let uid = s.objects.len() as i64;
