@@ -132,6 +132,15 @@ fn consider(
     let (ta, tb) = (&trajs[s1.traj], &trajs[s2.traj]);
     let (p1, q1, a0, a1) = endpoints(ta, s1.i);
     let (p2, q2, b0, b1) = endpoints(tb, s2.i);
+    // Segments whose boxes are apart by more than the distance are farther apart
+    // still: skipped before the closest points. The 1 µm of slack covers the
+    // closest points' rounding (a few ulps of the coordinates), so that only pairs
+    // the distance test below would reject are skipped.
+    let gap =
+        |k: usize| (p2[k].min(q2[k]) - p1[k].max(q1[k])).max(p1[k].min(q1[k]) - p2[k].max(q2[k]));
+    if gap(0).max(gap(1)) > params.distance_m + 1e-6 {
+        return;
+    }
     let (d, s, u) = closest_points_of_segments(p1, q1, p2, q2);
     if d > params.distance_m {
         return;
