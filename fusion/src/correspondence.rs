@@ -3,6 +3,7 @@
 //! each view's ground-position uncertainty.
 
 use crosswatch_geometry::{CameraModel, epipolar_line, fundamental_matrix};
+use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::FusionCamera;
@@ -318,8 +319,7 @@ pub fn box_size_m(
 /// vehicle when at least 5.2 m wide (more than a car's 4.5 × 1.8 m diagonal), or taller than
 /// a car can look (1.5 m plus its longest depth, 4.85 m, seen from above, plus 0.3 m); else
 /// a vehicle (a cyclist seen side-on too).
-pub fn class_by_size(size: BoxSize) -> crosswatch_schema::RoadUserClass {
-    use crosswatch_schema::RoadUserClass;
+pub fn class_by_size(size: BoxSize) -> RoadUserClass {
     const CAR_TALLEST_M: f64 = 1.8;
     const CAR_DEEPEST_M: f64 = 4.85;
     if size.width_m < 1.1 {

@@ -1,7 +1,9 @@
 //! One frame of several cameras → one ground point per road user ([`fuse_frame`]).
 
 use crosswatch_eval::min_cost_assignment;
-use crosswatch_geometry::{bottom_centre_px, fundamental_matrix, triangulate_dlt_views};
+use crosswatch_geometry::{
+    CameraModel, bottom_centre_px, fundamental_matrix, triangulate_dlt_views,
+};
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
@@ -396,7 +398,7 @@ fn member_of(observation: usize, view: &View) -> Member {
 }
 
 /// A ground point's pixel in a camera's undistorted image (`image_from_ground`).
-fn undistorted_of_ground(model: &crosswatch_geometry::CameraModel, ground_m: [f64; 2]) -> [f64; 2] {
+fn undistorted_of_ground(model: &CameraModel, ground_m: [f64; 2]) -> [f64; 2] {
     let p = image_from_ground(model) * Vector3::new(ground_m[0], ground_m[1], 1.0);
     [p[0] / p[2], p[1] / p[2]]
 }
@@ -514,7 +516,7 @@ fn view_of(
 fn half_depth(
     params: &FusionParams,
     class: RoadUserClass,
-    model: &crosswatch_geometry::CameraModel,
+    model: &CameraModel,
     near_m: [f64; 2],
     heading_rad: Option<f64>,
 ) -> (f64, f64) {

@@ -1,6 +1,8 @@
 //! "Double tracking" (thesis 4.4): a constant-velocity Kalman filter per road user on the
 //! ground plane, in metres, associating fused points into fused objects with stable ids.
 
+use std::collections::HashMap;
+
 use crosswatch_eval::min_cost_assignment;
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
@@ -421,8 +423,7 @@ impl GroundTracker {
     /// can afford. Predictions through a miss become interpolations between both sides.
     /// Points of unknown (fused id, time) are left as they are.
     pub fn smooth(&self, points: &mut [FusedTrackPoint]) {
-        let mut smoothed: std::collections::HashMap<(u64, u64), Vector4<f64>> =
-            std::collections::HashMap::new();
+        let mut smoothed: HashMap<(u64, u64), Vector4<f64>> = HashMap::new();
         let alive = self
             .tracks
             .iter()
