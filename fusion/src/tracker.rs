@@ -316,7 +316,9 @@ impl GroundTracker {
             }
             let Some(fused_id) = track.fused_id else {
                 if let Some(point) = point {
-                    track.tentative.push(track_point(track, 0, t_s, point));
+                    track
+                        .tentative
+                        .push(track_point(track, 0, t_s, Some(point)));
                 }
                 continue;
             };
@@ -328,18 +330,7 @@ impl GroundTracker {
                 class,
                 ..p
             }));
-            out.push(FusedTrackPoint {
-                fused_id,
-                t_s,
-                x_m: track.state[0],
-                y_m: track.state[1],
-                vx_mps: track.state[2],
-                vy_mps: track.state[3],
-                sigma: point.map_or(0.0, |p| p.sigma),
-                class: track.class(),
-                members: point.map_or_else(Vec::new, |p| p.members.clone()),
-                predicted: point.is_none(),
-            });
+            out.push(track_point(track, fused_id, t_s, point));
         }
         for (track, &alive) in self.tracks.iter_mut().zip(&keep) {
             if let (false, Some(fused_id)) = (alive, track.fused_id) {
@@ -392,22 +383,14 @@ impl GroundTracker {
                 }],
             };
             if self.params.confirm_hits > 1 {
-                track.tentative.push(track_point(&track, 0, t_s, point));
+                track
+                    .tentative
+                    .push(track_point(&track, 0, t_s, Some(point)));
             } else {
-                track.fused_id = Some(self.next_id);
+                let fused_id = self.next_id;
                 self.next_id += 1;
-                out.push(FusedTrackPoint {
-                    fused_id: self.next_id - 1,
-                    t_s,
-                    x_m: point.ground_m[0],
-                    y_m: point.ground_m[1],
-                    vx_mps: 0.0,
-                    vy_mps: 0.0,
-                    sigma: point.sigma,
-                    class: point.class,
-                    members: point.members.clone(),
-                    predicted: false,
-                });
+                track.fused_id = Some(fused_id);
+                out.push(track_point(&track, fused_id, t_s, Some(point)));
             }
             self.tracks.push(track);
         }
@@ -415,8 +398,6 @@ impl GroundTracker {
         Ok(out)
     }
 
-    /// The measurement covariance of a fused point: its own covariance, with at least
-    /// `min_measurement_std_m` in every direction.
     /// Replaces the positions and velocities of `points` (this tracker's output) by the
     /// fixed-interval (Rauch–Tung–Striebel) smoothed states: each point then uses the
     /// measurements after it as well as before, which a log written after the last frame
@@ -452,6 +433,8 @@ impl GroundTracker {
             .map(|t| t.state[3].atan2(t.state[2]))
     }
 
+    /// The measurement covariance of a fused point: its own covariance, with at least
+    /// `min_measurement_std_m` in every direction.
     fn measurement_covariance(&self, point: &FusedPoint) -> Matrix2<f64> {
         let c = point.covariance_m2;
         let own = Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]);
@@ -465,9 +448,14 @@ impl GroundTracker {
     }
 }
 
-/// Kalman prediction with the constant-velocity model and white-acceleration noise.
-/// The track's state at `t_s` as a reported point, measured by `point`.
-fn track_point(track: &Track, fused_id: u64, t_s: f64, point: &FusedPoint) -> FusedTrackPoint {
+/// The track's state at `t_s` as a reported point, measured by `point` (`None`: only
+/// predicted).
+fn track_point(
+    track: &Track,
+    fused_id: u64,
+    t_s: f64,
+    point: Option<&FusedPoint>,
+) -> FusedTrackPoint {
     FusedTrackPoint {
         fused_id,
         t_s,
@@ -475,10 +463,10 @@ fn track_point(track: &Track, fused_id: u64, t_s: f64, point: &FusedPoint) -> Fu
         y_m: track.state[1],
         vx_mps: track.state[2],
         vy_mps: track.state[3],
-        sigma: point.sigma,
+        sigma: point.map_or(0.0, |p| p.sigma),
         class: track.class(),
-        members: point.members.clone(),
-        predicted: false,
+        members: point.map_or_else(Vec::new, |p| p.members.clone()),
+        predicted: point.is_none(),
     }
 }
 

@@ -32,6 +32,38 @@ fn eval_world(store: &Path, gt: &Path, run: i64) -> serde_json::Value {
     )))
 }
 
+/// The best scores over a site ingest's camera runs (each scored alone against the world
+/// ground truth), and every run's scores as text, the fused run first.
+struct CameraBests {
+    mota: f64,
+    recall: f64,
+    median_m: f64,
+    report: String,
+}
+
+fn camera_bests(
+    store: &Path,
+    world: &Path,
+    summary: &serde_json::Value,
+    fused: &serde_json::Value,
+) -> CameraBests {
+    let mut bests = CameraBests {
+        mota: f64::NEG_INFINITY,
+        recall: 0.0,
+        median_m: f64::INFINITY,
+        report: format!("fused: {fused}\n"),
+    };
+    for c in summary["cameras"].as_array().unwrap() {
+        let m = eval_world(store, world, c["run_id"].as_i64().unwrap());
+        bests.report.push_str(&format!("{}: {m}\n", c["camera"]));
+        bests.mota = bests.mota.max(m["mota"].as_f64().unwrap());
+        bests.recall = bests.recall.max(m["recall"].as_f64().unwrap());
+        bests.median_m = bests.median_m.min(m["median_error_m"].as_f64().unwrap());
+    }
+    eprintln!("{}", bests.report);
+    bests
+}
+
 fn synth(out: &Path, seconds: Option<&str>) {
     let mut args = vec![
         "synth",
@@ -121,32 +153,16 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
     ));
     let summary = json_line(&out);
     let fused_run = summary["fused_run_id"].as_i64().unwrap();
-    let camera_runs: Vec<(String, i64)> = summary["cameras"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| {
-            (
-                c["camera"].as_str().unwrap().to_owned(),
-                c["run_id"].as_i64().unwrap(),
-            )
-        })
-        .collect();
-    assert_eq!(camera_runs.len(), 3);
+    assert_eq!(summary["cameras"].as_array().unwrap().len(), 3);
 
     let world = scene.join("world.csv");
     let fused = eval_world(&store, &world, fused_run);
-    let (mut best_recall, mut best_median, mut best_mota) =
-        (0.0_f64, f64::INFINITY, f64::NEG_INFINITY);
-    let mut report = format!("fused: {fused}\n");
-    for (camera, run) in &camera_runs {
-        let m = eval_world(&store, &world, *run);
-        report.push_str(&format!("{camera}: {m}\n"));
-        best_recall = best_recall.max(m["recall"].as_f64().unwrap());
-        best_median = best_median.min(m["median_error_m"].as_f64().unwrap());
-        best_mota = best_mota.max(m["mota"].as_f64().unwrap());
-    }
-    eprintln!("{report}");
+    let CameraBests {
+        mota: best_mota,
+        recall: best_recall,
+        median_m: best_median,
+        report,
+    } = camera_bests(&store, &world, &summary, &fused);
     // Measured (seed 7, 14 s): fused MOTA 0.371, recall 0.630, precision 0.717, median
     // 0.171 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
     let mota = fused["mota"].as_f64().unwrap();
@@ -468,17 +484,13 @@ fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
     )));
     let world = scene.join("world.csv");
     let fused = eval_world(&store, &world, summary["fused_run_id"].as_i64().unwrap());
-    let cameras = summary["cameras"].as_array().unwrap();
-    assert_eq!(cameras.len(), 4);
-    let mut report = format!("fused: {fused}\n");
-    let (mut best_mota, mut best_median) = (f64::NEG_INFINITY, f64::INFINITY);
-    for c in cameras {
-        let m = eval_world(&store, &world, c["run_id"].as_i64().unwrap());
-        report.push_str(&format!("{}: {m}\n", c["camera"]));
-        best_mota = best_mota.max(m["mota"].as_f64().unwrap());
-        best_median = best_median.min(m["median_error_m"].as_f64().unwrap());
-    }
-    eprintln!("{report}");
+    assert_eq!(summary["cameras"].as_array().unwrap().len(), 4);
+    let CameraBests {
+        mota: best_mota,
+        median_m: best_median,
+        report,
+        ..
+    } = camera_bests(&store, &world, &summary, &fused);
     // Measured (seed 7): fused MOTA 0.260, median 0.167 m; the cameras' MOTA −0.073–0.002,
     // median 0.490–0.662 m.
     let mota = fused["mota"].as_f64().unwrap();
