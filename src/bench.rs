@@ -16,6 +16,15 @@ use crosswatch_store::Store;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+/// The build the figures come from: `release` is the one to compare with targets
+/// (`scripts/bench.sh` builds it); the test build's `debug` profile keeps overflow
+/// and debug checks.
+pub const BUILD_PROFILE: &str = if cfg!(debug_assertions) {
+    "debug"
+} else {
+    "release"
+};
+
 #[derive(Args, Debug)]
 pub struct BenchArgs {
     /// Positions in the generated scenes: one or more sizes, comma-separated. The
@@ -304,6 +313,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let fields = result.as_object_mut().context("a JSON object")?;
     let extra = serde_json::json!({
         "software_version": SOFTWARE_VERSION,
+        "build_profile": BUILD_PROFILE,
         "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
         "load_average_before": load_before,
@@ -404,7 +414,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 fn print_size(r: &SizeResult, seed: u64) {
     let n = r.positions as f64;
     println!(
-        "scene: {} positions, {} tracks (seed {seed})",
+        "scene: {} positions, {} tracks (seed {seed}), {BUILD_PROFILE} build",
         r.positions, r.tracks
     );
     println!("{:<34} {:>14}", "measure", "value");

@@ -320,6 +320,7 @@ pub fn run(
 
     let result = serde_json::json!({
         "software_version": crosswatch_schema::SOFTWARE_VERSION,
+        "build_profile": crate::bench::BUILD_PROFILE,
         "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
         "video": video.display().to_string(),
         "frames": frames.len(),

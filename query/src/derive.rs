@@ -11,7 +11,7 @@ use std::time::Instant;
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, SiteGeometry, layout};
-use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
+use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, FileOptions, Store};
 use datafusion::prelude::{DataFrame, SessionContext};
 use futures::StreamExt;
 
@@ -346,9 +346,27 @@ pub fn pet_batch(events: &[PetEvent], version: i64) -> Result<RecordBatch> {
     )?)
 }
 
-/// Writes one record batch as one Parquet file.
+/// How derived views' files are written: snappy (a view is re-derivable, so it is
+/// written for speed, see [`FileOptions`]), and no statistics on the run keys
+/// (64-character ids no one prunes a view by range of) nor on the class and level
+/// columns: in the per-row views (rows in time or object order) every page holds
+/// all classes, so their minimum and maximum prune nothing, and a filter on them is
+/// applied to the values read either way.
+pub(crate) fn view_file_options() -> FileOptions {
+    FileOptions::view(&[
+        "run_key",
+        "run_key_a",
+        "run_key_b",
+        "class",
+        "class_a",
+        "class_b",
+        "level",
+    ])
+}
+
+/// Writes one record batch as one Parquet file of a derived view.
 fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
-    let mut writer = AtomicParquetWriter::create(path, batch.schema())?;
+    let mut writer = AtomicParquetWriter::create_with(path, batch.schema(), &view_file_options())?;
     writer.write(batch)?;
     Ok(writer.finish()?)
 }

@@ -158,6 +158,27 @@ pub fn closest_points_of_segments(
     (dot(d, d).sqrt(), s, t)
 }
 
+/// `floor(q) as i64` without a call into libm (baseline x86-64 has no rounding
+/// instruction): the same value for every `q`, NaN included (0), saturating.
+pub fn floor_i64(q: f64) -> i64 {
+    let i = q as i64;
+    i.saturating_sub(i64::from(i as f64 > q))
+}
+
+/// `q.round() as i64` (half away from zero) without a call into libm: the same
+/// value for every `q`, NaN included (0), saturating. `q − trunc(q)` is exact.
+pub fn round_i64(q: f64) -> i64 {
+    let i = q as i64;
+    let frac = q - i as f64;
+    if frac >= 0.5 {
+        i.saturating_add(1)
+    } else if frac <= -0.5 {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,5 +236,48 @@ mod tests {
         assert_eq!(risk_level(7.0, [7.0, 10.0, 14.0]), "moderate");
         assert_eq!(risk_level(13.0, [7.0, 10.0, 14.0]), "high");
         assert_eq!(risk_level(14.0, [7.0, 10.0, 14.0]), "fatal_injury");
+    }
+
+    #[test]
+    fn floor_i64_and_round_i64_are_floor_and_round_as_i64() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.5,
+            2.999_999_999_999_999_6,
+            -2.999_999_999_999_999_6,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e19,
+            -1e19,
+            9.223_372_036_854_775e18,
+            -9.223_372_036_854_776e18,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            0.499_999_999_999_999_94,
+            -0.499_999_999_999_999_94,
+            2.5,
+            -2.5,
+            1234.4999,
+        ];
+        let mut x = 0.1f64;
+        for _ in 0..10_000 {
+            x = (x * 7919.0 + 0.37) % 2000.0 - 1000.0;
+            values.push(x);
+            values.push(x.round());
+        }
+        for v in values {
+            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
+            assert_eq!(round_i64(v), v.round() as i64, "{v}");
+            assert_eq!(round_i64(v + 0.5), (v + 0.5).round() as i64, "{v} + 0.5");
+            assert_eq!(round_i64(-v - 0.5), (-v - 0.5).round() as i64, "-{v} - 0.5");
+        }
     }
 }

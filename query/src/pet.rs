@@ -10,13 +10,15 @@
 //! paths, e.g. car following) are broken by the smaller time gap.
 //!
 //! The pair search is pruned with a uniform grid over segment bounding boxes and a
-//! time sweep inside each cell; [`observed_pet_brute_force`] is the reference.
+//! sweep in start order over each cell's recent segments; [`observed_pet_brute_force`]
+//! is the reference.
 
 use rustc_hash::FxHashMap;
+use smallvec::SmallVec;
 
 use crosswatch_schema::formula::PetParams;
 
-use crate::kinematics::closest_points_of_segments;
+use crate::kinematics::{closest_points_of_segments, floor_i64};
 
 /// One user's samples in time order.
 #[derive(Debug, Clone, PartialEq)]
@@ -101,13 +103,34 @@ fn endpoints(tr: &Trajectory, i: usize) -> ([f64; 2], [f64; 2], f64, f64) {
     )
 }
 
-/// A segment listed in a cell of the pruned search.
-#[derive(Clone, Copy, Default)]
-struct Member {
-    t0: f64,
+/// Consecutive segments of one trajectory held in a cell of the pruned search:
+/// segments `first..=last`, the box around them and their latest end. A
+/// trajectory's own segments, most of a cell's, are skipped as one.
+#[derive(Clone, Copy)]
+struct Run {
+    lo: [f64; 2],
+    hi: [f64; 2],
     t1: f64,
-    seg: u32,
+    first: u32,
+    last: u32,
     traj: u32,
+}
+
+/// A segment's bounding box (lower and upper corners).
+fn segment_box(trajs: &[Trajectory], seg: &Segment) -> ([f64; 2], [f64; 2]) {
+    let (p, q, _, _) = endpoints(&trajs[seg.traj], seg.i);
+    (
+        [p[0].min(q[0]), p[1].min(q[1])],
+        [p[0].max(q[0]), p[1].max(q[1])],
+    )
+}
+
+/// How far apart two boxes are along the axis where they are farthest apart
+/// (negative when they overlap): a lower bound of the distance between what they
+/// hold.
+fn box_gap_m(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> f64 {
+    let gap = |k: usize| (b.0[k] - a.1[k]).max(a.0[k] - b.1[k]);
+    gap(0).max(gap(1))
 }
 
 /// Compares one segment pair and keeps it if it is the pair's best so far.
@@ -221,12 +244,37 @@ fn events(trajs: &[Trajectory], best: BestMap) -> Vec<PetEvent> {
     out
 }
 
+/// The start times that split `segs` into `threads` time ranges of about as many
+/// segments: `threads + 1` bounds, from −∞ to +∞.
+fn start_time_bounds(segs: &[Segment], threads: usize) -> Vec<f64> {
+    let mut starts: Vec<f64> = segs.iter().map(|s| s.t0).collect();
+    let mut bounds = vec![f64::NEG_INFINITY];
+    for w in 1..threads {
+        let k = starts.len() * w / threads;
+        if k < starts.len() {
+            let (_, b, _) = starts.select_nth_unstable_by(k, f64::total_cmp);
+            bounds.push(*b);
+        } else {
+            bounds.push(f64::INFINITY);
+        }
+    }
+    bounds.push(f64::INFINITY);
+    bounds
+}
+
 /// Observed PET of every encroaching pair, with the pruned search on `threads`
 /// threads. Space is cut into cells of max(2·distance, 1 m); a segment is listed in
-/// every cell its box, grown by half the distance, touches. Each thread owns the
-/// cells of one diagonal stripe class, lists its cells' segments (a counting sort
-/// into one flat array), sorts each cell by start time and sweeps it; the
-/// threads' bests per pair are merged by the same rule. The result does not
+/// every cell its box, grown by half the distance, touches. Segments are swept in
+/// start order (start time, then segment number); each cell keeps the segments
+/// that may still pair with a later one, and a segment is compared with those of
+/// its cells that end at most `pet.max_s` before it starts. So only the segments
+/// of the last `pet.max_s` or so are held, per cell, which stays in cache.
+///
+/// Time is cut into `threads` ranges of about as many segment starts; a thread
+/// owns the pairs whose earlier segment starts in its range, and sweeps only the
+/// segments of its range and those starting within reach of it (up to the latest
+/// end of its segments plus `pet.max_s`). So every pair is compared by one thread.
+/// The threads' bests per pair are merged by the same rule. The result does not
 /// depend on `threads` except, in an exact tie of distance and gap, on which of
 /// two equal encroachments is reported.
 pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) -> Vec<PetEvent> {
@@ -235,80 +283,93 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
     let cell_m = (2.0 * params.distance_m).max(1.0);
     let half = 0.5 * params.distance_m;
     let threads = threads.max(1);
+    let bounds = start_time_bounds(&segs, threads);
+    // The latest start a partner of a thread's segments can have.
+    let mut reach = vec![f64::NEG_INFINITY; threads];
+    for seg in &segs {
+        let w = bounds[1..]
+            .partition_point(|&b| b <= seg.t0)
+            .min(threads - 1);
+        reach[w] = reach[w].max(seg.t1 + params.max_s);
+    }
     let search = |w: usize| -> BestMap {
-        // The cells this thread owns, with their segments in start order.
-        let mut index: FxHashMap<(u32, i64, i64), u32> = FxHashMap::default();
-        let mut counts: Vec<u32> = Vec::new();
-        let mut entries: Vec<(u32, u32)> = Vec::new();
-        let mut recent = [((u32::MAX, 0i64, 0i64), 0u32); 8];
-        let mut next_recent = 0;
-        // In trajectory order: consecutive segments mostly hit the same cells.
-        for (k, seg) in segs.iter().enumerate() {
-            let k = k as u32;
-            let (p, q, _, _) = endpoints(&trajs[seg.traj], seg.i);
-            let cell = |v: f64| (v / cell_m).floor() as i64;
-            for cx in cell(p[0].min(q[0]) - half)..=cell(p[0].max(q[0]) + half) {
-                for cy in cell(p[1].min(q[1]) - half)..=cell(p[1].max(q[1]) + half) {
-                    if (cx + cy).rem_euclid(threads as i64) as usize != w {
-                        continue;
-                    }
-                    let key = (site[seg.traj], cx, cy);
-                    // Consecutive segments mostly touch the previous ones' cells: a
-                    // few recent cells are checked before hashing.
-                    let c = match recent.iter().find(|r| r.0 == key) {
-                        Some(r) => r.1,
-                        None => {
-                            let c = *index.entry(key).or_insert_with(|| {
-                                counts.push(0);
-                                counts.len() as u32 - 1
-                            });
-                            recent[next_recent] = (key, c);
-                            next_recent = (next_recent + 1) % recent.len();
-                            c
-                        }
-                    };
-                    counts[c as usize] += 1;
-                    entries.push((c, k));
-                }
-            }
-        }
-        drop(index);
-        let mut start = Vec::with_capacity(counts.len() + 1);
-        let mut offset = 0usize;
-        for &n in &counts {
-            start.push(offset);
-            offset += n as usize;
-        }
-        start.push(offset);
-        let mut fill = start.clone();
-        // Each member with its times and trajectory, so that sorting and sweeping a
-        // cell do not look every segment up (a trajectory's own segments, most of a
-        // cell's pairs, are skipped right away).
-        let mut flat = vec![Member::default(); entries.len()];
-        for (c, k) in entries {
-            let seg = &segs[k as usize];
-            flat[fill[c as usize]] = Member {
-                t0: seg.t0,
-                t1: seg.t1,
-                seg: k,
-                traj: seg.traj as u32,
-            };
-            fill[c as usize] += 1;
-        }
+        let (owned_from, owned_to) = (bounds[w], bounds[w + 1]);
+        let swept_to = reach[w].max(owned_to);
+        // This thread's segments in start order.
+        let mut order: Vec<(f64, u32)> = segs
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.t0 >= owned_from && s.t0 <= swept_to)
+            .map(|(k, s)| (s.t0, k as u32))
+            .collect();
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Per cell, the owned segments swept so far that may still pair with a
+        // later one: those that end at most `max_s` before the current start.
+        // Runs are held in the map (mostly one or two per cell), and cells whose
+        // runs have all ended are dropped every `max_s`: the map holds the cells
+        // of the last few seconds, small enough to stay in cache.
+        let mut active: FxHashMap<(u32, i64, i64), SmallVec<[Run; 2]>> = FxHashMap::default();
         let mut best = BestMap::default();
-        for c in 0..counts.len() {
-            let members = &mut flat[start[c]..start[c + 1]];
-            members.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0).then(a.seg.cmp(&b.seg)));
-            let members = &*members;
-            for (n, mi) in members.iter().enumerate() {
-                let until_s = mi.t1 + params.max_s;
-                for mj in &members[n + 1..] {
-                    if mj.t0 > until_s {
-                        break; // sorted by start: every later segment starts later still
+        let max_gap_m = params.distance_m + 1e-6;
+        let purge_every_s = params.max_s.max(1.0);
+        let mut next_purge_s = f64::NEG_INFINITY;
+        for &(t0, k) in &order {
+            if t0 >= next_purge_s {
+                active.retain(|_, runs| {
+                    runs.retain(|r| r.t1 + params.max_s >= t0);
+                    !runs.is_empty()
+                });
+                next_purge_s = t0 + purge_every_s;
+            }
+            let seg = &segs[k as usize];
+            let owned = t0 < owned_to;
+            let (lo, hi) = segment_box(trajs, seg);
+            let cell = |v: f64| floor_i64(v / cell_m);
+            for cx in cell(lo[0] - half)..=cell(hi[0] + half) {
+                for cy in cell(lo[1] - half)..=cell(hi[1] + half) {
+                    let runs = active.entry((site[seg.traj], cx, cy)).or_default();
+                    // Start times only grow: a segment that ends too early for
+                    // this one does for every later one.
+                    runs.retain(|r| r.t1 + params.max_s >= t0);
+                    let mut own = None;
+                    for (n, run) in runs.iter_mut().enumerate() {
+                        if run.traj as usize == seg.traj {
+                            own = Some(n);
+                            continue;
+                        }
+                        if box_gap_m((run.lo, run.hi), (lo, hi)) > max_gap_m {
+                            continue;
+                        }
+                        // A trajectory's segments end in time order: those that
+                        // end too early lead the run and leave it for good.
+                        while segs[run.first as usize].t1 + params.max_s < t0 {
+                            run.first += 1;
+                        }
+                        for e in run.first..=run.last {
+                            let earlier = &segs[e as usize];
+                            // The boxes' gap, as `consider` tests it first.
+                            if box_gap_m(segment_box(trajs, earlier), (lo, hi)) <= max_gap_m {
+                                consider(trajs, &site, earlier, seg, params, &mut best);
+                            }
+                        }
                     }
-                    if mj.traj != mi.traj {
-                        let (si, sj) = (&segs[mi.seg as usize], &segs[mj.seg as usize]);
-                        consider(trajs, &site, si, sj, params, &mut best);
+                    if owned {
+                        match own.map(|n| &mut runs[n]) {
+                            Some(run) if run.last + 1 == k => {
+                                run.last = k;
+                                run.t1 = run.t1.max(seg.t1);
+                                run.lo = [run.lo[0].min(lo[0]), run.lo[1].min(lo[1])];
+                                run.hi = [run.hi[0].max(hi[0]), run.hi[1].max(hi[1])];
+                            }
+                            _ => runs.push(Run {
+                                lo,
+                                hi,
+                                t1: seg.t1,
+                                first: k,
+                                last: k,
+                                traj: seg.traj as u32,
+                            }),
+                        }
                     }
                 }
             }

@@ -255,6 +255,32 @@ impl Constants {
     }
 }
 
+/// A nullable `f64` column being built: its values (0 where null) and validity,
+/// packed into bits once at the end.
+struct NullableCol {
+    values: Vec<f64>,
+    valid: Vec<bool>,
+}
+
+impl NullableCol {
+    fn with_capacity(n: usize) -> Self {
+        NullableCol {
+            values: Vec::with_capacity(n),
+            valid: Vec::with_capacity(n),
+        }
+    }
+
+    fn push(&mut self, v: Option<f64>) {
+        self.values.push(v.unwrap_or(0.0));
+        self.valid.push(v.is_some());
+    }
+
+    fn into_array(self) -> ArrayRef {
+        let valid = arrow::buffer::NullBuffer::from(self.valid);
+        Arc::new(Float64Array::new(self.values.into(), Some(valid)))
+    }
+}
+
 /// Column builders of one chunk's output.
 struct InteractionCols {
     site: Vec<u32>,
@@ -264,13 +290,16 @@ struct InteractionCols {
     class_b: Vec<u32>,
     t_s: Vec<f64>,
     distance_m: Vec<f64>,
-    ttc_s: Vec<Option<f64>>,
-    ttcp_a_s: Vec<Option<f64>>,
-    ttcp_b_s: Vec<Option<f64>>,
-    pet_pred_s: Vec<Option<f64>>,
-    severity: Vec<Option<f64>>,
-    speed_a_mps: Vec<Option<f64>>,
-    speed_b_mps: Vec<Option<f64>>,
+    ttc_s: NullableCol,
+    ttcp_a_s: NullableCol,
+    ttcp_b_s: NullableCol,
+    pet_pred_s: NullableCol,
+    severity: NullableCol,
+    speed_a_mps: NullableCol,
+    speed_b_mps: NullableCol,
+    /// The interactions the conflicts may use (TTC up to `conflicts.ttc_max_s`),
+    /// in derivation object numbers.
+    samples: Vec<InteractionSample>,
 }
 
 impl InteractionCols {
@@ -285,13 +314,14 @@ impl InteractionCols {
             class_b: Vec::with_capacity(n),
             t_s: Vec::with_capacity(n),
             distance_m: Vec::with_capacity(n),
-            ttc_s: Vec::with_capacity(n),
-            ttcp_a_s: Vec::with_capacity(n),
-            ttcp_b_s: Vec::with_capacity(n),
-            pet_pred_s: Vec::with_capacity(n),
-            severity: Vec::with_capacity(n),
-            speed_a_mps: Vec::with_capacity(n),
-            speed_b_mps: Vec::with_capacity(n),
+            ttc_s: NullableCol::with_capacity(n),
+            ttcp_a_s: NullableCol::with_capacity(n),
+            ttcp_b_s: NullableCol::with_capacity(n),
+            pet_pred_s: NullableCol::with_capacity(n),
+            severity: NullableCol::with_capacity(n),
+            speed_a_mps: NullableCol::with_capacity(n),
+            speed_b_mps: NullableCol::with_capacity(n),
+            samples: Vec::new(),
         }
     }
 }
@@ -336,16 +366,120 @@ struct Lanes {
     /// has no speed: `|user_r − user_j| > 0.5` is "rows of two users, both with a
     /// speed" in one comparison (false for NaN).
     user: Vec<f64>,
-    /// |5 − ω| of the row's class: the weighted distance's divisor (eq 5.6).
-    divisor: Vec<f64>,
+    /// 1 / |5 − ω| of the row's class: the weighted distance's divisor (eq 5.6),
+    /// inverted once per row.
+    inv_divisor: Vec<f64>,
     /// ‖v‖ as the time to the crossing point takes it (`hypot`), once per row
     /// instead of twice per interaction.
     hypot_mps: Vec<f64>,
     /// Rows with a speed per user.
     speed_rows: Vec<usize>,
-    /// dist(j, ·) for the current row j.
+    /// dist(j, r) for the current row j and the rows r after it.
     dist_m: Vec<f64>,
     weighted_sum_m: Vec<f64>,
+    /// Whether this CPU runs [`pair_row_avx2`].
+    avx2: bool,
+}
+
+/// The all-pairs step of row j over the rows after it (`x_m` … are those rows'
+/// lanes): their distances to j into `dist_m`, each such row's share
+/// dist / |5 − ω_j| into its weighted sum, and j's sum over them (returned), where
+/// the two rows are of two users with a speed (`user_j` is NaN when j has none).
+/// Each distance is computed once for both rows of the pair.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pair_row(
+    (x_j, y_j, user_j, inv_divisor_j): (f64, f64, f64, f64),
+    x_m: &[f64],
+    y_m: &[f64],
+    user: &[f64],
+    inv_divisor: &[f64],
+    dist_m: &mut [f64],
+    weighted_sum_m: &mut [f64],
+) -> f64 {
+    let n = dist_m.len();
+    let (x_m, y_m, user, inv_divisor, weighted_sum_m) = (
+        &x_m[..n],
+        &y_m[..n],
+        &user[..n],
+        &inv_divisor[..n],
+        &mut weighted_sum_m[..n],
+    );
+    for ((d, &x), &y) in dist_m.iter_mut().zip(x_m).zip(y_m) {
+        let (dx, dy) = (x - x_j, y - y_j);
+        *d = (dx * dx + dy * dy).sqrt();
+    }
+    if user_j.is_nan() {
+        return 0.0;
+    }
+    // Four partial sums, so that the loop runs in vector lanes.
+    const LANES: usize = 4;
+    let mut own = [0.0f64; LANES];
+    let body = n - n % LANES;
+    for k in (0..body).step_by(LANES) {
+        for (l, own_l) in own.iter_mut().enumerate() {
+            let r = k + l;
+            let other = (user[r] - user_j).abs() > 0.5;
+            let d = dist_m[r];
+            weighted_sum_m[r] += if other { d * inv_divisor_j } else { 0.0 };
+            *own_l += if other { d * inv_divisor[r] } else { 0.0 };
+        }
+    }
+    for r in body..n {
+        let other = (user[r] - user_j).abs() > 0.5;
+        let d = dist_m[r];
+        weighted_sum_m[r] += if other { d * inv_divisor_j } else { 0.0 };
+        own[0] += if other { d * inv_divisor[r] } else { 0.0 };
+    }
+    (own[0] + own[1]) + (own[2] + own[3])
+}
+
+/// [`pair_row`] compiled for AVX2 (four `f64` lanes), used when the CPU has it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn pair_row_avx2(
+    j: (f64, f64, f64, f64),
+    x_m: &[f64],
+    y_m: &[f64],
+    user: &[f64],
+    inv_divisor: &[f64],
+    dist_m: &mut [f64],
+    weighted_sum_m: &mut [f64],
+) -> f64 {
+    pair_row(j, x_m, y_m, user, inv_divisor, dist_m, weighted_sum_m)
+}
+
+/// Row j's all-pairs step ([`pair_row`]) on the rows after it, with AVX2 when the
+/// CPU has it.
+fn pair_row_after(l: &mut Lanes, j: usize) -> f64 {
+    let row = (l.x_m[j], l.y_m[j], l.user[j], l.inv_divisor[j]);
+    let after = j + 1..l.x_m.len();
+    let (x, y, u, w) = (
+        &l.x_m[after.clone()],
+        &l.y_m[after.clone()],
+        &l.user[after.clone()],
+        &l.inv_divisor[after.clone()],
+    );
+    let (dist, sum) = (&mut l.dist_m[after.clone()], &mut l.weighted_sum_m[after]);
+    #[cfg(target_arch = "x86_64")]
+    if l.avx2 {
+        // SAFETY: `Lanes::avx2` is true only when the CPU has AVX2.
+        return unsafe { pair_row_avx2(row, x, y, u, w, dist, sum) };
+    }
+    pair_row(row, x, y, u, w, dist, sum)
+}
+
+/// Whether this CPU has AVX2.
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// One instant: `rows` are indices into `s`, sorted by object id.
@@ -366,7 +500,7 @@ fn instant(
     l.x_m.clear();
     l.y_m.clear();
     l.user.clear();
-    l.divisor.clear();
+    l.inv_divisor.clear();
     l.hypot_mps.clear();
     l.speed_rows.clear();
     // Users are runs of rows of one object; pairs within a run are no pairs.
@@ -390,19 +524,17 @@ fn instant(
         } else {
             l.user.push(f64::NAN);
         }
-        l.divisor.push((5.0 - c.weight[s.class[r] as usize]).abs());
+        l.inv_divisor
+            .push(1.0 / (5.0 - c.weight[s.class[r] as usize]).abs());
     }
     same_object_pairs += run * run.saturating_sub(1) / 2;
     let m64 = m as u64;
     stats.pairs_examined += m64 * m64.saturating_sub(1) / 2 - same_object_pairs;
 
-    // Per row j: the distances to every row, row j's interactions (the pairs
-    // (j, r > j) within the radius, in (a, b) order as before), and j's share of
-    // every row r's weighted sum Σ_j dist(r, j) / |5 − ω_j| over the other users'
-    // rows with a speed. The sums run over j in ascending order, as the pair loop
-    // added them, so they are the same floats; adding 0.0 for the rows left out
-    // changes nothing (a sum is never −0). The lanes are the rows r.
-    // dist(j, r) is dist(r, j) to the bit: x_r − x_j = −(x_j − x_r) exactly.
+    // Per row j, over the rows r > j: their distances to j, j's interactions (the
+    // pairs (j, r) within the radius, in (a, b) order as before), and both rows'
+    // shares of the weighted sums Σ dist / |5 − ω| over the other users' rows with a
+    // speed (eq 5.6): r's share of j's sum and j's of r's.
     l.dist_m.clear();
     l.dist_m.resize(m, 0.0);
     l.weighted_sum_m.clear();
@@ -417,17 +549,8 @@ fn instant(
         },
     );
     for j in 0..m {
-        let (xj, yj, uj, wj) = (l.x_m[j], l.y_m[j], l.user[j], l.divisor[j]);
-        for ((d, &x), &y) in l.dist_m.iter_mut().zip(&l.x_m).zip(&l.y_m) {
-            let (dx, dy) = (x - xj, y - yj);
-            *d = (dx * dx + dy * dy).sqrt();
-        }
-        if !uj.is_nan() {
-            for ((sum, &d), &u) in l.weighted_sum_m.iter_mut().zip(&l.dist_m).zip(&l.user) {
-                let term = d / wj;
-                *sum += if (u - uj).abs() > 0.5 { term } else { 0.0 };
-            }
-        }
+        let own_m = pair_row_after(l, j);
+        l.weighted_sum_m[j] += own_m;
         for ib in j + 1..m {
             // Not `<=`: a NaN distance is not skipped, as before.
             if l.dist_m[ib] > c.radius_m || same_object(j, ib) {
@@ -524,6 +647,20 @@ fn interaction(
     };
     // Rows are sorted by object id: a is the pair's object_a, as in the SQL's
     // `a.object_id < b.object_id`, and all of a pair's quantities are from a's side.
+    let speed_a = s.has_speed[a].then(|| s.speed_mps[a]);
+    let speed_b = s.has_speed[b].then(|| s.speed_mps[b]);
+    if ttc.is_some_and(|t| t <= c.conflict_ttc_max_s) {
+        out_i.samples.push(InteractionSample {
+            site: s.sites[s.site[a] as usize].clone(),
+            object_a: s.object_id[a],
+            object_b: s.object_id[b],
+            t_s: s.t_s[a],
+            ttc_s: ttc,
+            pet_pred_s: pet,
+            speed_a_mps: speed_a,
+            speed_b_mps: speed_b,
+        });
+    }
     out_i.site.push(s.site[a]);
     out_i.object_a.push(s.object_id[a]);
     out_i.object_b.push(s.object_id[b]);
@@ -536,12 +673,8 @@ fn interaction(
     out_i.ttcp_b_s.push(tb);
     out_i.pet_pred_s.push(pet);
     out_i.severity.push(severity);
-    out_i
-        .speed_a_mps
-        .push(s.has_speed[a].then(|| s.speed_mps[a]));
-    out_i
-        .speed_b_mps
-        .push(s.has_speed[b].then(|| s.speed_mps[b]));
+    out_i.speed_a_mps.push(speed_a);
+    out_i.speed_b_mps.push(speed_b);
     let crossing = c.pedestrian[s.class[a] as usize] != c.pedestrian[s.class[b] as usize];
     if let (true, Some(x), Some(y), Some(p)) = (crossing, ta, tb, pet) {
         if better((x, p), acc[ia].crit) {
@@ -642,7 +775,10 @@ fn chunk(
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
     let mut acc = Vec::new();
-    let mut lanes = Lanes::default();
+    let mut lanes = Lanes {
+        avx2: has_avx2(),
+        ..Lanes::default()
+    };
     for &(a, b) in groups {
         // In the samples' order, hence by object and time.
         let rows = &order[a..b];
@@ -651,22 +787,7 @@ fn chunk(
             s, c, rows, &mut lanes, &mut acc, &mut out_i, &mut out_r, &mut stats,
         );
     }
-    // The interactions the conflicts may use, in derivation object numbers.
-    let mut samples = Vec::new();
-    for k in 0..out_i.t_s.len() {
-        if out_i.ttc_s[k].is_some_and(|t| t <= c.conflict_ttc_max_s) {
-            samples.push(InteractionSample {
-                site: s.sites[out_i.site[k] as usize].clone(),
-                object_a: out_i.object_a[k],
-                object_b: out_i.object_b[k],
-                t_s: out_i.t_s[k],
-                ttc_s: out_i.ttc_s[k],
-                pet_pred_s: out_i.pet_pred_s[k],
-                speed_a_mps: out_i.speed_a_mps[k],
-                speed_b_mps: out_i.speed_b_mps[k],
-            });
-        }
-    }
+    let samples = std::mem::take(&mut out_i.samples);
     let strs = interned_column;
     // The files carry the log's object ids and the run keys.
     let log_ids = |uids: &[i64]| -> ArrayRef {
@@ -676,11 +797,6 @@ fn chunk(
     };
     let run_keys = |uids: &[i64]| run_key_column(s, uids);
     let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
-    let opt = |v: &[Option<f64>]| -> ArrayRef {
-        let values: Vec<f64> = v.iter().map(|x| x.unwrap_or(0.0)).collect();
-        let valid = arrow::buffer::NullBuffer::from_iter(v.iter().map(Option::is_some));
-        Arc::new(Float64Array::new(values.into(), Some(valid)))
-    };
     let i64s = |v: Vec<i64>| -> ArrayRef { Arc::new(Int64Array::from(v)) };
     let n_i = out_i.t_s.len();
     *interactions_hint = n_i;
@@ -694,13 +810,13 @@ fn chunk(
             strs(&s.classes, &out_i.class_b),
             f(out_i.t_s),
             f(out_i.distance_m),
-            opt(&out_i.ttc_s),
-            opt(&out_i.ttcp_a_s),
-            opt(&out_i.ttcp_b_s),
-            opt(&out_i.pet_pred_s),
-            opt(&out_i.severity),
-            opt(&out_i.speed_a_mps),
-            opt(&out_i.speed_b_mps),
+            out_i.ttc_s.into_array(),
+            out_i.ttcp_a_s.into_array(),
+            out_i.ttcp_b_s.into_array(),
+            out_i.pet_pred_s.into_array(),
+            out_i.severity.into_array(),
+            out_i.speed_a_mps.into_array(),
+            out_i.speed_b_mps.into_array(),
             Arc::new(Int64Array::from_value(version, n_i)),
             run_keys(&out_i.object_a),
             run_keys(&out_i.object_b),
@@ -737,25 +853,36 @@ fn chunk(
 /// instant's range in that order. A counting sort: the distinct instants are
 /// sorted, the rows are only placed.
 fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
-    let key = |i: usize| (s.site[i], (s.t_s[i] * 1000.0).round() as i64);
-    let mut count: rustc_hash::FxHashMap<(u32, i64), usize> = Default::default();
-    for i in 0..s.len() {
-        *count.entry(key(i)).or_insert(0) += 1;
-    }
-    let mut distinct: Vec<((u32, i64), usize)> = count.into_iter().collect();
-    distinct.sort_unstable();
-    let mut start: rustc_hash::FxHashMap<(u32, i64), usize> = Default::default();
-    start.reserve(distinct.len());
+    // Each row's instant, numbered in first-seen order (one lookup per row).
+    let mut number: rustc_hash::FxHashMap<(u32, i64), u32> = Default::default();
+    let mut distinct: Vec<((u32, i64), usize)> = Vec::new();
+    let instant: Vec<u32> = (0..s.len())
+        .map(|i| {
+            let key = (s.site[i], kinematics::round_i64(s.t_s[i] * 1000.0));
+            let k = *number.entry(key).or_insert_with(|| {
+                distinct.push((key, 0));
+                distinct.len() as u32 - 1
+            });
+            distinct[k as usize].1 += 1;
+            k
+        })
+        .collect();
+    drop(number);
+    // Instants in (site, time) order, and where each one's rows start.
+    let mut by_key: Vec<u32> = (0..distinct.len() as u32).collect();
+    by_key.sort_unstable_by_key(|&k| distinct[k as usize].0);
+    let mut next = vec![0usize; distinct.len()];
     let mut groups = Vec::with_capacity(distinct.len());
     let mut offset = 0;
-    for (k, n) in distinct {
-        start.insert(k, offset);
+    for &k in &by_key {
+        let n = distinct[k as usize].1;
+        next[k as usize] = offset;
         groups.push((offset, offset + n));
         offset += n;
     }
     let mut order = vec![0u32; s.len()];
-    for i in 0..s.len() {
-        let slot = start.get_mut(&key(i)).expect("counted above");
+    for (i, &k) in instant.iter().enumerate() {
+        let slot = &mut next[k as usize];
         order[*slot] = i as u32;
         *slot += 1;
     }
@@ -788,9 +915,12 @@ pub fn derive_interactions_and_risk(
     }
     // Workers compute a chunk and encode it as one row group of each file; this
     // thread only appends the encoded row groups in order.
+    let options = crate::derive::view_file_options();
     let (mut fi, ei) =
-        AtomicParquetWriter::create(interactions_path, interactions_schema())?.into_row_groups()?;
-    let (mut fr, er) = AtomicParquetWriter::create(risk_path, risk_schema())?.into_row_groups()?;
+        AtomicParquetWriter::create_with(interactions_path, interactions_schema(), &options)?
+            .into_row_groups()?;
+    let (mut fr, er) =
+        AtomicParquetWriter::create_with(risk_path, risk_schema(), &options)?.into_row_groups()?;
     let mut stats = InstantStats::default();
     let workers = workers.max(1);
     type Encoded = (

@@ -224,40 +224,106 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
     let keys = merge_sorted(&keys[..mid], &keys[mid..]);
 
     // Tracks are independent: two halves, split between objects, are walked on two
-    // threads and appended in order (the same rows and numbers as one walk).
+    // threads, each into its part of the columns (the same rows and numbers as one
+    // walk: the second half's objects are renumbered after the first's).
     let mut split = n / 2;
     while split > 0 && split < n && same_object(&keys[split - 1], &keys[split]) {
         split += 1;
     }
-    let p = &p;
-    let class_rank = &class_rank;
-    let (mut s, tail) = std::thread::scope(|scope| {
-        let head = scope.spawn(|| walk_tracks(p, class_rank, &keys[..split], window_s));
-        let tail = walk_tracks(p, class_rank, &keys[split..], window_s);
-        (head.join().expect("walking half of the tracks"), tail)
+    let mut s = SpeedSamples {
+        sites,
+        classes,
+        runs,
+        site: vec![0; n],
+        class: vec![0; n],
+        object_id: vec![0; n],
+        t_s: vec![0.0; n],
+        x_m: vec![0.0; n],
+        y_m: vec![0.0; n],
+        vx_mps: vec![0.0; n],
+        vy_mps: vec![0.0; n],
+        speed_mps: vec![0.0; n],
+        has_velocity: vec![false; n],
+        has_speed: vec![false; n],
+        objects: Vec::new(),
+    };
+    let (head, tail) = Walked::split(&mut s, split);
+    let (p, class_rank) = (&p, &class_rank);
+    let (mut objects, tail_objects) = std::thread::scope(|scope| {
+        let walked = scope.spawn(|| walk_tracks(p, class_rank, &keys[..split], window_s, head));
+        let tail_objects = walk_tracks(p, class_rank, &keys[split..], window_s, tail);
+        (
+            walked.join().expect("walking half of the tracks"),
+            tail_objects,
+        )
     });
-    let offset = s.objects.len() as i64;
-    s.objects.extend_from_slice(&tail.objects);
-    s.site.extend_from_slice(&tail.site);
-    s.class.extend_from_slice(&tail.class);
-    s.object_id
-        .extend(tail.object_id.iter().map(|&uid| uid + offset));
-    for (v, t) in [
-        (&mut s.t_s, &tail.t_s),
-        (&mut s.x_m, &tail.x_m),
-        (&mut s.y_m, &tail.y_m),
-        (&mut s.vx_mps, &tail.vx_mps),
-        (&mut s.vy_mps, &tail.vy_mps),
-        (&mut s.speed_mps, &tail.speed_mps),
-    ] {
-        v.extend_from_slice(t);
+    let offset = objects.len() as i64;
+    for uid in &mut s.object_id[split..] {
+        *uid += offset;
     }
-    s.has_velocity.extend_from_slice(&tail.has_velocity);
-    s.has_speed.extend_from_slice(&tail.has_speed);
-    s.sites = sites;
-    s.classes = classes;
-    s.runs = runs;
+    objects.extend_from_slice(&tail_objects);
+    s.objects = objects;
     s
+}
+
+/// One walk's rows: its part of the samples' columns, one row per key.
+struct Walked<'a> {
+    site: &'a mut [u32],
+    class: &'a mut [u32],
+    object_id: &'a mut [i64],
+    t_s: &'a mut [f64],
+    x_m: &'a mut [f64],
+    y_m: &'a mut [f64],
+    vx_mps: &'a mut [f64],
+    vy_mps: &'a mut [f64],
+    speed_mps: &'a mut [f64],
+    has_velocity: &'a mut [bool],
+    has_speed: &'a mut [bool],
+}
+
+impl<'a> Walked<'a> {
+    /// The rows before `at` and from `at` on.
+    fn split(s: &'a mut SpeedSamples, at: usize) -> (Self, Self) {
+        let (site, site_tail) = s.site.split_at_mut(at);
+        let (class, class_tail) = s.class.split_at_mut(at);
+        let (object_id, object_id_tail) = s.object_id.split_at_mut(at);
+        let (t_s, t_s_tail) = s.t_s.split_at_mut(at);
+        let (x_m, x_m_tail) = s.x_m.split_at_mut(at);
+        let (y_m, y_m_tail) = s.y_m.split_at_mut(at);
+        let (vx_mps, vx_mps_tail) = s.vx_mps.split_at_mut(at);
+        let (vy_mps, vy_mps_tail) = s.vy_mps.split_at_mut(at);
+        let (speed_mps, speed_mps_tail) = s.speed_mps.split_at_mut(at);
+        let (has_velocity, has_velocity_tail) = s.has_velocity.split_at_mut(at);
+        let (has_speed, has_speed_tail) = s.has_speed.split_at_mut(at);
+        (
+            Walked {
+                site,
+                class,
+                object_id,
+                t_s,
+                x_m,
+                y_m,
+                vx_mps,
+                vy_mps,
+                speed_mps,
+                has_velocity,
+                has_speed,
+            },
+            Walked {
+                site: site_tail,
+                class: class_tail,
+                object_id: object_id_tail,
+                t_s: t_s_tail,
+                x_m: x_m_tail,
+                y_m: y_m_tail,
+                vx_mps: vx_mps_tail,
+                vy_mps: vy_mps_tail,
+                speed_mps: speed_mps_tail,
+                has_velocity: has_velocity_tail,
+                has_speed: has_speed_tail,
+            },
+        )
+    }
 }
 
 fn same_object(a: &Key, b: &Key) -> bool {
@@ -282,26 +348,21 @@ fn merge_sorted(a: &[Key], b: &[Key]) -> Vec<Key> {
     out
 }
 
-/// The speeds of the whole tracks `keys` (sorted, starting at an object), objects
-/// numbered from 0. Names are left empty.
-fn walk_tracks(p: &Positions, class_rank: &[u32], keys: &[Key], window_s: f64) -> SpeedSamples {
+/// The speeds of the whole tracks `keys` (sorted, starting at an object) into
+/// `out`, a row per key, objects numbered from 0; returns each object's (log id,
+/// run).
+fn walk_tracks(
+    p: &Positions,
+    class_rank: &[u32],
+    keys: &[Key],
+    window_s: f64,
+    out: Walked<'_>,
+) -> Vec<(i64, u32)> {
     let n = keys.len();
+    debug_assert_eq!(out.t_s.len(), n);
     // As the SQL's RANGE frame: the first sample with t ≥ t_i − w.
     let w = window_s + 1e-6;
-    let mut s = SpeedSamples::default();
-    s.site.reserve(n);
-    s.class.reserve(n);
-    s.object_id.reserve(n);
-    for v in [
-        &mut s.t_s,
-        &mut s.x_m,
-        &mut s.y_m,
-        &mut s.vx_mps,
-        &mut s.vy_mps,
-        &mut s.speed_mps,
-    ] {
-        v.reserve(n);
-    }
+    let mut objects = Vec::new();
     let mut start = 0;
     while start < n {
         let (site, object, run) = (keys[start].0, keys[start].1, keys[start].2);
@@ -309,8 +370,8 @@ fn walk_tracks(p: &Positions, class_rank: &[u32], keys: &[Key], window_s: f64) -
         while end < n && same_object(&keys[end], &keys[start]) {
             end += 1;
         }
-        let uid = s.objects.len() as i64;
-        s.objects.push((object, run));
+        let uid = objects.len() as i64;
+        objects.push((object, run));
         let mut first = start;
         for k in start..end {
             let i = keys[k].4 as usize;
@@ -321,31 +382,26 @@ fn walk_tracks(p: &Positions, class_rank: &[u32], keys: &[Key], window_s: f64) -
             let j = keys[first].4 as usize;
             let t0 = p.t_s[j];
             let (x, y) = (p.x_m[i], p.y_m[i]);
-            s.site.push(site);
-            s.class.push(class_rank[p.class[i] as usize]);
-            s.object_id.push(uid);
-            s.t_s.push(t);
-            s.x_m.push(x);
-            s.y_m.push(y);
+            out.site[k] = site;
+            out.class[k] = class_rank[p.class[i] as usize];
+            out.object_id[k] = uid;
+            out.t_s[k] = t;
+            out.x_m[k] = x;
+            out.y_m[k] = y;
+            // Unknown velocities stay 0 (and flagged unknown).
             if t > t0 {
                 let vx = (x - p.x_m[j]) / (t - t0);
                 let vy = (y - p.y_m[j]) / (t - t0);
-                s.vx_mps.push(vx);
-                s.vy_mps.push(vy);
-                s.speed_mps.push((vx * vx + vy * vy).sqrt());
-                s.has_velocity.push(true);
-                s.has_speed.push(true);
-            } else {
-                s.vx_mps.push(0.0);
-                s.vy_mps.push(0.0);
-                s.speed_mps.push(0.0);
-                s.has_velocity.push(false);
-                s.has_speed.push(false);
+                out.vx_mps[k] = vx;
+                out.vy_mps[k] = vy;
+                out.speed_mps[k] = (vx * vx + vy * vy).sqrt();
+                out.has_velocity[k] = true;
+                out.has_speed[k] = true;
             }
         }
         start = end;
     }
-    s
+    objects
 }
 
 /// The rows `range` of `s` as one batch of [`speeds_schema`].
@@ -417,17 +473,14 @@ pub fn write_speeds(
         .step_by(ROW_GROUP_ROWS)
         .map(|a| a..(a + ROW_GROUP_ROWS).min(s.len()))
         .collect();
-    AtomicParquetWriter::create(path, speeds_schema())?.write_row_groups_parallel(
-        threads,
-        groups.len(),
-        |k| -> Result<Vec<RecordBatch>> {
+    AtomicParquetWriter::create_with(path, speeds_schema(), &crate::derive::view_file_options())?
+        .write_row_groups_parallel(threads, groups.len(), |k| -> Result<Vec<RecordBatch>> {
             let g = groups[k].clone();
             (g.start..g.end)
                 .step_by(BATCH_ROWS)
                 .map(|a| speeds_batch_for_file(s, a..(a + BATCH_ROWS).min(g.end), version))
                 .collect()
-        },
-    )
+        })
 }
 
 #[cfg(test)]

@@ -29,7 +29,8 @@ pub use error::{Result, StoreError};
 pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{
-    AtomicParquetWriter, EncodedRowGroup, FileInfo, RowGroupEncoder, RowGroupFile,
+    AtomicParquetWriter, Codec, EncodedRowGroup, FileInfo, FileOptions, RowGroupEncoder,
+    RowGroupFile,
 };
 pub use seal::SegmentRecord;
 pub use video_run::{BatchCounts, LoggedTrackPoint, RunDigest, RunOutcome, RunState};

@@ -10,7 +10,7 @@ use arrow::datatypes::SchemaRef;
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, Encoding, ZstdLevel};
-use parquet::file::properties::WriterProperties;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
 
 use crate::{Result, StoreError};
 
@@ -22,7 +22,53 @@ pub struct FileInfo {
     pub sha256: String,
 }
 
-/// Writes one Parquet file (zstd) atomically.
+/// How a file is compressed and which columns get statistics.
+///
+/// The record (sealed segments) is kept for ever and read by every derivation: it
+/// is compressed with zstd, the smallest of the fast codecs. A derived view is a
+/// cache of a formula, re-derivable from the record: it is compressed with snappy,
+/// which every Parquet reader knows and which costs next to nothing on floats that
+/// zstd can barely shrink (a 10 M-position derivation writes about 1.6 GB of
+/// column data; zstd took about 2 CPU-s of it).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FileOptions {
+    pub codec: Codec,
+    /// Columns written without min/max statistics: identifiers nobody prunes a
+    /// file by, whose per-page minimum and maximum would cost a string comparison
+    /// per row.
+    pub columns_without_statistics: Vec<String>,
+}
+
+/// A file's compression codec.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Codec {
+    /// zstd level 1.
+    Zstd,
+    Snappy,
+}
+
+impl FileOptions {
+    /// The record's files: zstd, statistics on every column.
+    pub fn record() -> Self {
+        FileOptions {
+            codec: Codec::Zstd,
+            columns_without_statistics: Vec::new(),
+        }
+    }
+
+    /// A derived view's files: snappy, no statistics on `columns_without_statistics`.
+    pub fn view(columns_without_statistics: &[&str]) -> Self {
+        FileOptions {
+            codec: Codec::Snappy,
+            columns_without_statistics: columns_without_statistics
+                .iter()
+                .map(|c| c.to_string())
+                .collect(),
+        }
+    }
+}
+
+/// Writes one Parquet file atomically.
 pub struct AtomicParquetWriter {
     final_path: PathBuf,
     tmp_path: PathBuf,
@@ -32,7 +78,16 @@ pub struct AtomicParquetWriter {
 }
 
 impl AtomicParquetWriter {
+    /// A file of the record ([`FileOptions::record`]).
     pub fn create(final_path: &Path, schema: SchemaRef) -> Result<Self> {
+        Self::create_with(final_path, schema, &FileOptions::record())
+    }
+
+    pub fn create_with(
+        final_path: &Path,
+        schema: SchemaRef,
+        options: &FileOptions,
+    ) -> Result<Self> {
         let dir = final_path.parent().ok_or_else(|| {
             StoreError::Internal(format!("{} has no parent folder", final_path.display()))
         })?;
@@ -51,12 +106,19 @@ impl AtomicParquetWriter {
         })?;
         // Dictionary encoding only for strings (site, class, …): hashing every
         // float and id on the way costs more than it saves once zstd runs.
-        let mut props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(
+        let compression = match options.codec {
+            Codec::Zstd => Compression::ZSTD(
                 ZstdLevel::try_new(1)
                     .map_err(|e| StoreError::Internal(format!("zstd level: {e}")))?,
-            ))
+            ),
+            Codec::Snappy => Compression::SNAPPY,
+        };
+        let mut props = WriterProperties::builder()
+            .set_compression(compression)
             .set_max_row_group_row_count(Some(1 << 20))
+            // Values go to the encoders 8192 at a time instead of 1024: a quarter
+            // less time in the column writers' per-batch work (levels, page checks).
+            .set_write_batch_size(8192)
             .set_dictionary_enabled(false);
         // Integers (ids, counts, versions) delta-encoded: a constant or sorted column
         // shrinks to a few bits per value before zstd sees it, which costs less than
@@ -73,6 +135,12 @@ impl AtomicParquetWriter {
                 }
                 _ => {}
             }
+        }
+        for name in &options.columns_without_statistics {
+            props = props.set_column_statistics_enabled(
+                parquet::schema::types::ColumnPath::from(name.as_str()),
+                EnabledStatistics::None,
+            );
         }
         let props = props.build();
         let writer = ArrowWriter::try_new(HashingFile::new(file), schema.clone(), Some(props))
