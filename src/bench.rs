@@ -182,6 +182,12 @@ impl SizeResult {
 }
 
 /// Generates a scene of `positions`, appends it through the log and a raw loop,
+/// Writes every file system's dirty pages out (`sync`), so that a measured step
+/// does not pay for the writeback of the steps before it. Best effort.
+fn flush_filesystems() {
+    let _ = std::process::Command::new("sync").status();
+}
+
 /// seals and derives it. The store stays in `dir` for the comparisons.
 fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, Store)> {
     let tracks = generate_scene(positions, 60, seed);
@@ -209,7 +215,9 @@ fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, 
     let n_tracks = tracks.len();
     drop(tracks);
 
-    // Derive every view.
+    // Derive every view, once the writes above are on disk: their writeback would
+    // otherwise compete with derive for the disk and the cores.
+    flush_filesystems();
     let t = Instant::now();
     let report = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -412,19 +412,28 @@ fn pair_row(
     if user_j.is_nan() {
         return 0.0;
     }
-    // Four partial sums, so that the loop runs in vector lanes.
+    // Four partial sums, so that the loop runs in vector lanes: whole chunks of
+    // four rows as arrays (no bounds checks), a select instead of a branch.
     const LANES: usize = 4;
     let mut own = [0.0f64; LANES];
-    let body = n - n % LANES;
-    for k in (0..body).step_by(LANES) {
-        for (l, own_l) in own.iter_mut().enumerate() {
-            let r = k + l;
-            let other = (user[r] - user_j).abs() > 0.5;
-            let d = dist_m[r];
-            weighted_sum_m[r] += if other { d * inv_divisor_j } else { 0.0 };
-            *own_l += if other { d * inv_divisor[r] } else { 0.0 };
+    let lanes = |v: &[f64]| -> [f64; LANES] { v.try_into().expect("a chunk of LANES") };
+    let chunks = user
+        .chunks_exact(LANES)
+        .zip(dist_m.chunks_exact(LANES))
+        .zip(inv_divisor.chunks_exact(LANES))
+        .zip(weighted_sum_m.chunks_exact_mut(LANES));
+    for (((u, d), w), sum) in chunks {
+        let (u, d, w) = (lanes(u), lanes(d), lanes(w));
+        #[allow(clippy::needless_range_loop)] // `l` is the vector lane
+        for l in 0..LANES {
+            // All ones where the rows are of two users with a speed: the terms
+            // are masked to +0.0 (not multiplied, which would turn ∞ into NaN).
+            let mask = u64::from((u[l] - user_j).abs() > 0.5).wrapping_neg();
+            sum[l] += f64::from_bits((d[l] * inv_divisor_j).to_bits() & mask);
+            own[l] += f64::from_bits((d[l] * w[l]).to_bits() & mask);
         }
     }
+    let body = n - n % LANES;
     for r in body..n {
         let other = (user[r] - user_j).abs() > 0.5;
         let d = dist_m[r];
@@ -970,10 +979,17 @@ pub fn derive_interactions_and_risk(
         }
         Ok(())
     })?;
-    samples.sort_by(|a, b| {
-        (&a.site, a.object_a, a.object_b)
-            .cmp(&(&b.site, b.object_a, b.object_b))
-            .then(a.t_s.total_cmp(&b.t_s))
+    // The two files are finished (footer, fsync, rename) at once, so that their
+    // writebacks overlap, while the samples are sorted.
+    let (interactions, risk) = std::thread::scope(|scope| {
+        let risk = scope.spawn(move || fr.finish());
+        samples.sort_by(|a, b| {
+            (&a.site, a.object_a, a.object_b)
+                .cmp(&(&b.site, b.object_a, b.object_b))
+                .then(a.t_s.total_cmp(&b.t_s))
+        });
+        let interactions = fi.finish();
+        (interactions, risk.join().expect("finishing the risk file"))
     });
-    Ok((fi.finish()?, fr.finish()?, stats, samples))
+    Ok((interactions?, risk?, stats, samples))
 }

@@ -491,3 +491,62 @@ impl Write for HashingFile {
         self.file.flush()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use arrow::array::{Float64Array, StringArray};
+    use arrow::datatypes::{DataType, Field, Schema};
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    use super::*;
+
+    fn write(path: &Path, options: &FileOptions) -> FileInfo {
+        let schema = Arc::new(Schema::new(vec![
+            Field::new("run_key", DataType::Utf8, false),
+            Field::new("x_m", DataType::Float64, false),
+        ]));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                Arc::new(StringArray::from_iter_values(
+                    (0..1000).map(|k| format!("{:064x}", k % 7)),
+                )),
+                Arc::new(Float64Array::from_iter_values(
+                    (0..1000).map(|k| k as f64 * 0.5),
+                )),
+            ],
+        )
+        .unwrap();
+        let mut w = AtomicParquetWriter::create_with(path, schema, options).unwrap();
+        w.write(&batch).unwrap();
+        w.finish().unwrap()
+    }
+
+    /// (codec, has statistics) of each column of the file's first row group.
+    fn columns(path: &Path) -> Vec<(Compression, bool)> {
+        let reader = SerializedFileReader::new(File::open(path).unwrap()).unwrap();
+        let group = reader.metadata().row_group(0);
+        group
+            .columns()
+            .iter()
+            .map(|c| (c.compression(), c.statistics().is_some()))
+            .collect()
+    }
+
+    #[test]
+    fn record_files_are_zstd_and_view_files_snappy_without_the_named_statistics() {
+        let dir = tempfile::tempdir().unwrap();
+        let record = dir.path().join("record.parquet");
+        let view = dir.path().join("view.parquet");
+        assert_eq!(write(&record, &FileOptions::record()).rows, 1000);
+        assert_eq!(write(&view, &FileOptions::view(&["run_key"])).rows, 1000);
+        let zstd = Compression::ZSTD(ZstdLevel::try_new(1).unwrap());
+        assert_eq!(columns(&record), [(zstd, true), (zstd, true)]);
+        assert_eq!(
+            columns(&view),
+            [(Compression::SNAPPY, false), (Compression::SNAPPY, true)]
+        );
+    }
+}
