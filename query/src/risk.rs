@@ -381,29 +381,38 @@ struct Lanes {
     avx2: bool,
 }
 
-/// The all-pairs step of row j over the rows after it (`x_m` … are those rows'
-/// lanes): their distances to j into `dist_m`, each such row's share
-/// dist / |5 − ω_j| into its weighted sum, and j's sum over them (returned), where
-/// the two rows are of two users with a speed (`user_j` is NaN when j has none).
-/// Each distance is computed once for both rows of the pair.
+/// The lanes of the rows after row j, for [`pair_row`].
+struct RowsAfter<'a> {
+    x_m: &'a [f64],
+    y_m: &'a [f64],
+    user: &'a [f64],
+    inv_divisor: &'a [f64],
+    dist_m: &'a mut [f64],
+    weighted_sum_m: &'a mut [f64],
+}
+
+/// `x` where `mask` is all ones, +0.0 where it is zero (a select, not a product,
+/// which would turn ∞ into NaN).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn pair_row(
-    (x_j, y_j, user_j, inv_divisor_j): (f64, f64, f64, f64),
-    x_m: &[f64],
-    y_m: &[f64],
-    user: &[f64],
-    inv_divisor: &[f64],
-    dist_m: &mut [f64],
-    weighted_sum_m: &mut [f64],
-) -> f64 {
-    let n = dist_m.len();
-    let (x_m, y_m, user, inv_divisor, weighted_sum_m) = (
-        &x_m[..n],
-        &y_m[..n],
-        &user[..n],
-        &inv_divisor[..n],
-        &mut weighted_sum_m[..n],
+fn masked(x: f64, mask: u64) -> f64 {
+    f64::from_bits(x.to_bits() & mask)
+}
+
+/// The all-pairs step of row j over the rows after it: their distances to j into
+/// `dist_m`, each such row's share dist / |5 − ω_j| into its weighted sum, and j's
+/// sum over them (returned), where the two rows are of two users with a speed
+/// (`user_j` is NaN when j has none). Each distance is computed once for both rows
+/// of the pair.
+#[inline(always)]
+fn pair_row((x_j, y_j, user_j, inv_divisor_j): (f64, f64, f64, f64), r: RowsAfter<'_>) -> f64 {
+    let n = r.dist_m.len();
+    let (x_m, y_m, user, inv_divisor, dist_m, weighted_sum_m) = (
+        &r.x_m[..n],
+        &r.y_m[..n],
+        &r.user[..n],
+        &r.inv_divisor[..n],
+        r.dist_m,
+        &mut r.weighted_sum_m[..n],
     );
     for ((d, &x), &y) in dist_m.iter_mut().zip(x_m).zip(y_m) {
         let (dx, dy) = (x - x_j, y - y_j);
@@ -412,6 +421,8 @@ fn pair_row(
     if user_j.is_nan() {
         return 0.0;
     }
+    // All ones where the rows are of two users with a speed.
+    let mask = |u: f64| u64::from((u - user_j).abs() > 0.5).wrapping_neg();
     // Four partial sums, so that the loop runs in vector lanes: whole chunks of
     // four rows as arrays (no bounds checks), a select instead of a branch.
     const LANES: usize = 4;
@@ -426,19 +437,15 @@ fn pair_row(
         let (u, d, w) = (lanes(u), lanes(d), lanes(w));
         #[allow(clippy::needless_range_loop)] // `l` is the vector lane
         for l in 0..LANES {
-            // All ones where the rows are of two users with a speed: the terms
-            // are masked to +0.0 (not multiplied, which would turn ∞ into NaN).
-            let mask = u64::from((u[l] - user_j).abs() > 0.5).wrapping_neg();
-            sum[l] += f64::from_bits((d[l] * inv_divisor_j).to_bits() & mask);
-            own[l] += f64::from_bits((d[l] * w[l]).to_bits() & mask);
+            let m = mask(u[l]);
+            sum[l] += masked(d[l] * inv_divisor_j, m);
+            own[l] += masked(d[l] * w[l], m);
         }
     }
-    let body = n - n % LANES;
-    for r in body..n {
-        let other = (user[r] - user_j).abs() > 0.5;
-        let d = dist_m[r];
-        weighted_sum_m[r] += if other { d * inv_divisor_j } else { 0.0 };
-        own[0] += if other { d * inv_divisor[r] } else { 0.0 };
+    for k in n - n % LANES..n {
+        let m = mask(user[k]);
+        weighted_sum_m[k] += masked(dist_m[k] * inv_divisor_j, m);
+        own[0] += masked(dist_m[k] * inv_divisor[k], m);
     }
     (own[0] + own[1]) + (own[2] + own[3])
 }
@@ -446,17 +453,8 @@ fn pair_row(
 /// [`pair_row`] compiled for AVX2 (four `f64` lanes), used when the CPU has it.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn pair_row_avx2(
-    j: (f64, f64, f64, f64),
-    x_m: &[f64],
-    y_m: &[f64],
-    user: &[f64],
-    inv_divisor: &[f64],
-    dist_m: &mut [f64],
-    weighted_sum_m: &mut [f64],
-) -> f64 {
-    pair_row(j, x_m, y_m, user, inv_divisor, dist_m, weighted_sum_m)
+fn pair_row_avx2(j: (f64, f64, f64, f64), rows: RowsAfter<'_>) -> f64 {
+    pair_row(j, rows)
 }
 
 /// Row j's all-pairs step ([`pair_row`]) on the rows after it, with AVX2 when the
@@ -464,19 +462,20 @@ fn pair_row_avx2(
 fn pair_row_after(l: &mut Lanes, j: usize) -> f64 {
     let row = (l.x_m[j], l.y_m[j], l.user[j], l.inv_divisor[j]);
     let after = j + 1..l.x_m.len();
-    let (x, y, u, w) = (
-        &l.x_m[after.clone()],
-        &l.y_m[after.clone()],
-        &l.user[after.clone()],
-        &l.inv_divisor[after.clone()],
-    );
-    let (dist, sum) = (&mut l.dist_m[after.clone()], &mut l.weighted_sum_m[after]);
+    let rows = RowsAfter {
+        x_m: &l.x_m[after.clone()],
+        y_m: &l.y_m[after.clone()],
+        user: &l.user[after.clone()],
+        inv_divisor: &l.inv_divisor[after.clone()],
+        dist_m: &mut l.dist_m[after.clone()],
+        weighted_sum_m: &mut l.weighted_sum_m[after],
+    };
     #[cfg(target_arch = "x86_64")]
     if l.avx2 {
         // SAFETY: `Lanes::avx2` is true only when the CPU has AVX2.
-        return unsafe { pair_row_avx2(row, x, y, u, w, dist, sum) };
+        return unsafe { pair_row_avx2(row, rows) };
     }
-    pair_row(row, x, y, u, w, dist, sum)
+    pair_row(row, rows)
 }
 
 /// Whether this CPU has AVX2.
