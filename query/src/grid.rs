@@ -34,10 +34,9 @@ pub fn occupancy_grid_schema() -> SchemaRef {
     ]))
 }
 
+/// What a cell counts: distinct objects and positions.
 #[derive(Clone, Copy)]
 struct Cell {
-    /// The object last counted in the cell (rows arrive grouped by object).
-    last: (u32, i64),
     users: i64,
     observations: i64,
 }
@@ -122,7 +121,6 @@ fn dense_cells(s: &SpeedSamples, cell_m: f64) -> Option<Vec<(CellKey, Cell)>> {
                         rows.push((
                             (site as u32, class as u32, cx, cy),
                             Cell {
-                                last: (0, 0),
                                 users: users[k],
                                 observations: observations[k],
                             },
@@ -139,33 +137,32 @@ fn dense_cells(s: &SpeedSamples, cell_m: f64) -> Option<Vec<(CellKey, Cell)>> {
 fn sparse_cells(s: &SpeedSamples, cell_m: f64) -> Vec<(CellKey, Cell)> {
     // The cells in first-seen order, and where each is. An object's consecutive
     // positions are mostly in the cell of the one before: that cell is checked
-    // before hashing.
+    // before hashing. `last` is as in `dense_cells`.
     let mut rows: Vec<(CellKey, Cell)> = Vec::new();
+    let mut last: Vec<i64> = Vec::new();
     let mut index: FxHashMap<CellKey, usize> = FxHashMap::default();
-    let mut last: Option<(CellKey, usize)> = None;
+    let mut previous: Option<(CellKey, usize)> = None;
     for i in 0..s.len() {
         let (cx, cy) = cell_of(s, i, cell_m);
         let key = (s.site[i], s.class[i], cx, cy);
-        let k = match last {
-            Some((last_key, k)) if last_key == key => k,
+        let k = match previous {
+            Some((previous_key, k)) if previous_key == key => k,
             _ => *index.entry(key).or_insert_with(|| {
-                rows.push((
-                    key,
-                    Cell {
-                        last: (u32::MAX, 0),
-                        users: 0,
-                        observations: 0,
-                    },
-                ));
+                let empty = Cell {
+                    users: 0,
+                    observations: 0,
+                };
+                rows.push((key, empty));
+                last.push(0);
                 rows.len() - 1
             }),
         };
-        last = Some((key, k));
-        let object = (s.site[i], s.object_id[i]);
+        previous = Some((key, k));
         let c = &mut rows[k].1;
         c.observations += 1;
-        if c.last != object {
-            c.last = object;
+        let object = s.object_id[i] + 1;
+        if last[k] != object {
+            last[k] = object;
             c.users += 1;
         }
     }

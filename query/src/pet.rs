@@ -125,16 +125,20 @@ fn segment_box(trajs: &[Trajectory], seg: &Segment) -> ([f64; 2], [f64; 2]) {
     )
 }
 
-/// How far apart two boxes are along the axis where they are farthest apart
-/// (negative when they overlap): a lower bound of the distance between what they
-/// hold.
-fn box_gap_m(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> f64 {
+/// Whether segments (or runs of them) in boxes `a` and `b` may come within
+/// `distance_m`: the boxes' gap along the axis where they are farthest apart is a
+/// lower bound of the distance between what they hold, so boxes apart by more are
+/// skipped before the closest points. The 1 µm of slack covers the closest points'
+/// rounding (a few ulps of the coordinates), so that only pairs the distance test
+/// would reject are skipped.
+fn boxes_may_encroach(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2]), distance_m: f64) -> bool {
     let gap = |k: usize| (b.0[k] - a.1[k]).max(a.0[k] - b.1[k]);
-    gap(0).max(gap(1))
+    gap(0).max(gap(1)) <= distance_m + 1e-6
 }
 
 /// Compares one segment pair and keeps it if it is the pair's best so far.
-/// `site[k]` is trajectory k's site, interned.
+/// `site[k]` is trajectory k's site, interned. Callers skip pairs whose boxes are
+/// too far apart first ([`boxes_may_encroach`]).
 fn consider(
     trajs: &[Trajectory],
     site: &[u32],
@@ -155,15 +159,6 @@ fn consider(
     let (ta, tb) = (&trajs[s1.traj], &trajs[s2.traj]);
     let (p1, q1, a0, a1) = endpoints(ta, s1.i);
     let (p2, q2, b0, b1) = endpoints(tb, s2.i);
-    // Segments whose boxes are apart by more than the distance are farther apart
-    // still: skipped before the closest points. The 1 µm of slack covers the
-    // closest points' rounding (a few ulps of the coordinates), so that only pairs
-    // the distance test below would reject are skipped.
-    let gap =
-        |k: usize| (p2[k].min(q2[k]) - p1[k].max(q1[k])).max(p1[k].min(q1[k]) - p2[k].max(q2[k]));
-    if gap(0).max(gap(1)) > params.distance_m + 1e-6 {
-        return;
-    }
     let (d, s, u) = closest_points_of_segments(p1, q1, p2, q2);
     if d > params.distance_m {
         return;
@@ -310,7 +305,6 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
         // of the last few seconds, small enough to stay in cache.
         let mut active: FxHashMap<(u32, i64, i64), SmallVec<[Run; 2]>> = FxHashMap::default();
         let mut best = BestMap::default();
-        let max_gap_m = params.distance_m + 1e-6;
         let purge_every_s = params.max_s.max(1.0);
         let mut next_purge_s = f64::NEG_INFINITY;
         for &(t0, k) in &order {
@@ -337,7 +331,7 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
                             own = Some(n);
                             continue;
                         }
-                        if box_gap_m((run.lo, run.hi), (lo, hi)) > max_gap_m {
+                        if !boxes_may_encroach((run.lo, run.hi), (lo, hi), params.distance_m) {
                             continue;
                         }
                         // A trajectory's segments end in time order: those that
@@ -347,8 +341,8 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
                         }
                         for e in run.first..=run.last {
                             let earlier = &segs[e as usize];
-                            // The boxes' gap, as `consider` tests it first.
-                            if box_gap_m(segment_box(trajs, earlier), (lo, hi)) <= max_gap_m {
+                            let earlier_box = segment_box(trajs, earlier);
+                            if boxes_may_encroach(earlier_box, (lo, hi), params.distance_m) {
                                 consider(trajs, &site, earlier, seg, params, &mut best);
                             }
                         }
@@ -414,7 +408,13 @@ pub fn observed_pet_brute_force(trajs: &[Trajectory], params: &PetParams) -> Vec
     let mut best = BestMap::default();
     for (n, si) in segs.iter().enumerate() {
         for sj in &segs[n + 1..] {
-            consider(trajs, &site, si, sj, params, &mut best);
+            if boxes_may_encroach(
+                segment_box(trajs, si),
+                segment_box(trajs, sj),
+                params.distance_m,
+            ) {
+                consider(trajs, &site, si, sj, params, &mut best);
+            }
         }
     }
     events(trajs, best)
