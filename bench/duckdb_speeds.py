@@ -1,4 +1,4 @@
-"""DuckDB side of `crosswatch bench`: runs the speeds view's SQL (as crosswatch
+"""DuckDB side of `crosswatch-bench derive`: runs the speeds view's SQL (as crosswatch
 generates it) over the same sealed Parquet segments, and checks DuckDB's result
 against crosswatch's.
 

@@ -1,7 +1,7 @@
 """Prints the figures of docs/scale-out.md from measurements made by scripts/scale_out.sh.
 
 args: STORE (after ingesting vtest.avi), INGEST_SECONDS (wall time of that ingest),
-BENCH_JSON (`crosswatch bench --ingest --json`), CAMERA_TOML, and optionally
+BENCH_JSON (`crosswatch-bench ingest --json`), CAMERA_TOML, and optionally
 INTERSECTIONS CAMERAS_PER_INTERSECTION HOURS_PER_DAY DAYS (default 100 4 24 365).
 """
 import glob, json, os, sqlite3, sys, tomllib
@@ -48,7 +48,7 @@ for t, v in sorted(dataset.items()):
 print(f"dataset total                        -> {mib(seg_total / camera_hours):8.2f} MiB/camera-hour")
 print(f"job scratch log.sqlite {log_bytes} B -> {mib(log_bytes / camera_hours):8.2f} MiB/camera-hour  rows: {log_rows}")
 
-print("\n## ingest throughput (crosswatch bench --ingest)")
+print("\n## ingest throughput (crosswatch-bench ingest)")
 print(f"pipeline k = 4: {k4:.1f} frames/s = {k4 / camera_fps:.2f} camera-streams per core at {camera_fps:g} fps")
 print(f"pipeline k = 4, motion only: {k4_motion:.1f} frames/s = {k4_motion / camera_fps:.2f} streams per core")
 print(f"2 parallel streams, k = 4: {two:.1f} frames/s total = {two / 2 / camera_fps:.2f} streams per core when 2 share the machine")

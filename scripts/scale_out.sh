@@ -12,6 +12,7 @@ if [ -z "${CROSSWATCH_BIN:-}" ]; then
   cargo build --workspace --all-targets --quiet
 fi
 CW="${CROSSWATCH_BIN:-$CARGO_TARGET_DIR/debug/crosswatch}"
+BENCH="$(dirname "$CW")/crosswatch-bench"
 FRAMES="${BENCH_FRAMES:-300}"
 DATA="$CROSSWATCH_SHARED/data"
 MODEL="$DATA/models/yolox_nano_416.onnx"
@@ -22,7 +23,7 @@ t0=$(date +%s.%N)
 "$CW" --store "$WORK/store" ingest "$DATA/video/vtest.avi" --camera examples/pets2009/view001.toml \
   --model "$MODEL" --start 2009-03-31T12:00:00Z --json > "$WORK/ingest.json"
 t1=$(date +%s.%N)
-"$CW" --store "$WORK/store" bench --ingest "$DATA/video/vtest.avi" --model "$MODEL" --frames "$FRAMES" \
+"$BENCH" ingest "$DATA/video/vtest.avi" --model "$MODEL" --frames "$FRAMES" \
   --json --results "$WORK/bench" > "$WORK/bench.json"
 echo "load average during the run: $(cut -d' ' -f1-3 /proc/loadavg)"
 "$CROSSWATCH_PYTHON" scripts/scale_out.py "$WORK/store" "$("$CROSSWATCH_PYTHON" -c "print($t1 - $t0)")" \

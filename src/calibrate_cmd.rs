@@ -8,6 +8,7 @@ use crosswatch_geometry::{CameraFileSpec, Homography, RansacOptions};
 use crosswatch_ingest::calibrate::{
     CameraIntrinsics, IntrinsicsCalibration, calibrate_intrinsics, calibrate_stereo,
 };
+use crosswatch_orchestrate::StoreConfig;
 
 #[derive(Subcommand, Debug)]
 pub enum CalibrateCommand {
@@ -125,13 +126,12 @@ fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics> {
     Ok(calib.camera)
 }
 
-pub fn run(store_dir: &Path, cmd: &CalibrateCommand) -> Result<()> {
+pub fn run(config: &StoreConfig, cmd: &CalibrateCommand) -> Result<()> {
     match cmd {
         CalibrateCommand::Add { camera } => {
             let file = crosswatch_geometry::CameraFile::load(camera)?;
             let json = crosswatch_geometry::LoggedCalibration::from_camera_file(&file)?.to_json();
-            let mut store = crosswatch_store::Store::open(store_dir)
-                .with_context(|| format!("opening store {}", store_dir.display()))?;
+            let mut store = config.open()?;
             let (record, new) = store.append_calibration(&file.site, &file.id, &json)?;
             println!(
                 "{}/{}: calibration version {}{}",

@@ -1,28 +1,24 @@
-//! The `crosswatch` command: composes ingest, the store and the query side.
+//! The `crosswatch` command: parses arguments, calls the library crates, prints.
 
-mod bench;
-mod bench_duckdb;
-mod bench_ingest;
-mod bench_planner;
 mod calibrate_cmd;
-mod eval_wildtrack;
-mod eval_world;
+mod eval_cmd;
 mod ingest_cmd;
-mod job_cmd;
 mod output;
+mod progress;
 mod report_cmd;
-mod reproject;
-mod site_ingest_cmd;
 mod synth_cmd;
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use crosswatch_ingest::trajectory_csv::read_trajectory_csv;
-use crosswatch_schema::{FormulaParams, NewRun, RunKind, SOFTWARE_VERSION, layout};
-use crosswatch_store::{AppendOutcome, Store};
-use indicatif::{ProgressBar, ProgressStyle};
+use crosswatch_orchestrate::derive::{DeriveRequest, derive, newest_formula_set};
+use crosswatch_orchestrate::import::{ImportSummary, import_trajectories};
+use crosswatch_orchestrate::{StoreConfig, camera_ingest};
+use crosswatch_schema::RoadUserClass;
+use crosswatch_store::AppendOutcome;
+
+use crate::progress::Bar;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -49,9 +45,6 @@ struct Cli {
     #[command(subcommand)]
     command: Command,
 }
-
-/// The `--dataset-url` of this process, set once in `run`.
-static DATASET_URL: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -88,40 +81,17 @@ enum Command {
     Check,
     /// Evaluate tracking results.
     #[command(subcommand)]
-    Eval(EvalCommand),
+    Eval(eval_cmd::EvalCommand),
     /// Run the detector over a video and print what it finds (no store needed).
-    Detect(DetectArgs),
-    /// Measure derive throughput and the log's append rate (no store needed).
-    Bench(bench::BenchArgs),
+    Detect(eval_cmd::DetectArgs),
     /// Run a job described by a `job.toml` (inputs, site, camera, dataset URL).
     #[command(subcommand)]
-    Job(job_cmd::JobCommand),
+    Job(ingest_cmd::JobCommand),
     /// Print the SQL of a view for the newest formula set (for other engines).
     Sql {
         /// `positions`, `speeds`, `counts` or `occupancy_grid`.
         view: String,
     },
-}
-
-#[derive(Args, Debug)]
-struct DetectArgs {
-    /// The video file (anything OpenCV's FFmpeg backend decodes).
-    video: PathBuf,
-    /// The ONNX detector (YOLOX export, input `images`, output `output`).
-    #[arg(long, env = "CROSSWATCH_MODEL")]
-    model: PathBuf,
-    /// ONNX Runtime's shared library (libonnxruntime.so).
-    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
-    ort_lib: PathBuf,
-    /// Frames to process from the start.
-    #[arg(long, default_value_t = 25)]
-    frames: u64,
-    /// Minimum detection score.
-    #[arg(long, default_value_t = 0.3)]
-    score: f32,
-    /// IoU above which overlapping boxes of a class are suppressed.
-    #[arg(long, default_value_t = 0.45)]
-    nms_iou: f32,
 }
 
 #[derive(Subcommand, Debug)]
@@ -131,15 +101,15 @@ enum ImportCommand {
 }
 
 #[derive(Args, Debug)]
-pub(crate) struct ImportTrajectoriesArgs {
+struct ImportTrajectoriesArgs {
     /// The CSV file.
-    pub file: PathBuf,
+    file: PathBuf,
     /// The site the trajectories belong to (becomes the `site=` partition).
     #[arg(long)]
-    pub site: String,
+    site: String,
     /// UTC time of t = 0: Unix seconds or RFC 3339 (`2009-03-31T12:00:00Z`).
     #[arg(long, default_value = "0")]
-    pub start: String,
+    start: String,
 }
 
 #[derive(Args, Debug)]
@@ -166,29 +136,6 @@ struct QueryArgs {
     /// Formula version the view names show (default: the newest derived).
     #[arg(long)]
     formula_version: Option<i64>,
-}
-
-#[derive(Subcommand, Debug)]
-enum EvalCommand {
-    /// CLEAR MOT and identity metrics of a MOTChallenge prediction against ground truth.
-    Mot {
-        /// Ground truth, MOTChallenge CSV (frame,id,left,top,w,h,…).
-        #[arg(long)]
-        gt: PathBuf,
-        /// Predictions, same format.
-        #[arg(long)]
-        pred: PathBuf,
-        /// IoU at or above which a prediction matches a ground-truth box.
-        #[arg(long, default_value_t = 0.5)]
-        iou: f64,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Ground-plane MOTA, IDF1 and position error of a run against world ground truth.
-    World(eval_world::EvalWorldArgs),
-    /// Multi-camera fusion on the Wildtrack annotations: ground error and association.
-    Wildtrack(eval_wildtrack::WildtrackArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -225,53 +172,40 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("starting the async runtime")
 }
 
-/// Opens the store and points it at `--dataset-url`, if one was given.
-pub(crate) fn open_store(dir: &Path) -> Result<Store> {
-    let mut store = Store::open(dir).with_context(|| format!("opening store {}", dir.display()))?;
-    if let Some(Some(url)) = DATASET_URL.get() {
-        store.set_dataset(open_dataset(url)?);
+/// The store of `--store` and `--dataset-url`; object-store settings come from the
+/// `AWS_*` variables (`AWS_ENDPOINT_URL`, `AWS_ACCESS_KEY_ID`, `AWS_REGION`, …).
+fn store_config(cli: &Cli) -> StoreConfig {
+    StoreConfig {
+        dir: cli.store.clone(),
+        dataset_url: cli.dataset_url.clone(),
+        object_store_options: std::env::vars()
+            .filter(|(k, _)| k.starts_with("AWS_"))
+            .map(|(k, v)| (k.to_ascii_lowercase(), v))
+            .collect(),
     }
-    Ok(store)
 }
 
-/// A dataset by URL; object-store settings come from the `AWS_*` variables
-/// (`AWS_ENDPOINT_URL`, `AWS_ACCESS_KEY_ID`, `AWS_REGION`, `AWS_ALLOW_HTTP`, …).
-pub(crate) fn open_dataset(url: &str) -> Result<crosswatch_store::Dataset> {
-    let options: Vec<(String, String)> = std::env::vars()
-        .filter(|(k, _)| k.starts_with("AWS_"))
-        .map(|(k, v)| (k.to_ascii_lowercase(), v))
-        .collect();
-    crosswatch_store::Dataset::open(url, &options).with_context(|| format!("opening dataset {url}"))
-}
-
-/// Sets the dataset of this process (once: from `--dataset-url` or a job file).
-pub(crate) fn set_dataset_url(url: &str) -> Result<()> {
-    match DATASET_URL.get() {
-        Some(Some(given)) if given != url => {
-            bail!("--dataset-url {given} and the job's dataset_url {url} differ")
-        }
-        Some(_) => Ok(()),
-        None => {
-            let _ = DATASET_URL.set(Some(url.to_owned()));
-            Ok(())
-        }
-    }
+/// `--class` as a road-user class.
+pub(crate) fn class_flag(text: Option<&str>) -> Result<Option<RoadUserClass>> {
+    text.map(|c| {
+        c.parse::<RoadUserClass>()
+            .map_err(|e| anyhow::anyhow!("--class {c:?}: {e}"))
+    })
+    .transpose()
 }
 
 fn run(cli: Cli) -> Result<()> {
-    if cli.dataset_url.is_some() || !matches!(cli.command, Command::Job(_)) {
-        let _ = DATASET_URL.set(cli.dataset_url.clone());
-    }
+    let config = store_config(&cli);
     match cli.command {
         Command::Init => {
-            let store = open_store(&cli.store)?;
+            let store = config.open()?;
             println!(
                 "store {} ready (schema version {}, {} runs, {} segments)",
                 cli.store.display(),
@@ -282,28 +216,39 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Import(ImportCommand::Trajectories(args)) => {
-            import_trajectories(&cli.store, &args)
+            let start_unix_s = camera_ingest::parse_start_unix_s("--start", &args.start)?;
+            let summary = import_trajectories(
+                &config,
+                &args.file,
+                &args.site,
+                start_unix_s,
+                &Bar::spinner(),
+            )?;
+            print_import(&args.file, &summary);
+            Ok(())
         }
-        Command::Ingest(args) => ingest_cmd::run(&cli.store, &args),
-        Command::Calibrate(cmd) => calibrate_cmd::run(&cli.store, &cmd),
-        Command::Report(cmd) => report_cmd::run(&cli.store, &cmd),
-        Command::Render(args) => report_cmd::render(&cli.store, &args),
-        Command::Export(ExportCommand::Geojson(args)) => report_cmd::geojson(&cli.store, &args),
+        Command::Ingest(args) => ingest_cmd::run(&config, &args),
+        Command::Calibrate(cmd) => calibrate_cmd::run(&config, &cmd),
+        Command::Report(cmd) => report_cmd::run(&config, &cmd),
+        Command::Render(args) => report_cmd::render(&config, &args),
+        Command::Export(ExportCommand::Geojson(args)) => report_cmd::geojson(&config, &args),
         Command::Export(ExportCommand::Mot { run, class, out }) => {
-            export_mot(&cli.store, run, class, &out)
+            let class = class_flag(class.as_deref())?;
+            let n = crosswatch_orchestrate::export::export_mot(&config, run, class, &out)?;
+            println!("{}: {n} boxes of run {run}", out.display());
+            Ok(())
         }
-        Command::Derive(args) => derive(&cli.store, &args),
+        Command::Derive(args) => derive_cmd(&config, &args),
         Command::Query(args) => {
-            let store = open_store(&cli.store)?;
-            let rt = runtime()?;
-            let batches = rt.block_on(async {
+            let store = config.open()?;
+            let batches = runtime()?.block_on(async {
                 let session = crosswatch_query::open(&store, args.formula_version).await?;
                 crosswatch_query::run_sql(&session.ctx, &args.sql).await
             })?;
             output::print(&batches, args.format)
         }
         Command::Export(ExportCommand::Parquet { out }) => {
-            let store = open_store(&cli.store)?;
+            let store = config.open()?;
             let written =
                 runtime()?.block_on(crosswatch_query::export::export_parquet(&store, &out))?;
             for (path, info) in written {
@@ -317,7 +262,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Formula => {
-            let store = open_store(&cli.store)?;
+            let store = config.open()?;
             let (version, params) = newest_formula_set(&store)?;
             match version {
                 Some(v) => println!("# formula version {v}"),
@@ -328,72 +273,34 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Check => {
-            let store = open_store(&cli.store)?;
-            let report = store.check()?;
-            for p in &report.problems {
-                let shown = if p.path.starts_with("derived/")
-                    || p.path == store.log_path().display().to_string()
-                {
-                    cli.store.join(&p.path).display().to_string()
-                } else {
-                    store.dataset().display(&p.path)
-                };
-                eprintln!("{shown}: {}", p.what);
-            }
-            if !report.problems.is_empty() {
-                bail!(
-                    "store {} has {} problem(s)",
-                    cli.store.display(),
-                    report.problems.len()
-                );
-            }
-            println!(
-                "store {} is consistent: log ok, {} segments and {} derived files match the manifest",
-                cli.store.display(),
-                report.segments,
-                report.derived_files
-            );
-            Ok(())
-        }
-        Command::Eval(EvalCommand::Mot {
-            gt,
-            pred,
-            iou,
-            json,
-        }) => {
-            if !(0.0..=1.0).contains(&iou) {
-                bail!("--iou {iou}: must be in [0, 1]");
-            }
-            let gt = crosswatch_eval::read_mot(&gt)?;
-            let pred = crosswatch_eval::read_mot(&pred)?;
-            let metrics = crosswatch_eval::evaluate(&gt, &pred, iou);
-            if json {
-                println!("{}", metrics.to_json());
-            } else {
-                println!("{metrics}");
-            }
-            Ok(())
-        }
-        Command::Eval(EvalCommand::World(args)) => eval_world::run(&open_store(&cli.store)?, &args),
+        Command::Check => check(&config),
+        Command::Eval(cmd) => eval_cmd::run(&config, &cmd),
         Command::Synth(args) => synth_cmd::run(&args),
-        Command::Eval(EvalCommand::Wildtrack(args)) => eval_wildtrack::run(&args),
-        Command::Detect(args) => detect(&args),
-        Command::Bench(args) => bench::run(&args),
-        Command::Job(cmd) => job_cmd::run(&cmd),
+        Command::Detect(args) => eval_cmd::detect(&args),
+        Command::Job(cmd) => ingest_cmd::job(&config, &cmd),
         Command::Sql { view } => {
-            let store = open_store(&cli.store)?;
+            let store = config.open()?;
             let (version, params) = newest_formula_set(&store)?;
             let version = version.unwrap_or(0);
             use crosswatch_query::views;
-            let sql = match view.as_str() {
-                "positions" => views::POSITIONS_VIEW.to_owned(),
-                "speeds" => views::speeds_sql(&params, version),
-                "counts" => views::counts_sql(&params, version),
-                "occupancy_grid" => views::occupancy_grid_sql(&params, version),
-                other => bail!(
-                    "{other:?}: `crosswatch sql` prints positions, speeds, counts or occupancy_grid (the others use crosswatch's UDFs)"
-                ),
+            let reference = views::VIEWS
+                .iter()
+                .find(|v| v.name == view)
+                .and_then(|v| v.reference_sql);
+            let sql = match (view.as_str(), reference) {
+                ("positions", _) => views::positions_view_sql(),
+                (_, Some(sql)) => sql(&params, version),
+                (other, None) => {
+                    let printable: Vec<&str> = views::VIEWS
+                        .iter()
+                        .filter(|v| v.reference_sql.is_some())
+                        .map(|v| v.name)
+                        .collect();
+                    bail!(
+                        "{other:?}: `crosswatch sql` prints positions, {} (the others use crosswatch's passes and UDFs)",
+                        printable.join(", ")
+                    )
+                }
             };
             println!("{sql}");
             Ok(())
@@ -401,132 +308,72 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn export_mot(store_dir: &Path, run: i64, class: Option<String>, out: &Path) -> Result<()> {
-    let store = open_store(store_dir)?;
-    if !store.runs()?.iter().any(|r| r.run_id == run) {
-        bail!("store {} has no run {run}", store_dir.display());
+fn check(config: &StoreConfig) -> Result<()> {
+    let store = config.open()?;
+    let report = store.check()?;
+    for p in &report.problems {
+        let shown =
+            if p.path.starts_with("derived/") || p.path == store.log_path().display().to_string() {
+                config.dir.join(&p.path).display().to_string()
+            } else {
+                store.dataset().display(&p.path)
+            };
+        eprintln!("{shown}: {}", p.what);
     }
-    let boxes: Vec<crosswatch_eval::MotBox> = store
-        .track_points_of_run(run)?
-        .into_iter()
-        .filter(|p| class.as_ref().is_none_or(|c| &p.class == c))
-        .map(|p| crosswatch_eval::MotBox {
-            frame: p.frame_index as u32 + 1,
-            id: p.object_id,
-            left_px: p.left_px,
-            top_px: p.top_px,
-            width_px: p.width_px,
-            height_px: p.height_px,
-            score: 1.0,
-        })
-        .collect();
-    crosswatch_eval::write_mot(out, &boxes)?;
-    println!("{}: {} boxes of run {run}", out.display(), boxes.len());
+    if !report.problems.is_empty() {
+        bail!(
+            "store {} has {} problem(s)",
+            config.dir.display(),
+            report.problems.len()
+        );
+    }
+    println!(
+        "store {} is consistent: log ok, {} segments and {} derived files match the manifest",
+        config.dir.display(),
+        report.segments,
+        report.derived_files
+    );
     Ok(())
 }
 
-fn newest_formula_set(store: &Store) -> Result<(Option<i64>, FormulaParams)> {
-    Ok(match store.formula_sets()?.pop() {
-        Some((v, p)) => (Some(v), p),
-        None => (None, FormulaParams::default()),
-    })
-}
-
-pub(crate) fn import_trajectories(store_dir: &Path, args: &ImportTrajectoriesArgs) -> Result<()> {
-    layout::validate_site_name(&args.site)?;
-    let start_unix_s = layout::parse_utc_s(&args.start).with_context(|| {
-        format!(
-            "--start {:?}: expected Unix seconds or RFC 3339 UTC (2009-03-31T12:00:00Z)",
-            args.start
-        )
-    })?;
-    let spinner = spinner(&format!("reading {}", args.file.display()));
-    let file = read_trajectory_csv(&args.file, start_unix_s)?;
-    spinner.set_message(format!(
-        "appending {} tracks, {} points",
-        file.tracks.len(),
-        file.rows
-    ));
-    let mut store = open_store(store_dir)?;
-    let run = NewRun {
-        kind: RunKind::ImportTrajectories,
-        site: args.site.clone(),
-        camera: None,
-        source_path: args.file.display().to_string(),
-        content_sha256: file.content_sha256.clone(),
-        params_json: serde_json::json!({ "start_unix_s": start_unix_s }).to_string(),
-        software_version: SOFTWARE_VERSION.to_owned(),
-    };
-    let outcome = store.append_trajectory_import(&run, &file.tracks)?;
-    spinner.set_message("sealing Parquet segments");
-    let sealed = store.seal()?;
-    spinner.finish_and_clear();
-    match outcome {
+pub(crate) fn print_import(file: &Path, summary: &ImportSummary) {
+    match summary.outcome {
         AppendOutcome::Added {
             run_id,
             objects,
             points,
         } => println!(
             "imported {} as run {run_id}: {objects} tracks, {points} points; sealed {} segment(s)",
-            args.file.display(),
-            sealed.len()
+            file.display(),
+            summary.sealed_segments
         ),
         AppendOutcome::AlreadyPresent { run_id } => println!(
             "{} with these parameters is already run {run_id}: nothing added",
-            args.file.display()
+            file.display()
         ),
     }
-    Ok(())
 }
 
-fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
-    let mut store = open_store(store_dir)?;
-    for (run_id, version, points) in reproject::refresh(&mut store)? {
-        println!(
-            "re-projected run {run_id} with calibration version {version}: {points} world points"
-        );
-    }
-    let mut params = if args.from_defaults {
-        FormulaParams::default()
-    } else {
-        newest_formula_set(&store)?.1
+fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
+    let request = DeriveRequest {
+        set: args.set.clone(),
+        from_defaults: args.from_defaults,
+        site: args
+            .site
+            .as_ref()
+            .map(|p| crosswatch_schema::SiteGeometry::load(p))
+            .transpose()?,
     };
-    for kv in &args.set {
-        let Some((k, v)) = kv.split_once('=') else {
-            bail!("--set {kv:?}: expected KEY=VALUE (see `crosswatch formula` for the keys)");
-        };
-        params.set(k.trim(), v.trim())?;
-    }
-    let bar = ProgressBar::new(crosswatch_query::views::DERIVED_VIEWS.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} deriving [{bar:20}] {pos}/{len} {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    let site = args
-        .site
-        .as_ref()
-        .map(|p| crosswatch_schema::SiteGeometry::load(p))
-        .transpose()?;
-    if site.is_some() {
-        bar.set_length(
-            (crosswatch_query::views::DERIVED_VIEWS.len()
-                + crosswatch_query::views::SITE_VIEWS.len()) as u64,
+    let bar = Bar::new("{spinner} deriving [{bar:20}] {pos}/{len} {msg}");
+    let summary = runtime()?.block_on(derive(config, &request, &bar))?;
+    drop(bar);
+    for r in &summary.reprojected {
+        println!(
+            "re-projected run {} with calibration version {}: {} world points",
+            r.run_id, r.calibration_version, r.world_points
         );
-    } else {
-        // Without a site file, derive the newest formula set without site geometry.
-        params.site_geometry_sha256 = None;
     }
-    let report = runtime()?.block_on(crosswatch_query::derive_with_site(
-        &mut store,
-        &params,
-        site.as_ref(),
-        &mut |view| {
-            bar.set_message(view.to_owned());
-            bar.inc(1);
-        },
-    ))?;
-    bar.finish_and_clear();
+    let report = &summary.report;
     if report.up_to_date {
         println!(
             "formula version {} is already derived from the current log: nothing to do",
@@ -549,61 +396,4 @@ fn derive(store_dir: &Path, args: &DeriveArgs) -> Result<()> {
         println!("  {view:<15} {rows:>10} rows  {secs:>7.2} s");
     }
     Ok(())
-}
-
-fn detect(args: &DetectArgs) -> Result<()> {
-    use crosswatch_ingest::detect::{Detector, YoloxDetector};
-    let mut detector = YoloxDetector::new(&args.ort_lib, &args.model, args.score, args.nms_iou)?;
-    let video = crosswatch_ingest::video::VideoSource::open(&args.video)?;
-    println!(
-        "{}: {}x{} px, {:.2} fps, {} frames",
-        args.video.display(),
-        video.width_px(),
-        video.height_px(),
-        video.fps(),
-        video
-            .frame_count()
-            .map_or("?".to_owned(), |n| n.to_string())
-    );
-    let total = video
-        .frame_count()
-        .map_or(args.frames, |n| n.min(args.frames));
-    let bar = ProgressBar::new(total);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} detecting [{bar:20}] {pos}/{len} frames {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    let mut per_class: std::collections::BTreeMap<String, u64> = Default::default();
-    let (mut frames, mut busy_s) = (0u64, 0.0f64);
-    for frame in video.take(args.frames as usize) {
-        let frame = frame?;
-        let t = std::time::Instant::now();
-        let found = detector.detect(&frame.image)?;
-        busy_s += t.elapsed().as_secs_f64();
-        for d in &found {
-            *per_class.entry(d.class.to_string()).or_default() += 1;
-        }
-        frames += 1;
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    println!(
-        "{frames} frames, {:.1} ms per frame in the detector",
-        1000.0 * busy_s / frames.max(1) as f64
-    );
-    for (class, n) in per_class {
-        println!(
-            "  {class:<14} {n:>6} detections ({:.1} per frame)",
-            n as f64 / frames.max(1) as f64
-        );
-    }
-    Ok(())
-}
-
-fn spinner(msg: &str) -> ProgressBar {
-    let bar = ProgressBar::new_spinner();
-    bar.set_message(msg.to_owned());
-    bar.enable_steady_tick(std::time::Duration::from_millis(120));
-    bar
 }

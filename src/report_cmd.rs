@@ -1,12 +1,12 @@
 //! `crosswatch report …` and `crosswatch export geojson`: what planners look at.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use crosswatch_geometry::{CameraFile, GroundMapper, Homography};
+use crosswatch_orchestrate::StoreConfig;
 use crosswatch_report::{
-    Background, CameraView, GeoReference, HeatmapOptions, TrajectoryOptions, ZonesOptions,
+    CameraView, GeoReference, HeatmapOptions, TrajectoryOptions, ZonesOptions,
 };
 use crosswatch_schema::{RoadUserClass, layout};
 
@@ -144,14 +144,12 @@ pub struct RenderArgs {
     max_frames: Option<u64>,
 }
 
-pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
-    use std::collections::{BTreeMap, HashMap};
+pub fn render(config: &StoreConfig, a: &RenderArgs) -> Result<()> {
+    use std::collections::BTreeMap;
 
-    use arrow::array::{Array, Float64Array, Int64Array, StringArray};
-
-    let store = crate::open_store(store_dir)?;
+    let store = config.open()?;
     let Some(run) = store.runs()?.into_iter().find(|r| r.run_id == a.run) else {
-        bail!("store {} has no run {}", store_dir.display(), a.run);
+        bail!("store {} has no run {}", config.dir.display(), a.run);
     };
     if run.kind != "ingest_video" {
         bail!("run {} is a {} run, not a video run", a.run, run.kind);
@@ -161,44 +159,9 @@ pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(&run.source_path));
     // Risk level per (object, instant to the millisecond), when derived.
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    let levels: HashMap<(i64, i64), String> = rt.block_on(async {
+    let levels = crate::runtime()?.block_on(async {
         let session = crosswatch_query::open(&store, a.formula_version).await?;
-        if session.formula_version.is_none() {
-            return Ok::<_, anyhow::Error>(HashMap::new());
-        }
-        let sql = format!(
-            "SELECT object_id, t_s, level FROM risk WHERE site = '{}' AND level IS NOT NULL",
-            run.site
-        );
-        let mut out = HashMap::new();
-        for b in crosswatch_query::run_sql(&session.ctx, &sql).await? {
-            let col = |i: usize| b.column(i).clone();
-            let (o, t, l) = (col(0), col(1), col(2));
-            let o = o
-                .as_any()
-                .downcast_ref::<Int64Array>()
-                .context("risk.object_id")?;
-            let t = t
-                .as_any()
-                .downcast_ref::<Float64Array>()
-                .context("risk.t_s")?;
-            let l = l
-                .as_any()
-                .downcast_ref::<StringArray>()
-                .context("risk.level")?;
-            for i in 0..b.num_rows() {
-                if l.is_valid(i) {
-                    out.insert(
-                        (o.value(i), (t.value(i) * 1000.0).round() as i64),
-                        l.value(i).to_owned(),
-                    );
-                }
-            }
-        }
-        Ok(out)
+        crosswatch_report::risk_levels_of_run(&session, &run.site, &run.run_key).await
     })?;
     let mut boxes: BTreeMap<u64, Vec<crosswatch_report::AnnotatedBox>> = BTreeMap::new();
     for p in store.track_points_of_run(a.run)? {
@@ -213,7 +176,7 @@ pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
                 label: format!("{} {}", p.object_id, p.class),
                 level: levels
                     .get(&(p.object_id, (p.t_s * 1000.0).round() as i64))
-                    .cloned(),
+                    .copied(),
             });
     }
     let stats = crosswatch_report::render_video(&video, &boxes, &a.out, a.max_frames)?;
@@ -232,10 +195,7 @@ pub fn render(store_dir: &Path, a: &RenderArgs) -> Result<()> {
 }
 
 fn class(text: &Option<String>) -> Result<Option<RoadUserClass>> {
-    text.as_deref()
-        .map(str::parse)
-        .transpose()
-        .map_err(Into::into)
+    crate::class_flag(text.as_deref())
 }
 
 fn interval_s(text: &str) -> Result<f64> {
@@ -255,58 +215,21 @@ fn interval_s(text: &str) -> Result<f64> {
     Ok(v * unit)
 }
 
-/// image px → metres for a camera file: its homography, or one fitted to its camera
-/// model on a grid over the lower three quarters of the frame.
+/// The camera view of `--over` and `--background`, when given.
 fn camera_view(over: &Over) -> Result<Option<CameraView>> {
     let (Some(camera), Some(background)) = (&over.over, &over.background) else {
         return Ok(None);
     };
-    let file = CameraFile::load(camera)?;
-    let world_from_image = match &file.mapper {
-        GroundMapper::Homography(h) => h.to_rows(),
-        mapper => {
-            let (w, h) = (f64::from(file.width_px), f64::from(file.height_px));
-            let (mut px, mut m) = (Vec::new(), Vec::new());
-            for i in 0..=8 {
-                for j in 0..=6 {
-                    let p = [
-                        w * f64::from(i) / 8.0,
-                        h * (0.25 + 0.75 * f64::from(j) / 6.0),
-                    ];
-                    if let Ok(g) = mapper.pixel_to_ground(p) {
-                        px.push(p);
-                        m.push(g);
-                    }
-                }
-            }
-            Homography::fit_dlt(&px, &m)
-                .with_context(|| format!("{}: cannot fit a ground homography", camera.display()))?
-                .to_rows()
-        }
-    };
-    let is_video = background.extension().is_some_and(|e| {
-        ["avi", "mp4", "mkv", "mov"].contains(&e.to_string_lossy().to_lowercase().as_str())
-    });
-    let background = if is_video {
-        Background::VideoFirstFrame(background.clone())
-    } else {
-        Background::Image(background.clone())
-    };
-    Ok(Some(CameraView {
-        background,
-        world_from_image,
-    }))
+    Ok(Some(CameraView::of_camera_file(camera, background)?))
 }
 
 fn session(
-    store_dir: &Path,
+    config: &StoreConfig,
     common: &Common,
 ) -> Result<(tokio::runtime::Runtime, crosswatch_query::Session)> {
     layout::validate_site_name(&common.site)?;
-    let store = crate::open_store(store_dir)?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
+    let store = config.open()?;
+    let rt = crate::runtime()?;
     let session = rt.block_on(crosswatch_query::open(&store, common.formula_version))?;
     Ok((rt, session))
 }
@@ -320,10 +243,10 @@ fn parse_time(t: &Option<String>) -> Result<Option<f64>> {
         .transpose()
 }
 
-pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
+pub fn run(config: &StoreConfig, cmd: &ReportCommand) -> Result<()> {
     match cmd {
         ReportCommand::Heatmap(a) => {
-            let (rt, s) = session(store_dir, &a.common)?;
+            let (rt, s) = session(config, &a.common)?;
             let range = match (parse_time(&a.from)?, parse_time(&a.to)?) {
                 (None, None) => None,
                 (from, to) => Some((from.unwrap_or(f64::MIN), to.unwrap_or(f64::MAX))),
@@ -349,7 +272,7 @@ pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
             );
         }
         ReportCommand::Trajectories(a) => {
-            let (rt, s) = session(store_dir, &a.common)?;
+            let (rt, s) = session(config, &a.common)?;
             let options = TrajectoryOptions {
                 over: camera_view(&a.over)?,
                 class: class(&a.class)?,
@@ -386,7 +309,7 @@ pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
                 formula_version: None,
             };
             let (rt, s) = if a.trajectories {
-                let (rt, s) = session(store_dir, &common)?;
+                let (rt, s) = session(config, &common)?;
                 (rt, Some(s))
             } else {
                 (tokio::runtime::Builder::new_current_thread().build()?, None)
@@ -409,7 +332,7 @@ pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
             );
         }
         ReportCommand::Summary(a) => {
-            let (rt, s) = session(store_dir, &a.common)?;
+            let (rt, s) = session(config, &a.common)?;
             let summary = rt.block_on(crosswatch_report::summary(
                 &s,
                 &a.common.site,
@@ -427,8 +350,8 @@ pub fn run(store_dir: &Path, cmd: &ReportCommand) -> Result<()> {
     Ok(())
 }
 
-pub fn geojson(store_dir: &Path, a: &GeojsonArgs) -> Result<()> {
-    let (rt, s) = session(store_dir, &a.common)?;
+pub fn geojson(config: &StoreConfig, a: &GeojsonArgs) -> Result<()> {
+    let (rt, s) = session(config, &a.common)?;
     let georef = match (a.origin_lat_deg, a.origin_lon_deg, a.bearing_deg) {
         (Some(lat), Some(lon), Some(bearing)) => Some(GeoReference {
             origin_lat_deg: lat,

@@ -57,6 +57,46 @@ pub enum EvalError {
         #[source]
         source: std::io::Error,
     },
+    /// A Wildtrack camera could not be loaded or could not map a point.
+    #[error("camera {camera_id}: {what}: {source}")]
+    Geometry {
+        /// The camera.
+        camera_id: String,
+        /// What was being done.
+        what: String,
+        /// The underlying geometry error.
+        #[source]
+        source: Box<crosswatch_geometry::GeometryError>,
+    },
+    /// Fusing an evaluation frame failed.
+    #[error("{what}: {source}")]
+    Fusion {
+        /// The frame.
+        what: String,
+        /// The underlying fusion error.
+        #[source]
+        source: Box<crosswatch_fusion::FusionError>,
+    },
+    /// A file (or folder) could not be read.
+    #[error("{}: cannot read: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file was read but its content is invalid.
+    #[error("{}: {problem}", path.display())]
+    InvalidFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A bug in this crate (an invariant that should hold does not).
+    #[error("internal error (a bug in crosswatch-eval): {0}")]
+    Internal(String),
 }
 
 /// `Result` with [`EvalError`] as the error type.

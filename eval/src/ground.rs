@@ -165,3 +165,72 @@ mod tests {
         assert!((m.mot.idf1 - 0.5).abs() < 1e-12);
     }
 }
+
+/// A timed position on the ground plane: one sample of track `id` (metres, seconds).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundSample {
+    pub id: i64,
+    pub t_s: f64,
+    pub x_m: f64,
+    pub y_m: f64,
+}
+
+/// [`evaluate_ground`] of timed samples on the ground truth's frame grid: its period is
+/// the median step between consecutive distinct ground-truth times, and a sample at
+/// time t belongs to frame round(t / period). `gt_name` names the ground truth in
+/// errors.
+pub fn evaluate_ground_samples(
+    gt_name: &str,
+    gt: &[GroundSample],
+    pred: &[GroundSample],
+    max_distance_m: f64,
+) -> crate::Result<GroundMetrics> {
+    let invalid = |problem: String| crate::EvalError::InvalidFile {
+        path: gt_name.into(),
+        problem,
+    };
+    if !(max_distance_m.is_finite() && max_distance_m > 0.0) {
+        return Err(invalid(format!(
+            "the match distance {max_distance_m} must be a positive number of metres"
+        )));
+    }
+    let mut times: Vec<f64> = gt.iter().map(|p| p.t_s).collect();
+    times.sort_by(f64::total_cmp);
+    times.dedup();
+    let mut steps: Vec<f64> = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 1e-9)
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    let Some(&period_s) = steps.get(steps.len() / 2) else {
+        return Err(invalid(
+            "needs samples at two or more times to define frames".into(),
+        ));
+    };
+    let on_grid = |samples: &[GroundSample]| {
+        samples
+            .iter()
+            .map(|p| {
+                let f = (p.t_s / period_s).round();
+                if !(0.0..=f64::from(u32::MAX)).contains(&f) {
+                    return Err(invalid(format!(
+                        "time {} s is outside the ground truth's frame grid (period {period_s} s)",
+                        p.t_s
+                    )));
+                }
+                Ok(GroundPoint {
+                    frame: f as u32,
+                    id: p.id,
+                    x_m: p.x_m,
+                    y_m: p.y_m,
+                })
+            })
+            .collect::<crate::Result<Vec<_>>>()
+    };
+    Ok(evaluate_ground(
+        &on_grid(gt)?,
+        &on_grid(pred)?,
+        max_distance_m,
+    ))
+}

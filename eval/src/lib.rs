@@ -8,8 +8,10 @@
 //!   fragmentations, mostly tracked / lost, IDF1, IDP, IDR.
 //! * [`evaluate_ground`] does the same on the ground plane, matching within a
 //!   Euclidean distance, and reports the position error of matched pairs.
-//! * [`min_cost_assignment`] is the Hungarian (Kuhn–Munkres) solver used
-//!   for both per-frame matching and the global id assignment of IDF1.
+//! * [`wildtrack`] fuses the Wildtrack annotations by geometry alone and scores the
+//!   fused ground positions (the multi-camera acceptance evaluation).
+//!
+//! The Hungarian solver both matchings use is `crosswatch_assign`'s.
 //!
 //! Boxes are in continuous pixel coordinates; [`iou`] uses
 //! `right = left + width` with no "+1".
@@ -32,14 +34,15 @@
 //! assert_eq!(m.idf1, 1.0);
 //! ```
 
-mod assignment;
 mod error;
 mod ground;
 mod metrics;
 mod mot;
+pub mod wildtrack;
 
-pub use assignment::min_cost_assignment;
 pub use error::{EvalError, Result};
-pub use ground::{GroundMetrics, GroundPoint, evaluate_ground};
+pub use ground::{
+    GroundMetrics, GroundPoint, GroundSample, evaluate_ground, evaluate_ground_samples,
+};
 pub use metrics::{MotMetrics, evaluate};
 pub use mot::{MotBox, iou, parse_mot, read_mot, write_mot};

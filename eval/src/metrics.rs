@@ -3,8 +3,8 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
 
-use crate::assignment::min_cost_assignment;
 use crate::mot::{MotBox, iou};
+use crosswatch_assign::min_cost_assignment;
 
 /// Result of [`evaluate`]: counts and scores of one sequence.
 ///

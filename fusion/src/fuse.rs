@@ -1,6 +1,6 @@
 //! One frame of several cameras → one ground point per road user ([`fuse_frame`]).
 
-use crosswatch_eval::min_cost_assignment;
+use crosswatch_assign::min_cost_assignment;
 use crosswatch_geometry::{
     CameraModel, bottom_centre_px, fundamental_matrix, triangulate_dlt_views,
 };

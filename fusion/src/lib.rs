@@ -11,7 +11,6 @@
 //! - [`GroundTracker`]: constant-velocity Kalman filters on the ground plane ("double
 //!   tracking") that turn fused points into fused objects with stable ids, predicted through
 //!   misses.
-//! - [`wildtrack`]: the acceptance evaluation on the Wildtrack annotations (7 real views).
 //!
 //! Frames and units: the world frame is metric with the ground at z = 0 (as in
 //! `crosswatch-geometry`); pixels are those of the recorded (distorted) image unless a name
@@ -23,7 +22,6 @@ mod fuse;
 mod ncc;
 mod params;
 mod tracker;
-pub mod wildtrack;
 
 use crosswatch_geometry::CameraModel;
 use crosswatch_schema::RoadUserClass;

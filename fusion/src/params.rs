@@ -26,7 +26,7 @@ pub const TYPICAL_FOOTPRINT_M: [[f64; 2]; 4] = [[0.5, 0.5], [1.8, 0.6], [4.5, 1.
 
 /// Parameters of [`crate::fuse_frame`]. Per-class arrays are in [`RoadUserClass::ALL`] order
 /// (see [`class_index`]).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct FusionParams {
     /// The reference camera (C1 of the thesis): its observations seed the fused points first;
     /// the other cameras follow in index order and seed points for what C1 does not see.

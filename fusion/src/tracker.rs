@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use crosswatch_eval::min_cost_assignment;
+use crosswatch_assign::min_cost_assignment;
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 
@@ -12,7 +12,7 @@ use crate::error::{FusionError, Result};
 use crate::params::{TYPICAL_FOOTPRINT_M, class_index};
 
 /// Parameters of the [`GroundTracker`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TrackerParams {
     /// Process noise: standard deviation of the (white) acceleration, m/s².
     pub acceleration_std_mps2: f64,

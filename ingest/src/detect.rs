@@ -98,7 +98,7 @@ pub trait Detector {
 /// Threads of ONNX Runtime's intra-op pool that [`YoloxDetector::new`] asks for: one, the
 /// calling thread. With overlapped detection ([`crate::pipeline::Pipeline::push`]) the
 /// network has a core of its own while tracking uses the other; a second ORT thread would
-/// only compete with the tracking (measured on 2 cores: `crosswatch bench --ingest`).
+/// only compete with the tracking (measured on 2 cores: `crosswatch-bench ingest`).
 /// Spinning of idle pool threads is off for the same reason.
 pub const DEFAULT_INTRA_THREADS: usize = 1;
 

@@ -1131,7 +1131,7 @@ pub fn assign_min_cost(
     cost: impl Fn(usize, usize) -> Option<f64>,
 ) -> Vec<Option<usize>> {
     let mut row_match = vec![None; rows];
-    for (r, c) in crosswatch_eval::min_cost_assignment(rows, cols, cost) {
+    for (r, c) in crosswatch_assign::min_cost_assignment(rows, cols, cost) {
         row_match[r] = Some(c);
     }
     row_match

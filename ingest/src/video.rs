@@ -225,3 +225,20 @@ fn video_error(path: &Path, reason: impl Into<String>) -> IngestError {
         reason: reason.into(),
     }
 }
+
+impl Frame {
+    /// The frame in grey, row-major bytes (`width × height`): what fusion's template
+    /// search reads.
+    pub fn grey_bytes(&self) -> Result<Vec<u8>> {
+        use opencv::core::MatTraitConstManual;
+        use opencv::imgproc;
+        let mut grey = Mat::default();
+        imgproc::cvt_color_def(&self.image, &mut grey, imgproc::COLOR_BGR2GRAY)?;
+        let grey = if grey.is_continuous() {
+            grey
+        } else {
+            grey.try_clone()?
+        };
+        Ok(grey.data_bytes()?.to_vec())
+    }
+}

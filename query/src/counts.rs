@@ -13,7 +13,7 @@ use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray}
 use arrow::datatypes::SchemaRef;
 use rustc_hash::FxHashMap;
 
-use crate::risk::SpeedSamples;
+use crate::samples::SpeedSamples;
 use crate::{QueryError, Result};
 
 #[derive(Clone, Copy)]

@@ -11,15 +11,16 @@ use std::time::Instant;
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, SiteGeometry, layout};
-use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, FileOptions, Store};
+use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
 use datafusion::prelude::{DataFrame, SessionContext};
 use futures::StreamExt;
 
 use crate::movements::{self, SiteViews};
 use crate::pet::{PetEvent, observed_pet};
 use crate::risk::InstantStats;
+use crate::samples::{SpeedSamples, run_key_column, run_key_type, view_file_options};
 use crate::session::{new_context, register_inputs};
-use crate::views::{self, DERIVED_VIEWS, SITE_VIEWS};
+use crate::views::{self, ViewKind, view_names};
 use crate::{QueryError, Result};
 
 /// What a derivation did.
@@ -43,7 +44,7 @@ pub struct DeriveReport {
 
 /// Derives every view for `params` (appending the formula set if it is new).
 /// `progress` is told the name of each view as it starts. No site geometry: the
-/// [`SITE_VIEWS`] are not derived.
+/// site views ([`ViewKind::Site`]) are not derived.
 pub async fn derive(
     store: &mut Store,
     params: &FormulaParams,
@@ -52,7 +53,7 @@ pub async fn derive(
     derive_with_site(store, params, None, progress).await
 }
 
-/// [`derive`], and with a site geometry also the [`SITE_VIEWS`] (movements, TMC,
+/// [`derive`], and with a site geometry also the site views ([`ViewKind::Site`]: movements, TMC,
 /// conflicts, …). The geometry is an input of the formula set: its sha256 is stored
 /// as `site_geometry_sha256` in the set (replacing any value `params` had), so a
 /// changed polygon is a new formula version. A set that names a geometry cannot be
@@ -76,10 +77,15 @@ pub async fn derive_with_site(
         }
     }
     let params = &params;
-    let all_views: Vec<&str> = DERIVED_VIEWS
+    let formula_views = view_names(ViewKind::Formula);
+    let all_views: Vec<&str> = formula_views
         .iter()
-        .chain(if site.is_some() { &SITE_VIEWS[..] } else { &[] })
         .copied()
+        .chain(if site.is_some() {
+            view_names(ViewKind::Site)
+        } else {
+            Vec::new()
+        })
         .collect();
     let (version, new_formula_set) = store.append_formula_set(params)?;
     // Manifests are immutable and never removed: their number only grows.
@@ -132,7 +138,7 @@ pub async fn derive_with_site(
             .as_arrow()
             .clone(),
     );
-    for view in &DERIVED_VIEWS[1..] {
+    for view in &formula_views[1..] {
         progress(view);
     }
     // The passes over the speeds are independent: they run at once, so that one
@@ -212,11 +218,11 @@ pub async fn derive_with_site(
         ("occupancy_grid", grid_file.0, grid_file.1),
         ("counts", counts_file.0, counts_file.1),
     ];
-    debug_assert!(done.iter().map(|d| d.0).eq(DERIVED_VIEWS));
+    debug_assert!(done.iter().map(|d| d.0).eq(formula_views.iter().copied()));
 
     // The site views, from the trajectories, conflicts and PET events above.
     let mut site_views: Option<SiteViews> = None;
-    for &view in &all_views[DERIVED_VIEWS.len()..] {
+    for &view in &all_views[formula_views.len()..] {
         progress(view);
         let t0 = Instant::now();
         let geometry = site.expect("site views only with a site");
@@ -346,24 +352,6 @@ pub fn pet_batch(events: &[PetEvent], version: i64) -> Result<RecordBatch> {
     )?)
 }
 
-/// How derived views' files are written: snappy (a view is re-derivable, so it is
-/// written for speed, see [`FileOptions`]), and no statistics on the run keys
-/// (64-character ids no one prunes a view by range of) nor on the class and level
-/// columns: in the per-row views (rows in time or object order) every page holds
-/// all classes, so their minimum and maximum prune nothing, and a filter on them is
-/// applied to the values read either way.
-pub(crate) fn view_file_options() -> FileOptions {
-    FileOptions::view(&[
-        "run_key",
-        "run_key_a",
-        "run_key_b",
-        "class",
-        "class_a",
-        "class_b",
-        "level",
-    ])
-}
-
 /// Writes one record batch as one Parquet file of a derived view.
 fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
     let mut writer = AtomicParquetWriter::create_with(path, batch.schema(), &view_file_options())?;
@@ -375,10 +363,7 @@ fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
 /// `first_object`), which hold the derivation's object numbers, turned into the
 /// log's ids, and each object's run key appended (`run_key`, `run_key_a`,
 /// `run_key_b`): an object is (run_key, object_id) across writers.
-fn with_log_object_ids(
-    batch: &RecordBatch,
-    speeds: &crate::risk::SpeedSamples,
-) -> Result<RecordBatch> {
+fn with_log_object_ids(batch: &RecordBatch, speeds: &SpeedSamples) -> Result<RecordBatch> {
     let schema = batch.schema();
     let mut fields: Vec<Field> = Vec::new();
     let mut columns: Vec<arrow::array::ArrayRef> = Vec::new();
@@ -410,8 +395,8 @@ fn with_log_object_ids(
                 )));
             }
             runs.push((
-                Field::new(name, crate::risk::run_key_type(), true),
-                crate::risk::run_key_column(speeds, uids.values()),
+                Field::new(name, run_key_type(), true),
+                run_key_column(speeds, uids.values()),
             ));
         }
     }

@@ -8,7 +8,7 @@ use crosswatch_store::{FileInfo, Store};
 use crate::Result;
 use crate::derive::write_df;
 use crate::session;
-use crate::views::{DERIVED_VIEWS, SITE_VIEWS};
+use crate::views::all_view_names;
 
 /// Writes `positions.parquet`, `formula_sets.parquet` and `VIEW.parquet` for each
 /// derived view into `out` — the site views (movements, TMC, conflicts, …) too once a
@@ -19,7 +19,7 @@ pub async fn export_parquet(store: &Store, out: &Path) -> Result<Vec<(PathBuf, F
         ("positions".to_owned(), "positions".to_owned()),
         ("formula_sets".to_owned(), "formula_sets".to_owned()),
     ];
-    for view in DERIVED_VIEWS.iter().chain(&SITE_VIEWS) {
+    for view in all_view_names() {
         if s.ctx.table_exist(format!("{view}_all"))? {
             tables.push((view.to_string(), format!("{view}_all")));
         }

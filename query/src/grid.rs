@@ -15,7 +15,7 @@ use rustc_hash::FxHashMap;
 
 use crate::Result;
 use crate::kinematics::floor_i64;
-use crate::risk::SpeedSamples;
+use crate::samples::SpeedSamples;
 
 /// Schema of the `occupancy_grid` view.
 pub fn occupancy_grid_schema() -> SchemaRef {

@@ -89,19 +89,6 @@ pub fn severity_index(ttc_s: f64, pet_s: f64) -> f64 {
     (-(ttc_s * ttc_s) / (2.0 * pet_s * pet_s)).exp()
 }
 
-/// Risk pyramid level (thesis Table 5.2) from Φ and the class's three lower bounds.
-pub fn risk_level(phi: f64, levels: [f64; 3]) -> &'static str {
-    if phi < levels[0] {
-        "none"
-    } else if phi < levels[1] {
-        "moderate"
-    } else if phi < levels[2] {
-        "high"
-    } else {
-        "fatal_injury"
-    }
-}
-
 /// The closest points of segments p1–q1 and p2–q2 (Ericson, Real-Time Collision
 /// Detection §5.1.9), in 2-D. Returns (distance, s, t): the points are
 /// p1 + s·(q1 − p1) and p2 + t·(q2 − p2), s, t ∈ [0, 1].
@@ -229,13 +216,9 @@ mod tests {
     }
 
     #[test]
-    fn severity_and_levels() {
+    fn severity() {
         assert!((severity_index(2.8, 2.8) - (-0.5f64).exp()).abs() < 1e-12);
         assert_eq!(severity_index(0.0, 0.0), 1.0);
-        assert_eq!(risk_level(6.99, [7.0, 10.0, 14.0]), "none");
-        assert_eq!(risk_level(7.0, [7.0, 10.0, 14.0]), "moderate");
-        assert_eq!(risk_level(13.0, [7.0, 10.0, 14.0]), "high");
-        assert_eq!(risk_level(14.0, [7.0, 10.0, 14.0]), "fatal_injury");
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod manifest_table;
 pub mod movements;
 pub mod pet;
 pub mod risk;
+pub mod samples;
 pub mod session;
 pub mod speeds;
 pub mod udf;

@@ -795,7 +795,7 @@ fn i<T>(rows: &[T], f: impl Fn(&T) -> i64) -> Col {
 }
 
 impl SiteViews {
-    /// The record batch of one site view (see [`crate::views::SITE_VIEWS`]).
+    /// The record batch of one site view (see [`crate::views::VIEWS`]).
     pub fn batch(&self, view: &str, version: i64) -> Result<RecordBatch> {
         match view {
             "movements" => {

@@ -28,91 +28,21 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
 
-use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
-use crosswatch_schema::{FormulaParams, RoadUserClass};
+use crosswatch_schema::{FormulaParams, RiskLevel, RoadUserClass};
 use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
 
 use crate::kinematics;
 use crate::movements::InteractionSample;
-use crate::pet::Trajectory;
+use crate::samples::{
+    SpeedSamples, interned_column, run_key_column, run_key_type, view_file_options,
+    with_dictionary_strings,
+};
 use crate::{QueryError, Result};
 
 /// Rows per chunk of instants handed to a worker.
 const CHUNK_ROWS: usize = 1 << 18;
-
-/// The speeds of one formula version, column-wise, as [`crate::speeds::compute_speeds`]
-/// makes them. Strings are interned in name order: `site[i]` indexes `sites`,
-/// `class[i]` indexes `classes`, and index order is name order. Rows are sorted by
-/// (site, object, time), objects numbered in (site, log object id, run key) order.
-///
-/// `object_id` is the derivation's own object number, unique across writers: object
-/// ids in the log are numbered by each writer, so an object is `(run_key, object_id)`
-/// in the dataset. `objects[uid]` gives the log's id and run back; the files written
-/// carry the log's ids (and the run key).
-#[derive(Debug, Default, Clone)]
-pub struct SpeedSamples {
-    pub sites: Vec<String>,
-    pub classes: Vec<String>,
-    /// Interned run keys.
-    pub runs: Vec<String>,
-    /// Per derivation object number: (the log's object id, index into `runs`).
-    pub objects: Vec<(i64, u32)>,
-    pub site: Vec<u32>,
-    pub class: Vec<u32>,
-    pub object_id: Vec<i64>,
-    pub t_s: Vec<f64>,
-    pub x_m: Vec<f64>,
-    pub y_m: Vec<f64>,
-    /// 0 where unknown (see `has_velocity` / `has_speed`).
-    pub vx_mps: Vec<f64>,
-    pub vy_mps: Vec<f64>,
-    pub speed_mps: Vec<f64>,
-    pub has_velocity: Vec<bool>,
-    pub has_speed: Vec<bool>,
-}
-
-impl SpeedSamples {
-    /// The log's object id of derivation object `uid`.
-    pub fn log_object_id(&self, uid: i64) -> i64 {
-        self.objects[uid as usize].0
-    }
-
-    pub fn len(&self) -> usize {
-        self.t_s.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.t_s.is_empty()
-    }
-
-    /// The positions as trajectories, one per object (in the derivation's object
-    /// numbers), in the samples' order: by site, the log's object id, run key and
-    /// time, so PET need not sort them again.
-    pub fn trajectories(&self) -> Vec<Trajectory> {
-        let mut out: Vec<Trajectory> = Vec::new();
-        for i in 0..self.len() {
-            let same = out.last().is_some_and(|tr| {
-                tr.object_id == self.object_id[i] && tr.site == self.sites[self.site[i] as usize]
-            });
-            if !same {
-                out.push(Trajectory {
-                    site: self.sites[self.site[i] as usize].clone(),
-                    object_id: self.object_id[i],
-                    class: self.classes[self.class[i] as usize].clone(),
-                    t_s: Vec::new(),
-                    x_m: Vec::new(),
-                    y_m: Vec::new(),
-                });
-            }
-            let tr = out.last_mut().expect("pushed above");
-            tr.t_s.push(self.t_s[i]);
-            tr.x_m.push(self.x_m[i]);
-            tr.y_m.push(self.y_m[i]);
-        }
-        out
-    }
-}
 
 /// Schema of the `interactions` view.
 pub fn interactions_schema() -> SchemaRef {
@@ -159,56 +89,6 @@ pub fn risk_schema() -> SchemaRef {
     ]))
 }
 
-/// The risk pyramid's levels, as [`kinematics::risk_level`] names them.
-const LEVELS: [&str; 4] = ["none", "moderate", "high", "fatal_injury"];
-
-/// `schema` with its string columns as dictionaries of `Int32` keys: the batches a
-/// pass hands to the encoder (the file keeps `schema`, see
-/// [`crosswatch_store::RowGroupEncoder::encode`]).
-pub(crate) fn with_dictionary_strings(schema: &SchemaRef) -> SchemaRef {
-    let fields: Vec<Field> = schema
-        .fields()
-        .iter()
-        .map(|f| match f.data_type() {
-            DataType::Utf8 => f.as_ref().clone().with_data_type(DataType::Dictionary(
-                Box::new(DataType::Int32),
-                Box::new(DataType::Utf8),
-            )),
-            _ => f.as_ref().clone(),
-        })
-        .collect();
-    Arc::new(Schema::new_with_metadata(fields, schema.metadata().clone()))
-}
-
-/// `names[idx[i]]` as a dictionary of the interned names: the encoder takes it for a
-/// file's string column and interns each name once, not every row's copy.
-pub(crate) fn interned_column(names: &[String], idx: &[u32]) -> ArrayRef {
-    let keys = arrow::array::Int32Array::from_iter_values(idx.iter().map(|&k| k as i32));
-    let values: ArrayRef = Arc::new(StringArray::from_iter_values(names.iter()));
-    Arc::new(
-        arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
-            .expect("interned indices are in range"),
-    )
-}
-
-/// Run keys in derived files: dictionary-encoded (a file has few runs and each key
-/// is 64 characters); engines read them as strings.
-pub fn run_key_type() -> DataType {
-    DataType::Dictionary(Box::new(DataType::Int32), Box::new(DataType::Utf8))
-}
-
-/// The run keys of derivation objects `uids`, as a [`run_key_type`] column.
-pub fn run_key_column(s: &SpeedSamples, uids: &[i64]) -> ArrayRef {
-    let keys = arrow::array::Int32Array::from_iter_values(
-        uids.iter().map(|&u| s.objects[u as usize].1 as i32),
-    );
-    let values: ArrayRef = Arc::new(StringArray::from_iter_values(s.runs.iter()));
-    Arc::new(
-        arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
-            .expect("every object's run is interned"),
-    )
-}
-
 /// How much work the pass did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct InstantStats {
@@ -235,23 +115,32 @@ struct Constants {
 }
 
 impl Constants {
-    fn new(p: &FormulaParams, classes: &[String]) -> Self {
-        // As the SQL did: an unknown class name takes the heavy vehicle's values.
-        let class_of = |name: &str| {
-            name.parse::<RoadUserClass>()
-                .unwrap_or(RoadUserClass::HeavyVehicle)
-        };
+    /// The constants of each interned class; a class that is not one of the four
+    /// (a foreign writer's segment) is refused by name rather than given another
+    /// class's weights.
+    fn new(p: &FormulaParams, classes: &[String]) -> Result<Self> {
+        let classes: Vec<RoadUserClass> = classes
+            .iter()
+            .map(|name| {
+                name.parse::<RoadUserClass>().map_err(|e| {
+                    QueryError::Request(format!("positions: a road user of class {name:?}: {e}"))
+                })
+            })
+            .collect::<Result<_>>()?;
         let r = &p.risk;
-        Constants {
+        Ok(Constants {
             radius_m: p.interactions.radius_m,
             conflict_ttc_max_s: p.conflicts.ttc_max_s,
             collision_m: p.ttc.collision_distance_m,
             horizon_s: p.ttc.horizon_s,
             theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
-            weight: classes.iter().map(|c| *r.weight.get(class_of(c))).collect(),
-            levels: classes.iter().map(|c| *r.levels.get(class_of(c))).collect(),
-            pedestrian: classes.iter().map(|c| c == "pedestrian").collect(),
-        }
+            weight: classes.iter().map(|&c| *r.weight.get(c)).collect(),
+            levels: classes.iter().map(|&c| *r.levels.get(c)).collect(),
+            pedestrian: classes
+                .iter()
+                .map(|&c| c == RoadUserClass::Pedestrian)
+                .collect(),
+        })
     }
 }
 
@@ -330,7 +219,7 @@ impl InteractionCols {
 struct RiskCols {
     row: Vec<u32>,
     phi: Vec<f64>,
-    /// Index into [`LEVELS`].
+    /// [`RiskLevel::rank`] of each row's level.
     level: Vec<u32>,
     speed_kmh: Vec<f64>,
     weighted_distance: Vec<f64>,
@@ -745,13 +634,9 @@ fn pool_users(
             let phi = t[0] * speed_kmh + t[1] * wd + t[2] * w + t[3] * tau + t[4] * p;
             out_r.row.push(row);
             out_r.phi.push(phi);
-            let level = kinematics::risk_level(phi, c.levels[class]);
-            out_r.level.push(
-                LEVELS
-                    .iter()
-                    .position(|&l| l == level)
-                    .expect("a risk level") as u32,
-            );
+            out_r
+                .level
+                .push(RiskLevel::of_phi(phi, c.levels[class]).rank() as u32);
             out_r.speed_kmh.push(speed_kmh);
             out_r.weighted_distance.push(wd);
             out_r.weight.push(w);
@@ -842,7 +727,7 @@ fn chunk(
             strs(&s.classes, &pick_u32(&s.class)),
             f(rows.iter().map(|&r| s.t_s[r as usize]).collect()),
             f(out_r.phi),
-            strs(&LEVELS.map(str::to_owned), &out_r.level),
+            strs(&RiskLevel::ALL.map(|l| l.as_str().to_owned()), &out_r.level),
             f(out_r.speed_kmh),
             f(out_r.weighted_distance),
             f(out_r.weight),
@@ -910,7 +795,7 @@ pub fn derive_interactions_and_risk(
     risk_path: &Path,
     workers: usize,
 ) -> Result<(FileInfo, FileInfo, InstantStats, Vec<InteractionSample>)> {
-    let c = Constants::new(params, &s.classes);
+    let c = Constants::new(params, &s.classes)?;
     let (order, groups) = instants(s);
     // Chunks of whole instants, about CHUNK_ROWS rows each.
     let mut chunks: Vec<&[(usize, usize)]> = Vec::new();
@@ -923,7 +808,7 @@ pub fn derive_interactions_and_risk(
     }
     // Workers compute a chunk and encode it as one row group of each file; this
     // thread only appends the encoded row groups in order.
-    let options = crate::derive::view_file_options();
+    let options = view_file_options();
     let (mut fi, ei) =
         AtomicParquetWriter::create_with(interactions_path, interactions_schema(), &options)?
             .into_row_groups()?;

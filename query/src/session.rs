@@ -23,7 +23,7 @@ use datafusion::execution::object_store::ObjectStoreUrl;
 use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
 
 use crate::manifest_table::{ListedFile, ManifestTable};
-use crate::views::{DERIVED_VIEWS, POSITIONS_VIEW, SITE_VIEWS};
+use crate::views::{all_view_names, positions_view_sql};
 use crate::{QueryError, Result, udf};
 
 /// An open query session.
@@ -137,7 +137,7 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
     )?;
     let table = MemTable::try_new(fused_inputs, vec![vec![runs]])?;
     ctx.register_table("fused_camera_runs", Arc::new(table))?;
-    ctx.sql(POSITIONS_VIEW).await?;
+    ctx.sql(&positions_view_sql()).await?;
     Ok(())
 }
 
@@ -199,7 +199,7 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         }
         None => derived_versions.iter().copied().max(),
     };
-    for view in DERIVED_VIEWS.iter().chain(&SITE_VIEWS) {
+    for view in all_view_names() {
         let files: Vec<String> = newest
             .iter()
             .filter(|((name, _), _)| name == view)

@@ -22,7 +22,7 @@ use crosswatch_store::{AtomicParquetWriter, FileInfo};
 use datafusion::prelude::SessionContext;
 use futures::StreamExt;
 
-use crate::risk::SpeedSamples;
+use crate::samples::SpeedSamples;
 use crate::{QueryError, Result};
 
 /// Rows per record batch and per row group of the written file.
@@ -43,7 +43,7 @@ pub fn speeds_schema() -> SchemaRef {
         f("vy_mps", DataType::Float64),
         f("speed_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
-        f("run_key", crate::risk::run_key_type()),
+        f("run_key", crate::samples::run_key_type()),
     ]))
 }
 
@@ -419,14 +419,14 @@ pub fn speeds_batch(
 }
 
 /// [`speeds_batch`] with the string columns as dictionaries of the interned names,
-/// for the file's encoder (see [`crate::risk::interned_column`]).
+/// for the file's encoder (see [`crate::samples::interned_column`]).
 fn speeds_batch_for_file(
     s: &SpeedSamples,
     range: std::ops::Range<usize>,
     version: i64,
 ) -> Result<RecordBatch> {
-    let schema = crate::risk::with_dictionary_strings(&speeds_schema());
-    speeds_batch_with(s, range, version, schema, &crate::risk::interned_column)
+    let schema = crate::samples::with_dictionary_strings(&speeds_schema());
+    speeds_batch_with(s, range, version, schema, &crate::samples::interned_column)
 }
 
 fn speeds_batch_with(
@@ -457,7 +457,7 @@ fn speeds_batch_with(
             with_nulls(&s.vy_mps[r.clone()]),
             with_nulls(&s.speed_mps[r.clone()]),
             Arc::new(Int64Array::from_value(version, r.len())),
-            crate::risk::run_key_column(s, &s.object_id[r.clone()]),
+            crate::samples::run_key_column(s, &s.object_id[r.clone()]),
         ],
     )?)
 }
@@ -473,7 +473,7 @@ pub fn write_speeds(
         .step_by(ROW_GROUP_ROWS)
         .map(|a| a..(a + ROW_GROUP_ROWS).min(s.len()))
         .collect();
-    AtomicParquetWriter::create_with(path, speeds_schema(), &crate::derive::view_file_options())?
+    AtomicParquetWriter::create_with(path, speeds_schema(), &crate::samples::view_file_options())?
         .write_row_groups_parallel(threads, groups.len(), |k| -> Result<Vec<RecordBatch>> {
             let g = groups[k].clone();
             (g.start..g.end)

@@ -16,6 +16,8 @@ use datafusion::common::{DataFusionError, ScalarValue};
 use datafusion::logical_expr::{ColumnarValue, ScalarUDF, Volatility, create_udf};
 use datafusion::prelude::SessionContext;
 
+use crosswatch_schema::RiskLevel;
+
 use crate::kinematics;
 
 /// Registers every crosswatch UDF on a session.
@@ -72,7 +74,7 @@ fn risk_level_udf() -> ScalarUDF {
                     return None;
                 }
                 let v = |k: usize| arrays[k].value(i);
-                Some(kinematics::risk_level(v(0), [v(1), v(2), v(3)]))
+                Some(RiskLevel::of_phi(v(0), [v(1), v(2), v(3)]).as_str())
             })
             .collect();
         finish(Arc::new(out), all_scalar)

@@ -8,29 +8,76 @@
 
 use crosswatch_schema::FormulaParams;
 
-/// The views a derivation materialises, in dependency order.
-pub const DERIVED_VIEWS: [&str; 6] = [
-    "speeds",
-    "interactions",
-    "pet",
-    "risk",
-    "occupancy_grid",
-    "counts",
+/// What derives a view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ViewKind {
+    /// Every derivation of a formula set.
+    Formula,
+    /// A derivation with a site geometry (zones, crosswalks, count lines), in Rust by
+    /// [`crate::movements`] (definitions in `docs/movements.md`).
+    Site,
+}
+
+/// One derived view: the one list that derive, the session (`VIEW` and `VIEW_all`),
+/// export and `crosswatch sql` read.
+#[derive(Debug, Clone, Copy)]
+pub struct View {
+    pub name: &'static str,
+    pub kind: ViewKind,
+    /// The view's SQL over `positions` for other engines, where one exists (the Rust
+    /// pass is tested equal to it); the others use crosswatch's passes and UDFs.
+    pub reference_sql: Option<fn(&FormulaParams, i64) -> String>,
+}
+
+const fn view(name: &'static str, kind: ViewKind) -> View {
+    View {
+        name,
+        kind,
+        reference_sql: None,
+    }
+}
+
+/// Every derived view, formula views first in dependency order, then the site views.
+pub const VIEWS: [View; 15] = [
+    View {
+        reference_sql: Some(speeds_sql),
+        ..view("speeds", ViewKind::Formula)
+    },
+    view("interactions", ViewKind::Formula),
+    view("pet", ViewKind::Formula),
+    view("risk", ViewKind::Formula),
+    View {
+        reference_sql: Some(occupancy_grid_sql),
+        ..view("occupancy_grid", ViewKind::Formula)
+    },
+    View {
+        reference_sql: Some(counts_sql),
+        ..view("counts", ViewKind::Formula)
+    },
+    view("movements", ViewKind::Site),
+    view("tmc", ViewKind::Site),
+    view("tmc_peaks", ViewKind::Site),
+    view("conflicts", ViewKind::Site),
+    view("conflict_counts", ViewKind::Site),
+    view("movement_pair_risk", ViewKind::Site),
+    view("line_crossings", ViewKind::Site),
+    view("line_counts", ViewKind::Site),
+    view("zone_conflict_counts", ViewKind::Site),
 ];
 
-/// The views a derivation with a site geometry materialises in addition, computed
-/// in Rust by [`crate::movements`] (definitions in `docs/movements.md`).
-pub const SITE_VIEWS: [&str; 9] = [
-    "movements",
-    "tmc",
-    "tmc_peaks",
-    "conflicts",
-    "conflict_counts",
-    "movement_pair_risk",
-    "line_crossings",
-    "line_counts",
-    "zone_conflict_counts",
-];
+/// The names of the views of `kind`, in [`VIEWS`] order.
+pub fn view_names(kind: ViewKind) -> Vec<&'static str> {
+    VIEWS
+        .iter()
+        .filter(|v| v.kind == kind)
+        .map(|v| v.name)
+        .collect()
+}
+
+/// Every view's name, formula views first.
+pub fn all_view_names() -> impl Iterator<Item = &'static str> {
+    VIEWS.iter().map(|v| v.name)
+}
 
 /// A float literal DataFusion reads as Float64.
 fn lit(v: f64) -> String {
@@ -43,13 +90,29 @@ fn lit(v: f64) -> String {
 /// `world_points` keeps the old ones queryable. The newest is chosen per
 /// `(run_key, object_id)`: object and calibration ids are numbered by each writer's
 /// log, so another writer's object with the same id is another object.
-pub const POSITIONS_VIEW: &str = "CREATE VIEW positions AS \
-    SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'import' AS source FROM trajectory_points \
-    UNION ALL \
-    SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'video' AS source FROM ( \
-      SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY run_key, object_id) AS newest_calibration \
-      FROM world_points WHERE coalesce(run_key, '') NOT IN (SELECT run_key FROM fused_camera_runs)) \
-    WHERE coalesce(calibration_id, -1) = newest_calibration";
+pub fn positions_view_sql() -> String {
+    format!(
+        "CREATE VIEW positions AS \
+         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'import' AS source FROM trajectory_points \
+         UNION ALL \
+         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'video' AS source FROM ({})",
+        newest_world_points_sql(
+            "coalesce(run_key, '') NOT IN (SELECT run_key FROM fused_camera_runs)"
+        )
+    )
+}
+
+/// The newest-calibration rule, in one place: of the `world_points` that pass
+/// `filter` (SQL), each object's points of its newest calibration (fused points,
+/// which have none, count as calibration -1). An object is `(run_key, object_id)`.
+pub fn newest_world_points_sql(filter: &str) -> String {
+    format!(
+        "SELECT * FROM ( \
+           SELECT *, max(coalesce(calibration_id, -1)) OVER (PARTITION BY run_key, object_id) AS newest_calibration \
+           FROM world_points WHERE {filter}) \
+         WHERE coalesce(calibration_id, -1) = newest_calibration"
+    )
+}
 
 /// Velocity by backward difference over `speed.window_s`: v(t) = (p(t) − p(t₀)) / (t − t₀)
 /// with t₀ the earliest sample in [t − window, t]. NULL for a track's first sample.

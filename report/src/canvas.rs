@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crosswatch_geometry::{CameraFile, GroundMapper, Homography};
 use opencv::core::{CV_8U, CV_8UC3, Mat, MatTraitConst, Point, Rect, Scalar, Size, Vector};
 use opencv::videoio::{self, VideoCapture, VideoCaptureTrait, VideoCaptureTraitConst};
 use opencv::{imgcodecs, imgproc};
@@ -254,9 +255,55 @@ impl Projection {
 #[derive(Debug)]
 pub struct CameraView {
     pub background: Background,
-    /// A 3×3 homography from image pixels (u right, v down, of the background) to
-    /// the site's ground plane in metres: (x, y, w)ᵀ = H·(u, v, 1)ᵀ.
-    pub world_from_image: [[f64; 3]; 3],
+    /// Image pixels (u right, v down, of the background) to the site's ground plane
+    /// in metres: (x, y, w)ᵀ = H·(u, v, 1)ᵀ.
+    pub world_from_image: Homography,
+}
+
+impl CameraView {
+    /// The view of the camera of `camera_file` over `background` (an image, or a video
+    /// whose first frame is used): its homography, or, for a full camera model, one
+    /// fitted to the model on a grid over the lower three quarters of the frame.
+    pub fn of_camera_file(camera_file: &Path, background: &Path) -> Result<CameraView> {
+        let file = CameraFile::load(camera_file)?;
+        let world_from_image = match &file.mapper {
+            GroundMapper::Homography(h) => h.clone(),
+            mapper => {
+                let (w, h) = (f64::from(file.width_px), f64::from(file.height_px));
+                let (mut px, mut m) = (Vec::new(), Vec::new());
+                for i in 0..=8 {
+                    for j in 0..=6 {
+                        let p = [
+                            w * f64::from(i) / 8.0,
+                            h * (0.25 + 0.75 * f64::from(j) / 6.0),
+                        ];
+                        if let Ok(g) = mapper.pixel_to_ground(p) {
+                            px.push(p);
+                            m.push(g);
+                        }
+                    }
+                }
+                Homography::fit_dlt(&px, &m).map_err(|e| {
+                    ReportError::invalid(
+                        camera_file.display().to_string(),
+                        format!("cannot fit a ground homography: {e}"),
+                    )
+                })?
+            }
+        };
+        let is_video = background.extension().is_some_and(|e| {
+            ["avi", "mp4", "mkv", "mov"].contains(&e.to_string_lossy().to_lowercase().as_str())
+        });
+        let background = if is_video {
+            Background::VideoFirstFrame(background.to_owned())
+        } else {
+            Background::Image(background.to_owned())
+        };
+        Ok(CameraView {
+            background,
+            world_from_image,
+        })
+    }
 }
 
 /// A background picture.
@@ -340,24 +387,6 @@ pub(crate) fn apply_homography(h: &[[f64; 3]; 3], x: f64, y: f64) -> Option<(f64
     (u.is_finite() && v.is_finite()).then_some((u, v))
 }
 
-/// The inverse of a 3×3 matrix; None when (nearly) singular.
-pub fn invert3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let c = |r: usize, k: usize| {
-        let (r1, r2) = ((r + 1) % 3, (r + 2) % 3);
-        let (k1, k2) = ((k + 1) % 3, (k + 2) % 3);
-        m[r1][k1] * m[r2][k2] - m[r1][k2] * m[r2][k1]
-    };
-    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
-    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
-    if !det.is_finite() || scale == 0.0 || det.abs() <= 1e-12 * scale.powi(3) {
-        return None;
-    }
-    // inverse = adjugate / det, adjugate = transposed cofactors.
-    Some(std::array::from_fn(|r| {
-        std::array::from_fn(|k| c(k, r) / det)
-    }))
-}
-
 /// The camera projection of a view over a `width`×`height` frame: the inverse of
 /// `world_from_image`, signed so that the ground point seen at the frame's centre
 /// has w > 0 (a homography is defined only up to scale, sign included).
@@ -367,15 +396,8 @@ pub(crate) fn camera_projection(
     frame_height_px: i32,
     offset_px: (i32, i32),
 ) -> Result<Projection> {
-    let h = &view.world_from_image;
-    if h.iter().flatten().any(|v| !v.is_finite()) {
-        return Err(ReportError::invalid(
-            "world_from_image homography",
-            "has a non-finite entry",
-        ));
-    }
-    let mut inv = invert3(h)
-        .ok_or_else(|| ReportError::invalid("world_from_image homography", "is singular"))?;
+    let h = &view.world_from_image.to_rows();
+    let mut inv = view.world_from_image.inverse().to_rows();
     let (cu, cv) = (
         f64::from(frame_width_px) / 2.0,
         f64::from(frame_height_px) / 2.0,
@@ -721,19 +743,5 @@ mod tests {
         assert_eq!(ticks(-3.2, 7.1, 2.0), vec![-2.0, 0.0, 2.0, 4.0, 6.0]);
         assert_eq!(tick_label(0.4, 0.2), "0.4");
         assert_eq!(tick_label(-0.0, 5.0), "0");
-    }
-
-    #[test]
-    fn inverse_of_a_homography() {
-        let h = [[2.0, 0.1, 3.0], [0.0, 1.5, -1.0], [0.001, 0.002, 1.0]];
-        let inv = invert3(&h).unwrap();
-        let product: Vec<f64> = (0..9)
-            .map(|i| (0..3).map(|k| h[i / 3][k] * inv[k][i % 3]).sum())
-            .collect();
-        for (i, v) in product.iter().enumerate() {
-            let identity = if i / 3 == i % 3 { 1.0 } else { 0.0 };
-            assert!((v - identity).abs() < 1e-12);
-        }
-        assert!(invert3(&[[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]]).is_none());
     }
 }

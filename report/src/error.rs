@@ -12,6 +12,10 @@ pub enum ReportError {
     #[error(transparent)]
     Query(#[from] crosswatch_query::QueryError),
 
+    /// A camera file or homography that cannot be used.
+    #[error(transparent)]
+    Geometry(#[from] crosswatch_geometry::GeometryError),
+
     /// Reading a query result failed.
     #[error("arrow")]
     Arrow(#[from] arrow::error::ArrowError),

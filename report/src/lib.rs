@@ -31,19 +31,16 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-pub use canvas::{
-    Background, CameraView, ColourBar, Projection, TopDown, first_video_frame, invert3,
-};
+pub use canvas::{Background, CameraView, ColourBar, Projection, TopDown, first_video_frame};
 pub use colour::{ColourMap, class_bgr, class_rgb};
 pub use data::utc;
 pub use error::{ReportError, Result};
 pub use geo::{GeoReference, WGS84_A_M, WGS84_E2, geojson};
 pub use heatmap::{Extent, HeatValue, HeatmapOptions, heatmap_png};
-pub use render::{AnnotatedBox, LINE_PX, RenderStats, level_bgr, render_video};
+pub use render::{AnnotatedBox, LINE_PX, RenderStats, level_bgr, render_video, risk_levels_of_run};
 pub use summary::{
-    CSV_HEADER, ClassCount, InteractionLevelCount, IntervalCounts, LEVELS, PetEvent,
-    RiskLevelCount, SpeedPercentiles, Summary, SummaryOptions, TtcEvent, UNRATED, summary,
-    summary_with,
+    CSV_HEADER, ClassCount, InteractionLevelCount, IntervalCounts, PetEvent, RiskLevelCount,
+    SpeedPercentiles, Summary, SummaryOptions, TtcEvent, UNRATED, summary, summary_with,
 };
 pub use trajectories::{MAX_GAP_S, TrajectoryOptions, trajectories_png};
 pub use zones::{COUNT_LINE_BGR, ZonesOptions, zone_bgr, zones_png};

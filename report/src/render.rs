@@ -4,8 +4,11 @@
 //! Colours (BGR): none green, moderate yellow, high orange, fatal_injury red; a user
 //! with no risk row at that instant (first sample, nothing derived) grey.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
+
+use crosswatch_query::Session;
+use crosswatch_schema::RiskLevel;
 
 use opencv::core::{Mat, MatTraitConst, Point, Rect, Scalar, Size};
 use opencv::imgproc;
@@ -14,7 +17,7 @@ use opencv::prelude::{
 };
 use opencv::videoio::{self, VideoCapture, VideoWriter};
 
-use crate::{ReportError, Result};
+use crate::{ReportError, Result, data};
 
 /// One box to draw on one frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,19 +28,55 @@ pub struct AnnotatedBox {
     pub height_px: f64,
     /// Drawn above the box, e.g. `12 pedestrian`.
     pub label: String,
-    /// Risk level (`none`, `moderate`, `high`, `fatal_injury`), if known.
-    pub level: Option<String>,
+    /// The user's risk level at the box's instant, if derived.
+    pub level: Option<RiskLevel>,
 }
 
-/// BGR colour of a risk level.
-pub fn level_bgr(level: Option<&str>) -> [f64; 3] {
+/// BGR colour of a risk level (grey when unknown).
+pub fn level_bgr(level: Option<RiskLevel>) -> [f64; 3] {
     match level {
-        Some("none") => [60.0, 180.0, 60.0],
-        Some("moderate") => [0.0, 220.0, 255.0],
-        Some("high") => [0.0, 140.0, 255.0],
-        Some("fatal_injury") => [0.0, 0.0, 230.0],
-        _ => [160.0, 160.0, 160.0],
+        Some(RiskLevel::None) => [60.0, 180.0, 60.0],
+        Some(RiskLevel::Moderate) => [0.0, 220.0, 255.0],
+        Some(RiskLevel::High) => [0.0, 140.0, 255.0],
+        Some(RiskLevel::FatalInjury) => [0.0, 0.0, 230.0],
+        None => [160.0, 160.0, 160.0],
     }
+}
+
+/// The risk level of each of one run's road users at each instant (to the
+/// millisecond), keyed by (the log's object id, t ms), from the session's `risk`
+/// view; empty when nothing is derived. An object is `(run_key, object_id)`: only
+/// `run_key`'s rows are read.
+pub async fn risk_levels_of_run(
+    session: &Session,
+    site: &str,
+    run_key: &str,
+) -> Result<HashMap<(i64, i64), RiskLevel>> {
+    if session.formula_version.is_none() {
+        return Ok(HashMap::new());
+    }
+    let batches = data::sql(
+        session,
+        &format!(
+            "SELECT object_id, t_s, level FROM risk \
+             WHERE site = {} AND run_key = {} AND level IS NOT NULL",
+            data::quote(site),
+            data::quote(run_key)
+        ),
+    )
+    .await?;
+    let objects = data::i64s_nn(&batches, "object_id")?;
+    let times = data::f64s_nn(&batches, "t_s")?;
+    let levels = data::strs(&batches, "level")?;
+    let mut out = HashMap::with_capacity(objects.len());
+    for ((object_id, t_s), level) in objects.into_iter().zip(times).zip(levels) {
+        let Some(level) = level else { continue };
+        let level: RiskLevel = level
+            .parse()
+            .map_err(|e| ReportError::Internal(format!("risk.level: {e}")))?;
+        out.insert((object_id, (t_s * 1000.0).round() as i64), level);
+    }
+    Ok(out)
 }
 
 /// What a render wrote.
@@ -100,7 +139,7 @@ pub fn render_video(
             writer = Some(w);
         }
         for b in boxes_by_frame.get(&index).into_iter().flatten() {
-            let [bl, g, r] = level_bgr(b.level.as_deref());
+            let [bl, g, r] = level_bgr(b.level);
             let colour = Scalar::new(bl, g, r, 0.0);
             let rect = Rect::new(
                 b.left_px.round() as i32,

@@ -3,14 +3,12 @@
 //! Markdown, CSV and JSON.
 
 use crosswatch_query::Session;
-use crosswatch_schema::RoadUserClass;
+use crosswatch_schema::{RiskLevel, RoadUserClass};
 use serde::Serialize;
 
 use crate::data::{self, lit, quote};
 use crate::{ReportError, Result};
 
-/// Risk levels, lowest first (the `risk` view's `level`).
-pub const LEVELS: [&str; 4] = ["none", "moderate", "high", "fatal_injury"];
 /// The level of an interaction neither of whose users has a `risk` row at that
 /// instant (their speeds are unknown: first samples).
 pub const UNRATED: &str = "unrated";
@@ -72,7 +70,7 @@ pub struct SpeedPercentiles {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RiskLevelCount {
     pub class: RoadUserClass,
-    pub level: String,
+    pub level: RiskLevel,
     /// User-instants (rows of `risk`) at this level.
     pub observations: u64,
     /// Distinct objects with at least one instant at this level.
@@ -84,7 +82,9 @@ pub struct RiskLevelCount {
 /// neither has one); a pair's level is the highest over its instants.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InteractionLevelCount {
-    pub level: String,
+    /// `None`: [`UNRATED`] (shown and serialised as that name).
+    #[serde(serialize_with = "level_or_unrated")]
+    pub level: Option<RiskLevel>,
     /// Rows of `interactions` (pair-instants).
     pub pair_instants: u64,
     /// Distinct pairs whose highest level this is.
@@ -163,22 +163,27 @@ fn dominant(counts: &[ClassCount]) -> Option<RoadUserClass> {
     best.map(|c| c.class)
 }
 
-fn level_rank_sql(col: &str) -> String {
-    format!(
-        "CASE {col} WHEN 'none' THEN 0 WHEN 'moderate' THEN 1 WHEN 'high' THEN 2 \
-         WHEN 'fatal_injury' THEN 3 END"
-    )
+/// An interaction level's name: the level's, or [`UNRATED`].
+pub fn level_name(level: Option<RiskLevel>) -> &'static str {
+    level.map_or(UNRATED, RiskLevel::as_str)
 }
 
-fn level_of_rank(rank: Option<i64>) -> Result<String> {
-    match rank {
-        None => Ok(UNRATED.to_owned()),
-        Some(r) => usize::try_from(r)
+fn level_or_unrated<S: serde::Serializer>(
+    level: &Option<RiskLevel>,
+    serializer: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    serializer.serialize_str(level_name(*level))
+}
+
+/// The level of a [`RiskLevel::rank_sql`] rank (`None`: no level).
+fn level_of_rank(rank: Option<i64>) -> Result<Option<RiskLevel>> {
+    rank.map(|r| {
+        usize::try_from(r)
             .ok()
-            .and_then(|r| LEVELS.get(r))
-            .map(|s| (*s).to_owned())
-            .ok_or_else(|| ReportError::Internal(format!("risk level rank {r}"))),
-    }
+            .and_then(|r| RiskLevel::ALL.get(r).copied())
+            .ok_or_else(|| ReportError::Internal(format!("risk level rank {r}")))
+    })
+    .transpose()
 }
 
 /// [`summary_with`] listing the 5 lowest TTC and PET events.
@@ -333,12 +338,12 @@ pub async fn summary_with(
     speeds.sort_by_key(|p| p.class);
 
     // Risk levels.
-    let rank = level_rank_sql("level");
+    let rank = RiskLevel::rank_sql("level");
     let b = data::sql(
         session,
         &format!(
             "SELECT class, {rank} AS rank, count(*) AS observations, \
-                    count(DISTINCT object_id) AS users \
+                    count(DISTINCT (run_key, object_id)) AS users \
              FROM risk WHERE site = {s} GROUP BY class, {rank}"
         ),
     )
@@ -354,11 +359,13 @@ pub async fn summary_with(
                 "risk has a level outside none/moderate/high/fatal_injury".into(),
             ));
         }
+        let level = level_of_rank(ranks[k])?
+            .ok_or_else(|| ReportError::Internal("risk has a row without a level".into()))?;
         risk_levels.push((
-            (cls[k], ranks[k]),
+            (cls[k], level),
             RiskLevelCount {
                 class: cls[k],
-                level: level_of_rank(ranks[k])?,
+                level,
                 observations: u(obs[k]),
                 users: u(users[k]),
             },
@@ -371,17 +378,20 @@ pub async fn summary_with(
     let b = data::sql(
         session,
         &format!(
-            "WITH r AS (SELECT object_id, CAST(round(t_s * 1000.0) AS BIGINT) AS t_ms, \
+            "WITH r AS (SELECT coalesce(run_key, '') AS run_key, object_id, \
+                               CAST(round(t_s * 1000.0) AS BIGINT) AS t_ms, \
                                {rank} AS rank FROM risk WHERE site = {s}), \
-                  i AS (SELECT object_a, object_b, CAST(round(t_s * 1000.0) AS BIGINT) AS t_ms \
+                  i AS (SELECT coalesce(run_key_a, '') AS run_key_a, object_a, \
+                               coalesce(run_key_b, '') AS run_key_b, object_b, \
+                               CAST(round(t_s * 1000.0) AS BIGINT) AS t_ms \
                         FROM interactions WHERE site = {s}), \
-                  j AS (SELECT i.object_a, i.object_b, \
+                  j AS (SELECT i.run_key_a, i.object_a, i.run_key_b, i.object_b, \
                                CASE WHEN ra.rank IS NULL THEN rb.rank \
                                     WHEN rb.rank IS NULL THEN ra.rank \
                                     WHEN ra.rank >= rb.rank THEN ra.rank ELSE rb.rank END AS rank \
-                        FROM i LEFT JOIN r ra ON ra.object_id = i.object_a AND ra.t_ms = i.t_ms \
-                               LEFT JOIN r rb ON rb.object_id = i.object_b AND rb.t_ms = i.t_ms), \
-                  p AS (SELECT object_a, object_b, max(rank) AS rank FROM j GROUP BY object_a, object_b), \
+                        FROM i LEFT JOIN r ra ON ra.run_key = i.run_key_a AND ra.object_id = i.object_a AND ra.t_ms = i.t_ms \
+                               LEFT JOIN r rb ON rb.run_key = i.run_key_b AND rb.object_id = i.object_b AND rb.t_ms = i.t_ms), \
+                  p AS (SELECT max(rank) AS rank FROM j GROUP BY run_key_a, object_a, run_key_b, object_b), \
                   a AS (SELECT rank, count(*) AS pair_instants FROM j GROUP BY rank), \
                   b AS (SELECT rank, count(*) AS pairs FROM p GROUP BY rank) \
              SELECT a.rank, a.pair_instants, coalesce(b.pairs, 0) AS pairs \
@@ -416,7 +426,7 @@ pub async fn summary_with(
         &format!(
             "SELECT object_a, object_b, class_a, class_b, t_s, ttc_s, distance_m FROM ( \
                SELECT object_a, object_b, class_a, class_b, t_s, ttc_s, distance_m, \
-                      row_number() OVER (PARTITION BY object_a, object_b ORDER BY ttc_s, t_s) AS rn \
+                      row_number() OVER (PARTITION BY run_key_a, object_a, run_key_b, object_b ORDER BY ttc_s, t_s) AS rn \
                FROM interactions WHERE site = {s} AND ttc_s IS NOT NULL) \
              WHERE rn = 1 ORDER BY ttc_s, t_s, object_a, object_b LIMIT {limit}"
         ),
@@ -646,7 +656,9 @@ impl Summary {
         for l in &self.interactions_by_level {
             line(format!(
                 "| {} | {} | {} |",
-                l.level, l.pair_instants, l.pairs
+                level_name(l.level),
+                l.pair_instants,
+                l.pairs
             ));
         }
         line(String::new());
@@ -762,7 +774,7 @@ impl Summary {
                 rows.push(CsvRow {
                     section: "risk_level",
                     class: r.class.to_string(),
-                    level: r.level.clone(),
+                    level: r.level.to_string(),
                     metric,
                     value: v.to_string(),
                     ..CsvRow::default()
@@ -773,7 +785,7 @@ impl Summary {
             for (metric, v) in [("pair_instants", l.pair_instants), ("pairs", l.pairs)] {
                 rows.push(CsvRow {
                     section: "interactions_by_level",
-                    level: l.level.clone(),
+                    level: level_name(l.level).to_owned(),
                     metric,
                     value: v.to_string(),
                     ..CsvRow::default()

@@ -10,6 +10,10 @@ pub enum SchemaError {
     #[error("unknown class {0:?} (expected pedestrian, cyclist, vehicle or heavy_vehicle)")]
     UnknownClass(String),
 
+    /// A risk-level name that is not one of the pyramid's four.
+    #[error("unknown risk level {0:?} (expected none, moderate, high or fatal_injury)")]
+    UnknownRiskLevel(String),
+
     /// A formula parameter key that does not exist.
     #[error("unknown formula parameter {key:?}; known: {known}")]
     UnknownParameter { key: String, known: String },

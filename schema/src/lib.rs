@@ -7,6 +7,7 @@ pub mod error;
 pub mod events;
 pub mod formula;
 pub mod layout;
+pub mod risk_level;
 pub mod site;
 
 pub use class::RoadUserClass;
@@ -16,6 +17,7 @@ pub use events::{
     PointSource, RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
 };
 pub use formula::FormulaParams;
+pub use risk_level::RiskLevel;
 pub use site::{SiteError, SiteGeometry, Zone, ZoneKind};
 
 /// The crate version recorded in every run.

@@ -7,6 +7,7 @@
 //! input twice adds nothing; a Parquet file is listed only after it is fsynced and
 //! renamed into place.
 
+mod baseline;
 mod calibrations;
 mod check;
 pub mod dataset;
@@ -22,6 +23,7 @@ use std::path::{Path, PathBuf};
 use crosswatch_schema::{FormulaParams, ImportedTrack, NewRun, layout};
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
+pub use baseline::raw_sqlite_insert_loop;
 pub use calibrations::CalibrationRecord;
 pub use check::{CheckReport, Problem};
 pub use dataset::{Dataset, DatasetManifest, ManifestFile};

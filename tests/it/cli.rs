@@ -208,7 +208,7 @@ fn bad_requests_fail_clearly() {
         &["derive", "--help"],
         &["query", "--help"],
         &["export", "parquet", "--help"],
-        &["bench", "--help"],
+        &["job", "run", "--help"],
     ] {
         let out = ok(&crosswatch(&store, sub));
         assert!(out.contains("Usage"), "{sub:?}");

@@ -1,6 +1,5 @@
 //! End-to-end tests of the `crosswatch` binary on the shared sample data.
 
-mod bench;
 mod calibrate;
 mod cli;
 mod concurrency;
@@ -8,6 +7,7 @@ mod corrupt;
 mod dataset;
 mod export;
 mod ingest;
+mod layering;
 mod movements;
 mod multicam;
 mod report;

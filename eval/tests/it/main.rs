@@ -1,10 +1,12 @@
 //! Integration tests for crosswatch-eval. Expected values are derived by
 //! hand in the comments of each test.
 
-mod assignment;
 mod clear;
 mod files;
 mod pets;
+mod wildtrack;
+
+use std::path::{Path, PathBuf};
 
 use crosswatch_eval::MotBox;
 
@@ -28,4 +30,20 @@ pub fn assert_close(actual: f64, expected: f64, what: &str) {
         (actual - expected).abs() <= 1e-12,
         "{what}: got {actual}, expected {expected}"
     );
+}
+
+/// A path under the shared data folder beside the repository; panics clearly when missing
+/// (the tests never skip).
+pub fn shared_data(relative: &str) -> PathBuf {
+    let path = Path::new(
+        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+    )
+    .join("../../shared/data")
+    .join(relative);
+    assert!(
+        path.exists(),
+        "missing shared data {}: these tests need the shared data folder beside the repository",
+        path.display()
+    );
+    path
 }

@@ -1,18 +1,13 @@
 //! The real PETS 2009 S2L1 ground truth.
 
-use std::collections::HashSet;
-use std::path::Path;
-
 use crosswatch_eval::{MotBox, evaluate, iou, read_mot, write_mot};
+use std::collections::HashSet;
 
-const PETS_GT: &str = "/work/shared/data/pets2009/gt.txt";
+use crate::shared_data;
 
 fn pets_gt() -> Vec<MotBox> {
-    assert!(
-        Path::new(PETS_GT).is_file(),
-        "PETS 2009 ground truth missing: expected the MOTChallenge file {PETS_GT}"
-    );
-    read_mot(PETS_GT).unwrap_or_else(|e| panic!("cannot read PETS ground truth: {e}"))
+    read_mot(shared_data("pets2009/gt.txt"))
+        .unwrap_or_else(|e| panic!("cannot read PETS ground truth: {e}"))
 }
 
 #[test]

@@ -1,27 +1,9 @@
 //! Synthetic cameras, scenes and images with known ground truth.
 
-use std::path::{Path, PathBuf};
-
 use crosswatch_fusion::{FusionCamera, FusionParams, GrayImage, Observation};
 use crosswatch_geometry::{CameraModel, Distortion, Intrinsics};
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix3, Vector3};
-
-/// A folder under the shared data folder beside the repository; panics clearly when missing
-/// (the tests never skip).
-pub fn shared_data(relative: &str) -> PathBuf {
-    let path = Path::new(
-        &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),
-    )
-    .join("../../shared/data")
-    .join(relative);
-    assert!(
-        path.exists(),
-        "missing shared data {}: these tests need the shared data folder beside the repository",
-        path.display()
-    );
-    path
-}
 
 /// A camera at `centre_m` looking at `target_m` (x right, y down in the image), with the
 /// given lens distortion.

@@ -1,7 +1,6 @@
 //! Integration tests of crosswatch-fusion: synthetic multi-camera scenes with known ground
-//! truth, the ground tracker, and the Wildtrack acceptance figures.
+//! truth, the ground tracker.
 
 mod common;
 mod synthetic;
 mod tracker;
-mod wildtrack;

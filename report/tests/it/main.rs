@@ -15,8 +15,9 @@ mod trajectories;
 use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
+use crosswatch_geometry::Homography;
 use crosswatch_query::Session;
-use crosswatch_report::{ReportError, invert3};
+use crosswatch_report::ReportError;
 use crosswatch_schema::{
     FormulaParams, GroundSample, ImportedTrack, NewRun, RoadUserClass, RunKind,
 };
@@ -325,8 +326,8 @@ pub fn uniform(width: i32, height: i32, bgr: [u8; 3]) -> Mat {
 /// A made-up camera looking at the star from the south: image_from_world.
 pub const STAR_CAMERA: [[f64; 3]; 3] = [[30.0, 2.0, 150.0], [0.0, -25.0, 400.0], [0.0, 0.01, 1.0]];
 
-pub fn star_world_from_image() -> [[f64; 3]; 3] {
-    invert3(&STAR_CAMERA).unwrap()
+pub fn star_world_from_image() -> Homography {
+    Homography::from_rows(STAR_CAMERA).unwrap().inverse()
 }
 
 #[test]

@@ -191,7 +191,8 @@ fn pets_pictures_and_export() {
     // The homography agrees with the ground truth's boxes: the first frame's box
     // bottom centres (gt.txt, frame 1) are where the tracks' first points project.
     let world_from_image = pets_world_from_image();
-    let image_from_world = crosswatch_report::invert3(&world_from_image).unwrap();
+    let world_from_image = crosswatch_geometry::Homography::from_rows(world_from_image).unwrap();
+    let image_from_world = world_from_image.inverse().to_rows();
     let gt = std::fs::read_to_string(shared("pets2009/gt.txt")).unwrap();
     let tracks = pets_tracks();
     let mut errors = Vec::new();
@@ -235,7 +236,7 @@ fn pets_pictures_and_export() {
             &HeatmapOptions {
                 over: Some(CameraView {
                     background: Background::VideoFirstFrame(video.clone()),
-                    world_from_image,
+                    world_from_image: world_from_image.clone(),
                 }),
                 ..Default::default()
             },

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crosswatch_report::{AnnotatedBox, level_bgr, render_video};
+use crosswatch_schema::RiskLevel;
 use opencv::core::{Mat, MatTraitConst, Vec3b};
 use opencv::prelude::VideoCaptureTrait;
 use opencv::videoio::{self, VideoCapture};
@@ -41,23 +42,31 @@ fn boxes_take_their_risk_colour() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("annotated.avi");
     let mut boxes = BTreeMap::new();
-    let b = |l: f64, level: &str| AnnotatedBox {
+    let b = |l: f64, level: RiskLevel| AnnotatedBox {
         left_px: l,
         top_px: 200.0,
         width_px: 60.0,
         height_px: 120.0,
         label: format!("1 {level}"),
-        level: Some(level.to_owned()),
+        level: Some(level),
     };
     boxes.insert(
         3,
-        vec![b(100.0, "high"), b(300.0, "fatal_injury"), b(500.0, "none")],
+        vec![
+            b(100.0, RiskLevel::High),
+            b(300.0, RiskLevel::FatalInjury),
+            b(500.0, RiskLevel::None),
+        ],
     );
     let stats = render_video(&vtest(), &boxes, &out, Some(6)).unwrap();
     assert_eq!((stats.frames, stats.boxes), (6, 3));
     let written = frame(&out, 3);
     let original = frame(&vtest(), 3);
-    for (left, level) in [(100, "high"), (300, "fatal_injury"), (500, "none")] {
+    for (left, level) in [
+        (100, RiskLevel::High),
+        (300, RiskLevel::FatalInjury),
+        (500, RiskLevel::None),
+    ] {
         let got = px(&written, left + 1, 260); // on the left edge, mid-height
         let want = level_bgr(Some(level));
         let err = got

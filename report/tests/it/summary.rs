@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use crosswatch_report::{LEVELS, Summary, summary};
+use crosswatch_report::{Summary, summary};
 
 use crate::*;
 
@@ -164,7 +164,7 @@ fn risk_levels_and_critical_events_match_sql() {
         let r = s
             .risk_levels
             .iter()
-            .find(|r| r.class.to_string() == cls[k] && r.level == lvl[k])
+            .find(|r| r.class.to_string() == cls[k] && r.level.as_str() == lvl[k])
             .unwrap();
         assert_eq!(
             (r.observations, r.users),
@@ -175,7 +175,7 @@ fn risk_levels_and_critical_events_match_sql() {
     let order: Vec<(RoadUserClass, usize)> = s
         .risk_levels
         .iter()
-        .map(|r| (r.class, LEVELS.iter().position(|l| *l == r.level).unwrap()))
+        .map(|r| (r.class, r.level.rank()))
         .collect();
     let mut sorted = order.clone();
     sorted.sort();
@@ -208,7 +208,7 @@ fn risk_levels_and_critical_events_match_sql() {
     let got = s
         .interactions_by_level
         .iter()
-        .find(|l| l.level == "fatal_injury")
+        .find(|l| l.level == Some(crosswatch_schema::RiskLevel::FatalInjury))
         .map_or(0, |l| l.pair_instants);
     assert_eq!(got, fatal as u64);
 

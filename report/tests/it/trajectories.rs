@@ -122,7 +122,9 @@ fn one_class_only_and_over_a_camera_frame() {
             &TrajectoryOptions {
                 over: Some(CameraView {
                     background: Background::Mat(uniform(960, 540, grey)),
-                    world_from_image: crosswatch_report::invert3(&image_from_world).unwrap(),
+                    world_from_image: crosswatch_geometry::Homography::from_rows(image_from_world)
+                        .unwrap()
+                        .inverse(),
                 }),
                 ..Default::default()
             },

@@ -1,50 +1,72 @@
-//! `crosswatch ingest --site site.toml`: every camera of a site in parallel, fused on
-//! the ground plane.
+//! Every camera of a site in parallel, fused on the ground plane.
 //!
-//! - **Per camera** (one named thread each): decode → detect → track, exactly as
-//!   `crosswatch ingest` does for one camera (same pipeline, same run parameters, so
-//!   the per-camera run is the very run a single-camera ingest of that video would
-//!   log; an already completed one is reused, not duplicated).
+//! - **Per camera** (one named thread each): decode → detect → track, exactly as a
+//!   one-camera ingest does (same pipeline, same run parameters, so the per-camera
+//!   run is the very run a single-camera ingest of that video would log; an already
+//!   completed one is reused, not duplicated).
 //! - **Alignment**: a frame's site time is its video time + the camera's
 //!   `time_offset_s`. The main thread repeatedly takes the earliest pending frame over
 //!   all cameras and groups with it every camera's pending frame within half a frame
 //!   period. A camera that has ended or dropped a frame is simply absent from a group:
 //!   nobody waits for it.
 //! - **Frame rates**: all videos must have the same frame rate (after each camera
-//!   file's `fps` override), or the command refuses them, naming both — unless `--fps R`
-//!   decimates every camera to about R frames per second; then frames are grouped with
-//!   the tolerance of half a period of R.
+//!   file's `fps` override), or the job refuses them, naming both — unless a target
+//!   frame rate decimates every camera to about that rate; then frames are grouped
+//!   with the tolerance of half its period.
 //! - **Fusion**: per group, the cameras' track boxes become observations for
 //!   `crosswatch_fusion::fuse_frame` (with the grey frames for its template search),
 //!   whose ground points feed one `GroundTracker`. The fused run (kind `ingest_video`,
 //!   camera NULL) logs the fused objects, their world points (sigma 1 when several
 //!   cameras saw the object, cameras = their ids; points the tracker only predicted
-//!   through a miss are logged with sigma 0 and no camera, only between two observations) and which per-camera track
-//!   is part of which fused object. `positions` then takes the fused run's points in
-//!   place of its inputs' single-view points.
+//!   through a miss are logged with sigma 0 and no camera, only between two
+//!   observations) and which per-camera track is part of which fused object.
+//!   `positions` then takes the fused run's points in place of its inputs'
+//!   single-view points.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 use std::sync::mpsc::{Receiver, sync_channel};
 
-use anyhow::{Context, Result, bail};
 use crosswatch_fusion::{
     FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker, Observation,
     TrackerParams, fuse_frame,
 };
-use crosswatch_geometry::{LoggedCalibration, SiteCameras};
+use crosswatch_geometry::{CameraFile, LoggedCalibration, SiteCameras};
 use crosswatch_ingest::decode::DecodedStream;
-use crosswatch_ingest::detect::Detector;
 use crosswatch_ingest::pipeline::{FrameOutput, Pipeline};
-use crosswatch_schema::{NewRun, RunKind, SOFTWARE_VERSION, VideoBatch, WorldPointEvent, layout};
+use crosswatch_schema::{
+    NewRun, RoadUserClass, RunKind, SOFTWARE_VERSION, VideoBatch, WorldPointEvent, layout,
+};
 use crosswatch_store::{
     AppendOutcome, FusedMember, FusedObject, FusionInput, RunOutcome, RunState, Store,
 };
-use indicatif::{ProgressBar, ProgressStyle};
-use opencv::core::{Mat, MatTraitConst, MatTraitConstManual};
-use opencv::imgproc;
+use serde::Serialize;
 
-use crate::ingest_cmd::{IngestArgs, add_frame, file_sha256};
+use crate::camera_ingest::{IngestOptions, VideoRunParams, add_frame, error_chain, params_json};
+use crate::error::{Context, OrchestrateError, Result, invalid};
+use crate::progress::Progress;
+use crate::store_config::StoreConfig;
+
+/// What one camera of a site ingest logged.
+#[derive(Debug, Clone, Serialize)]
+pub struct CameraSummary {
+    pub camera: String,
+    pub run_id: i64,
+    pub frames: u64,
+    pub track_points: u64,
+    pub world_points: u64,
+}
+
+/// What a site ingest logged: the fused run and each camera's run.
+#[derive(Debug, Clone, Serialize)]
+pub struct SiteIngestSummary {
+    pub fused_run_id: i64,
+    /// false: the fused run was already in the log (nothing added).
+    pub added: bool,
+    pub fused_objects: usize,
+    pub fused_world_points: u64,
+    pub cameras: Vec<CameraSummary>,
+}
 
 /// A processed frame of one camera, with its grey picture for the template search.
 struct CameraFrame {
@@ -61,7 +83,7 @@ struct CameraRun {
     calibration_id: i64,
     start_unix_s: f64,
     time_offset_s: f64,
-    camera: crosswatch_geometry::CameraFile,
+    camera: CameraFile,
     batch: VideoBatch,
     batch_frames: usize,
     frames: u64,
@@ -73,42 +95,40 @@ struct CameraRun {
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
-fn grey_bytes(image: &Mat) -> Result<Vec<u8>> {
-    let mut grey = Mat::default();
-    imgproc::cvt_color_def(image, &mut grey, imgproc::COLOR_BGR2GRAY)?;
-    let grey = if grey.is_continuous() {
-        grey
-    } else {
-        grey.try_clone()?
-    };
-    Ok(grey.data_bytes()?.to_vec())
+/// The fused run's parameters (its identity, with its inputs' event digests).
+#[derive(Debug, Serialize)]
+struct FusedRunParams<'a> {
+    camera_runs: Vec<String>,
+    reference_camera: &'a str,
+    time_offsets_s: Vec<f64>,
+    fusion: &'a FusionParams,
+    tracker: &'a TrackerParams,
+    start_unix_s: f64,
 }
 
-pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
-    let site_path = args
-        .site
-        .as_deref()
-        .context("give a video and --camera, or --site")?;
+/// Ingests every camera of the site file `site_path` and fuses them.
+pub fn ingest_site(
+    config: &StoreConfig,
+    site_path: &Path,
+    options: &IngestOptions,
+    progress: &dyn Progress,
+) -> Result<SiteIngestSummary> {
     let site = SiteCameras::load(site_path)?;
     layout::validate_site_name(&site.site)
         .with_context(|| format!("{}: site", site_path.display()))?;
-    let start_unix_s = crate::ingest_cmd::checked_start_unix_s(args)?;
-    if args.model.is_some() && !args.motion_only && args.ort_lib.is_none() {
-        bail!("--ort-lib (or CROSSWATCH_ORT_LIB) is needed to run the ONNX detector");
+    if options.batch_frames == 0 {
+        return invalid("--batch-frames must be at least 1");
     }
-    let model_sha256 = match (&args.model, args.motion_only) {
-        (Some(model), false) => Some(file_sha256(model)?),
-        _ => None,
-    };
+    let model_sha256 = options.detector.model_sha256()?;
 
     // Open every video before anything is logged, and check sizes and frame rates.
     let mut streams = Vec::new();
     for cam in &site.cameras {
-        let params = crate::ingest_cmd::pipeline_params(args, cam.camera.fps_override)?;
+        let params = options.pipeline_params(cam.camera.fps_override)?;
         let stream = DecodedStream::spawn(&cam.video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
         if (stream.width_px(), stream.height_px()) != (cam.camera.width_px, cam.camera.height_px) {
-            bail!(
+            return invalid(format!(
                 "{}: frames are {}×{} px but {} says {}×{}",
                 cam.video.display(),
                 stream.width_px(),
@@ -116,15 +136,15 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                 cam.camera.path.display(),
                 cam.camera.width_px,
                 cam.camera.height_px
-            );
+            ));
         }
         streams.push((stream, params));
     }
     let first_fps = streams[0].0.source_fps();
-    if args.fps.is_none() {
+    if options.fps.is_none() {
         for (i, (s, _)) in streams.iter().enumerate().skip(1) {
             if (s.source_fps() - first_fps).abs() > 1e-3 * first_fps {
-                bail!(
+                return invalid(format!(
                     "{}: cameras {:?} ({}) and {:?} ({}) have different frame rates ({first_fps} and {} fps); \
                      give --fps R to decimate every camera to about R fps and align by timestamp",
                     site_path.display(),
@@ -133,51 +153,34 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                     site.cameras[i].id,
                     site.cameras[i].video.display(),
                     s.source_fps()
-                );
+                ));
             }
         }
     }
-    let common_fps = args.fps.map_or(first_fps, |f| f.min(first_fps));
+    let common_fps = options.fps.map_or(first_fps, |f| f.min(first_fps));
     let tolerance_s = 0.5 / common_fps;
 
-    let mut store =
-        Store::open(store_dir).with_context(|| format!("opening store {}", store_dir.display()))?;
+    let mut store = config.open()?;
     let mut cameras: Vec<CameraRun> = Vec::new();
-    let bar = ProgressBar::new(
+    progress.set_total(Some(
         streams
             .iter()
             .map(|(s, _)| s.frame_count().unwrap_or(0))
             .sum::<u64>(),
-    );
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} ingesting {msg} [{bar:25}] {pos}/{len} frames {per_sec}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(format!("{} cameras", site.cameras.len()));
+    ));
+    progress.message(&format!("{} cameras", site.cameras.len()));
     for (cam, (stream, params)) in site.cameras.iter().zip(streams) {
         let calibration_json = LoggedCalibration::from_camera_file(&cam.camera)?.to_json();
         let (calibration, _) = store.append_calibration(&site.site, &cam.id, &calibration_json)?;
-        let cam_start_unix_s = start_unix_s + cam.time_offset_s;
-        // The same parameters as `crosswatch ingest VIDEO --camera FILE`: the same run.
-        let run_params = serde_json::json!({
-            "pipeline": params,
-            "model_sha256": model_sha256,
-            "calibration_id": calibration.calibration_id,
-            "start_unix_s": cam_start_unix_s,
-            "max_frames": args.max_frames,
-        });
-        let run = NewRun {
-            kind: RunKind::IngestVideo,
-            site: site.site.clone(),
-            camera: Some(cam.id.clone()),
-            source_path: cam.video.display().to_string(),
-            content_sha256: file_sha256(&cam.video)?,
-            params_json: run_params.to_string(),
-            software_version: SOFTWARE_VERSION.to_owned(),
-        };
+        let cam_start_unix_s = options.start_unix_s + cam.time_offset_s;
+        let run = VideoRunParams {
+            pipeline: &params,
+            model_sha256: model_sha256.as_deref(),
+            calibration_id: calibration.calibration_id,
+            start_unix_s: cam_start_unix_s,
+            max_frames: options.max_frames,
+        }
+        .run(&site.site, &cam.id, &cam.video)?;
         let (run_id, resume_after) = match store.begin_run(&run)? {
             RunState::Completed { run_id } => (run_id, None),
             RunState::New { run_id } => (run_id, Some(None)),
@@ -187,15 +190,9 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                 ..
             } => (run_id, Some(last_frame_index)),
         };
-        let detector: Option<Box<dyn Detector + Send>> =
-            match (&args.model, args.motion_only, &args.ort_lib) {
-                (Some(model), false, Some(ort_lib)) => {
-                    Some(Box::new(params.yolox_detector(ort_lib, model)?))
-                }
-                _ => None,
-            };
+        let detector = options.detector.build(&params)?;
         let (sender, receiver) = sync_channel::<Result<CameraFrame>>(4);
-        let max_frames = args.max_frames;
+        let max_frames = options.max_frames;
         let mut stream = stream;
         let thread = std::thread::Builder::new()
             .name(format!("camera:{}", cam.id))
@@ -209,7 +206,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                         }
                         let out = pipeline.process(&frame)?;
                         processed += 1;
-                        let grey = grey_bytes(&frame.image)?;
+                        let grey = frame.grey_bytes()?;
                         if sender.send(Ok(CameraFrame { out, grey })).is_err() {
                             return Ok(()); // the main thread stopped
                         }
@@ -220,7 +217,12 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
                     let _ = sender.send(Err(e));
                 }
             })
-            .with_context(|| format!("starting the thread of camera {:?}", cam.id))?;
+            .map_err(|e| {
+                OrchestrateError::Internal(format!(
+                    "starting the thread of camera {:?}: {e}",
+                    cam.id
+                ))
+            })?;
         cameras.push(CameraRun {
             id: cam.id.clone(),
             run_id,
@@ -230,7 +232,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             time_offset_s: cam.time_offset_s,
             camera: cam.camera.clone(),
             batch: VideoBatch::default(),
-            batch_frames: args.batch_frames,
+            batch_frames: options.batch_frames,
             frames: 0,
             receiver: Some(receiver),
             pending: None,
@@ -256,7 +258,8 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
         classify_by_size: model_sha256.is_none(),
         ..FusionParams::default()
     };
-    let mut tracker = GroundTracker::new(TrackerParams::default());
+    let tracker_params = TrackerParams::default();
+    let mut tracker = GroundTracker::new(tracker_params.clone());
     let mut fused: Vec<FusedTrackPoint> = Vec::new();
 
     let outcome: Result<()> = (|| {
@@ -279,7 +282,9 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             let mut observations = Vec::new();
             for &i in &group {
                 let c = &mut cameras[i];
-                let frame = c.pending.take().context("a grouped camera has a frame")?;
+                let frame = c.pending.take().ok_or_else(|| {
+                    OrchestrateError::Internal("a grouped camera has no frame".into())
+                })?;
                 for p in &frame.out.track_points {
                     observations.push(Observation {
                         camera: i,
@@ -311,14 +316,14 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
             )
             .with_context(|| format!("fusing the frames at t = {t_min:.3} s"))?;
             fused.extend(tracker.update(t_min, &points));
-            bar.inc(group.len() as u64);
+            progress.advance(group.len() as u64);
             for &i in &group {
                 refill(&mut cameras[i])?;
             }
         }
         Ok(())
     })();
-    bar.finish_and_clear();
+    progress.finish();
     // Stop the camera threads (dropping the receivers ends their sends).
     for c in &mut cameras {
         c.receiver = None;
@@ -335,7 +340,7 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     if let Err(e) = outcome {
         for c in &cameras {
             if c.resume_after.is_some() {
-                store.finish_run(c.run_id, RunOutcome::Failed, &format!("{e:#}"))?;
+                store.finish_run(c.run_id, RunOutcome::Failed, &error_chain(&e))?;
             }
         }
         store.seal()?;
@@ -354,17 +359,20 @@ pub fn run(store_dir: &Path, args: &IngestArgs) -> Result<()> {
     tracker.smooth(&mut fused);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
-    let fused_run = append_fused(
-        &mut store,
-        &site,
-        site_path,
-        &cameras,
-        start_unix_s,
-        &fused,
-        &fusion_params,
-    )?;
+    let params = FusedRunParams {
+        camera_runs: cameras
+            .iter()
+            .map(|c| format!("{}:{}", c.id, c.run_id))
+            .collect(),
+        reference_camera: &site.cameras[site.reference].id,
+        time_offsets_s: cameras.iter().map(|c| c.time_offset_s).collect(),
+        fusion: &fusion_params,
+        tracker: &tracker_params,
+        start_unix_s: options.start_unix_s,
+    };
+    let fused_run = append_fused(&mut store, &site, site_path, &cameras, &params, &fused)?;
     store.seal()?;
-    report(args, &store, &cameras, fused_run)
+    summary(&store, &cameras, fused_run)
 }
 
 /// Receives the camera's next frame (None when its thread has ended).
@@ -406,13 +414,12 @@ fn append_fused(
     site: &SiteCameras,
     site_path: &Path,
     cameras: &[CameraRun],
-    start_unix_s: f64,
+    params: &FusedRunParams<'_>,
     fused: &[FusedTrackPoint],
-    fusion_params: &FusionParams,
 ) -> Result<AppendOutcome> {
-    // Class of a fused object: the most frequent over its points.
-    let mut classes: BTreeMap<u64, HashMap<&'static str, u64>> = BTreeMap::new();
-    let mut class_of: HashMap<&'static str, crosswatch_schema::RoadUserClass> = HashMap::new();
+    // Class of a fused object: the most frequent over its points (ties: the name
+    // first in alphabetical order).
+    let mut classes: BTreeMap<u64, BTreeMap<RoadUserClass, u64>> = BTreeMap::new();
     let mut members: BTreeMap<(u64, usize, u64), (f64, f64, u64)> = BTreeMap::new();
     // Predictions bridge a miss only when the object is seen again: the predicted tail
     // after an object's last observation (a track coasting before it is dropped) is not
@@ -430,10 +437,9 @@ fn append_fused(
         *classes
             .entry(p.fused_id)
             .or_default()
-            .entry(p.class.as_str())
+            .entry(p.class)
             .or_default() += 1;
-        class_of.insert(p.class.as_str(), p.class);
-        let t_s = start_unix_s + p.t_s;
+        let t_s = params.start_unix_s + p.t_s;
         let ids: BTreeSet<&str> = if p.predicted {
             BTreeSet::new()
         } else {
@@ -465,13 +471,13 @@ fn append_fused(
     let objects: Vec<FusedObject> = classes
         .iter()
         .map(|(id, counts)| {
-            let (name, _) = counts
+            let (&class, _) = counts
                 .iter()
-                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
+                .max_by(|a, b| a.1.cmp(b.1).then(b.0.as_str().cmp(a.0.as_str())))
                 .expect("an object has points");
             FusedObject {
                 track_id: id.to_string(),
-                class: class_of[name],
+                class,
             }
         })
         .collect();
@@ -498,18 +504,6 @@ fn append_fused(
             is_reference: i == site.reference,
         })
         .collect();
-    let run_keys: Vec<String> = cameras
-        .iter()
-        .map(|c| format!("{}:{}", c.id, c.run_id))
-        .collect();
-    let params = serde_json::json!({
-        "camera_runs": run_keys,
-        "reference_camera": site.cameras[site.reference].id,
-        "time_offsets_s": cameras.iter().map(|c| c.time_offset_s).collect::<Vec<_>>(),
-        "fusion": format!("{fusion_params:?}"),
-        "tracker": format!("{:?}", TrackerParams::default()),
-        "start_unix_s": start_unix_s,
-    });
     let content: String = cameras
         .iter()
         .map(|c| store.run_digest(c.run_id).map(|d| d.sha256))
@@ -521,18 +515,17 @@ fn append_fused(
         camera: None,
         source_path: site_path.display().to_string(),
         content_sha256: crosswatch_schema::sha256_hex(content.as_bytes()),
-        params_json: params.to_string(),
+        params_json: params_json(params)?,
         software_version: SOFTWARE_VERSION.to_owned(),
     };
     Ok(store.append_fused_run(&run, &inputs, &objects, &points, &members)?)
 }
 
-fn report(
-    args: &IngestArgs,
+fn summary(
     store: &Store,
     cameras: &[CameraRun],
     fused: AppendOutcome,
-) -> Result<()> {
+) -> Result<SiteIngestSummary> {
     let (fused_run_id, added) = match fused {
         AppendOutcome::Added { run_id, .. } => (run_id, true),
         AppendOutcome::AlreadyPresent { run_id } => (run_id, false),
@@ -541,41 +534,25 @@ fn report(
     let mut per_camera = Vec::new();
     for c in cameras {
         let d = store.run_digest(c.run_id)?;
-        if !args.json {
-            println!(
-                "camera {}: run {}: {} frames, {} track points, {} world points",
-                c.id, c.run_id, d.frames, d.track_points, d.world_points
-            );
-        }
-        per_camera.push(serde_json::json!({
-            "camera": c.id, "run_id": c.run_id, "frames": d.frames,
-            "track_points": d.track_points, "world_points": d.world_points,
-        }));
+        per_camera.push(CameraSummary {
+            camera: c.id.clone(),
+            run_id: c.run_id,
+            frames: d.frames,
+            track_points: d.track_points,
+            world_points: d.world_points,
+        });
     }
-    let objects = store
+    let fused_objects = store
         .world_points_of_run(fused_run_id)?
         .iter()
         .map(|p| p.object_id)
         .collect::<BTreeSet<_>>()
         .len();
-    if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "fused_run_id": fused_run_id, "added": added, "fused_objects": objects,
-                "fused_world_points": fused_digest.world_points, "cameras": per_camera,
-            })
-        );
-    } else {
-        println!(
-            "fused: run {fused_run_id} {}: {objects} objects, {} world points",
-            if added {
-                "ingested"
-            } else {
-                "already in the log: nothing added"
-            },
-            fused_digest.world_points
-        );
-    }
-    Ok(())
+    Ok(SiteIngestSummary {
+        fused_run_id,
+        added,
+        fused_objects,
+        fused_world_points: fused_digest.world_points,
+        cameras: per_camera,
+    })
 }

@@ -1,4 +1,4 @@
-//! `crosswatch bench --quick` end to end: it runs, prints the ratios and keeps a JSON
+//! `crosswatch-bench derive --quick` end to end: it runs, prints the ratios and keeps a JSON
 //! record with every field. Timings are not asserted; consistency is.
 
 use std::process::Command;
@@ -10,17 +10,30 @@ fn quick_bench_writes_a_complete_record() {
     });
     let dir = tempfile::tempdir().unwrap();
     let results = dir.path().join("results");
-    let out = Command::new(env!("CARGO_BIN_EXE_crosswatch"))
-        .args(["bench", "--quick", "--results"])
+    let exe = std::path::Path::new(env!("CARGO_BIN_EXE_crosswatch-bench"));
+    // The planner's cold query starts the product binary, built beside this one.
+    let crosswatch = exe.with_file_name("crosswatch");
+    assert!(
+        crosswatch.is_file(),
+        "{} is missing: build the workspace (`cargo nextest run --workspace`)",
+        crosswatch.display()
+    );
+    let out = Command::new(exe)
+        .args(["derive", "--quick", "--results"])
         .arg(&results)
         .arg("--python")
         .arg(&python)
+        .arg("--crosswatch")
+        .arg(&crosswatch)
         .current_dir(
-            std::env::var_os("CARGO_MANIFEST_DIR")
-                .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+            std::path::Path::new(
+                &std::env::var_os("CARGO_MANIFEST_DIR")
+                    .expect("cargo and nextest set CARGO_MANIFEST_DIR"),
+            )
+            .join(".."),
         )
         .output()
-        .expect("the crosswatch binary runs");
+        .expect("the benchmark binary runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -65,6 +78,7 @@ fn quick_bench_writes_a_complete_record() {
         "instant_pairs_examined_vs_brute_force",
         "unix_time_s",
         "cores",
+        "peak_rss_mib",
     ] {
         number(&v, key);
     }

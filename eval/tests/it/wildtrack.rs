@@ -1,8 +1,8 @@
 //! Wildtrack acceptance: the annotated boxes of the seven real views, fused by geometry.
 
-use crosswatch_fusion::wildtrack::{evaluate_wildtrack, wildtrack_params};
+use crosswatch_eval::wildtrack::{evaluate_wildtrack, wildtrack_params};
 
-use crate::common::shared_data;
+use crate::shared_data;
 
 #[test]
 fn wildtrack_boxes_fuse_to_the_annotated_positions() {

@@ -3,12 +3,23 @@
 //! mapped with, the run's decision points are re-projected and appended as world
 //! points of that calibration (the old ones stay). No video is touched.
 
-use anyhow::{Context, Result};
 use crosswatch_geometry::LoggedCalibration;
 use crosswatch_store::Store;
 
-/// (run id, calibration version, points appended) for each run re-projected.
-pub fn refresh(store: &mut Store) -> Result<Vec<(i64, i64, u64)>> {
+use crate::error::{Context, Result};
+
+/// One run re-projected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Reprojected {
+    pub run_id: i64,
+    /// The calibration version the run's points were mapped with.
+    pub calibration_version: i64,
+    pub world_points: u64,
+}
+
+/// Re-projects every video run whose camera has a newer calibration than its world
+/// points, and seals what it appended.
+pub fn refresh(store: &mut Store) -> Result<Vec<Reprojected>> {
     let mut done = Vec::new();
     for (run_id, site, camera) in store.video_runs()? {
         let Some(newest) = store.calibrations(&site, &camera)?.pop() else {
@@ -41,7 +52,11 @@ pub fn refresh(store: &mut Store) -> Result<Vec<(i64, i64, u64)>> {
             &camera,
             &points,
         )?;
-        done.push((run_id, newest.version, n));
+        done.push(Reprojected {
+            run_id,
+            calibration_version: newest.version,
+            world_points: n,
+        });
     }
     if !done.is_empty() {
         store.seal()?;

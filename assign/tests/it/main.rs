@@ -1,6 +1,6 @@
 //! The Hungarian solver on its own.
 
-use crosswatch_eval::min_cost_assignment;
+use crosswatch_assign::min_cost_assignment;
 
 fn solve(cost: &[Vec<Option<f64>>]) -> Vec<(usize, usize)> {
     let cols = cost.first().map_or(0, Vec::len);

@@ -17,8 +17,9 @@ use crosswatch_geometry::{
 use crosswatch_schema::RoadUserClass;
 use serde_json::Value;
 
-use crate::error::{FusionError, Result};
-use crate::{FusionCamera, FusionParams, Observation, fuse_frame};
+use crosswatch_fusion::{FusionCamera, FusionParams, Observation, fuse_frame};
+
+use crate::error::{EvalError, Result};
 
 /// Width and height of the Wildtrack images, pixels.
 pub const WILDTRACK_IMAGE_SIZE_PX: [u32; 2] = [1920, 1080];
@@ -47,13 +48,13 @@ pub fn wildtrack_fusion_cameras(calibrations_dir: &Path) -> Result<Vec<FusionCam
         .iter()
         .map(|name| {
             let model = load_wildtrack_camera(calibrations_dir, name, WildtrackIntrinsics::Zero)
-                .map_err(|source| FusionError::Geometry {
+                .map_err(|source| EvalError::Geometry {
                     camera_id: name.to_string(),
                     what: format!(
                         "loading its calibration from {}",
                         calibrations_dir.display()
                     ),
-                    source,
+                    source: Box::new(source),
                 })?;
             Ok(FusionCamera {
                 camera_id: name.to_string(),
@@ -68,7 +69,7 @@ pub fn wildtrack_fusion_cameras(calibrations_dir: &Path) -> Result<Vec<FusionCam
 pub fn load_wildtrack_annotations(annotations_dir: &Path) -> Result<Vec<WildtrackFrame>> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |source| FusionError::Io { path, source }
+        move |source| EvalError::Io { path, source }
     };
     let mut files: Vec<PathBuf> = std::fs::read_dir(annotations_dir)
         .map_err(io(annotations_dir))?
@@ -79,7 +80,7 @@ pub fn load_wildtrack_annotations(annotations_dir: &Path) -> Result<Vec<Wildtrac
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(FusionError::InvalidFile {
+        return Err(EvalError::InvalidFile {
             path: annotations_dir.to_path_buf(),
             problem: "no .json annotation files".into(),
         });
@@ -88,11 +89,11 @@ pub fn load_wildtrack_annotations(annotations_dir: &Path) -> Result<Vec<Wildtrac
 }
 
 fn read_frame(path: &Path) -> Result<WildtrackFrame> {
-    let invalid = |problem: String| FusionError::InvalidFile {
+    let invalid = |problem: String| EvalError::InvalidFile {
         path: path.to_path_buf(),
         problem,
     };
-    let text = std::fs::read_to_string(path).map_err(|source| FusionError::Io {
+    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
         path: path.to_path_buf(),
         source,
     })?;
@@ -161,7 +162,7 @@ fn read_frame(path: &Path) -> Result<WildtrackFrame> {
 }
 
 /// The figures of one evaluation (see [`evaluate_wildtrack`]).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct WildtrackReport {
     pub frames: usize,
     /// Annotated persons over all frames (person-frames) seen in at least one view.
@@ -296,8 +297,11 @@ pub fn evaluate_wildtrack(dataset_dir: &Path, params: &FusionParams) -> Result<W
                 single_m.push(distance(g, frame.persons[p].ground_m));
             }
         }
-        let fused = fuse_frame(&cameras, &observations, None, params).map_err(|e| {
-            FusionError::invalid_input(format!("Wildtrack frame {}", frame.file), e.to_string())
+        let fused = fuse_frame(&cameras, &observations, None, params).map_err(|source| {
+            EvalError::Fusion {
+                what: format!("Wildtrack frame {}", frame.file),
+                source: Box::new(source),
+            }
         })?;
         report.fused_points += fused.len();
         let mut fused_of_person: Vec<Vec<usize>> = vec![Vec::new(); frame.persons.len()];
@@ -323,7 +327,7 @@ pub fn evaluate_wildtrack(dataset_dir: &Path, params: &FusionParams) -> Result<W
                 .find(|(q, n)| *n == best && *q == seed_person)
                 .or_else(|| counts.iter().find(|(_, n)| *n == best))
                 .map(|(q, _)| *q)
-                .ok_or_else(|| FusionError::Internal("a fused point without members".into()))?;
+                .ok_or_else(|| EvalError::Internal("a fused point without members".into()))?;
             errors_m.push(distance(point.ground_m, frame.persons[majority].ground_m));
             if counts.len() == 1 {
                 pure += 1;

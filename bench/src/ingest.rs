@@ -1,4 +1,4 @@
-//! `crosswatch bench --ingest VIDEO`: where ingest time goes, as ratios to decoding
+//! `crosswatch-bench ingest VIDEO`: where ingest time goes, as ratios to decoding
 //! alone, measured in one run on the same video; per-stage times of each pipeline
 //! configuration; plus peak RSS.
 //!
@@ -19,14 +19,6 @@ fn frames(video: &Path, n: usize) -> Result<Vec<Frame>> {
         .take(n)
         .collect::<Result<Vec<_>, _>>()
         .map_err(Into::into)
-}
-
-/// Peak resident set size of this process, from /proc (kB → MiB).
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
 }
 
 /// CPU time (user + system) of this process and of the calling thread so far, seconds,
@@ -306,7 +298,7 @@ pub fn run(
         stages: None,
         cpu_ms: None,
     });
-    let rss = peak_rss_mib();
+    let rss = crate::record::peak_rss_mib();
     let k4_row = rows.iter().find(|r| r.name == "pipeline k = 4");
     let k4 = k4_row.map_or(0.0, |r| r.fps);
     // The same ratio from CPU times, for a machine whose 2 cores are not shared: decoding
@@ -320,8 +312,8 @@ pub fn run(
 
     let result = serde_json::json!({
         "software_version": crosswatch_schema::SOFTWARE_VERSION,
-        "build_profile": crate::bench::BUILD_PROFILE,
-        "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
+        "build_profile": crate::record::BUILD_PROFILE,
+        "unix_time_s": crate::record::unix_time_s()?,
         "video": video.display().to_string(),
         "frames": frames.len(),
         "stages": rows.iter().map(|r| serde_json::json!({
@@ -339,10 +331,7 @@ pub fn run(
         "k4_target_ratio": 0.12,
         "peak_rss_mib": rss,
     });
-    std::fs::create_dir_all(results).with_context(|| format!("creating {}", results.display()))?;
-    let record = results.join(format!("bench-ingest-{}.json", result["unix_time_s"]));
-    std::fs::write(&record, serde_json::to_string_pretty(&result)?)
-        .with_context(|| format!("writing {}", record.display()))?;
+    let record = crate::record::write(results, "bench-ingest", &result)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&result)?);
         return Ok(());

@@ -1,7 +1,7 @@
-//! `crosswatch bench`: on generated scenes of one or more sizes, the log's append rate
+//! `crosswatch-bench derive`: on generated scenes of one or more sizes, the log's append rate
 //! next to a raw SQLite insert loop, sealing, and derive per view; the planner query
-//! over 30 simulated days cold and hot (`bench_planner.rs`); the speeds view's SQL
-//! against DuckDB on the same Parquet (`bench_duckdb.rs`). Prints a table and the
+//! over 30 simulated days cold and hot (`planner.rs`); the speeds view's SQL
+//! against DuckDB on the same Parquet (`duckdb.rs`). Prints a table and the
 //! ratios and keeps a JSON record under `bench/results/`. Nothing here is asserted.
 
 use std::path::{Path, PathBuf};
@@ -16,17 +16,10 @@ use crosswatch_store::Store;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-/// The build the figures come from: `release` is the one to compare with targets
-/// (`scripts/bench.sh` builds it); the test build's `debug` profile keeps overflow
-/// and debug checks.
-pub const BUILD_PROFILE: &str = if cfg!(debug_assertions) {
-    "debug"
-} else {
-    "release"
-};
+use crate::record::BUILD_PROFILE;
 
 #[derive(Args, Debug)]
-pub struct BenchArgs {
+pub struct DeriveBenchArgs {
     /// Positions in the generated scenes: one or more sizes, comma-separated. The
     /// DuckDB comparison runs on the last.
     #[arg(long, value_delimiter = ',', default_values_t = [1_000_000usize, 10_000_000])]
@@ -41,7 +34,7 @@ pub struct BenchArgs {
     #[arg(long, env = "CROSSWATCH_PYTHON")]
     python: Option<PathBuf>,
     /// The DuckDB side of the speeds comparison.
-    #[arg(long, default_value = crate::bench_duckdb::SCRIPT)]
+    #[arg(long, default_value = crate::duckdb::SCRIPT)]
     duckdb_script: PathBuf,
     /// Print the result as JSON instead of a table.
     #[arg(long)]
@@ -52,23 +45,14 @@ pub struct BenchArgs {
     /// Seed of the generated scene.
     #[arg(long, default_value_t = 7)]
     seed: u64,
-    /// Benchmark video ingest on this video instead (decode-only vs detect vs the full
-    /// pipeline at k = 1, 4, 8, and two parallel streams at k = 4).
-    #[arg(long)]
-    ingest: Option<PathBuf>,
-    /// The ONNX detector for the ingest benchmark.
-    #[arg(long, env = "CROSSWATCH_MODEL")]
-    model: Option<PathBuf>,
-    /// ONNX Runtime's shared library for the ingest benchmark.
-    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
-    ort_lib: Option<PathBuf>,
     /// Keep the generated scenes' stores in this folder (for profiling `crosswatch
     /// derive` on them) instead of a temporary folder that is removed.
     #[arg(long)]
     keep_stores: Option<PathBuf>,
-    /// Frames per ingest measurement.
-    #[arg(long, default_value_t = 300)]
-    frames: usize,
+    /// The `crosswatch` binary whose start-up the planner's cold query measures
+    /// (default: the one beside this benchmark's binary).
+    #[arg(long)]
+    crosswatch: Option<PathBuf>,
 }
 
 /// A scene of straight-line road users crossing a 120 × 120 m area at 10 Hz,
@@ -181,13 +165,13 @@ impl SizeResult {
     }
 }
 
-/// Generates a scene of `positions`, appends it through the log and a raw loop,
 /// Writes every file system's dirty pages out (`sync`), so that a measured step
 /// does not pay for the writeback of the steps before it. Best effort.
 fn flush_filesystems() {
     let _ = std::process::Command::new("sync").status();
 }
 
+/// Generates a scene of `positions`, appends it through the log and a raw loop,
 /// seals and derives it. The store stays in `dir` for the comparisons.
 fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, Store)> {
     let tracks = generate_scene(positions, 60, seed);
@@ -209,7 +193,16 @@ fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, 
     let seal_s = t.elapsed().as_secs_f64();
 
     // The same rows through a bare rusqlite loop: one transaction, one prepared insert.
-    let raw_s = raw_sqlite_insert(&dir.join("raw.sqlite"), &tracks)?;
+    let raw_s = crosswatch_store::raw_sqlite_insert_loop(
+        &dir.join("raw.sqlite"),
+        tracks.iter().enumerate().flat_map(|(k, track)| {
+            track
+                .points
+                .iter()
+                .map(move |p| (k as i64, p.t_s, p.x_m, p.y_m))
+        }),
+    )?
+    .as_secs_f64();
     let _ = std::fs::remove_file(dir.join("raw.sqlite"));
     let brute_pairs = brute_force_pairs(&tracks);
     let n_tracks = tracks.len();
@@ -243,24 +236,7 @@ fn measure_size(dir: &Path, positions: usize, seed: u64) -> Result<(SizeResult, 
     ))
 }
 
-/// The 1-, 5- and 15-minute load averages, when the system reports them.
-fn load_average() -> Option<[f64; 3]> {
-    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
-    let mut it = text.split_whitespace().map(|v| v.parse::<f64>().ok());
-    Some([it.next()??, it.next()??, it.next()??])
-}
-
-pub fn run(args: &BenchArgs) -> Result<()> {
-    if let Some(video) = &args.ingest {
-        return crate::bench_ingest::run(
-            video,
-            args.model.as_deref(),
-            args.ort_lib.as_deref(),
-            args.frames,
-            args.json,
-            &args.results,
-        );
-    }
+pub fn run(args: &DeriveBenchArgs) -> Result<()> {
     let sizes = if args.quick {
         vec![100_000]
     } else {
@@ -271,7 +247,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     } else {
         args.planner_positions
     };
-    let load_before = load_average();
+    let crosswatch = match &args.crosswatch {
+        Some(path) => path.clone(),
+        None => std::env::current_exe()
+            .context("finding this benchmark's binary")?
+            .with_file_name("crosswatch"),
+    };
+    let load_before = crate::record::load_average();
     let dir = match &args.keep_stores {
         Some(d) => {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
@@ -289,7 +271,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         // The engines' comparison on the largest scene.
         if k + 1 == sizes.len() {
             duckdb = match &args.python {
-                Some(python) => Some(crate::bench_duckdb::run(
+                Some(python) => Some(crate::duckdb::run(
                     &store,
                     &size_dir,
                     python,
@@ -310,8 +292,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
         results.push(result);
     }
-    let planner = crate::bench_planner::run(&dir, planner_positions, 30, args.seed)?;
-    let load_after = load_average();
+    let planner = crate::planner::run(&crosswatch, &dir, planner_positions, 30, args.seed)?;
+    let load_after = crate::record::load_average();
     if args.keep_stores.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -322,13 +304,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let extra = serde_json::json!({
         "software_version": SOFTWARE_VERSION,
         "build_profile": BUILD_PROFILE,
-        "unix_time_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_secs(),
+        "peak_rss_mib": crate::record::peak_rss_mib(),
+        "unix_time_s": crate::record::unix_time_s()?,
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
         "load_average_before": load_before,
         "load_average_after": load_after,
         "sizes": results.iter().map(SizeResult::json).collect::<Vec<_>>(),
         "planner": {
-            "sql": crate::bench_planner::PLANNER_SQL,
+            "sql": crate::planner::PLANNER_SQL,
             "positions": planner.positions,
             "days": planner.days,
             "segments": planner.segments,
@@ -353,13 +336,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     for (k, v) in extra.as_object().context("a JSON object")? {
         fields.insert(k.clone(), v.clone());
     }
-    std::fs::create_dir_all(&args.results)
-        .with_context(|| format!("creating {}", args.results.display()))?;
-    let record = args
-        .results
-        .join(format!("bench-{}.json", result["unix_time_s"]));
-    std::fs::write(&record, serde_json::to_string_pretty(&result)?)
-        .with_context(|| format!("writing {}", record.display()))?;
+    let record = crate::record::write(&args.results, "bench", &result)?;
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&result)?);
@@ -482,26 +459,4 @@ fn tempfile_dir() -> Result<PathBuf> {
     let dir = std::env::temp_dir().join(format!("crosswatch-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     Ok(dir)
-}
-
-fn raw_sqlite_insert(path: &std::path::Path, tracks: &[ImportedTrack]) -> Result<f64> {
-    let mut conn = rusqlite::Connection::open(path)?;
-    let _: String = conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))?;
-    conn.execute_batch(
-        "PRAGMA synchronous = FULL; \
-         CREATE TABLE points (point_id INTEGER PRIMARY KEY, object_id INTEGER, t_s REAL, x_m REAL, y_m REAL);",
-    )?;
-    let t = Instant::now();
-    let tx = conn.transaction()?;
-    {
-        let mut stmt =
-            tx.prepare("INSERT INTO points (object_id, t_s, x_m, y_m) VALUES (?1, ?2, ?3, ?4)")?;
-        for (k, track) in tracks.iter().enumerate() {
-            for p in &track.points {
-                stmt.execute(rusqlite::params![k as i64, p.t_s, p.x_m, p.y_m])?;
-            }
-        }
-    }
-    tx.commit()?;
-    Ok(t.elapsed().as_secs_f64())
 }

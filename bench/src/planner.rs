@@ -1,4 +1,4 @@
-//! The planner query of `crosswatch bench`: counts per class and hour over 30
+//! The planner query of `crosswatch-bench derive`: counts per class and hour over 30
 //! simulated days, cold (a new `crosswatch query` process; and a new session in this
 //! process) and hot (the same session, repeated).
 
@@ -99,7 +99,13 @@ impl PlannerResult {
     }
 }
 
-pub fn run(dir: &Path, positions: usize, days: u32, seed: u64) -> Result<PlannerResult> {
+pub fn run(
+    crosswatch: &Path,
+    dir: &Path,
+    positions: usize,
+    days: u32,
+    seed: u64,
+) -> Result<PlannerResult> {
     let tracks = generate_days(positions, days, seed);
     let store_dir = dir.join("planner-store");
     let mut store = Store::open(&store_dir)?;
@@ -119,14 +125,13 @@ pub fn run(dir: &Path, positions: usize, days: u32, seed: u64) -> Result<Planner
 
     // Cold: a new process runs the query once (start-up, store open, registration,
     // Parquet footers, the query).
-    let exe = std::env::current_exe().context("finding the crosswatch binary")?;
     let t = Instant::now();
-    let out = std::process::Command::new(&exe)
+    let out = std::process::Command::new(crosswatch)
         .arg("--store")
         .arg(&store_dir)
         .args(["query", "--format", "csv", PLANNER_SQL])
         .output()
-        .with_context(|| format!("running {}", exe.display()))?;
+        .with_context(|| format!("running {}", crosswatch.display()))?;
     let cold_process_s = t.elapsed().as_secs_f64();
     if !out.status.success() {
         bail!(

@@ -1,4 +1,4 @@
-//! The DuckDB comparison of `crosswatch bench`: the speeds view over the same sealed
+//! The DuckDB comparison of `crosswatch-bench derive`: the speeds view over the same sealed
 //! Parquet segments, both with the same thread count, computed three ways: as
 //! derive computes it (the sorted Rust pass of `crosswatch_query::speeds`, read from
 //! Parquet through DataFusion), as SQL in DataFusion (`views::speeds_sql`, the

@@ -1,4 +1,6 @@
-//! Rectangular linear assignment (Hungarian / Kuhn–Munkres, O(n²·m)).
+//! Rectangular linear assignment (Hungarian / Kuhn–Munkres, O(n²·m)): the one solver
+//! that tracking (image and ground), fusion and the evaluation metrics share. A leaf
+//! crate: it depends on nothing, so production code does not depend on evaluation.
 
 /// Solves a rectangular assignment problem with forbidden edges.
 ///

@@ -1,0 +1,81 @@
+//! `crosswatch-bench`: the performance targets, measured. Each subcommand prints a
+//! table (or JSON) and keeps a JSON record under `bench/results/`; nothing here is
+//! asserted, and the product binary does not carry it. `scripts/bench.sh` runs it from
+//! the release build.
+
+mod derive;
+mod duckdb;
+mod ingest;
+mod planner;
+mod record;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "crosswatch-bench",
+    version,
+    about = "crosswatch's benchmarks: derive and the log on generated scenes, and video ingest"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// The log's append rate next to raw SQLite, sealing, derive per view, the planner
+    /// query cold and hot, and the speeds view against DuckDB, on generated scenes.
+    Derive(derive::DeriveBenchArgs),
+    /// Where video ingest time goes: decode only, detection, the full pipeline at
+    /// k = 1, 4, 8, and two parallel streams at k = 4, as ratios to decoding.
+    Ingest(IngestBenchArgs),
+}
+
+#[derive(Args, Debug)]
+struct IngestBenchArgs {
+    /// The video.
+    video: PathBuf,
+    /// The ONNX detector.
+    #[arg(long, env = "CROSSWATCH_MODEL")]
+    model: Option<PathBuf>,
+    /// ONNX Runtime's shared library.
+    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
+    ort_lib: Option<PathBuf>,
+    /// Frames per measurement.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Print the result as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Where to keep the JSON record of this run.
+    #[arg(long, default_value = "bench/results")]
+    results: PathBuf,
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Derive(args) => derive::run(&args),
+        Command::Ingest(a) => ingest::run(
+            &a.video,
+            a.model.as_deref(),
+            a.ort_lib.as_deref(),
+            a.frames,
+            a.json,
+            &a.results,
+        ),
+    }
+}
