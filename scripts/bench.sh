@@ -10,5 +10,5 @@ cd "$(dirname "$0")/.."
 . scripts/setup.sh
 
 # The planner benchmark starts `crosswatch` itself: build both, side by side.
-cargo build --release --quiet --bin crosswatch --bin crosswatch-bench
+cargo build --release --quiet -p crosswatch -p crosswatch-bench
 exec "$CARGO_TARGET_DIR/release/crosswatch-bench" "$@"

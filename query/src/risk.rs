@@ -877,3 +877,25 @@ pub fn derive_interactions_and_risk(
     });
     Ok((interactions?, risk?, stats, samples))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constants_take_each_class_own_weights_and_refuse_an_unknown_class() {
+        let p = FormulaParams::default();
+        let names: Vec<String> = ["vehicle", "pedestrian"].map(String::from).into();
+        let c = Constants::new(&p, &names).unwrap();
+        assert_eq!(c.weight[0], *p.risk.weight.get(RoadUserClass::Vehicle));
+        assert_eq!(c.levels[1], *p.risk.levels.get(RoadUserClass::Pedestrian));
+        assert_eq!(c.pedestrian, [false, true]);
+        // Before, an unknown class silently took the heavy vehicle's weights.
+        let names: Vec<String> = ["vehicle", "tram"].map(String::from).into();
+        let e = Constants::new(&p, &names)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(e.contains("\"tram\""), "{e}");
+    }
+}

@@ -716,20 +716,10 @@ pub(crate) fn write_png(path: &Path, img: &Mat) -> Result<()> {
     if !ok {
         return Err(ReportError::image(path, "PNG encoding failed"));
     }
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| ReportError::image(path, "not a file name"))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(file_name);
-    tmp_name.push(".tmp");
-    let tmp = path.with_file_name(tmp_name);
-    let io = |p: &Path| {
-        let p = p.to_owned();
-        move |source| ReportError::Io { path: p, source }
-    };
-    std::fs::write(&tmp, buf.as_slice()).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))?;
-    Ok(())
+    crosswatch_store::write_file_durably(path, buf.as_slice()).map_err(|e| match e {
+        crosswatch_store::StoreError::Io { path, source } => ReportError::Io { path, source },
+        other => ReportError::image(path, other.to_string()),
+    })
 }
 
 #[cfg(test)]

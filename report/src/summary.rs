@@ -528,14 +528,6 @@ fn opt_class(c: Option<RoadUserClass>) -> String {
 }
 
 /// A CSV field, quoted when it needs to be.
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_owned()
-    }
-}
-
 /// The columns of [`Summary::to_csv`].
 pub const CSV_HEADER: &str = "section,site,formula_version,class,level,interval_start_s,interval_start_utc,object_a,object_b,t_s,metric,value";
 
@@ -816,28 +808,32 @@ impl Summary {
                 ..CsvRow::default()
             });
         }
-        let mut out = String::from(CSV_HEADER);
-        out.push('\n');
-        let site = csv_field(&self.site);
+        // Fields are quoted where they need it (RFC 4180); lines end in \n.
+        let mut w = csv::WriterBuilder::new()
+            .terminator(csv::Terminator::Any(b'\n'))
+            .from_writer(Vec::new());
         let version = self.formula_version.to_string();
-        for r in rows {
-            let fields = [
-                r.section.to_owned(),
-                site.clone(),
-                version.clone(),
-                r.class,
-                r.level,
-                r.interval_start_s,
-                r.interval_start_utc,
-                r.object_a,
-                r.object_b,
-                r.t_s,
-                r.metric.to_owned(),
-                csv_field(&r.value),
-            ];
-            out.push_str(&fields.join(","));
-            out.push('\n');
-        }
-        out
+        let written: csv::Result<()> = std::iter::once(CSV_HEADER.split(',').collect::<Vec<_>>())
+            .chain(rows.iter().map(|r| {
+                vec![
+                    r.section,
+                    &self.site,
+                    &version,
+                    &r.class,
+                    &r.level,
+                    &r.interval_start_s,
+                    &r.interval_start_utc,
+                    &r.object_a,
+                    &r.object_b,
+                    &r.t_s,
+                    r.metric,
+                    &r.value,
+                ]
+            }))
+            .try_for_each(|record| w.write_record(record));
+        let bytes = written
+            .and_then(|()| w.into_inner().map_err(|e| e.into_error().into()))
+            .expect("writing CSV into memory cannot fail");
+        String::from_utf8(bytes).expect("the fields are UTF-8")
     }
 }

@@ -32,7 +32,7 @@ pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
 pub use migrations::{MIGRATIONS, latest_version};
 pub use parquet_file::{
     AtomicParquetWriter, Codec, EncodedRowGroup, FileInfo, FileOptions, RowGroupEncoder,
-    RowGroupFile,
+    RowGroupFile, write_file_durably,
 };
 pub use seal::SegmentRecord;
 pub use video_run::{BatchCounts, LoggedTrackPoint, RunDigest, RunOutcome, RunState};

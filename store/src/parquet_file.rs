@@ -423,6 +423,33 @@ fn finish_file(
     })
 }
 
+/// Writes `bytes` to `path` the way every durable file of crosswatch is written: a
+/// temporary file beside it, fsync, rename into place, fsync of the folder. A reader
+/// sees the old file or the whole new one, never a part (pictures, reports).
+pub fn write_file_durably(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_owned(),
+        _ => PathBuf::from("."),
+    };
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| StoreError::Internal(format!("{} is not a file name", path.display())))?
+        .to_string_lossy()
+        .into_owned();
+    let tmp_path = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
+    let io = |p: &Path| {
+        let p = p.to_owned();
+        move |source| StoreError::Io { path: p, source }
+    };
+    let mut file = File::create(&tmp_path).map_err(io(&tmp_path))?;
+    file.write_all(bytes).map_err(io(&tmp_path))?;
+    file.sync_all().map_err(io(&tmp_path))?;
+    drop(file);
+    std::fs::rename(&tmp_path, path).map_err(io(path))?;
+    sync_dir(&dir)
+}
+
 /// fsync of a folder, so that a rename in it is durable.
 pub fn sync_dir(dir: &Path) -> Result<()> {
     File::open(dir)

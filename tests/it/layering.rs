@@ -47,6 +47,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "crosswatch-schema",
             "crosswatch-geometry",
+            "crosswatch-store",
             "crosswatch-query",
         ],
     ),
