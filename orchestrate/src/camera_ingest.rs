@@ -271,17 +271,7 @@ pub fn ingest_camera(
     // Open the video before anything is logged: an unreadable file (empty, not a
     // video) leaves no run behind.
     let mut stream = DecodedStream::spawn(video, &params.decode)?;
-    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
-        return invalid(format!(
-            "{}: frames are {}×{} px but {} says {}×{}",
-            video.display(),
-            stream.width_px(),
-            stream.height_px(),
-            camera_file.display(),
-            camera.width_px,
-            camera.height_px
-        ));
-    }
+    check_frame_size(&stream, video, &camera)?;
     let mut store = config.open()?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
     let run = VideoRunParams {
@@ -448,6 +438,26 @@ pub fn ingest_camera(
         }
         (Ok(()), Err(e)) => Err(e.into()),
     }
+}
+
+/// Refuses a video whose frames are not the size its camera file was calibrated for.
+pub(crate) fn check_frame_size(
+    stream: &DecodedStream,
+    video: &Path,
+    camera: &CameraFile,
+) -> Result<()> {
+    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
+        return invalid(format!(
+            "{}: frames are {}×{} px but {} says {}×{}",
+            video.display(),
+            stream.width_px(),
+            stream.height_px(),
+            camera.path.display(),
+            camera.width_px,
+            camera.height_px
+        ));
+    }
+    Ok(())
 }
 
 /// An error and its sources on one line, `a: b: c` (as a run's outcome records it).

@@ -42,7 +42,9 @@ use crosswatch_store::{
 };
 use serde::Serialize;
 
-use crate::camera_ingest::{IngestOptions, VideoRunParams, add_frame, error_chain, params_json};
+use crate::camera_ingest::{
+    IngestOptions, VideoRunParams, add_frame, check_frame_size, error_chain, params_json,
+};
 use crate::error::{Context, OrchestrateError, Result, invalid};
 use crate::progress::Progress;
 use crate::store_config::StoreConfig;
@@ -127,17 +129,7 @@ pub fn ingest_site(
         let params = options.pipeline_params(cam.camera.fps_override)?;
         let stream = DecodedStream::spawn(&cam.video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
-        if (stream.width_px(), stream.height_px()) != (cam.camera.width_px, cam.camera.height_px) {
-            return invalid(format!(
-                "{}: frames are {}×{} px but {} says {}×{}",
-                cam.video.display(),
-                stream.width_px(),
-                stream.height_px(),
-                cam.camera.path.display(),
-                cam.camera.width_px,
-                cam.camera.height_px
-            ));
-        }
+        check_frame_size(&stream, &cam.video, &cam.camera)?;
         streams.push((stream, params));
     }
     let first_fps = streams[0].0.source_fps();
