@@ -361,7 +361,7 @@ fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
         site: args
             .site
             .as_ref()
-            .map(|p| crosswatch_schema::SiteGeometry::load(p))
+            .map(|p| crosswatch_geometry::SiteGeometry::load(p))
             .transpose()?,
     };
     let bar = Bar::new("{spinner} deriving [{bar:20}] {pos}/{len} {msg}");

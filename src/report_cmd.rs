@@ -293,7 +293,7 @@ pub fn run(config: &StoreConfig, cmd: &ReportCommand) -> Result<()> {
             );
         }
         ReportCommand::Zones(a) => {
-            let geometry = crosswatch_schema::SiteGeometry::load(&a.site_file)?;
+            let geometry = crosswatch_geometry::SiteGeometry::load(&a.site_file)?;
             let over = Over {
                 over: Some(a.over.clone()),
                 background: Some(a.background.clone()),

@@ -78,38 +78,28 @@ pub fn evaluate_ground(
 impl GroundMetrics {
     /// The headline numbers as JSON (NaN as null).
     pub fn to_json(&self) -> String {
-        let num = |x: f64| {
-            if x.is_finite() {
-                format!("{x:?}")
-            } else {
-                "null".into()
-            }
-        };
         let m = &self.mot;
-        format!(
-            "{{\"max_distance_m\":{},\"mota\":{},\"idf1\":{},\"precision\":{},\"recall\":{},\
-             \"num_gt\":{},\"num_predictions\":{},\"true_positives\":{},\"false_positives\":{},\
-             \"false_negatives\":{},\"id_switches\":{},\"num_gt_ids\":{},\"num_pred_ids\":{},\
-             \"mostly_tracked\":{},\"fragmentations\":{},\"mean_error_m\":{},\"median_error_m\":{},\"p90_error_m\":{}}}",
-            num(self.max_distance_m),
-            num(m.mota),
-            num(m.idf1),
-            num(m.precision),
-            num(m.recall),
-            m.num_gt,
-            m.num_predictions,
-            m.true_positives,
-            m.false_positives,
-            m.false_negatives,
-            m.id_switches,
-            m.num_gt_ids,
-            m.num_pred_ids,
-            m.mostly_tracked,
-            m.fragmentations,
-            num(self.mean_error_m),
-            num(self.median_error_m),
-            num(self.p90_error_m)
-        )
+        serde_json::json!({
+            "max_distance_m": self.max_distance_m,
+            "mota": m.mota,
+            "idf1": m.idf1,
+            "precision": m.precision,
+            "recall": m.recall,
+            "num_gt": m.num_gt,
+            "num_predictions": m.num_predictions,
+            "true_positives": m.true_positives,
+            "false_positives": m.false_positives,
+            "false_negatives": m.false_negatives,
+            "id_switches": m.id_switches,
+            "num_gt_ids": m.num_gt_ids,
+            "num_pred_ids": m.num_pred_ids,
+            "mostly_tracked": m.mostly_tracked,
+            "fragmentations": m.fragmentations,
+            "mean_error_m": self.mean_error_m,
+            "median_error_m": self.median_error_m,
+            "p90_error_m": self.p90_error_m,
+        })
+        .to_string()
     }
 }
 

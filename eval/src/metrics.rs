@@ -391,19 +391,19 @@ impl MotMetrics {
     /// One JSON object with every field under its Rust name. Counts are integers, scores
     /// shortest round-trip decimals; `NaN` (undefined ratios) becomes `null`.
     pub fn to_json(&self) -> String {
-        let body: Vec<String> = self
+        let object: serde_json::Map<String, serde_json::Value> = self
             .fields()
             .iter()
             .map(|(name, value)| {
-                let text = match value {
-                    Value::Count(n) => n.to_string(),
-                    Value::Score(x) if x.is_finite() => format!("{x:?}"),
-                    Value::Score(_) => "null".to_owned(),
+                let value = match value {
+                    Value::Count(n) => serde_json::Value::from(*n),
+                    Value::Score(x) => serde_json::Number::from_f64(*x)
+                        .map_or(serde_json::Value::Null, serde_json::Value::Number),
                 };
-                format!("\"{name}\":{text}")
+                ((*name).to_owned(), value)
             })
             .collect();
-        format!("{{{}}}", body.join(","))
+        serde_json::Value::Object(object).to_string()
     }
 }
 

@@ -11,6 +11,22 @@ pub type Result<T, E = GeometryError> = std::result::Result<T, E>;
 /// one), so a message is enough to fix the input without a debugger.
 #[derive(Debug, thiserror::Error)]
 pub enum GeometryError {
+    /// A site file is not valid TOML of the expected shape.
+    #[error("{path}: not a valid site file: {reason}")]
+    SiteParse { path: String, reason: String },
+
+    /// A zone of a site file is invalid (names the zone).
+    #[error("{path}: zone {zone:?}: {reason}")]
+    SiteZone {
+        path: String,
+        zone: String,
+        reason: String,
+    },
+
+    /// A site file is invalid elsewhere (its name, a count line).
+    #[error("{path}: {reason}")]
+    Site { path: String, reason: String },
+
     /// A file could not be read at all (missing, permissions).
     #[error("{path}: cannot read: {source}")]
     Io {

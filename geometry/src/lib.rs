@@ -24,6 +24,7 @@ mod homography;
 mod logged;
 mod mapper;
 mod opencv_xml;
+pub mod site;
 mod site_cameras;
 mod tsai;
 mod two_view;
@@ -39,6 +40,7 @@ pub use opencv_xml::{
     parse_opencv_extrinsics, parse_opencv_intrinsics, read_opencv_extrinsics,
     read_opencv_intrinsics,
 };
+pub use site::{CountLine, SiteGeometry, Zone, ZoneKind};
 pub use site_cameras::{SiteCamera, SiteCameras};
 pub use tsai::{TsaiModel, TsaiParametersMm};
 pub use two_view::{

@@ -12,7 +12,7 @@
 //! time_offset_s = 0.0            # site time of the video's t = 0 (optional, default 0)
 //!
 //! # [[zones]] and [[count_lines]] may follow: they belong to the site geometry
-//! # (crosswatch-schema `SiteGeometry`) and are ignored here.
+//! # (`crate::SiteGeometry`, the same file's other sections) and are ignored here.
 //! ```
 //!
 //! Validation (errors name the site file and the camera): at least one camera; non-empty,
@@ -36,7 +36,7 @@ struct SiteSpec {
     reference_camera: Option<String>,
     #[serde(default)]
     cameras: Vec<CameraSpec>,
-    // The site geometry's sections, parsed by crosswatch-schema.
+    // The site geometry's sections, parsed by `crate::site`.
     #[serde(default)]
     #[allow(dead_code)]
     zones: Option<toml::Value>,

@@ -1,9 +1,10 @@
 //! `derive`: world points re-projected after calibration changes, then every derived
 //! view of a formula set.
 
+use crosswatch_geometry::SiteGeometry;
 use crosswatch_query::DeriveReport;
 use crosswatch_query::views::{ViewKind, view_names};
-use crosswatch_schema::{FormulaParams, SiteGeometry};
+use crosswatch_schema::FormulaParams;
 use crosswatch_store::Store;
 
 use crate::error::{Result, invalid};

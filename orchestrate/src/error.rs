@@ -31,8 +31,6 @@ pub enum OrchestrateError {
     #[error(transparent)]
     Schema(#[from] crosswatch_schema::SchemaError),
     #[error(transparent)]
-    Site(#[from] crosswatch_schema::SiteError),
-    #[error(transparent)]
     Store(#[from] crosswatch_store::StoreError),
     #[error(transparent)]
     Ingest(#[from] crosswatch_ingest::IngestError),

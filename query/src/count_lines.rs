@@ -18,8 +18,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use crosswatch_schema::SiteGeometry;
-use crosswatch_schema::site::CountLine;
+use crosswatch_geometry::{CountLine, SiteGeometry};
 
 use crate::pet::Trajectory;
 

@@ -10,7 +10,8 @@ use std::time::Instant;
 
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
-use crosswatch_schema::{FormulaParams, SiteGeometry, layout};
+use crosswatch_geometry::SiteGeometry;
+use crosswatch_schema::{FormulaParams, layout};
 use crosswatch_store::{AtomicParquetWriter, DerivationRecord, FileInfo, Store};
 use datafusion::prelude::{DataFrame, SessionContext};
 use futures::StreamExt;

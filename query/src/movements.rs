@@ -29,8 +29,8 @@ use std::sync::Arc;
 
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema};
+use crosswatch_geometry::{SiteGeometry, ZoneKind};
 use crosswatch_schema::formula::ConflictParams;
-use crosswatch_schema::{SiteGeometry, ZoneKind};
 
 use crate::Result;
 use crate::count_lines::{self, LineCount, LineCrossing};

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use crosswatch_query::Session;
-use crosswatch_schema::RoadUserClass;
+use crosswatch_schema::{ObjectKey, RoadUserClass};
 use opencv::core::{Mat, MatTraitConst, Point, Rect, ToInputOutputArray, Vector};
 use opencv::imgproc;
 
@@ -93,7 +93,7 @@ pub(crate) async fn load_tracks(
         ),
     )
     .await?;
-    // An object is (run_key, object_id): each writer's log numbers its own.
+    // An object is its run key and id (`ObjectKey`): each writer's log numbers its own.
     let ids = data::i64s_nn(&batches, "object_id")?;
     let runs: Vec<String> = data::strs(&batches, "run_key")?
         .into_iter()
@@ -104,9 +104,12 @@ pub(crate) async fn load_tracks(
     let xs = data::f64s_nn(&batches, "x_m")?;
     let ys = data::f64s_nn(&batches, "y_m")?;
     let mut tracks: Vec<Track> = Vec::new();
-    let mut last_id: Option<(&str, i64)> = None;
+    let mut last_id: Option<ObjectKey<'_>> = None;
     for i in 0..ids.len() {
-        let id = (runs[i].as_str(), ids[i]);
+        let id = ObjectKey {
+            run_key: runs[i].as_str(),
+            object_id: ids[i],
+        };
         if last_id != Some(id) {
             tracks.push(Track {
                 class: classes[i],

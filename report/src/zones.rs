@@ -5,8 +5,8 @@
 
 use std::path::Path;
 
+use crosswatch_geometry::{SiteGeometry, ZoneKind};
 use crosswatch_query::Session;
-use crosswatch_schema::{SiteGeometry, ZoneKind};
 use opencv::core::{Mat, MatTraitConst, Point, Rect, Vector};
 use opencv::imgproc;
 

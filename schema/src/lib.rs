@@ -7,8 +7,8 @@ pub mod error;
 pub mod events;
 pub mod formula;
 pub mod layout;
+pub mod object;
 pub mod risk_level;
-pub mod site;
 
 pub use class::RoadUserClass;
 pub use error::{Result, SchemaError};
@@ -17,8 +17,8 @@ pub use events::{
     PointSource, RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
 };
 pub use formula::FormulaParams;
+pub use object::ObjectKey;
 pub use risk_level::RiskLevel;
-pub use site::{SiteError, SiteGeometry, Zone, ZoneKind};
 
 /// The crate version recorded in every run.
 pub const SOFTWARE_VERSION: &str = concat!("crosswatch ", env!("CARGO_PKG_VERSION"));

@@ -329,7 +329,7 @@ mod tests {
         assert_eq!(cams.cameras.len(), 3);
         assert_eq!(cams.cameras[cams.reference].id, "south");
         let text = std::fs::read_to_string(&files.site_file).unwrap();
-        let geometry = crosswatch_schema::SiteGeometry::from_toml(&text, "site.toml").unwrap();
+        let geometry = crosswatch_geometry::SiteGeometry::from_toml(&text, "site.toml").unwrap();
         assert_eq!(geometry.zones.len(), 3);
         // Same seed, same ground truth and the same first frame; another seed, another texture.
         let again = tempfile::tempdir().unwrap();

@@ -19,7 +19,11 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ),
     (
         "crosswatch-query",
-        &["crosswatch-schema", "crosswatch-store"],
+        &[
+            "crosswatch-schema",
+            "crosswatch-geometry",
+            "crosswatch-store",
+        ],
     ),
     (
         "crosswatch-fusion",

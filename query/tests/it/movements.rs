@@ -4,8 +4,9 @@
 
 use std::collections::HashMap;
 
+use crosswatch_geometry::SiteGeometry;
 use crosswatch_schema::{
-    FormulaParams, GroundSample, ImportedTrack, RoadUserClass, RoadUserClass::*, SiteGeometry,
+    FormulaParams, GroundSample, ImportedTrack, RoadUserClass, RoadUserClass::*,
 };
 
 use crate::*;

@@ -29,6 +29,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{GeometryError, Result};
+
 /// What a zone is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -111,64 +113,45 @@ pub struct SiteGeometry {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub count_lines: Vec<CountLine>,
     /// The cameras of a multi-camera site file (parsed and validated by
-    /// crosswatch-geometry's `SiteCameras`); not part of the geometry or its hash.
+    /// [`crate::SiteCameras`] from the same file); not part of the geometry or its hash.
     #[serde(default, skip_serializing)]
     pub cameras: Vec<toml::Table>,
     #[serde(default, skip_serializing)]
     pub reference_camera: Option<String>,
 }
 
-/// A site file that does not load; the message names the file and the zone.
-#[derive(Debug, thiserror::Error)]
-pub enum SiteError {
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: not a valid site file: {reason}")]
-    Parse { path: String, reason: String },
-    #[error("{path}: zone {zone:?}: {reason}")]
-    Zone {
-        path: String,
-        zone: String,
-        reason: String,
-    },
-    #[error("{path}: {reason}")]
-    Site { path: String, reason: String },
-}
-
 impl SiteGeometry {
     /// Reads and validates a site file.
-    pub fn load(path: &Path) -> Result<Self, SiteError> {
+    pub fn load(path: &Path) -> Result<Self> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| SiteError::Io {
-            path: name.clone(),
+        let text = std::fs::read_to_string(path).map_err(|source| GeometryError::Io {
+            path: path.to_owned(),
             source,
         })?;
         Self::from_toml(&text, &name)
     }
 
     /// Parses and validates TOML; `origin` names the source in errors.
-    pub fn from_toml(text: &str, origin: &str) -> Result<Self, SiteError> {
-        let mut site: SiteGeometry = toml::from_str(text).map_err(|e| SiteError::Parse {
-            path: origin.into(),
-            reason: e.to_string(),
-        })?;
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let mut site: SiteGeometry =
+            toml::from_str(text).map_err(|e| GeometryError::SiteParse {
+                path: origin.into(),
+                reason: e.to_string(),
+            })?;
         site.normalise_and_validate(origin)?;
         Ok(site)
     }
 
-    fn normalise_and_validate(&mut self, origin: &str) -> Result<(), SiteError> {
+    fn normalise_and_validate(&mut self, origin: &str) -> Result<()> {
         if self.site.trim().is_empty() {
-            return Err(SiteError::Site {
+            return Err(GeometryError::Site {
                 path: origin.into(),
                 reason: "`site` must not be empty".into(),
             });
         }
         let mut seen = std::collections::HashSet::new();
         for zone in &mut self.zones {
-            let bad = |reason: String| SiteError::Zone {
+            let bad = |reason: String| GeometryError::SiteZone {
                 path: origin.into(),
                 zone: zone.name.clone(),
                 reason,
@@ -206,7 +189,7 @@ impl SiteGeometry {
         }
         let mut lines = std::collections::HashSet::new();
         for line in &self.count_lines {
-            let bad = |reason: &str| SiteError::Site {
+            let bad = |reason: &str| GeometryError::Site {
                 path: origin.into(),
                 reason: format!("count line {:?}: {reason}", line.name),
             };
@@ -235,7 +218,10 @@ impl SiteGeometry {
 
     /// sha256 of the canonical JSON: what identifies the geometry in a formula set.
     pub fn sha256(&self) -> String {
-        crate::sha256_hex(self.canonical_json().as_bytes())
+        {
+            use sha2::{Digest, Sha256};
+            hex::encode(Sha256::digest(self.canonical_json().as_bytes()))
+        }
     }
 
     pub fn zone(&self, name: &str) -> Option<&Zone> {
