@@ -19,6 +19,7 @@ use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::layout;
 use crosswatch_store::{DerivationRecord, Store};
 use datafusion::datasource::MemTable;
+use datafusion::execution::context::SQLOptions;
 use datafusion::execution::object_store::ObjectStoreUrl;
 use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
 
@@ -239,7 +240,21 @@ pub fn parquet_schema(path: &Path) -> Result<SchemaRef> {
     Ok(builder.schema().clone())
 }
 
-/// Runs one SQL statement and collects its result.
+/// Runs one read-only SQL statement and collects its result. Only queries run: no
+/// DDL (`CREATE …`), no DML or `COPY … TO` (which would write files, into an object
+/// store's dataset too), no `SET`. Writes happen only through the commands that own
+/// them (ingest, import, derive, export).
 pub async fn run_sql(ctx: &SessionContext, sql: &str) -> Result<Vec<RecordBatch>> {
-    Ok(ctx.sql(sql).await?.collect().await?)
+    let read_only = SQLOptions::new()
+        .with_allow_ddl(false)
+        .with_allow_dml(false)
+        .with_allow_statements(false);
+    let plan = ctx.state().create_logical_plan(sql).await?;
+    read_only.verify_plan(&plan).map_err(|e| {
+        QueryError::Request(format!(
+            "only queries run here ({}); the log and the views are written by ingest, import, derive and export",
+            e.strip_backtrace()
+        ))
+    })?;
+    Ok(ctx.execute_logical_plan(plan).await?.collect().await?)
 }

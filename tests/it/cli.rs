@@ -350,3 +350,62 @@ fn derive_with_a_site_file_adds_movements() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn query_only_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            csv.to_str().unwrap(),
+            "--site",
+            "pets2009",
+        ],
+    ));
+    let target = dir.path().join("written.parquet");
+    let segments = store.join("segments");
+    for sql in [
+        format!(
+            "COPY (SELECT * FROM trajectory_points) TO '{}'",
+            target.display()
+        ),
+        format!(
+            "COPY (SELECT 1 AS one) TO '{}/table=trajectory_points/x.parquet'",
+            segments.display()
+        ),
+        "CREATE VIEW mine AS SELECT 1".to_owned(),
+        format!(
+            "CREATE EXTERNAL TABLE t STORED AS PARQUET LOCATION '{}'",
+            segments.display()
+        ),
+        "SET datafusion.execution.batch_size = 1".to_owned(),
+    ] {
+        let out = crosswatch(&store, &["query", &sql]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("only queries run here"),
+            "{sql}: {err}"
+        );
+    }
+    assert!(!target.exists(), "COPY wrote {}", target.display());
+    ok(&crosswatch(&store, &["check"]));
+    // Reading still works, EXPLAIN included.
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "query",
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM trajectory_points",
+        ],
+    ));
+    assert!(out.contains("4650"), "{out}");
+    ok(&crosswatch(
+        &store,
+        &["query", "EXPLAIN SELECT * FROM positions"],
+    ));
+}

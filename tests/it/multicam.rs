@@ -504,3 +504,58 @@ fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
         "fused median {median} m vs best camera {best_median} m\n{report}"
     );
 }
+
+#[test]
+fn a_site_ingest_seals_into_the_dataset_url() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene");
+    synth(&scene, Some("5"));
+    let store = dir.path().join("store");
+    let dataset = dir.path().join("shared-dataset");
+    let url = format!("file://{}", dataset.display());
+    let site = scene.join("site.toml");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "--dataset-url",
+            &url,
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--motion-only",
+            "--json",
+        ],
+    ));
+    assert!(json_line(&out)["fused_run_id"].as_i64().is_some(), "{out}");
+    // Every segment is in the dataset (its manifests name them), none in the store's
+    // own folder: before, `ingest --site` opened the store without the dataset.
+    let manifests = std::fs::read_dir(dataset.join("_manifest"))
+        .unwrap()
+        .count();
+    assert!(manifests >= 1, "the dataset has {manifests} manifests");
+    assert!(
+        dataset.join("table=world_points").is_dir(),
+        "segments under {}",
+        dataset.display()
+    );
+    assert!(
+        !store.join("segments").join("table=world_points").exists(),
+        "a segment was sealed into the store's own folder"
+    );
+    // A reader of the dataset with a log of its own sees the fused positions.
+    let reader = dir.path().join("reader");
+    let out = ok(&crosswatch(
+        &reader,
+        &[
+            "--dataset-url",
+            &url,
+            "query",
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM world_points",
+        ],
+    ));
+    let n: i64 = out.lines().nth(1).unwrap().trim().parse().unwrap();
+    assert!(n > 0, "{out}");
+    ok(&crosswatch(&store, &["--dataset-url", &url, "check"]));
+}
