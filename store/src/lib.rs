@@ -371,32 +371,69 @@ impl Store {
     }
 
     /// Records materialised view files (already durable) for a formula version, in one
-    /// transaction.
-    pub fn append_derivations(&mut self, records: &[DerivationRecord]) -> Result<()> {
+    /// transaction. A view already listed at the same formula version and input
+    /// watermark — a concurrent derive of the same input that finished first — is
+    /// kept as it is when it lists the same file with the same content (derivation is
+    /// deterministic); anything else is refused as corrupt. Returns the views added.
+    pub fn append_derivations(&mut self, records: &[DerivationRecord]) -> Result<usize> {
         let sql = sql_error(self.log_path());
-        let tx = self.conn.transaction().map_err(&sql)?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(&sql)?;
+        let mut added = 0;
         {
-            let mut stmt = tx
+            let mut find = tx
+                .prepare(
+                    "SELECT path, sha256 FROM derivations \
+                     WHERE formula_version = ?1 AND view_name = ?2 AND input_watermark = ?3",
+                )
+                .map_err(&sql)?;
+            let mut insert = tx
                 .prepare(&format!(
                     "INSERT INTO derivations (formula_version, view_name, input_watermark, path, rows, \
                      bytes, sha256, input_rows, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
                 ))
                 .map_err(&sql)?;
             for d in records {
-                stmt.execute(params![
-                    d.formula_version,
-                    d.view_name,
-                    d.input_watermark,
-                    d.path,
-                    d.rows as i64,
-                    d.bytes as i64,
-                    d.sha256,
-                    d.input_rows as i64
-                ])
-                .map_err(&sql)?;
+                let listed: Option<(String, String)> = find
+                    .query_row(
+                        params![d.formula_version, d.view_name, d.input_watermark],
+                        |r| Ok((r.get(0)?, r.get(1)?)),
+                    )
+                    .optional()
+                    .map_err(&sql)?;
+                match listed {
+                    Some((path, sha256)) if path == d.path && sha256 == d.sha256 => continue,
+                    Some((path, sha256)) => {
+                        return Err(StoreError::Corrupt {
+                            path: self.dir.join(&d.path),
+                            reason: format!(
+                                "view {} of formula version {} at input watermark {} is already listed as {path} (sha256 {sha256}), \
+                                 and this derivation made sha256 {}: derivation is not deterministic",
+                                d.view_name, d.formula_version, d.input_watermark, d.sha256
+                            ),
+                        });
+                    }
+                    None => {}
+                }
+                insert
+                    .execute(params![
+                        d.formula_version,
+                        d.view_name,
+                        d.input_watermark,
+                        d.path,
+                        d.rows as i64,
+                        d.bytes as i64,
+                        d.sha256,
+                        d.input_rows as i64
+                    ])
+                    .map_err(&sql)?;
+                added += 1;
             }
         }
-        tx.commit().map_err(&sql)
+        tx.commit().map_err(&sql)?;
+        Ok(added)
     }
 
     /// The newest segment id: what a derivation made now would have read.

@@ -276,3 +276,50 @@ fn queries_and_exports_run_while_an_ingest_writes_and_seals() {
         );
     }
 }
+
+#[test]
+fn derives_at_once_all_succeed_and_list_each_view_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(&store, &strs(&import_args(&csv))));
+    ok(&crosswatch(&store, &["init"]));
+    // Four derives of the same formula set and input, started together: each either
+    // derives or finds the views listed; none fails with a raw SQLite error.
+    let children: Vec<_> = (0..4)
+        .map(|_| {
+            Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                .arg("--store")
+                .arg(&store)
+                .arg("derive")
+                .env_remove("CROSSWATCH_DATASET_URL")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("crosswatch starts")
+        })
+        .collect();
+    for child in children {
+        ok(&child.wait_with_output().unwrap());
+    }
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let (rows, distinct): (i64, i64) = conn
+        .query_row(
+            "SELECT count(*), count(DISTINCT view_name) FROM derivations",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )
+        .unwrap();
+    assert_eq!((rows, distinct), (6, 6), "each view listed once");
+    ok(&crosswatch(&store, &["check"]));
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "query",
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM speeds",
+        ],
+    ));
+    assert!(out.contains("4650"), "{out}");
+}

@@ -230,7 +230,11 @@ fn rust_interactions_and_risk_equal_the_sql_formulation() {
                 let ctx = s.ctx.clone();
                 async move { crosswatch_query::run_sql(&ctx, &sql).await.unwrap() }
             };
-            run("CREATE VIEW speeds_v AS SELECT * FROM speeds".into()).await;
+            // A view of the test's own (DDL: not through the read-only `run_sql`).
+            s.ctx
+                .sql("CREATE VIEW speeds_v AS SELECT * FROM speeds")
+                .await
+                .unwrap();
             // distance_m breaks ties: two samples of one user in one millisecond pair twice.
             let i_order = "ORDER BY site, object_a, object_b, t_s, distance_m";
             let new_i = run(format!("SELECT * FROM interactions {i_order}")).await;
@@ -239,11 +243,13 @@ fn rust_interactions_and_risk_equal_the_sql_formulation() {
                 interactions_sql(&params, version)
             ))
             .await;
-            run(format!(
-                "CREATE VIEW interactions_v AS {}",
-                interactions_sql(&params, version)
-            ))
-            .await;
+            s.ctx
+                .sql(&format!(
+                    "CREATE VIEW interactions_v AS {}",
+                    interactions_sql(&params, version)
+                ))
+                .await
+                .unwrap();
             let r_order = "ORDER BY site, object_id, t_s";
             let new_r = run(format!("SELECT * FROM risk {r_order}")).await;
             let old_r = run(format!(

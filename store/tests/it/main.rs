@@ -493,3 +493,30 @@ fn calibrations_are_versions_never_overwrites() {
         ["{\"h\":1}", "{\"h\":2}"]
     );
 }
+
+#[test]
+fn a_derivation_listed_twice_is_kept_once_and_a_different_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path()).unwrap();
+    let (version, _) = store
+        .append_formula_set(&crosswatch_schema::FormulaParams::default())
+        .unwrap();
+    let record = |sha256: &str| crosswatch_store::DerivationRecord {
+        formula_version: version,
+        view_name: "speeds".into(),
+        input_watermark: 3,
+        path: "derived/speeds/formula_version=1/part-000000000003.parquet".into(),
+        rows: 10,
+        bytes: 100,
+        sha256: sha256.into(),
+        input_rows: 10,
+    };
+    assert_eq!(store.append_derivations(&[record("aa")]).unwrap(), 1);
+    // A concurrent derive of the same input that finished second: same file, same
+    // content. Before, it failed with a raw `UNIQUE constraint failed: derivations…`.
+    assert_eq!(store.append_derivations(&[record("aa")]).unwrap(), 0);
+    assert_eq!(store.derivations().unwrap().len(), 1);
+    let e = store.append_derivations(&[record("bb")]).unwrap_err();
+    assert!(e.to_string().contains("not deterministic"), "{e}");
+    assert_eq!(store.derivations().unwrap().len(), 1);
+}
