@@ -355,17 +355,7 @@ fn derive_with_a_site_file_adds_movements() {
 fn query_only_reads() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
-    ok(&crosswatch(
-        &store,
-        &[
-            "import",
-            "trajectories",
-            csv.to_str().unwrap(),
-            "--site",
-            "pets2009",
-        ],
-    ));
+    import_pets(&store, "0");
     let target = dir.path().join("written.parquet");
     let segments = store.join("segments");
     for sql in [

@@ -17,17 +17,7 @@ pub fn python() -> String {
 fn exported_parquet_reads_in_pyarrow_and_duckdb() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
-    ok(&crosswatch(
-        &store,
-        &[
-            "import",
-            "trajectories",
-            csv.to_str().unwrap(),
-            "--site",
-            "pets2009",
-        ],
-    ));
+    import_pets(&store, "0");
     ok(&crosswatch(&store, &["derive"]));
     let site = std::path::Path::new(
         &std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo and nextest set CARGO_MANIFEST_DIR"),

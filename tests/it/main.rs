@@ -33,6 +33,24 @@ pub fn shared_data(relative: &str) -> PathBuf {
 }
 
 /// Runs the binary against a store folder.
+/// Imports the PETS 2009 S2.L1 ground-plane trajectories as site `pets2009`, t = 0 at
+/// `start` (Unix seconds or RFC 3339).
+pub fn import_pets(store: &Path, start: &str) -> String {
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(
+        store,
+        &[
+            "import",
+            "trajectories",
+            csv.to_str().unwrap(),
+            "--site",
+            "pets2009",
+            "--start",
+            start,
+        ],
+    ))
+}
+
 pub fn crosswatch(store: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_crosswatch"))
         .arg("--store")

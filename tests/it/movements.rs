@@ -122,20 +122,8 @@ fn s(v: &serde_json::Value, k: &str) -> String {
 fn pets_pedestrians_move_through_the_scene_zones() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
     let site_file = repo("examples/pets2009/site.toml");
-    ok(&crosswatch(
-        &store,
-        &[
-            "import",
-            "trajectories",
-            csv.to_str().unwrap(),
-            "--site",
-            "pets2009",
-            "--start",
-            "2009-03-31T12:00:00Z",
-        ],
-    ));
+    import_pets(&store, "2009-03-31T12:00:00Z");
     let out = ok(&crosswatch(
         &store,
         &["derive", "--site", site_file.to_str().unwrap()],

@@ -9,19 +9,7 @@ use crate::*;
 fn reports_geojson_and_notebooks_on_pets() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
-    ok(&crosswatch(
-        &store,
-        &[
-            "import",
-            "trajectories",
-            csv.to_str().unwrap(),
-            "--site",
-            "pets2009",
-            "--start",
-            "2009-03-31T12:00:00Z",
-        ],
-    ));
+    import_pets(&store, "2009-03-31T12:00:00Z");
     ok(&crosswatch(&store, &["derive"]));
     ok(&crosswatch(
         &store,
