@@ -129,14 +129,11 @@ fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics> {
 pub fn run(config: &StoreConfig, cmd: &CalibrateCommand) -> Result<()> {
     match cmd {
         CalibrateCommand::Add { camera } => {
-            let file = crosswatch_geometry::CameraFile::load(camera)?;
-            let json = crosswatch_geometry::LoggedCalibration::from_camera_file(&file)?.to_json();
-            let mut store = config.open()?;
-            let (record, new) = store.append_calibration(&file.site, &file.id, &json)?;
+            let (record, new) = crosswatch_orchestrate::reproject::add_calibration(config, camera)?;
             println!(
                 "{}/{}: calibration version {}{}",
-                file.site,
-                file.id,
+                record.site,
+                record.camera,
                 record.version,
                 if new {
                     " (new)"

@@ -259,8 +259,7 @@ pub fn ingest_camera(
     progress: &dyn Progress,
 ) -> Result<IngestSummary> {
     let camera = CameraFile::load(camera_file)?;
-    layout::validate_site_name(&camera.site)
-        .with_context(|| format!("{}: site", camera_file.display()))?;
+    check_names(&camera)?;
     options.validate()?;
     let params = options.pipeline_params(camera.fps_override)?;
     let detector = options.detector.build(&params)?;
@@ -438,6 +437,17 @@ pub fn ingest_camera(
         }
         (Ok(()), Err(e)) => Err(e.into()),
     }
+}
+
+/// Refuses a camera file whose site or camera id cannot name a partition of the
+/// dataset, before anything is logged (a bad name in the log would fail every later
+/// seal).
+pub(crate) fn check_names(camera: &CameraFile) -> Result<()> {
+    layout::validate_site_name(&camera.site)
+        .with_context(|| format!("{}: site", camera.path.display()))?;
+    layout::camera_partition(Some(&camera.id))
+        .with_context(|| format!("{}: id", camera.path.display()))?;
+    Ok(())
 }
 
 /// Refuses a video whose frames are not the size its camera file was calibrated for.

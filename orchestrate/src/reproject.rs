@@ -1,12 +1,31 @@
-//! Re-deriving world positions after a calibration change: image-space track points
-//! are facts; when a camera has a newer calibration than a run's world points were
-//! mapped with, the run's decision points are re-projected and appended as world
-//! points of that calibration (the old ones stay). No video is touched.
+//! Calibration changes: logging a new calibration, and re-deriving world positions
+//! after one. Image-space track points are facts; when a camera has a newer
+//! calibration than a run's world points were mapped with, the run's decision points
+//! are re-projected and appended as world points of that calibration (the old ones
+//! stay). No video is touched.
 
-use crosswatch_geometry::LoggedCalibration;
-use crosswatch_store::Store;
+use std::path::Path;
 
+use crosswatch_geometry::{CameraFile, LoggedCalibration};
+use crosswatch_store::{CalibrationRecord, Store};
+
+use crate::camera_ingest::check_names;
 use crate::error::{Context, Result};
+use crate::store_config::StoreConfig;
+
+/// Logs the calibration of `camera_file` as its camera's newest version (the next
+/// derive re-projects that camera's runs with it). Returns the version and whether it
+/// is new (an identical calibration adds nothing).
+pub fn add_calibration(
+    config: &StoreConfig,
+    camera_file: &Path,
+) -> Result<(CalibrationRecord, bool)> {
+    let file = CameraFile::load(camera_file)?;
+    check_names(&file)?;
+    let json = LoggedCalibration::from_camera_file(&file)?.to_json();
+    let mut store = config.open()?;
+    Ok(store.append_calibration(&file.site, &file.id, &json)?)
+}
 
 /// One run re-projected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

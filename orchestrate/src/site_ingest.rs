@@ -43,7 +43,8 @@ use crosswatch_store::{
 use serde::Serialize;
 
 use crate::camera_ingest::{
-    IngestOptions, VideoRunParams, add_frame, check_frame_size, error_chain, params_json,
+    IngestOptions, VideoRunParams, add_frame, check_frame_size, check_names, error_chain,
+    params_json,
 };
 use crate::error::{Context, OrchestrateError, Result, invalid};
 use crate::progress::Progress;
@@ -126,6 +127,7 @@ pub fn ingest_site(
     // Open every video before anything is logged, and check sizes and frame rates.
     let mut streams = Vec::new();
     for cam in &site.cameras {
+        check_names(&cam.camera)?;
         let params = options.pipeline_params(cam.camera.fps_override)?;
         let stream = DecodedStream::spawn(&cam.video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;

@@ -562,3 +562,59 @@ fn truncated_and_corrupt_videos_fail_clearly_and_keep_what_was_committed() {
         }
     }
 }
+
+#[test]
+fn a_camera_id_that_cannot_name_a_partition_is_refused_before_anything_is_logged() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    // The example camera with the id "north 1" (and its Tsai file by absolute path).
+    let text = std::fs::read_to_string(camera_file()).unwrap();
+    assert!(text.contains("id = \"view001\"") && text.contains("tsai = "));
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("id = ") {
+                "id = \"north 1\"".to_owned()
+            } else if l.starts_with("tsai = ") {
+                format!("tsai = {:?}", shared_data("pets2009/View_001.xml"))
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let bad = dir.path().join("north1.toml");
+    std::fs::write(&bad, text).unwrap();
+    let video = shared_data("video/vtest.avi");
+    for args in [
+        vec![
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            bad.to_str().unwrap(),
+            "--motion-only",
+            "--max-frames",
+            "20",
+        ],
+        vec!["calibrate", "add", "--camera", bad.to_str().unwrap()],
+    ] {
+        let out = crosswatch(&store, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("north1.toml") && err.contains("\"north 1\""),
+            "{args:?}: {err}"
+        );
+    }
+    // Nothing was logged, so the store is not wedged: an import seals as usual.
+    if store.join("log.sqlite").is_file() {
+        let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+        for table in ["runs", "calibrations"] {
+            let n: i64 = conn
+                .query_row(&format!("SELECT count(*) FROM {table}"), [], |r| r.get(0))
+                .unwrap();
+            assert_eq!(n, 0, "{table}");
+        }
+    }
+    import_pets(&store, "0");
+    ok(&crosswatch(&store, &["check"]));
+}
