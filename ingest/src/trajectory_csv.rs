@@ -120,6 +120,11 @@ fn parse(path: &Path, bytes: &[u8], start_unix_s: f64) -> Result<Vec<ImportedTra
             ))
         })?;
         let t = number(i_t, "t")?;
+        if let Some(problem) = crosswatch_schema::layout::utc_range_problem(start_unix_s + t) {
+            return Err(bad(format!(
+                "column \"t\": {t} s after the start is {problem}; check the unit and --start"
+            )));
+        }
         let sample = GroundSample {
             t_s: start_unix_s + t,
             x_m: number(i_x, "x")?,

@@ -124,10 +124,16 @@ impl IngestOptions {
 }
 
 /// `value` of the flag (or job key) `flag` as Unix seconds: Unix seconds or RFC 3339.
+/// Refused before anything is logged when outside the log's range
+/// (`layout::UTC_RANGE_S`).
 pub fn parse_start_unix_s(flag: &str, value: &str) -> Result<f64> {
-    layout::parse_utc_s(value).with_context(|| {
+    let start_unix_s = layout::parse_utc_s(value).with_context(|| {
         format!("{flag} {value:?}: expected Unix seconds or RFC 3339 UTC (2009-03-31T12:00:00Z)")
-    })
+    })?;
+    match layout::utc_range_problem(start_unix_s) {
+        Some(problem) => invalid(format!("{flag} {value:?}: {problem}")),
+        None => Ok(start_unix_s),
+    }
 }
 
 /// sha256 of a file, streamed.

@@ -114,6 +114,18 @@ pub fn validate_site_name(site: &str) -> Result<(), SchemaError> {
     }
 }
 
+/// The times the log accepts, Unix seconds: from 1970-01-01T00:00:00Z (inclusive) to
+/// 2200-01-01T00:00:00Z (exclusive). A time outside is a mistake (a wrong unit, a
+/// wrong start) that would name an absurd `date=` partition: inputs are checked
+/// against it before anything is logged.
+pub const UTC_RANGE_S: std::ops::Range<f64> = 0.0..7_258_118_400.0;
+
+/// Why `t_s` is not a time the log accepts (see [`UTC_RANGE_S`]), if it is not.
+pub fn utc_range_problem(t_s: f64) -> Option<String> {
+    (!UTC_RANGE_S.contains(&t_s))
+        .then(|| format!("{t_s} s (Unix time) is outside 1970-01-01 … 2200-01-01 UTC"))
+}
+
 /// UTC calendar date (YYYY-MM-DD) of a Unix time in seconds: the `date=` partition.
 pub fn utc_date(t_s: f64) -> String {
     let days = (t_s / 86_400.0).floor() as i64;
@@ -227,6 +239,16 @@ pub fn sealed_schema(table: &str) -> Option<SchemaRef> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_accepted_time_range() {
+        assert!(utc_range_problem(0.0).is_none());
+        assert!(utc_range_problem(7_258_118_399.9).is_none());
+        assert_eq!(utc_date(7_258_118_399.0), "2199-12-31");
+        for bad in [-0.001, 7_258_118_400.0, 1e24, f64::NAN, f64::INFINITY] {
+            assert!(utc_range_problem(bad).is_some(), "{bad}");
+        }
+    }
 
     #[test]
     fn utc_dates() {

@@ -399,3 +399,74 @@ fn query_only_reads() {
         &["query", "EXPLAIN SELECT * FROM positions"],
     ));
 }
+
+#[test]
+fn absurd_times_are_refused_at_the_door_and_wedge_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let far = dir.path().join("far.csv");
+    std::fs::write(
+        &far,
+        "track_id,class,t,x,y\n1,pedestrian,0,0,0\n1,pedestrian,1e24,1,1\n",
+    )
+    .unwrap();
+    let early = dir.path().join("early.csv");
+    std::fs::write(&early, "track_id,class,t,x,y\n1,pedestrian,-5,0,0\n").unwrap();
+    for (args, want) in [
+        (
+            vec![
+                "import",
+                "trajectories",
+                far.to_str().unwrap(),
+                "--site",
+                "s",
+            ],
+            "far.csv:3",
+        ),
+        (
+            vec![
+                "import",
+                "trajectories",
+                early.to_str().unwrap(),
+                "--site",
+                "s",
+            ],
+            "early.csv:2",
+        ),
+        (
+            vec![
+                "import",
+                "trajectories",
+                early.to_str().unwrap(),
+                "--site",
+                "s",
+                "--start",
+                "1e300",
+            ],
+            "--start \"1e300\"",
+        ),
+        (
+            vec![
+                "ingest",
+                shared_data("video/vtest.avi").to_str().unwrap(),
+                "--camera",
+                "examples/pets2009/view001.toml",
+                "--motion-only",
+                "--start",
+                "2200-01-01T00:00:00Z",
+            ],
+            "--start \"2200-01-01T00:00:00Z\"",
+        ),
+    ] {
+        let out = crosswatch(&store, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(want) && err.contains("2200-01-01"),
+            "{args:?}: {err}"
+        );
+    }
+    // Nothing was logged: the store takes the next import and seals it (before, a
+    // time of 1e24 s panicked inside the seal, and every later import failed).
+    import_pets(&store, "0");
+    ok(&crosswatch(&store, &["check"]));
+}
