@@ -446,8 +446,8 @@ pub fn ingest_camera(
 }
 
 /// Refuses a camera file whose site or camera id cannot name a partition of the
-/// dataset, before anything is logged (a bad name in the log would fail every later
-/// seal).
+/// dataset, naming the file, before a job logs anything (the store refuses such a
+/// name too, but a site ingest must refuse it before its first camera is logged).
 pub(crate) fn check_names(camera: &CameraFile) -> Result<()> {
     layout::validate_site_name(&camera.site)
         .with_context(|| format!("{}: site", camera.path.display()))?;

@@ -25,7 +25,9 @@ impl Store {
         camera: &str,
         model_json: &str,
     ) -> Result<(CalibrationRecord, bool)> {
+        // A site or camera that cannot name a partition would fail every later seal.
         crosswatch_schema::layout::validate_site_name(site)?;
+        crosswatch_schema::layout::camera_partition(Some(camera))?;
         let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()

@@ -47,7 +47,9 @@ pub struct BatchCounts {
 impl Store {
     /// Appends the run if its key is new; otherwise says how far it got.
     pub fn begin_run(&mut self, run: &NewRun) -> Result<RunState> {
+        // A site or camera that cannot name a partition would fail every later seal.
         layout::validate_site_name(&run.site)?;
+        layout::camera_partition(run.camera.as_deref())?;
         let run_key = run.run_key();
         let sql = sql_error(self.log_path());
         let tx = self

@@ -244,19 +244,7 @@ fn malformed_mot_files_are_refused_with_file_and_line() {
 
 /// A store with the PETS ground truth imported and sealed; returns the segment files.
 fn imported_store(store: &Path) -> Vec<PathBuf> {
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
-    ok(&crosswatch(
-        store,
-        &[
-            "import",
-            "trajectories",
-            csv.to_str().unwrap(),
-            "--site",
-            "pets2009",
-            "--start",
-            "2009-03-31T12:00:00Z",
-        ],
-    ));
+    import_pets(store, "2009-03-31T12:00:00Z");
     let pattern = format!("{}/**/*.parquet", store.display());
     let files: Vec<PathBuf> = glob::glob(&pattern).unwrap().map(Result::unwrap).collect();
     assert!(!files.is_empty(), "the import sealed segments");

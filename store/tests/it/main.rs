@@ -520,3 +520,20 @@ fn a_derivation_listed_twice_is_kept_once_and_a_different_one_is_refused() {
     assert!(e.to_string().contains("not deterministic"), "{e}");
     assert_eq!(store.derivations().unwrap().len(), 1);
 }
+
+#[test]
+fn a_camera_that_cannot_name_a_partition_is_refused_by_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path()).unwrap();
+    let e = store
+        .append_calibration("pets2009", "north 1", "{}")
+        .unwrap_err();
+    assert!(e.to_string().contains("\"north 1\""), "{e}");
+    let mut video = run("pets2009", "a video");
+    video.kind = RunKind::IngestVideo;
+    video.camera = Some("_none".into());
+    let e = store.begin_run(&video).unwrap_err();
+    assert!(e.to_string().contains("\"_none\""), "{e}");
+    assert_eq!(store.count_rows("runs").unwrap(), 0);
+    assert_eq!(store.count_rows("calibrations").unwrap(), 0);
+}
