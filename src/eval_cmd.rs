@@ -101,7 +101,7 @@ pub fn run(config: &StoreConfig, cmd: &EvalCommand) -> Result<()> {
             }
             let gt = crosswatch_eval::read_mot(gt)?;
             let pred = crosswatch_eval::read_mot(pred)?;
-            let metrics = crosswatch_eval::evaluate(&gt, &pred, *iou);
+            let metrics = crosswatch_eval::evaluate(&gt, &pred, *iou)?;
             if *json {
                 println!("{}", metrics.to_json());
             } else {

@@ -42,8 +42,26 @@ struct Cli {
     #[arg(long, global = true, env = "CROSSWATCH_DATASET_URL")]
     dataset_url: Option<String>,
 
+    /// How long a write waits for another process holding the log's write lock
+    /// (each holds it for milliseconds), in seconds, before failing.
+    #[arg(
+        long,
+        global = true,
+        env = "CROSSWATCH_LOCK_WAIT_S",
+        default_value_t = 60.0,
+        value_parser = parse_lock_wait_s
+    )]
+    lock_wait_s: f64,
+
     #[command(subcommand)]
     command: Command,
+}
+
+fn parse_lock_wait_s(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=86_400.0).contains(&v) => Ok(v),
+        _ => Err(format!("{text:?}: expected seconds from 0 to 86400")),
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -77,8 +95,12 @@ enum Command {
     Export(ExportCommand),
     /// List the formula parameters (of the newest formula set, or the defaults).
     Formula,
-    /// Verify the store: the SQLite log, and every listed Parquet file's size and hash.
+    /// Verify the store: the SQLite log, every Parquet file the log or a dataset
+    /// manifest names (present, size, sha256), rows sealed twice, unwritten manifests.
     Check,
+    /// Finish what crashes left behind: write the manifests of sealed batches that
+    /// have none, remove this store's stray files, remove superseded manifests.
+    Repair,
     /// Evaluate tracking results.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
@@ -162,6 +184,11 @@ enum ExportCommand {
 }
 
 fn main() -> std::process::ExitCode {
+    // Test builds only: crash at a named durable step (tests/it/crash.rs).
+    if let Err(e) = crosswatch_store::failpoint::arm_from_env() {
+        eprintln!("error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -189,6 +216,7 @@ fn store_config(cli: &Cli) -> StoreConfig {
             .filter(|(k, _)| k.starts_with("AWS_"))
             .map(|(k, v)| (k.to_ascii_lowercase(), v))
             .collect(),
+        lock_wait: Some(std::time::Duration::from_secs_f64(cli.lock_wait_s)),
     }
 }
 
@@ -274,6 +302,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Check => check(&config),
+        Command::Repair => repair(&config),
         Command::Eval(cmd) => eval_cmd::run(&config, &cmd),
         Command::Synth(args) => synth_cmd::run(&args),
         Command::Detect(args) => eval_cmd::detect(&args),
@@ -328,10 +357,33 @@ fn check(config: &StoreConfig) -> Result<()> {
         );
     }
     println!(
-        "store {} is consistent: log ok, {} segments and {} derived files match the manifest",
+        "store {} is consistent: log ok, {} segments and {} derived files match the manifest; {} dataset manifests checked",
         config.dir.display(),
         report.segments,
-        report.derived_files
+        report.derived_files,
+        report.manifests
+    );
+    if !report.strays.is_empty() {
+        println!(
+            "note: {} file(s) of this store left by an interrupted seal are named by nothing (invisible to readers; the next seal or `crosswatch repair` removes them)",
+            report.strays.len()
+        );
+    }
+    Ok(())
+}
+
+fn repair(config: &StoreConfig) -> Result<()> {
+    let mut store = config.open()?;
+    let report = store.repair()?;
+    for m in &report.superseded_manifests_removed {
+        println!("removed superseded manifest {}", store.dataset().display(m));
+    }
+    println!(
+        "store {}: {} manifest(s) written, {} stray file(s) removed, {} superseded manifest(s) removed",
+        config.dir.display(),
+        report.manifests_written,
+        report.strays_removed,
+        report.superseded_manifests_removed.len()
     );
     Ok(())
 }

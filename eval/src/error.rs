@@ -94,6 +94,16 @@ pub enum EvalError {
         /// What is wrong with it.
         problem: String,
     },
+    /// An evaluation input too dense to solve: so many entries of one frame can match
+    /// one another that the assignment would need more memory than a tracking output
+    /// ever asks for.
+    #[error("{what}: {detail}; not a tracking output this evaluation can solve")]
+    TooDense {
+        /// The frame (or the identity assignment).
+        what: String,
+        /// How dense it is, and the limit.
+        detail: String,
+    },
     /// A bug in this crate (an invariant that should hold does not).
     #[error("internal error (a bug in crosswatch-eval): {0}")]
     Internal(String),

@@ -20,6 +20,9 @@ impl Tracked for GroundPoint {
     fn id(&self) -> i64 {
         self.id
     }
+    fn extent(&self) -> [f64; 4] {
+        [self.x_m, self.y_m, self.x_m, self.y_m]
+    }
 }
 
 /// Ground-plane metrics.
@@ -52,10 +55,13 @@ pub fn evaluate_ground(
     gt: &[GroundPoint],
     pred: &[GroundPoint],
     max_distance_m: f64,
-) -> GroundMetrics {
+) -> crate::Result<GroundMetrics> {
     let distance = |a: &GroundPoint, b: &GroundPoint| (a.x_m - b.x_m).hypot(a.y_m - b.y_m);
     // Similarity = −distance: matches when −d ≥ −max, cost 1 + d.
-    let (mut mot, matched) = clear_mot(gt, pred, -max_distance_m, |a, b| -distance(a, b));
+    // Points within max_distance_m of each other: extents grown by half of it meet
+    // (NaN or negative: nothing matches).
+    let reach = (max_distance_m / 2.0).max(0.0);
+    let (mut mot, matched) = clear_mot(gt, pred, -max_distance_m, reach, |a, b| -distance(a, b))?;
     let mut errors: Vec<f64> = matched.iter().map(|s| -s).collect();
     errors.sort_by(f64::total_cmp);
     mot.iou_threshold = f64::NAN;
@@ -66,13 +72,13 @@ pub fn evaluate_ground(
     } else {
         errors.iter().sum::<f64>() / errors.len() as f64
     };
-    GroundMetrics {
+    Ok(GroundMetrics {
         max_distance_m,
         mot,
         mean_error_m,
         median_error_m: percentile(&errors, 0.5),
         p90_error_m: percentile(&errors, 0.9),
-    }
+    })
 }
 
 impl GroundMetrics {
@@ -131,7 +137,7 @@ mod tests {
             p(3, 7, 2.0, -0.3),
             p(1, 9, 11.5, 0.0),
         ];
-        let m = evaluate_ground(&gt, &pred, 1.0);
+        let m = evaluate_ground(&gt, &pred, 1.0).unwrap();
         assert_eq!(m.mot.true_positives, 3);
         assert_eq!(m.mot.false_negatives, 1);
         assert_eq!(m.mot.false_positives, 1);
@@ -143,14 +149,17 @@ mod tests {
         );
         assert!((m.p90_error_m - 0.3).abs() < 1e-12);
         // With 2 m, the far pair matches too.
-        assert_eq!(evaluate_ground(&gt, &pred, 2.0).mot.true_positives, 4);
+        assert_eq!(
+            evaluate_ground(&gt, &pred, 2.0).unwrap().mot.true_positives,
+            4
+        );
     }
 
     #[test]
     fn an_id_switch_on_the_ground_is_counted() {
         let gt = [p(1, 1, 0.0, 0.0), p(2, 1, 0.5, 0.0)];
         let pred = [p(1, 3, 0.0, 0.0), p(2, 4, 0.5, 0.0)];
-        let m = evaluate_ground(&gt, &pred, 1.0);
+        let m = evaluate_ground(&gt, &pred, 1.0).unwrap();
         assert_eq!(m.mot.id_switches, 1);
         assert!((m.mot.idf1 - 0.5).abs() < 1e-12);
     }
@@ -218,9 +227,5 @@ pub fn evaluate_ground_samples(
             })
             .collect::<crate::Result<Vec<_>>>()
     };
-    Ok(evaluate_ground(
-        &on_grid(gt)?,
-        &on_grid(pred)?,
-        max_distance_m,
-    ))
+    evaluate_ground(&on_grid(gt)?, &on_grid(pred)?, max_distance_m)
 }

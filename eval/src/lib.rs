@@ -11,7 +11,8 @@
 //! * [`wildtrack`] fuses the Wildtrack annotations by geometry alone and scores the
 //!   fused ground positions (the multi-camera acceptance evaluation).
 //!
-//! The Hungarian solver both matchings use is `crosswatch_assign`'s.
+//! The Hungarian solver both matchings use is `crosswatch_assign`'s, run on each
+//! connected group of possible matches (memory follows the overlapping pairs).
 //!
 //! Boxes are in continuous pixel coordinates; [`iou`] uses
 //! `right = left + width` with no "+1".
@@ -29,7 +30,7 @@
 //! };
 //! let gt = [b(1, 1), b(2, 1)];
 //! let pred = [b(1, 5), b(2, 5)];
-//! let m = evaluate(&gt, &pred, 0.5);
+//! let m = evaluate(&gt, &pred, 0.5).unwrap();
 //! assert_eq!(m.mota, 1.0);
 //! assert_eq!(m.idf1, 1.0);
 //! ```
@@ -38,6 +39,7 @@ mod error;
 mod ground;
 mod metrics;
 mod mot;
+mod sparse;
 pub mod wildtrack;
 
 pub use error::{EvalError, Result};

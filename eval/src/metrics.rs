@@ -3,8 +3,9 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
 
+use crate::error::Result;
 use crate::mot::{MotBox, iou};
-use crosswatch_assign::min_cost_assignment;
+use crate::sparse::{Edge, assign_by_component, candidate_pairs};
 
 /// Result of [`evaluate`]: counts and scores of one sequence.
 ///
@@ -145,14 +146,27 @@ fn ratio(num: u64, den: u64) -> f64 {
 ///
 /// Mostly tracked / lost use ≥ 80 % / ≤ 20 % of a GT id's frames matched
 /// (py-motmetrics: ≥ 0.8 / < 0.2; TrackEval: > 0.8 / < 0.2).
-pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> MotMetrics {
-    clear_mot(gt, pred, iou_threshold, iou).0
+///
+/// Memory follows the pairs of boxes that overlap, not the product of the box counts; a
+/// frame (or a group of mutually overlapping boxes) too dense to solve is an
+/// [`EvalError::TooDense`] naming the frame.
+pub fn evaluate(gt: &[MotBox], pred: &[MotBox], iou_threshold: f64) -> Result<MotMetrics> {
+    // IoU > 0 needs the boxes to intersect; a threshold ≤ 0 lets any pair match (NaN:
+    // nothing matches).
+    let reach = if iou_threshold > 0.0 || iou_threshold.is_nan() {
+        0.0
+    } else {
+        f64::INFINITY
+    };
+    Ok(clear_mot(gt, pred, iou_threshold, reach, iou)?.0)
 }
 
-/// Something tracked: a frame number and an id (a box, a ground point).
+/// Something tracked: a frame number, an id (a box, a ground point) and its extent.
 pub(crate) trait Tracked {
     fn frame(&self) -> u32;
     fn id(&self) -> i64;
+    /// `[x_min, y_min, x_max, y_max]`.
+    fn extent(&self) -> [f64; 4];
 }
 
 impl Tracked for MotBox {
@@ -162,18 +176,32 @@ impl Tracked for MotBox {
     fn id(&self) -> i64 {
         self.id
     }
+    fn extent(&self) -> [f64; 4] {
+        [
+            self.left_px,
+            self.top_px,
+            self.left_px + self.width_px,
+            self.top_px + self.height_px,
+        ]
+    }
 }
 
 /// The CLEAR MOT / identity machinery of [`evaluate`] for any similarity: a pair
 /// matches when `similarity ≥ threshold`, the Hungarian cost is `1 − similarity`
 /// (so a similarity may be negative, e.g. minus a distance) and `motp` is the mean
 /// similarity of matched pairs. Also returns the similarity of every match.
+///
+/// `reach` bounds the similarity by the entries' extents: a pair whose extents, each grown
+/// by `reach` on every side, do not intersect never reaches the threshold (infinite: no
+/// bound). Errs when one frame or one group of possible matches is too dense to solve
+/// (see [`crate::sparse`]).
 pub(crate) fn clear_mot<T: Tracked>(
     gt: &[T],
     pred: &[T],
     iou_threshold: f64,
+    reach: f64,
     similarity: impl Fn(&T, &T) -> f64,
-) -> (MotMetrics, Vec<f64>) {
+) -> Result<(MotMetrics, Vec<f64>)> {
     let mut frames: BTreeMap<u32, (Vec<&T>, Vec<&T>)> = BTreeMap::new();
     for b in gt {
         frames.entry(b.frame()).or_default().0.push(b);
@@ -196,19 +224,27 @@ pub(crate) fn clear_mot<T: Tracked>(
     let sim = &similarity;
     for (&frame, (g, p)) in &frames {
         let np = p.len();
-        let ious: Vec<f64> = g
-            .iter()
-            .flat_map(|a| p.iter().map(move |b| sim(a, b)))
-            .collect();
-        let overlaps = |a: usize, b: usize| ious[a * np + b] >= iou_threshold;
+        // Similarities of the pairs whose extents say they can match: sparse, so that
+        // memory follows the overlaps, not the product of the box counts.
+        let what = || format!("frame {frame}");
+        let g_extents: Vec<[f64; 4]> = g.iter().map(|t| t.extent()).collect();
+        let p_extents: Vec<[f64; 4]> = p.iter().map(|t| t.extent()).collect();
+        let mut ious: HashMap<(usize, usize), f64> = HashMap::new();
+        for (a, b) in candidate_pairs(&g_extents, &p_extents, reach, &what)? {
+            let s = sim(g[a], p[b]);
+            if s >= iou_threshold {
+                ious.insert((a, b), s);
+            }
+        }
+        let overlaps = |a: usize, b: usize| ious.contains_key(&(a, b));
 
         let mut seen: HashSet<(i64, i64)> = HashSet::new();
-        for (a, gt_box) in g.iter().enumerate() {
-            for (b, pred_box) in p.iter().enumerate() {
-                let key = (gt_box.id(), pred_box.id());
-                if overlaps(a, b) && seen.insert(key) {
-                    *pair_frames.entry(key).or_default() += 1;
-                }
+        let mut overlapping: Vec<(usize, usize)> = ious.keys().copied().collect();
+        overlapping.sort_unstable();
+        for &(a, b) in &overlapping {
+            let key = (g[a].id(), p[b].id());
+            if seen.insert(key) {
+                *pair_frames.entry(key).or_default() += 1;
             }
         }
 
@@ -218,6 +254,10 @@ pub(crate) fn clear_mot<T: Tracked>(
         let mut matches: Vec<(usize, usize, bool)> = Vec::new();
 
         // 1. Keep correspondences from the previous frame.
+        let mut pred_of_id: HashMap<i64, Vec<usize>> = HashMap::new();
+        for (b, t) in p.iter().enumerate() {
+            pred_of_id.entry(t.id()).or_default().push(b);
+        }
         for a in 0..g.len() {
             let Some(&(hid, matched_in)) = last_match.get(&g[a].id()) else {
                 continue;
@@ -225,7 +265,9 @@ pub(crate) fn clear_mot<T: Tracked>(
             if g_done[a] || Some(matched_in) != prev_frame {
                 continue;
             }
-            if let Some(b) = (0..np).find(|&b| !p_done[b] && p[b].id() == hid)
+            if let Some(b) = pred_of_id
+                .get(&hid)
+                .and_then(|bs| bs.iter().copied().find(|&b| !p_done[b]))
                 && overlaps(a, b)
             {
                 g_done[a] = true;
@@ -234,15 +276,14 @@ pub(crate) fn clear_mot<T: Tracked>(
             }
         }
 
-        // 2. Hungarian on what is left.
-        let rows: Vec<usize> = (0..g.len()).filter(|&a| !g_done[a]).collect();
-        let cols: Vec<usize> = (0..np).filter(|&b| !p_done[b]).collect();
-        let pairs = min_cost_assignment(rows.len(), cols.len(), |r, c| {
-            let (a, b) = (rows[r], cols[c]);
-            overlaps(a, b).then(|| 1.0 - ious[a * np + b])
-        });
-        for (r, c) in pairs {
-            let (a, b) = (rows[r], cols[c]);
+        // 2. Hungarian on what is left, one group of possible matches at a time.
+        let edges: Vec<Edge> = overlapping
+            .iter()
+            .filter(|&&(a, b)| !g_done[a] && !p_done[b])
+            .map(|&(a, b)| (a, b, 1.0 - ious[&(a, b)]))
+            .collect();
+        let pairs = assign_by_component(g.len(), np, &edges, None, &what)?;
+        for (a, b) in pairs {
             g_done[a] = true;
             p_done[b] = true;
             let switch = last_match
@@ -254,8 +295,8 @@ pub(crate) fn clear_mot<T: Tracked>(
         for &(a, b, switch) in &matches {
             tp += 1;
             idsw += u64::from(switch);
-            iou_sum += ious[a * np + b];
-            matched.push(ious[a * np + b]);
+            iou_sum += ious[&(a, b)];
+            matched.push(ious[&(a, b)]);
             last_match.insert(g[a].id(), (p[b].id(), frame));
             tracks.entry(g[a].id()).or_default().hit();
         }
@@ -275,18 +316,32 @@ pub(crate) fn clear_mot<T: Tracked>(
         gt_ids.dedup();
         pred_ids.sort_unstable();
         pred_ids.dedup();
-        let count = |r: usize, c: usize| {
-            pair_frames
-                .get(&(gt_ids[r], pred_ids[c]))
-                .copied()
-                .unwrap_or(0)
-        };
-        let idtp: u64 = min_cost_assignment(gt_ids.len(), pred_ids.len(), |r, c| {
-            Some(-(count(r, c) as f64))
-        })
-        .into_iter()
-        .map(|(r, c)| count(r, c))
-        .sum();
+        let gt_index: HashMap<i64, usize> =
+            gt_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+        let pred_index: HashMap<i64, usize> = pred_ids
+            .iter()
+            .enumerate()
+            .map(|(j, &id)| (id, j))
+            .collect();
+        let mut edges: Vec<Edge> = pair_frames
+            .iter()
+            .map(|(&(g, p), &n)| (gt_index[&g], pred_index[&p], -(n as f64)))
+            .collect();
+        edges.sort_unstable_by_key(|x| (x.0, x.1));
+        // Every pair of a group may be assigned (a pair that never overlaps adds 0), so
+        // the assignment maximises the total count.
+        let idtp: u64 =
+            assign_by_component(gt_ids.len(), pred_ids.len(), &edges, Some(0.0), &|| {
+                "the identity assignment".to_string()
+            })?
+            .into_iter()
+            .map(|(r, c)| {
+                pair_frames
+                    .get(&(gt_ids[r], pred_ids[c]))
+                    .copied()
+                    .unwrap_or(0)
+            })
+            .sum();
         let all_pred_ids: HashSet<i64> = pred.iter().map(|b| b.id()).collect();
         (idtp, all_pred_ids.len() as u64)
     };
@@ -345,7 +400,7 @@ pub(crate) fn clear_mot<T: Tracked>(
         idp: ratio(idtp, idtp + idfp),
         idr: ratio(idtp, idtp + idfn),
     };
-    (metrics, matched)
+    Ok((metrics, matched))
 }
 
 enum Value {

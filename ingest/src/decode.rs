@@ -25,6 +25,8 @@
 //! as the stream's last item; a panic of the thread becomes [`IngestError::DecodeThread`].
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
@@ -32,7 +34,7 @@ use opencv::core::MatTraitConst;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{IngestError, Result};
-use crate::video::{Frame, VideoSource};
+use crate::video::{DecodeHealth, DecodeVerdict, Frame, VideoSource, count_packets, judge};
 
 /// How a video is decoded: where to start, which frames to keep, how to time them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,9 +125,19 @@ pub struct DecodedStream {
     width_px: u32,
     height_px: u32,
     frame_count: Option<u64>,
+    counters: Arc<DecodeCounters>,
     receiver: Option<Receiver<Result<Frame>>>,
     handle: Option<JoinHandle<()>>,
     finished: bool,
+    /// The stream ended at the source's end (not at an error or a panic).
+    reached_end: bool,
+}
+
+/// What the decode thread has seen, for [`DecodedStream::finish`].
+#[derive(Debug, Default)]
+struct DecodeCounters {
+    frames_decoded: AtomicU64,
+    timestamps_repaired: AtomicU64,
 }
 
 impl std::fmt::Debug for DecodedStream {
@@ -149,6 +161,7 @@ impl DecodedStream {
         let (width_px, height_px) = (source.width_px(), source.height_px());
         let frame_count = source.frame_count();
         let (sender, receiver) = sync_channel(params.channel_capacity);
+        let counters = Arc::new(DecodeCounters::default());
         let name = format!(
             "decode:{}",
             path.file_name()
@@ -161,6 +174,7 @@ impl DecodedStream {
             decimator: Decimator::new(source_fps, params.target_fps),
             width_px,
             height_px,
+            counters: Arc::clone(&counters),
         };
         let handle = std::thread::Builder::new()
             .name(name)
@@ -176,9 +190,11 @@ impl DecodedStream {
             width_px,
             height_px,
             frame_count,
+            counters,
             receiver: Some(receiver),
             handle: Some(handle),
             finished: false,
+            reached_end: false,
         })
     }
 
@@ -235,10 +251,38 @@ impl DecodedStream {
                         path: self.path.clone(),
                         reason: "the thread panicked".to_string(),
                     }),
-                    _ => Ok(None),
+                    _ => {
+                        self.reached_end = true;
+                        Ok(None)
+                    }
                 }
             }
         }
+    }
+}
+
+impl DecodedStream {
+    /// The decode's evidence and its verdict. After [`Self::recv`] returned `Ok(None)` (the
+    /// end of the stream) this judges it, counting the file's packets when the frames fall
+    /// short of the header (see [`crate::video`]); before, it reports
+    /// [`DecodeVerdict::Stopped`]. Call [`DecodeHealth::check`] to fail a truncated one.
+    pub fn finish(&mut self) -> Result<DecodeHealth> {
+        let frames_decoded = self.counters.frames_decoded.load(Ordering::Acquire);
+        let timestamps_repaired = self.counters.timestamps_repaired.load(Ordering::Acquire);
+        let (verdict, packets_demuxed) = if self.reached_end {
+            judge(self.frame_count, frames_decoded, || {
+                count_packets(&self.path)
+            })?
+        } else {
+            (DecodeVerdict::Stopped, None)
+        };
+        Ok(DecodeHealth {
+            frames_announced: self.frame_count,
+            frames_decoded,
+            packets_demuxed,
+            timestamps_repaired,
+            verdict,
+        })
     }
 }
 
@@ -268,12 +312,20 @@ struct DecodeJob {
     decimator: Decimator,
     width_px: u32,
     height_px: u32,
+    counters: Arc<DecodeCounters>,
 }
 
 impl DecodeJob {
     fn run(mut self, sender: &SyncSender<Result<Frame>>) {
         loop {
-            let item = match self.source.next_frame() {
+            let next = self.source.next_frame();
+            self.counters
+                .frames_decoded
+                .store(self.source.frames_decoded(), Ordering::Release);
+            self.counters
+                .timestamps_repaired
+                .store(self.source.timestamps_repaired(), Ordering::Release);
+            let item = match next {
                 Ok(None) => return,
                 Ok(Some(frame)) => {
                     if frame.index < self.start_frame

@@ -148,6 +148,16 @@ fn ort_environment(lib: &Path) -> Result<Environment> {
     Ok(env)
 }
 
+/// The loaded ONNX Runtime's build ("ORT Build Info: git-branch=rel-1.20.1, …"), once a
+/// detector has loaded it; `None` before.
+pub fn onnxruntime_build() -> Option<String> {
+    let loaded = ORT_RUNTIME
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .is_some();
+    loaded.then(|| ort::info().to_owned())
+}
+
 /// YOLOX (as exported by the YOLOX ONNX samples: `images` [1, 3, 416, 416] in, `output`
 /// [1, 3549, 85] out, scores already sigmoided) run with ONNX Runtime on the CPU.
 ///

@@ -13,3 +13,8 @@ pub mod trajectory_csv;
 pub mod video;
 
 pub use error::{IngestError, Result};
+
+/// The OpenCV this crosswatch decodes and processes video with ("4.6.0").
+pub fn opencv_version() -> String {
+    opencv::core::get_version_string().unwrap_or_else(|e| format!("unknown ({e})"))
+}

@@ -6,6 +6,15 @@
 //! it, never later in the middle of a pipeline.
 //!
 //! Decoding is synchronous: [`VideoSource::next_frame`] decodes one frame on the caller's thread.
+//!
+//! **Decode health.** OpenCV ends a stream the same way at its true end and at a point where
+//! the file is cut or damaged, and a container's frame count is only its header's claim (an
+//! MP4 cut from a stream announces the pre-roll frames before its edit list, which no decoder
+//! shows). A source therefore keeps the evidence — frames decoded, timestamps it had to
+//! repair — and [`judge`] decides at the end, counting the file's packets (demuxed, not
+//! decoded: [`count_packets`]) only when the decoded frames fall short of the header:
+//! packets missing means the file is truncated or damaged; packets all present means the
+//! header overcounts what a decoder shows.
 
 use std::path::{Path, PathBuf};
 
@@ -41,6 +50,11 @@ pub struct VideoSource {
     pending: Option<Frame>,
     /// Index of the next frame `decode` will produce.
     next_index: u64,
+    /// Timestamp of the last frame decoded, seconds.
+    last_t_s: Option<f64>,
+    /// Frames whose container timestamp did not increase, re-timed one frame period after
+    /// the previous frame.
+    timestamps_repaired: u64,
     finished: bool,
 }
 
@@ -111,6 +125,8 @@ impl VideoSource {
             frame_count,
             pending: None,
             next_index: 0,
+            last_t_s: None,
+            timestamps_repaired: 0,
             finished: false,
         };
         let first = source
@@ -181,11 +197,17 @@ impl VideoSource {
         }
         let index = self.next_index;
         self.next_index += 1;
-        Ok(Some(Frame {
-            index,
-            t_s: self.timestamp_s(index),
-            image,
-        }))
+        let mut t_s = self.timestamp_s(index);
+        if let Some(last_t_s) = self.last_t_s
+            && t_s <= last_t_s
+        {
+            // A timestamp going backwards (or standing still) would give the trackers a
+            // non-positive time step: re-time the frame and count it.
+            self.timestamps_repaired += 1;
+            t_s = last_t_s + 1.0 / self.fps;
+        }
+        self.last_t_s = Some(t_s);
+        Ok(Some(Frame { index, t_s, image }))
     }
 
     /// Timestamp of the frame just read: the container's, or `index / fps` when the container
@@ -198,6 +220,16 @@ impl VideoSource {
             }
             _ => from_index_s,
         }
+    }
+
+    /// Frames decoded so far (those handed out and the one `open` holds).
+    pub fn frames_decoded(&self) -> u64 {
+        self.next_index
+    }
+
+    /// Frames whose container timestamp went backwards or stood still, and were re-timed.
+    pub fn timestamps_repaired(&self) -> u64 {
+        self.timestamps_repaired
     }
 
     fn error(&self, reason: impl Into<String>) -> IngestError {
@@ -216,6 +248,115 @@ impl Iterator for VideoSource {
                 Some(Err(e))
             }
         }
+    }
+}
+
+/// The packets of `path`'s video stream, demuxed and not decoded (OpenCV's raw mode): how
+/// many frames the file really holds, whatever its header says. `None` when this OpenCV
+/// build has no raw mode. Reads the whole file, at the speed of the disk.
+pub fn count_packets(path: &Path) -> Result<Option<u64>> {
+    let path_str = path
+        .to_str()
+        .ok_or_else(|| video_error(path, "path is not valid UTF-8 (OpenCV needs UTF-8)"))?;
+    let mut capture = VideoCapture::from_file(path_str, videoio::CAP_FFMPEG)
+        .map_err(|e| video_error(path, format!("FFmpeg backend failed to open it: {e}")))?;
+    if !capture.is_opened().unwrap_or(false) {
+        return Err(video_error(path, "FFmpeg backend cannot open it again"));
+    }
+    // Raw mode (-1) must be set before the first grab; a build without it refuses.
+    if !capture.set(videoio::CAP_PROP_FORMAT, -1.0).unwrap_or(false) {
+        return Ok(None);
+    }
+    let mut packets = 0u64;
+    while capture
+        .grab()
+        .map_err(|e| video_error(path, format!("demuxing packet {packets}: {e}")))?
+    {
+        packets += 1;
+    }
+    Ok(Some(packets))
+}
+
+/// How a decoded stream ended, judged from its evidence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecodeVerdict {
+    /// The decoded frames are what the header announces (within its slack), or it
+    /// announces nothing.
+    Whole,
+    /// Fewer frames decoded than the header announces, but the file holds all the packets
+    /// the header counts: the header's count is not what a decoder shows (edit-list
+    /// pre-roll, an estimate from the duration).
+    HeaderEstimate,
+    /// Fewer packets than the header announces: the file is cut short or damaged.
+    Truncated,
+    /// Decoding stopped before the end of the stream (`--max-frames`): nothing to judge.
+    Stopped,
+}
+
+/// The evidence of one decode, recorded with its run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct DecodeHealth {
+    /// Frames the container's header announces, if it says.
+    pub frames_announced: Option<u64>,
+    /// Frames decoded from the stream (before start-frame skipping and decimation).
+    pub frames_decoded: u64,
+    /// Packets of the video stream the file holds, counted only when the decoded frames
+    /// fall short of the header.
+    pub packets_demuxed: Option<u64>,
+    /// Frames whose timestamp went backwards or stood still, re-timed.
+    pub timestamps_repaired: u64,
+    pub verdict: DecodeVerdict,
+}
+
+/// The slack a header's count gets: 1 %, at least one frame (containers that derive the
+/// count from the duration round it).
+fn header_slack(announced: u64) -> u64 {
+    (announced / 100).max(1)
+}
+
+/// Whether a stream that reached its end after `decoded` frames is whole, judged against the
+/// header's `announced` count and, when the two disagree, the `packets` the file holds
+/// (`count` is called only then).
+pub fn judge(
+    announced: Option<u64>,
+    decoded: u64,
+    count: impl FnOnce() -> Result<Option<u64>>,
+) -> Result<(DecodeVerdict, Option<u64>)> {
+    let Some(announced) = announced else {
+        return Ok((DecodeVerdict::Whole, None));
+    };
+    let slack = header_slack(announced);
+    if decoded + slack >= announced {
+        return Ok((DecodeVerdict::Whole, None));
+    }
+    let packets = count()?;
+    let verdict = match packets {
+        Some(p) if p + slack >= announced => DecodeVerdict::HeaderEstimate,
+        _ => DecodeVerdict::Truncated,
+    };
+    Ok((verdict, packets))
+}
+
+impl DecodeHealth {
+    /// `Ok` unless the verdict is [`DecodeVerdict::Truncated`]: then an error naming `path`
+    /// with the counts.
+    pub fn check(&self, path: &Path) -> Result<()> {
+        if self.verdict != DecodeVerdict::Truncated {
+            return Ok(());
+        }
+        let announced = self.frames_announced.unwrap_or(0);
+        let holds = match self.packets_demuxed {
+            Some(p) => format!("the file holds {p} of them"),
+            None => "this OpenCV cannot count the file's packets".to_string(),
+        };
+        Err(video_error(
+            path,
+            format!(
+                "decoded {} of the {announced} frames its container announces and {holds} (truncated or corrupt)",
+                self.frames_decoded
+            ),
+        ))
     }
 }
 
@@ -240,5 +381,66 @@ impl Frame {
             grey.try_clone()?
         };
         Ok(grey.data_bytes()?.to_vec())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn never() -> Result<Option<u64>> {
+        panic!("packets are counted only when the frames fall short")
+    }
+
+    #[test]
+    fn a_stream_that_decodes_what_its_header_announces_is_whole_without_counting() {
+        assert_eq!(
+            judge(Some(795), 795, never).unwrap(),
+            (DecodeVerdict::Whole, None)
+        );
+        // 1 % slack for headers that estimate from the duration.
+        assert_eq!(
+            judge(Some(795), 788, never).unwrap().0,
+            DecodeVerdict::Whole
+        );
+        assert_eq!(judge(None, 3, never).unwrap().0, DecodeVerdict::Whole);
+    }
+
+    #[test]
+    fn a_short_decode_is_a_header_estimate_when_every_packet_is_there() {
+        // An MP4 cut from a stream: 152 packets announced and present, 127 shown.
+        assert_eq!(
+            judge(Some(152), 127, || Ok(Some(152))).unwrap(),
+            (DecodeVerdict::HeaderEstimate, Some(152))
+        );
+    }
+
+    #[test]
+    fn a_short_decode_with_packets_missing_or_uncountable_is_truncated() {
+        assert_eq!(
+            judge(Some(795), 314, || Ok(Some(314))).unwrap(),
+            (DecodeVerdict::Truncated, Some(314))
+        );
+        assert_eq!(
+            judge(Some(795), 314, || Ok(None)).unwrap().0,
+            DecodeVerdict::Truncated
+        );
+        let health = DecodeHealth {
+            frames_announced: Some(795),
+            frames_decoded: 314,
+            packets_demuxed: Some(314),
+            timestamps_repaired: 0,
+            verdict: DecodeVerdict::Truncated,
+        };
+        let message = health
+            .check(Path::new("/v/cut.avi"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            message.contains("/v/cut.avi")
+                && message.contains("decoded 314 of the 795")
+                && message.contains("truncated or corrupt"),
+            "{message}"
+        );
     }
 }

@@ -12,11 +12,12 @@ use crosswatch_geometry::{CameraFile, LoggedCalibration};
 use crosswatch_ingest::decode::DecodedStream;
 use crosswatch_ingest::detect::{Detection, Detector};
 use crosswatch_ingest::pipeline::{FrameOutput, Pipeline, PipelineParams, StageTimes};
+use crosswatch_ingest::video::{DecodeHealth, DecodeVerdict};
 use crosswatch_schema::{
     DetectionEvent, DetectionStage, FrameEvent, NewRun, PixelBox, RunKind, SOFTWARE_VERSION,
     TrackPointEvent, VideoBatch, WorldPointEvent, layout,
 };
-use crosswatch_store::{RunOutcome, RunState, Store};
+use crosswatch_store::{DecodeHealthRecord, RunOutcome, RunState, Store};
 use serde::Serialize;
 
 use crate::error::{Context, OrchestrateError, Result, invalid};
@@ -76,6 +77,19 @@ impl DetectorChoice {
             DetectorChoice::Yolox { model, .. } => file_sha256(model).map(Some),
         }
     }
+}
+
+/// The build a video run is made by: crosswatch, OpenCV, ONNX Runtime (with a model)
+/// and the model's sha256, as JSON. A run is resumed only by the build that began it
+/// (`Store::begin_run`), so that one run never mixes two pipelines.
+pub(crate) fn build_json(model_sha256: Option<&str>) -> Result<String> {
+    let build = serde_json::json!({
+        "crosswatch": SOFTWARE_VERSION,
+        "opencv": crosswatch_ingest::opencv_version(),
+        "onnxruntime": crosswatch_ingest::detect::onnxruntime_build(),
+        "model_sha256": model_sha256,
+    });
+    Ok(build.to_string())
 }
 
 /// Detection frames every this many frames, unless told otherwise.
@@ -187,6 +201,35 @@ impl VideoRunParams<'_> {
 
 /// Run parameters as the run key hashes them: a JSON value's text (object keys in
 /// serde_json's map order), the same bytes for the same parameters in every release.
+/// A run is identified by the calibration it started with: after `calibrate add` (or an
+/// edited camera file) the same video and parameters resume, or find complete, the run
+/// begun under an earlier calibration of the camera, instead of logging its frames a
+/// second time. Its remaining batches are mapped with the new calibration, and the next
+/// derive re-projects the earlier ones. Returns that earlier run, or `run` itself.
+/// `params_json_under(calibration_id)` is the run's parameters under another calibration.
+pub(crate) fn run_begun_under_an_earlier_calibration(
+    store: &Store,
+    site: &str,
+    camera_id: &str,
+    current_calibration_id: i64,
+    run: NewRun,
+    params_json_under: impl Fn(i64) -> Result<String>,
+) -> Result<NewRun> {
+    for earlier in store.calibrations(site, camera_id)? {
+        if earlier.calibration_id == current_calibration_id {
+            continue;
+        }
+        let candidate = NewRun {
+            params_json: params_json_under(earlier.calibration_id)?,
+            ..run.clone()
+        };
+        if store.has_run_key(&candidate.run_key())? {
+            return Ok(candidate);
+        }
+    }
+    Ok(run)
+}
+
 pub(crate) fn params_json(params: &impl Serialize) -> Result<String> {
     serde_json::to_value(params)
         .map(|v| v.to_string())
@@ -279,33 +322,42 @@ pub fn ingest_camera(
     check_frame_size(&stream, video, &camera)?;
     let mut store = config.open()?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
-    let run = VideoRunParams {
+    let run_params = |calibration_id| VideoRunParams {
         pipeline: &params,
         model_sha256: model_sha256.as_deref(),
-        calibration_id: calibration.calibration_id,
+        calibration_id,
         start_unix_s: options.start_unix_s,
         max_frames: options.max_frames,
-    }
-    .run(&camera.site, &camera.id, video)?;
-    let (run_id, resume_after) = match store.begin_run(&run)? {
-        RunState::Completed { run_id } => {
-            // A run killed after its completion was committed and before its seal
-            // finished has unsealed rows: seal them now (nothing to do otherwise).
-            store.seal()?;
-            return IngestSummary::of(
-                &store,
-                run_id,
-                "already ingested with these parameters: nothing added".into(),
-                None,
-            );
-        }
-        RunState::New { run_id } => (run_id, None),
-        RunState::Incomplete {
-            run_id,
-            last_frame_index,
-            ..
-        } => (run_id, last_frame_index),
     };
+    let run = run_params(calibration.calibration_id).run(&camera.site, &camera.id, video)?;
+    let run = run_begun_under_an_earlier_calibration(
+        &store,
+        &camera.site,
+        &camera.id,
+        calibration.calibration_id,
+        run,
+        |id| params_json(&run_params(id)),
+    )?;
+    let (run_id, resume_after) =
+        match store.begin_run(&run, &build_json(model_sha256.as_deref())?)? {
+            RunState::Completed { run_id } => {
+                // A run killed after its completion was committed and before its seal
+                // finished has unsealed rows: seal them now (nothing to do otherwise).
+                store.seal()?;
+                return IngestSummary::of(
+                    &store,
+                    run_id,
+                    "already ingested with these parameters: nothing added".into(),
+                    None,
+                );
+            }
+            RunState::New { run_id } => (run_id, None),
+            RunState::Incomplete {
+                run_id,
+                last_frame_index,
+                ..
+            } => (run_id, last_frame_index),
+        };
 
     let total = match (stream.frame_count(), options.max_frames) {
         (Some(n), Some(m)) => Some(n.min(m)),
@@ -321,7 +373,7 @@ pub fn ingest_camera(
     let started = Instant::now();
     let mut timing = IngestTimes::default();
     let mut processed = 0u64;
-    let mut last_index: Option<u64> = None;
+    let mut decode_health = None;
     let mut batches_since_seal = 0usize;
     // Turns pipeline outputs into events and commits full batches.
     let mut take = |store: &mut Store,
@@ -379,7 +431,6 @@ pub fn ingest_camera(
             if options.max_frames.is_some_and(|m| processed >= m) {
                 break;
             }
-            last_index = Some(frame.index);
             processed += 1;
             let t = Instant::now();
             let outputs = pipeline.push(frame)?;
@@ -393,19 +444,12 @@ pub fn ingest_camera(
         if let Some(e) = decode_error {
             return Err(e.into());
         }
-        // A stream that yields clearly fewer frames than its container announces (1 %
-        // and a frame of slack for containers whose count is an estimate) was truncated
-        // or is corrupt: the run must not be marked complete.
-        let decoded = last_index.map_or(0, |i| i + 1);
-        if options.max_frames.is_none()
-            && let Some(announced) = stream.frame_count()
-            && (decoded as f64) < 0.99 * announced as f64 - 1.0
-        {
-            return invalid(format!(
-                "{}: video: decoded {decoded} of the {announced} frames its container announces (truncated or corrupt)",
-                video.display()
-            ));
-        }
+        // The end of the stream, judged: a file cut short or damaged must not be marked
+        // complete, with or without --max-frames; a header that overcounts is noted.
+        let health = stream.finish()?;
+        let checked = health.check(video);
+        decode_health = Some(health);
+        checked?;
         Ok(())
     })();
     progress.finish();
@@ -414,6 +458,9 @@ pub fn ingest_camera(
     let flushed = store.append_video_batch(run_id, &std::mem::take(&mut batch));
     timing.append_s += t.elapsed().as_secs_f64();
     timing.pipeline_stages = Some(pipeline.stage_times());
+    if let Some(health) = &decode_health {
+        store.record_decode_health(run_id, &decode_record(health))?;
+    }
     match (outcome, flushed) {
         (Ok(()), Ok(_)) => {
             store.finish_run(
@@ -426,12 +473,15 @@ pub fn ingest_camera(
             timing.seal_s += t.elapsed().as_secs_f64();
             timing.total_s = started.elapsed().as_secs_f64();
             let fps = processed as f64 / timing.total_s.max(1e-9);
-            IngestSummary::of(
-                &store,
-                run_id,
-                format!("ingested ({fps:.1} frames/s)"),
-                Some(timing),
-            )
+            let mut message = format!("ingested ({fps:.1} frames/s)");
+            if let Some(h) = decode_health.filter(|h| h.verdict == DecodeVerdict::HeaderEstimate) {
+                message.push_str(&format!(
+                    "; its container announces {} frames and holds them all as packets, a decoder shows {} (the header overcounts)",
+                    h.frames_announced.unwrap_or(0),
+                    h.frames_decoded
+                ));
+            }
+            IngestSummary::of(&store, run_id, message, Some(timing))
         }
         (Err(e), flushed) => {
             flushed?;
@@ -442,6 +492,22 @@ pub fn ingest_camera(
             )))
         }
         (Ok(()), Err(e)) => Err(e.into()),
+    }
+}
+
+/// The log's record of a decode's health.
+pub(crate) fn decode_record(health: &DecodeHealth) -> DecodeHealthRecord {
+    DecodeHealthRecord {
+        frames_announced: health.frames_announced,
+        frames_decoded: health.frames_decoded,
+        packets_demuxed: health.packets_demuxed,
+        timestamps_repaired: health.timestamps_repaired,
+        verdict: match health.verdict {
+            DecodeVerdict::Whole => "whole",
+            DecodeVerdict::HeaderEstimate => "header_estimate",
+            DecodeVerdict::Truncated => "truncated",
+            DecodeVerdict::Stopped => "stopped",
+        },
     }
 }
 

@@ -1,75 +1,30 @@
-//! A `job.toml`: one unit of work for a scheduler (cron, Slurm, Kubernetes Jobs,
-//! Airflow). A job has its own SQLite log (a scratch folder) and seals into a shared
-//! dataset; jobs for different cameras or hours run at the same time without
-//! coordination (`docs/dataset.md`).
-//!
-//! ```toml
-//! kind = "import_trajectories"          # or "ingest_video"
-//! dataset_url = "s3://city/crosswatch"  # or file:///abs/path, or a folder
-//! store = "scratch/job-0001"            # this job's own log (relative to the job file)
-//! start = "2009-03-31T12:00:00Z"        # UTC time of t = 0 / of the first frame
-//! inputs = ["hour-12.csv"]              # trajectory CSVs, or videos
-//! site = "pets2009"                     # import_trajectories only
-//! camera = "view_001.toml"              # ingest_video only: the camera file
-//! [parameters]                          # ingest_video only: ingest options
-//! motion_only = true
-//! max_frames = 250
-//! ```
+//! Running a `job.toml` (its format: `crosswatch_schema::job_file`): each input in
+//! turn into the job's own log, sealed into the job's dataset.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use serde::Deserialize;
+pub use crosswatch_schema::job_file::{IngestParameters, JobFile, JobKind};
 
 use crate::camera_ingest::{
     DEFAULT_BATCH_FRAMES, DEFAULT_DETECT_EVERY, DetectorChoice, IngestOptions, IngestSummary,
     ingest_camera, parse_start_unix_s,
 };
-use crate::error::{Context, OrchestrateError, Result, invalid};
+use crate::error::{Context, OrchestrateError, Result};
 use crate::import::{ImportSummary, import_trajectories};
 use crate::progress::Progress;
 use crate::store_config::StoreConfig;
 
-/// A job file, paths resolved against its folder.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A checked job file, ready to run.
+#[derive(Debug, Clone)]
 pub struct Job {
-    pub kind: JobKind,
-    pub dataset_url: String,
-    pub store: PathBuf,
-    #[serde(default = "zero")]
-    pub start: String,
-    pub inputs: Vec<PathBuf>,
-    pub site: Option<String>,
-    pub camera: Option<PathBuf>,
-    #[serde(default)]
-    pub parameters: IngestParameters,
+    file: JobFile,
 }
 
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "snake_case")]
-pub enum JobKind {
-    ImportTrajectories,
-    IngestVideo,
-}
-
-/// An `ingest_video` job's `[parameters]`: the options of `crosswatch ingest`, by the
-/// flags' names with `_` for `-`. Unset ones take the command's defaults.
-#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct IngestParameters {
-    pub model: Option<PathBuf>,
-    pub ort_lib: Option<PathBuf>,
-    #[serde(default)]
-    pub motion_only: bool,
-    pub detect_every: Option<u32>,
-    pub fps: Option<f64>,
-    pub batch_frames: Option<usize>,
-    pub max_frames: Option<u64>,
-    pub seal_every_batches: Option<usize>,
-}
-
-fn zero() -> String {
-    "0".into()
+impl std::ops::Deref for Job {
+    type Target = JobFile;
+    fn deref(&self) -> &JobFile {
+        &self.file
+    }
 }
 
 /// What a job did, per input.
@@ -83,8 +38,8 @@ pub enum JobOutcome {
 /// `--model` / `--ort-lib`, from flags or its environment).
 #[derive(Debug, Clone, Default)]
 pub struct JobDefaults {
-    pub model: Option<PathBuf>,
-    pub ort_lib: Option<PathBuf>,
+    pub model: Option<std::path::PathBuf>,
+    pub ort_lib: Option<std::path::PathBuf>,
 }
 
 impl Job {
@@ -95,50 +50,15 @@ impl Job {
             what: "cannot read the job file",
             source,
         })?;
-        let job = Job::parse(&text, path.parent().unwrap_or(Path::new(".")))
-            .with_context(|| format!("{}: not a valid job file", path.display()))?;
-        if job.inputs.is_empty() {
-            return invalid(format!("{}: `inputs` is empty", path.display()));
-        }
-        match job.kind {
-            JobKind::ImportTrajectories if job.site.is_none() => invalid(format!(
-                "{}: an import_trajectories job needs `site`",
-                path.display()
-            )),
-            JobKind::ImportTrajectories if job.parameters != IngestParameters::default() => {
-                invalid(format!(
-                    "{}: an import_trajectories job takes no [parameters]",
-                    path.display()
-                ))
-            }
-            JobKind::IngestVideo if job.camera.is_none() => invalid(format!(
-                "{}: an ingest_video job needs `camera` (the camera file)",
-                path.display()
-            )),
-            _ => Ok(job),
-        }
+        Job::parse(&text, path.parent().unwrap_or(Path::new(".")))
+            .with_context(|| format!("{}: not a valid job file", path.display()))
     }
 
     /// A job from its text, paths resolved against `base`.
     pub fn parse(text: &str, base: &Path) -> Result<Job> {
-        let mut job: Job =
-            toml::from_str(text).map_err(|e| OrchestrateError::Invalid(e.to_string()))?;
-        let rel = |p: &Path| {
-            if p.is_absolute() {
-                p.to_owned()
-            } else {
-                base.join(p)
-            }
-        };
-        job.store = rel(&job.store);
-        job.inputs = job.inputs.iter().map(|p| rel(p)).collect();
-        job.camera = job.camera.as_deref().map(rel);
-        job.parameters.model = job.parameters.model.as_deref().map(rel);
-        job.parameters.ort_lib = job.parameters.ort_lib.as_deref().map(rel);
-        if !job.dataset_url.contains("://") {
-            job.dataset_url = rel(Path::new(&job.dataset_url)).display().to_string();
-        }
-        Ok(job)
+        Ok(Job {
+            file: JobFile::parse(text, base)?,
+        })
     }
 
     /// The store configuration of this job: its own log, sealing into its dataset,
@@ -148,6 +68,7 @@ impl Job {
             dir: self.store.clone(),
             dataset_url: Some(self.dataset_url.clone()),
             object_store_options: base.object_store_options.clone(),
+            lock_wait: base.lock_wait,
         }
     }
 
@@ -221,6 +142,8 @@ mod tests {
         store = \"scratch/job\"\n\
         inputs = [\"a.avi\"]\n\
         camera = \"cam.toml\"\n";
+
+    use std::path::PathBuf;
 
     #[test]
     fn parameters_are_typed_and_paths_relative_to_the_job_file() {

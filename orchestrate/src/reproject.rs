@@ -37,7 +37,7 @@ pub struct Reprojected {
 }
 
 /// Re-projects every video run whose camera has a newer calibration than its world
-/// points, and seals what it appended.
+/// points, and seals what the log holds unsealed.
 pub fn refresh(store: &mut Store) -> Result<Vec<Reprojected>> {
     let mut done = Vec::new();
     for (run_id, site, camera) in store.video_runs()? {
@@ -77,8 +77,8 @@ pub fn refresh(store: &mut Store) -> Result<Vec<Reprojected>> {
             world_points: n,
         });
     }
-    if !done.is_empty() {
-        store.seal()?;
-    }
+    // Always: a crash after an earlier re-projection's commit and before its seal
+    // left its points in the log only (a seal with nothing new does nothing).
+    store.seal()?;
     Ok(done)
 }

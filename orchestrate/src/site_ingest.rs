@@ -44,7 +44,7 @@ use serde::Serialize;
 
 use crate::camera_ingest::{
     IngestOptions, VideoRunParams, add_frame, check_frame_size, check_names, error_chain,
-    params_json,
+    params_json, run_begun_under_an_earlier_calibration,
 };
 use crate::error::{Context, OrchestrateError, Result, invalid};
 use crate::progress::Progress;
@@ -167,15 +167,26 @@ pub fn ingest_site(
         let calibration_json = LoggedCalibration::from_camera_file(&cam.camera)?.to_json();
         let (calibration, _) = store.append_calibration(&site.site, &cam.id, &calibration_json)?;
         let cam_start_unix_s = options.start_unix_s + cam.time_offset_s;
-        let run = VideoRunParams {
+        let run_params = |calibration_id| VideoRunParams {
             pipeline: &params,
             model_sha256: model_sha256.as_deref(),
-            calibration_id: calibration.calibration_id,
+            calibration_id,
             start_unix_s: cam_start_unix_s,
             max_frames: options.max_frames,
-        }
-        .run(&site.site, &cam.id, &cam.video)?;
-        let (run_id, resume_after) = match store.begin_run(&run)? {
+        };
+        let run = run_params(calibration.calibration_id).run(&site.site, &cam.id, &cam.video)?;
+        // As for one camera: after a calibration change, the run begun under the earlier
+        // calibration continues instead of logging its frames again.
+        let run = run_begun_under_an_earlier_calibration(
+            &store,
+            &site.site,
+            &cam.id,
+            calibration.calibration_id,
+            run,
+            |id| params_json(&run_params(id)),
+        )?;
+        let build = crate::camera_ingest::build_json(model_sha256.as_deref())?;
+        let (run_id, resume_after) = match store.begin_run(&run, &build)? {
             RunState::Completed { run_id } => (run_id, None),
             RunState::New { run_id } => (run_id, Some(None)),
             RunState::Incomplete {
@@ -187,6 +198,7 @@ pub fn ingest_site(
         let detector = options.detector.build(&params)?;
         let (sender, receiver) = sync_channel::<Result<CameraFrame>>(4);
         let max_frames = options.max_frames;
+        let video = cam.video.clone();
         let mut stream = stream;
         let thread = std::thread::Builder::new()
             .name(format!("camera:{}", cam.id))
@@ -196,7 +208,7 @@ pub fn ingest_site(
                     let mut processed = 0u64;
                     while let Some(frame) = stream.recv()? {
                         if max_frames.is_some_and(|m| processed >= m) {
-                            break;
+                            return Ok(()); // stopped early: nothing to judge
                         }
                         let out = pipeline.process(&frame)?;
                         processed += 1;
@@ -205,6 +217,9 @@ pub fn ingest_site(
                             return Ok(()); // the main thread stopped
                         }
                     }
+                    // A video that ends before its container says it should is an error
+                    // naming the file, not a short run that looks whole.
+                    stream.finish()?.check(&video)?;
                     Ok(())
                 };
                 if let Err(e) = work() {

@@ -16,6 +16,8 @@ pub struct StoreConfig {
     pub dir: PathBuf,
     pub dataset_url: Option<String>,
     pub object_store_options: Vec<(String, String)>,
+    /// How long a write waits for another process's (None: the store's default).
+    pub lock_wait: Option<std::time::Duration>,
 }
 
 impl StoreConfig {
@@ -37,13 +39,20 @@ impl StoreConfig {
 
     /// Opens (creating or migrating) the store and points it at the dataset.
     pub fn open(&self) -> Result<Store> {
-        let mut store = Store::open(&self.dir)
+        let wait = self
+            .lock_wait
+            .unwrap_or(crosswatch_store::DEFAULT_LOCK_WAIT);
+        let mut store = Store::open_waiting(&self.dir, wait)
             .with_context(|| format!("opening store {}", self.dir.display()))?;
         if let Some(url) = &self.dataset_url {
             let dataset = Dataset::open(url, &self.object_store_options)
                 .with_context(|| format!("opening dataset {url}"))?;
             store.set_dataset(dataset);
         }
+        // A seal that crashed after its commit left its manifest unwritten.
+        store
+            .recover()
+            .with_context(|| format!("recovering store {}", self.dir.display()))?;
         Ok(store)
     }
 }

@@ -18,6 +18,10 @@ pub enum SchemaError {
     #[error("unknown formula parameter {key:?}; known: {known}")]
     UnknownParameter { key: String, known: String },
 
+    /// A job file that is not a valid one.
+    #[error("{0}")]
+    JobFile(String),
+
     /// A formula parameter value that does not parse or is out of range.
     #[error("formula parameter {key}: {reason}")]
     BadParameter { key: String, reason: String },

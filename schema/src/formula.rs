@@ -461,4 +461,15 @@ mod tests {
                 .any(|(k, v)| k == "risk.theta_s" && v == "0.5")
         );
     }
+
+    /// Found by the formula_set fuzz target: serde_json's default float parser is off
+    /// by an ulp for some values, so a logged set read back had another hash.
+    #[test]
+    fn a_value_read_back_from_the_log_is_the_value_written() {
+        let mut p = FormulaParams::default();
+        p.set("ttc.horizon_s", "10.033333333333333").unwrap();
+        let back = FormulaParams::from_json(&p.canonical_json()).unwrap();
+        assert_eq!(back.sha256(), p.sha256());
+        assert_eq!(back, p);
+    }
 }

@@ -43,20 +43,33 @@ pub const NO_CAMERA: &str = "_none";
 pub const RUN_KEY_PREFIX_CHARS: usize = 16;
 
 /// Path, relative to the dataset root, of the segment holding the rows
-/// `first_row_id..=last_row_id` of one run (`run_key`) in one partition.
+/// `first_row_id..=last_row_id` of one run (`run_key`) in one partition, sealed by
+/// the store `writer` (its `store_id`: row ids are that log's).
+#[allow(clippy::too_many_arguments)]
 pub fn segment_path(
     table: &str,
     site: &str,
     date: &str,
     camera: &str,
     run_key: &str,
+    writer: &str,
     first_row_id: i64,
     last_row_id: i64,
 ) -> String {
     let run = &run_key[..run_key.len().min(RUN_KEY_PREFIX_CHARS)];
     format!(
-        "table={table}/site={site}/date={date}/camera={camera}/part-{run}-{first_row_id:012}-{last_row_id:012}.parquet"
+        "table={table}/site={site}/date={date}/camera={camera}/part-{run}-{}{writer}-{first_row_id:012}-{last_row_id:012}.parquet",
+        WRITER_MARK
     )
+}
+
+/// Marks the writer's id in a segment file name (`part-RUN-wWRITER-FIRST-LAST`), so
+/// that a store finds its own files, and only its own, among a shared dataset's.
+pub const WRITER_MARK: &str = "w";
+
+/// The part of a segment file name that says `writer` wrote it.
+pub fn writer_tag(writer: &str) -> String {
+    format!("-{WRITER_MARK}{writer}-")
 }
 
 /// Path, relative to the dataset root, of a manifest: `batch_sha256` is the hash of
@@ -151,7 +164,9 @@ pub fn parse_utc_s(text: &str) -> Option<f64> {
     let hh: u32 = t.next()?.parse().ok()?;
     let mm: u32 = t.next()?.parse().ok()?;
     let ss: f64 = t.next()?.parse().ok()?;
-    let valid = (1..=12).contains(&m)
+    // RFC 3339 years have four digits; beyond them the day count would overflow.
+    let valid = (0..=9999).contains(&y)
+        && (1..=12).contains(&m)
         && (1..=31).contains(&day)
         && hh < 24
         && mm < 60
@@ -270,6 +285,10 @@ mod tests {
         assert_eq!(parse_utc_s("2026-02-31T00:00:00Z"), None);
         assert_eq!(parse_utc_s("2026-12-03 00:00:00"), None);
         assert_eq!(parse_utc_s("NaN"), None);
+        // Found by the utc_time fuzz target: a 19-digit year overflowed the day count.
+        assert_eq!(parse_utc_s("2004444444444444449-03-3T12:0:0Z"), None);
+        assert_eq!(parse_utc_s("10000-01-01T00:00:00Z"), None);
+        assert_eq!(parse_utc_s("9999-12-31T00:00:00Z"), Some(253_402_214_400.0));
     }
 
     #[test]
@@ -282,10 +301,11 @@ mod tests {
                 "2009-03-31",
                 NO_CAMERA,
                 key,
+                "00ff00ff00ff00ff",
                 1,
                 20
             ),
-            "table=trajectory_points/site=s/date=2009-03-31/camera=_none/part-0123456789abcdef-000000000001-000000000020.parquet"
+            "table=trajectory_points/site=s/date=2009-03-31/camera=_none/part-0123456789abcdef-w00ff00ff00ff00ff-000000000001-000000000020.parquet"
         );
         assert_eq!(
             manifest_path("world_points", key),

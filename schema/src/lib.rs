@@ -6,6 +6,7 @@ pub mod class;
 pub mod error;
 pub mod events;
 pub mod formula;
+pub mod job_file;
 pub mod layout;
 pub mod object;
 pub mod risk_level;

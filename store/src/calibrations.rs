@@ -66,6 +66,7 @@ impl Store {
         )
         .map_err(&sql)?;
         let calibration_id = tx.last_insert_rowid();
+        crate::failpoint::hit("commit.calibration")?;
         tx.commit().map_err(&sql)?;
         Ok((
             CalibrationRecord {

@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use url::Url;
 
-use crate::parquet_file::{AtomicParquetWriter, FileInfo, sync_dir};
-use crate::{Result, StoreError};
+use crate::parquet_file::{AtomicParquetWriter, FileInfo, sync_dir, unique_suffix};
+use crate::{Result, StoreError, failpoint};
 use crosswatch_schema::layout;
 
 /// Version of the manifest format written by this crosswatch.
@@ -66,6 +66,10 @@ pub struct ManifestFile {
 pub struct DatasetManifest {
     pub format: u32,
     pub table: String,
+    /// The `store_id` of the log that sealed the batch (absent in manifests written
+    /// before stores had one): row ids are that log's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub writer: Option<String>,
     pub files: Vec<ManifestFile>,
 }
 
@@ -270,6 +274,7 @@ impl Dataset {
                 source,
             })?;
             let location = join(prefix, &segment.relative_path);
+            failpoint::hit("object.put")?;
             self.block_on(store.put(&location, PutPayload::from(bytes)))
                 .map_err(|e| self.err(&segment.relative_path, e))?;
             std::fs::remove_file(staged).map_err(|source| StoreError::Io {
@@ -284,46 +289,137 @@ impl Dataset {
     /// manifest again (a retried seal) is a no-op.
     pub fn put_manifest(&self, manifest: &DatasetManifest) -> Result<String> {
         let (relative, bytes) = manifest.to_bytes()?;
+        self.put_manifest_bytes(&relative, &bytes)?;
+        Ok(relative)
+    }
+
+    /// Writes a manifest's bytes (from [`DatasetManifest::to_bytes`]) at `relative`.
+    pub fn put_manifest_bytes(&self, relative: &str, bytes: &[u8]) -> Result<()> {
         match &self.root {
             Root::Local(dir) => {
-                let path = dir.join(&relative);
+                let path = dir.join(relative);
                 let folder = path.parent().expect("manifests live in a folder");
                 std::fs::create_dir_all(folder).map_err(|source| StoreError::Io {
                     path: folder.to_owned(),
                     source,
                 })?;
-                let tmp = folder.join(format!(".manifest.{}.tmp", std::process::id()));
+                let tmp = folder.join(format!(".manifest.{}.tmp", unique_suffix()));
                 let io = |source| StoreError::Io {
                     path: tmp.clone(),
                     source,
                 };
                 {
                     use std::io::Write;
+                    failpoint::hit("manifest.write")?;
                     let mut f = std::fs::File::create(&tmp).map_err(io)?;
-                    f.write_all(&bytes).map_err(io)?;
+                    f.write_all(bytes).map_err(io)?;
+                    failpoint::hit("manifest.fsync")?;
                     f.sync_all().map_err(io)?;
                 }
+                failpoint::hit("manifest.rename")?;
                 std::fs::rename(&tmp, &path).map_err(io)?;
                 sync_dir(folder)?;
             }
             Root::Remote { store, prefix } => {
+                failpoint::hit("manifest.put")?;
                 let options = PutOptions {
                     mode: PutMode::Create,
                     ..Default::default()
                 };
                 match self.block_on(store.put_opts(
-                    &join(prefix, &relative),
-                    PutPayload::from(bytes.clone()),
+                    &join(prefix, relative),
+                    PutPayload::from(bytes.to_vec()),
                     options,
                 )) {
                     Ok(_) => {}
                     // The same content under a name that is its hash: already written.
                     Err(object_store::Error::AlreadyExists { .. }) => {}
-                    Err(e) => return Err(self.err(&relative, e)),
+                    Err(e) => return Err(self.err(relative, e)),
                 }
             }
         }
-        Ok(relative)
+        Ok(())
+    }
+
+    /// Every file under the dataset's `table=…` folders (temporary files included),
+    /// relative to the root.
+    pub fn table_files(&self) -> Result<Vec<String>> {
+        let mut found = Vec::new();
+        match &self.root {
+            Root::Local(dir) => {
+                let mut stack = vec![dir.clone()];
+                while let Some(folder) = stack.pop() {
+                    let entries = match std::fs::read_dir(&folder) {
+                        Ok(e) => e,
+                        Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                        Err(source) => {
+                            return Err(StoreError::Io {
+                                path: folder,
+                                source,
+                            });
+                        }
+                    };
+                    for entry in entries {
+                        let entry = entry.map_err(|source| StoreError::Io {
+                            path: folder.clone(),
+                            source,
+                        })?;
+                        let path = entry.path();
+                        let relative = path
+                            .strip_prefix(dir)
+                            .expect("walked under the root")
+                            .to_string_lossy()
+                            .replace(std::path::MAIN_SEPARATOR, "/");
+                        if path.is_dir() {
+                            if folder != *dir || relative.starts_with("table=") {
+                                stack.push(path);
+                            }
+                        } else if folder != *dir {
+                            found.push(relative);
+                        }
+                    }
+                }
+            }
+            Root::Remote { store, prefix } => {
+                let listed: Vec<object_store::ObjectMeta> = self
+                    .block_on(store.list(Some(prefix)).try_collect())
+                    .map_err(|e| self.err("", e))?;
+                let base = prefix.as_ref().trim_end_matches('/');
+                for meta in listed {
+                    let location = meta.location.as_ref();
+                    let relative = location
+                        .strip_prefix(base)
+                        .unwrap_or(location)
+                        .trim_start_matches('/');
+                    if relative.starts_with("table=") {
+                        found.push(relative.to_owned());
+                    }
+                }
+            }
+        }
+        found.sort();
+        Ok(found)
+    }
+
+    /// Deletes a file of the dataset (a stray segment, a superseded manifest).
+    pub fn delete(&self, relative: &str) -> Result<()> {
+        match &self.root {
+            Root::Local(dir) => {
+                let path = dir.join(relative);
+                match std::fs::remove_file(&path) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+                    Err(source) => return Err(StoreError::Io { path, source }),
+                }
+                sync_dir(path.parent().expect("a file in a folder"))
+            }
+            Root::Remote { store, prefix } => {
+                match self.block_on(store.delete(&join(prefix, relative))) {
+                    Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+                    Err(e) => Err(self.err(relative, e)),
+                }
+            }
+        }
     }
 
     /// Every manifest of the dataset, in name order. A manifest that cannot be read
@@ -402,22 +498,50 @@ impl Dataset {
             .collect()
     }
 
-    /// The segment files of one table that the manifests name, each once (a retried
-    /// seal writes the same file names again).
+    /// The segment files of one table that readers read: those the manifests name,
+    /// each once, and of each run (run key) only one writer's — two jobs that ingest
+    /// the same input with the same parameters into scratch logs of their own seal
+    /// the same run twice, and the run counts once, as appending the same input
+    /// twice to one log adds nothing. The writer kept is the one whose files hold
+    /// the most rows of the run (the most complete copy; ties: the smaller id).
     pub fn listed_segments(&self, table: &str) -> Result<Vec<ManifestFile>> {
-        let mut files: Vec<ManifestFile> = Vec::new();
+        let mut files: Vec<(String, ManifestFile)> = Vec::new();
         let mut seen_paths = std::collections::HashSet::new();
+        // run key → writer → rows
+        let mut rows: std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>> =
+            Default::default();
         for (_, manifest) in self.manifests()? {
             if manifest.table != table {
                 continue;
             }
+            let writer = manifest.writer.clone().unwrap_or_default();
             for f in manifest.files {
                 if seen_paths.insert(f.path.clone()) {
-                    files.push(f);
+                    *rows
+                        .entry(f.run_key.clone())
+                        .or_default()
+                        .entry(writer.clone())
+                        .or_default() += f.rows;
+                    files.push((writer.clone(), f));
                 }
             }
         }
-        Ok(files)
+        let chosen: std::collections::HashMap<String, String> = rows
+            .into_iter()
+            .map(|(run_key, writers)| {
+                let best = writers
+                    .into_iter()
+                    .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
+                    .map(|(w, _)| w)
+                    .unwrap_or_default();
+                (run_key, best)
+            })
+            .collect();
+        Ok(files
+            .into_iter()
+            .filter(|(writer, f)| chosen.get(&f.run_key) == Some(writer))
+            .map(|(_, f)| f)
+            .collect())
     }
 
     /// Size of a listed file (None: missing).

@@ -15,6 +15,12 @@ pub enum StoreError {
         source: rusqlite::Error,
     },
 
+    /// Another process held the log's write lock for longer than the store waits.
+    #[error(
+        "{path}: busy: another process kept the log's write lock for longer than this one waits (--lock-wait-s); try again when it has finished"
+    )]
+    Busy { path: PathBuf },
+
     #[error("{path}")]
     Io {
         path: PathBuf,
@@ -40,6 +46,21 @@ pub enum StoreError {
     /// A value the store refuses (bad site name, invalid formula set).
     #[error(transparent)]
     Invalid(#[from] crosswatch_schema::SchemaError),
+
+    /// An incomplete run would be resumed by another build than the one that began it.
+    #[error(
+        "{path}: run {run_id} was begun by {began} and is incomplete; this is {now}. Resuming it would mix two pipelines in one run: finish it with the build that began it, or ingest into another store (--store) to start a new run"
+    )]
+    BuildChanged {
+        path: PathBuf,
+        run_id: i64,
+        began: String,
+        now: String,
+    },
+
+    /// A failpoint fired (test builds only; see `failpoint`).
+    #[error("failpoint {failpoint} fired")]
+    Injected { failpoint: &'static str },
 
     /// A bug in crosswatch, not in the input or the store.
     #[error("internal error (a bug in crosswatch): {0}")]

@@ -159,6 +159,7 @@ impl Store {
             params![run_id, format!("{} fused objects, {} world points", objects.len(), points.len())],
         )
         .map_err(&sql)?;
+        crate::failpoint::hit("commit.fused")?;
         tx.commit().map_err(&sql)?;
         Ok(AppendOutcome::Added {
             run_id,

@@ -12,6 +12,7 @@ mod calibrations;
 mod check;
 pub mod dataset;
 pub mod error;
+pub mod failpoint;
 mod fusion;
 mod migrations;
 pub mod parquet_file;
@@ -25,7 +26,7 @@ use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 pub use baseline::raw_sqlite_insert_loop;
 pub use calibrations::CalibrationRecord;
-pub use check::{CheckReport, Problem};
+pub use check::{CheckReport, Problem, RepairReport};
 pub use dataset::{Dataset, DatasetManifest, ManifestFile};
 pub use error::{Result, StoreError};
 pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
@@ -35,7 +36,14 @@ pub use parquet_file::{
     RowGroupFile, write_file_durably,
 };
 pub use seal::SegmentRecord;
-pub use video_run::{BatchCounts, LoggedTrackPoint, RunDigest, RunOutcome, RunState};
+pub use video_run::{
+    BatchCounts, DecodeHealthRecord, LoggedTrackPoint, RunDigest, RunOutcome, RunState,
+};
+
+/// How long a write waits, by default, for another process's write transaction (a
+/// batch, a seal's commit, a derivation's listing: each holds the lock for
+/// milliseconds, so a longer wait means a stuck or very slow writer).
+pub const DEFAULT_LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 
 /// SQL fragment for "now" in the log's timestamp format (RFC 3339, UTC, ms).
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
@@ -47,6 +55,8 @@ pub struct Store {
     conn: Connection,
     /// Where sealed segments go: the store's `segments/` folder unless set.
     dataset: dataset::Dataset,
+    /// This log's identity among a shared dataset's writers (`store_identity`).
+    store_id: String,
 }
 
 /// A run as recorded.
@@ -96,8 +106,19 @@ pub struct DerivationRecord {
 /// be borrowed mutably while it is alive.
 pub(crate) fn sql_error(log_path: &Path) -> impl Fn(rusqlite::Error) -> StoreError + use<> {
     let path = log_path.to_owned();
-    move |source| StoreError::Sqlite {
-        path: path.clone(),
+    move |source| sqlite_error(&path, source)
+}
+
+/// A SQLite error naming the log; "busy" (another process kept the write lock past
+/// the wait) becomes [`StoreError::Busy`], which says so in words.
+pub(crate) fn sqlite_error(path: &Path, source: rusqlite::Error) -> StoreError {
+    if source.sqlite_error_code() == Some(rusqlite::ErrorCode::DatabaseBusy) {
+        return StoreError::Busy {
+            path: path.to_owned(),
+        };
+    }
+    StoreError::Sqlite {
+        path: path.to_owned(),
         source,
     }
 }
@@ -142,20 +163,22 @@ pub(crate) fn insert_run(
 }
 
 impl Store {
-    /// Opens (creating if needed) the store in `dir` and applies pending migrations.
+    /// Opens (creating if needed) the store in `dir` and applies pending migrations;
+    /// writes wait up to [`DEFAULT_LOCK_WAIT`] for another process's.
     pub fn open(dir: &Path) -> Result<Store> {
+        Self::open_waiting(dir, DEFAULT_LOCK_WAIT)
+    }
+
+    /// [`Store::open`], with writes waiting up to `lock_wait` for another process's.
+    pub fn open_waiting(dir: &Path, lock_wait: std::time::Duration) -> Result<Store> {
         std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
             path: dir.to_owned(),
             source,
         })?;
         let log_path = dir.join(layout::LOG_FILE);
-        let sql = |source| StoreError::Sqlite {
-            path: log_path.clone(),
-            source,
-        };
+        let sql = |source| sqlite_error(&log_path, source);
         let mut conn = Connection::open(&log_path).map_err(&sql)?;
-        conn.busy_timeout(std::time::Duration::from_secs(5))
-            .map_err(&sql)?;
+        conn.busy_timeout(lock_wait).map_err(&sql)?;
         let mode: String = conn
             .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
             .map_err(&sql)?;
@@ -168,10 +191,7 @@ impl Store {
         conn.execute_batch("PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON;")
             .map_err(&sql)?;
         migrations::apply(&mut conn).map_err(|e| match e {
-            migrations::MigrationError::Sqlite(source) => StoreError::Sqlite {
-                path: log_path.clone(),
-                source,
-            },
+            migrations::MigrationError::Sqlite(source) => sqlite_error(&log_path, source),
             migrations::MigrationError::Newer { found, known } => StoreError::Corrupt {
                 path: log_path.clone(),
                 reason: format!(
@@ -179,12 +199,16 @@ impl Store {
                 ),
             },
         })?;
+        let store_id: String = conn
+            .query_row("SELECT store_id FROM store_identity", [], |r| r.get(0))
+            .map_err(&sql)?;
         let dataset = dataset::Dataset::local(&dir.join(layout::DEFAULT_DATASET_DIR))?;
         Ok(Store {
             dir: dir.to_owned(),
             log_path,
             conn,
             dataset,
+            store_id,
         })
     }
 
@@ -199,6 +223,11 @@ impl Store {
         &self.dataset
     }
 
+    /// This log's identity among the writers of a shared dataset.
+    pub fn store_id(&self) -> &str {
+        &self.store_id
+    }
+
     /// The store's folder.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -210,10 +239,7 @@ impl Store {
     }
 
     pub(crate) fn sql_err(&self, source: rusqlite::Error) -> StoreError {
-        StoreError::Sqlite {
-            path: self.log_path.clone(),
-            source,
-        }
+        sqlite_error(&self.log_path, source)
     }
 
     /// The database's schema version (`PRAGMA user_version`).
@@ -264,6 +290,7 @@ impl Store {
                 }
             }
         }
+        crate::failpoint::hit("commit.import")?;
         tx.commit().map_err(&sql)?;
         Ok(AppendOutcome::Added {
             run_id,
@@ -342,6 +369,7 @@ impl Store {
         )
         .map_err(&sql)?;
         let version = tx.last_insert_rowid();
+        crate::failpoint::hit("commit.formula")?;
         tx.commit().map_err(&sql)?;
         Ok((version, true))
     }
@@ -432,6 +460,7 @@ impl Store {
                 added += 1;
             }
         }
+        crate::failpoint::hit("commit.derivations")?;
         tx.commit().map_err(&sql)?;
         Ok(added)
     }

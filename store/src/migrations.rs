@@ -21,6 +21,11 @@ pub const MIGRATIONS: &[(u32, &str, &str)] = &[
         "0003_fusion.sql",
         include_str!("../../migrations/0003_fusion.sql"),
     ),
+    (
+        4,
+        "0004_publication.sql",
+        include_str!("../../migrations/0004_publication.sql"),
+    ),
 ];
 
 /// The schema version a store has after all migrations.
@@ -40,7 +45,13 @@ pub(crate) fn apply(conn: &mut Connection) -> Result<Vec<u32>, MigrationError> {
     }
     let mut applied = Vec::new();
     for &(version, _name, sql) in MIGRATIONS.iter().filter(|m| m.0 > current) {
-        let tx = conn.transaction()?;
+        // The version is read again under the write lock: of two processes opening
+        // one new store at once, the second finds the first one's migrations done.
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let now: u32 = tx.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        if now >= version {
+            continue;
+        }
         tx.execute_batch(sql)?;
         tx.pragma_update(None, "user_version", version)?;
         tx.commit()?;

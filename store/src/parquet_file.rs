@@ -12,7 +12,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 
-use crate::{Result, StoreError};
+use crate::{Result, StoreError, failpoint};
 
 /// What a finished file is: recorded in the manifest.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -99,7 +99,9 @@ impl AtomicParquetWriter {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let tmp_path = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
+        remove_stale_temps(dir, &file_name)?;
+        let tmp_path = dir.join(format!(".{file_name}.{}.tmp", unique_suffix()));
+        failpoint::hit("file.write")?;
         let file = File::create(&tmp_path).map_err(|source| StoreError::Io {
             path: tmp_path.clone(),
             source,
@@ -410,8 +412,10 @@ fn finish_file(
         source,
     };
     let (file, bytes, sha256) = hashing.finish();
+    failpoint::hit("file.fsync")?;
     file.sync_all().map_err(io)?;
     drop(file);
+    failpoint::hit("file.rename")?;
     std::fs::rename(&tmp_path, &final_path).map_err(io)?;
     if let Some(dir) = final_path.parent() {
         sync_dir(dir)?;
@@ -437,21 +441,79 @@ pub fn write_file_durably(path: &Path, bytes: &[u8]) -> Result<()> {
         .ok_or_else(|| StoreError::Internal(format!("{} is not a file name", path.display())))?
         .to_string_lossy()
         .into_owned();
-    let tmp_path = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
+    remove_stale_temps(&dir, &file_name)?;
+    let tmp_path = dir.join(format!(".{file_name}.{}.tmp", unique_suffix()));
     let io = |p: &Path| {
         let p = p.to_owned();
         move |source| StoreError::Io { path: p, source }
     };
+    failpoint::hit("file.write")?;
     let mut file = File::create(&tmp_path).map_err(io(&tmp_path))?;
     file.write_all(bytes).map_err(io(&tmp_path))?;
+    failpoint::hit("file.fsync")?;
     file.sync_all().map_err(io(&tmp_path))?;
     drop(file);
+    failpoint::hit("file.rename")?;
     std::fs::rename(&tmp_path, path).map_err(io(path))?;
     sync_dir(&dir)
 }
 
+/// A suffix no other writer of a temporary file uses at the same time: the process
+/// id (two processes) plus a random number (two containers whose processes share an
+/// id, writing into one shared folder).
+pub fn unique_suffix() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let random = std::collections::hash_map::RandomState::new()
+        .build_hasher()
+        .finish();
+    format!("{}-{random:016x}", std::process::id())
+}
+
+/// Removes the temporary files `.{file_name}.{pid}-{random}.tmp` in `dir` that a
+/// process no longer running left (killed between creating and renaming them).
+/// Another live process's temporary file is never touched.
+pub fn remove_stale_temps(dir: &Path, file_name: &str) -> Result<()> {
+    let prefix = format!(".{file_name}.");
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(source) => {
+            return Err(StoreError::Io {
+                path: dir.to_owned(),
+                source,
+            });
+        }
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix(&prefix)
+            .and_then(|rest| rest.strip_suffix(".tmp"))
+            .and_then(|rest| rest.split_once('-'))
+            .and_then(|(pid, _)| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        match std::fs::remove_file(entry.path()) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => {
+                return Err(StoreError::Io {
+                    path: entry.path(),
+                    source,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// fsync of a folder, so that a rename in it is durable.
 pub fn sync_dir(dir: &Path) -> Result<()> {
+    failpoint::hit("dir.fsync")?;
     File::open(dir)
         .and_then(|d| d.sync_all())
         .map_err(|source| StoreError::Io {

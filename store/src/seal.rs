@@ -2,13 +2,19 @@
 //! store's dataset, partitioned by table, site, UTC date and camera, one file per run
 //! and partition (`docs/dataset.md`).
 //!
-//! A seal holds the log's write lock from start to end. In a local dataset it first
-//! deletes this store's files under the table's folder that no manifest lists (left
-//! by a seal that crashed before its manifest), then writes the rows above the
-//! table's high-water mark, makes every file durable, writes the batch's dataset
-//! manifest, and only then lists the files in the `segments` table and commits. A
-//! seal that crashes after the manifest and before the commit is repeated by the
-//! next seal with the same file names and the same manifest.
+//! The order of a seal, and what a crash at each step leaves:
+//! 1. remove this store's files that nothing lists (a crash before step 3 left them);
+//! 2. read the rows above the table's high-water mark in one snapshot, write each
+//!    segment to a temporary file, fsync, rename, fsync the folder — a crash here
+//!    leaves unlisted files, invisible to readers, removed by step 1 next time;
+//! 3. list the segments and the batch's manifest in the log, and commit — the commit
+//!    point;
+//! 4. write the manifest to the dataset and log that it is written — a crash before
+//!    that leaves a listed batch without a manifest, written by the next seal, the
+//!    next opening of the store (`Store::recover`) or `crosswatch repair`.
+//!
+//! Readers see a batch once its manifest exists, so never a part of one, and never
+//! a row twice: a batch's rows are listed once, by the commit.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,7 +28,7 @@ use rusqlite::{TransactionBehavior, params};
 
 use crate::dataset::{DatasetManifest, MANIFEST_FORMAT, ManifestFile, SegmentWriter};
 use crate::parquet_file::sync_dir;
-use crate::{Result, Store, StoreError, sql_error};
+use crate::{Result, Store, StoreError, failpoint, sql_error};
 
 /// Rows per Arrow batch written into a segment.
 const BATCH_ROWS: usize = 65_536;
@@ -142,12 +148,81 @@ impl Partition {
 
 impl Store {
     /// Seals every table's unsealed rows. Returns the segments written.
+    ///
+    /// Seals of one store run one at a time (an exclusive lock on its `seal.lock`
+    /// file; a second waits), and hold SQLite's write lock only to list what they
+    /// wrote: ingest batches, derivations and other writers go on meanwhile.
     pub fn seal(&mut self) -> Result<Vec<SegmentRecord>> {
+        let _lock = self.seal_lock()?;
+        self.publish_pending()?;
+        self.remove_own_strays()?;
         let mut written = Vec::new();
         for spec in &SPECS {
             written.extend(self.seal_table(spec)?);
         }
         Ok(written)
+    }
+
+    /// Takes the store's seal lock, held until the returned file is dropped (the
+    /// kernel releases it when the process dies, so a crash never leaves it held).
+    pub(crate) fn seal_lock(&self) -> Result<std::fs::File> {
+        let path = self.dir().join(SEAL_LOCK);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|source| StoreError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        file.lock()
+            .map_err(|source| StoreError::Io { path, source })?;
+        Ok(file)
+    }
+
+    /// Writes the dataset manifests of sealed batches that the log lists but that a
+    /// crash kept from being written (the log is the commit point; a manifest is its
+    /// deterministic copy). Only manifests of the store's current dataset. Returns
+    /// how many were written.
+    pub fn publish_pending(&mut self) -> Result<usize> {
+        let pending = self.pending_manifests()?;
+        let url = self.dataset().url().to_string();
+        let mut published = 0;
+        for (manifest_id, dataset_url, path, json) in pending {
+            if dataset_url != url {
+                continue;
+            }
+            self.dataset().put_manifest_bytes(&path, json.as_bytes())?;
+            failpoint::hit("commit.publish")?;
+            self.conn_ref()
+                .execute(
+                    &format!(
+                        "INSERT OR IGNORE INTO manifests_published (manifest_id, published_at) \
+                         VALUES (?1, {})",
+                        crate::NOW
+                    ),
+                    [manifest_id],
+                )
+                .map_err(|e| self.sql_err(e))?;
+            published += 1;
+        }
+        Ok(published)
+    }
+
+    /// Sealed batches whose manifest is not yet written: (id, dataset URL, path, JSON).
+    pub(crate) fn pending_manifests(&self) -> Result<Vec<(i64, String, String, String)>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare(
+                "SELECT m.manifest_id, m.dataset_url, m.path, m.json FROM manifests m \
+                 LEFT JOIN manifests_published p ON p.manifest_id = m.manifest_id \
+                 WHERE p.manifest_id IS NULL ORDER BY m.manifest_id",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+            .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+            .map_err(|e| self.sql_err(e))
     }
 
     /// Segments of one table, in the order they were sealed.
@@ -176,53 +251,38 @@ impl Store {
         .map_err(|e| self.sql_err(e))
     }
 
+    /// Removes this store's files in a local dataset that nothing lists (left by a
+    /// seal that crashed before its commit). Call with the seal lock held.
+    pub(crate) fn remove_own_strays(&self) -> Result<usize> {
+        let Some(root) = self.dataset().local_dir() else {
+            return Ok(0);
+        };
+        let listed: Vec<String> = self
+            .conn_ref()
+            .prepare("SELECT path FROM segments")
+            .and_then(|mut s| s.query_map([], |r| r.get(0))?.collect())
+            .map_err(|e| self.sql_err(e))?;
+        remove_unlisted(root, &listed, &layout::writer_tag(self.store_id()))
+    }
+
     fn seal_table(&mut self, spec: &SealSpec) -> Result<Vec<SegmentRecord>> {
         let schema = layout::sealed_schema(spec.table)
             .ok_or_else(|| StoreError::Internal(format!("no schema for {}", spec.table)))?;
         let staging_dir = self.dir().join(".staging");
         let dataset = self.dataset().clone();
+        let writer = self.store_id().to_owned();
         let sql = sql_error(self.log_path());
-        let tx = self
-            .conn_mut()
-            .transaction_with_behavior(TransactionBehavior::Immediate)
-            .map_err(&sql)?;
 
-        if let Some(root) = dataset.local_dir() {
-            let listed: Vec<String> = tx
-                .prepare("SELECT path FROM segments WHERE table_name = ?1")
-                .and_then(|mut s| {
-                    s.query_map([spec.table], |r| r.get(0))?
-                        .collect::<Result<Vec<String>, _>>()
-                })
-                .map_err(&sql)?;
-            let own: Vec<String> = tx
-                .prepare("SELECT run_key FROM runs")
-                .and_then(|mut s| {
-                    s.query_map([], |r| r.get::<_, String>(0))?
-                        .map(|k| {
-                            k.map(|k| {
-                                format!("part-{}-", &k[..k.len().min(layout::RUN_KEY_PREFIX_CHARS)])
-                            })
-                        })
-                        .collect::<Result<Vec<String>, _>>()
-                })
-                .map_err(&sql)?;
-            remove_unlisted(
-                root,
-                &root.join(format!("table={}", spec.table)),
-                &listed,
-                &own,
-            )?;
-        }
-
-        let high_water: i64 = tx
+        // Read in one snapshot without the write lock (WAL: writers go on).
+        let read = self.conn_mut().transaction().map_err(&sql)?;
+        let high_water: i64 = read
             .query_row(
                 "SELECT coalesce(max(last_row_id), 0) FROM segments WHERE table_name = ?1",
                 [spec.table],
                 |r| r.get(0),
             )
             .map_err(&sql)?;
-        let newest: i64 = tx
+        let newest: i64 = read
             .query_row(
                 &format!(
                     "SELECT coalesce(max({}), 0) FROM {}",
@@ -243,7 +303,7 @@ impl Store {
         type Key = (String, String, String, String);
         let mut parts: BTreeMap<Key, Partition> = BTreeMap::new();
         {
-            let mut stmt = tx.prepare(spec.select).map_err(&sql)?;
+            let mut stmt = read.prepare(spec.select).map_err(&sql)?;
             let mut rows = stmt.query(params![high_water, newest]).map_err(&sql)?;
             while let Some(row) = rows.next().map_err(&sql)? {
                 let site: String = row.get(spec.site_col).map_err(&sql)?;
@@ -254,9 +314,9 @@ impl Store {
                 let key = (site, layout::utc_date(t_s), camera, run_key);
                 if !parts.contains_key(&key) {
                     let relative_path = layout::segment_path(
-                        spec.table, &key.0, &key.1, &key.2, &key.3, first, last,
+                        spec.table, &key.0, &key.1, &key.2, &key.3, &writer, first, last,
                     );
-                    let writer =
+                    let segment =
                         dataset.create_segment(relative_path, schema.clone(), &staging_dir)?;
                     let columns = schema
                         .fields()
@@ -266,7 +326,7 @@ impl Store {
                     parts.insert(
                         key.clone(),
                         Partition {
-                            writer,
+                            writer: segment,
                             columns,
                             pending: 0,
                         },
@@ -282,6 +342,7 @@ impl Store {
                 }
             }
         }
+        read.commit().map_err(&sql)?;
 
         let mut files = Vec::new();
         for ((site, date, camera, run_key), mut part) in parts {
@@ -301,13 +362,17 @@ impl Store {
                 sha256: info.sha256,
             });
         }
-        // Every file is durable: the manifest makes them visible to readers.
+        // Every file is durable. The log lists them (the commit point), then the
+        // manifest makes them visible to readers.
         let manifest = DatasetManifest {
             format: MANIFEST_FORMAT,
             table: spec.table.to_owned(),
+            writer: Some(writer),
             files,
         };
-        dataset.put_manifest(&manifest)?;
+        let (manifest_path, manifest_bytes) = manifest.to_bytes()?;
+        let manifest_json = String::from_utf8(manifest_bytes)
+            .map_err(|e| StoreError::Internal(format!("manifest JSON: {e}")))?;
         let records: Vec<SegmentRecord> = manifest
             .files
             .into_iter()
@@ -323,6 +388,23 @@ impl Store {
                 sha256: f.sha256,
             })
             .collect();
+        let tx = self
+            .conn_mut()
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(&sql)?;
+        let still: i64 = tx
+            .query_row(
+                "SELECT coalesce(max(last_row_id), 0) FROM segments WHERE table_name = ?1",
+                [spec.table],
+                |r| r.get(0),
+            )
+            .map_err(&sql)?;
+        if still != high_water {
+            return Err(StoreError::Internal(format!(
+                "{}: another seal listed {} rows while this one held the seal lock",
+                spec.table, still
+            )));
+        }
         {
             let mut insert = tx
                 .prepare(&format!(
@@ -346,24 +428,57 @@ impl Store {
                     ])
                     .map_err(&sql)?;
             }
+            tx.execute(
+                &format!(
+                    "INSERT INTO manifests (dataset_url, table_name, path, json, created_at) \
+                     VALUES (?1, ?2, ?3, ?4, {})",
+                    crate::NOW
+                ),
+                params![
+                    dataset.url().to_string(),
+                    spec.table,
+                    manifest_path,
+                    manifest_json
+                ],
+            )
+            .map_err(&sql)?;
         }
+        failpoint::hit("commit.seal")?;
         tx.commit().map_err(&sql)?;
+        self.publish_pending()?;
         Ok(records)
     }
 }
 
-/// Deletes this store's `.parquet` and temporary files under `root` (names containing
-/// one of `own`, the `part-RUNKEY-` prefixes of its runs) that `listed` (paths relative
-/// to `dataset_dir`) does not name. Other writers' files are never touched.
-fn remove_unlisted(
-    dataset_dir: &Path,
-    root: &Path,
-    listed: &[String],
-    own: &[String],
-) -> Result<()> {
+/// The file a store's seals lock, in its folder.
+const SEAL_LOCK: &str = "seal.lock";
+
+/// Deletes the files under `dataset_dir`'s `table=…` folders whose names carry
+/// `writer_tag` (this store's) and that `listed` (paths relative to `dataset_dir`)
+/// does not name: segments and temporary files of a seal that crashed before its
+/// commit. Other writers' files are never touched. Returns how many were removed.
+fn remove_unlisted(dataset_dir: &Path, listed: &[String], writer_tag: &str) -> Result<usize> {
     let listed: std::collections::HashSet<PathBuf> =
         listed.iter().map(|p| dataset_dir.join(p)).collect();
-    let mut stack = vec![root.to_owned()];
+    let mut stack: Vec<PathBuf> = match std::fs::read_dir(dataset_dir) {
+        Ok(entries) => entries
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| {
+                p.is_dir()
+                    && p.file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with("table="))
+            })
+            .collect(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(source) => {
+            return Err(StoreError::Io {
+                path: dataset_dir.to_owned(),
+                source,
+            });
+        }
+    };
+    let mut count = 0;
     while let Some(dir) = stack.pop() {
         let entries = match std::fs::read_dir(&dir) {
             Ok(e) => e,
@@ -382,19 +497,21 @@ fn remove_unlisted(
                 continue;
             }
             let name = entry.file_name().to_string_lossy().into_owned();
-            let ours = (name.ends_with(".parquet") || name.ends_with(".tmp"))
-                && own.iter().any(|prefix| name.contains(prefix.as_str()));
+            let ours =
+                (name.ends_with(".parquet") || name.ends_with(".tmp")) && name.contains(writer_tag);
             if ours && !listed.contains(&path) {
+                failpoint::hit("stray.remove")?;
                 std::fs::remove_file(&path).map_err(|source| StoreError::Io {
                     path: path.clone(),
                     source,
                 })?;
                 removed = true;
+                count += 1;
             }
         }
         if removed {
             sync_dir(&dir)?;
         }
     }
-    Ok(())
+    Ok(count)
 }

@@ -46,21 +46,32 @@ pub struct BatchCounts {
 
 impl Store {
     /// Appends the run if its key is new; otherwise says how far it got.
-    pub fn begin_run(&mut self, run: &NewRun) -> Result<RunState> {
+    ///
+    /// `build_json` names the build making the run (software versions, model hash):
+    /// it is logged with a new run, and an incomplete run is resumed only by the same
+    /// build — otherwise [`StoreError::BuildChanged`], and nothing is logged.
+    pub fn begin_run(&mut self, run: &NewRun, build_json: &str) -> Result<RunState> {
         // A site or camera that cannot name a partition would fail every later seal.
         layout::validate_site_name(&run.site)?;
         layout::camera_partition(run.camera.as_deref())?;
         let run_key = run.run_key();
-        let sql = sql_error(self.log_path());
+        let log_path = self.log_path().to_owned();
+        let sql = sql_error(&log_path);
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(&sql)?;
         let existing = crate::find_run(&tx, &run_key).map_err(&sql)?;
         let state = match existing {
-            None => RunState::New {
-                run_id: crate::insert_run(&tx, run, &run_key).map_err(&sql)?,
-            },
+            None => {
+                let run_id = crate::insert_run(&tx, run, &run_key).map_err(&sql)?;
+                tx.execute(
+                    "INSERT INTO run_builds (run_id, build_json) VALUES (?1, ?2)",
+                    params![run_id, build_json],
+                )
+                .map_err(&sql)?;
+                RunState::New { run_id }
+            }
             Some(run_id) => {
                 let completed: bool = tx
                     .query_row(
@@ -69,8 +80,23 @@ impl Store {
                         |r| r.get(0),
                     )
                     .map_err(&sql)?;
+                let began: Option<String> = tx
+                    .query_row(
+                        "SELECT build_json FROM run_builds WHERE run_id = ?1",
+                        [run_id],
+                        |r| r.get(0),
+                    )
+                    .optional()
+                    .map_err(&sql)?;
                 if completed {
                     RunState::Completed { run_id }
+                } else if let Some(began) = began.filter(|b| b != build_json) {
+                    return Err(StoreError::BuildChanged {
+                        path: log_path,
+                        run_id,
+                        began,
+                        now: build_json.to_owned(),
+                    });
                 } else {
                     let (batches, last): (i64, Option<i64>) = tx
                         .query_row(
@@ -87,6 +113,7 @@ impl Store {
                 }
             }
         };
+        crate::failpoint::hit("commit.run")?;
         tx.commit().map_err(&sql)?;
         Ok(state)
     }
@@ -254,8 +281,31 @@ impl Store {
             ],
         )
         .map_err(&sql)?;
+        crate::failpoint::hit("commit.batch")?;
         tx.commit().map_err(&sql)?;
         Ok(counts)
+    }
+
+    /// Records how an attempt at run `run_id` ended its decode.
+    pub fn record_decode_health(&mut self, run_id: i64, health: &DecodeHealthRecord) -> Result<()> {
+        let as_i64 = |n: u64| i64::try_from(n).unwrap_or(i64::MAX);
+        crate::failpoint::hit("commit.decode")?;
+        self.conn_ref()
+            .execute(
+                &format!(
+                    "INSERT INTO decode_health (run_id, frames_announced, frames_decoded, packets_demuxed, timestamps_repaired, verdict, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, {NOW})"
+                ),
+                params![
+                    run_id,
+                    health.frames_announced.map(as_i64),
+                    as_i64(health.frames_decoded),
+                    health.packets_demuxed.map(as_i64),
+                    as_i64(health.timestamps_repaired),
+                    health.verdict
+                ],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sql_err(e))
     }
 
     /// Records how a run ended (a run may fail, be resumed, then complete).
@@ -264,6 +314,7 @@ impl Store {
             RunOutcome::Completed => "completed",
             RunOutcome::Failed => "failed",
         };
+        crate::failpoint::hit("commit.outcome")?;
         self.conn_ref()
             .execute(
                 &format!(
@@ -274,6 +325,17 @@ impl Store {
             .map(|_| ())
             .map_err(|e| self.sql_err(e))
     }
+}
+
+/// How one attempt at a video run ended its decode (see `decode_health` in the migrations).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodeHealthRecord {
+    pub frames_announced: Option<u64>,
+    pub frames_decoded: u64,
+    pub packets_demuxed: Option<u64>,
+    pub timestamps_repaired: u64,
+    /// `whole`, `header_estimate`, `truncated` or `stopped`.
+    pub verdict: &'static str,
 }
 
 /// One logged track point, for export (MOTChallenge) and re-projection.
@@ -400,20 +462,34 @@ impl Store {
             .map_err(|e| self.sql_err(e))
     }
 
-    /// Whether a run has world points mapped with this calibration.
+    /// Whether every track point of a run has its world point mapped with this
+    /// calibration (a run resumed after a calibration change has the new one's for
+    /// its later batches only).
     pub fn run_has_world_points_of(&self, run_id: i64, calibration_id: i64) -> Result<bool> {
         self.conn_ref()
             .query_row(
-                "SELECT EXISTS (SELECT 1 FROM world_points w JOIN objects o ON o.object_id = w.object_id \
-                 WHERE o.run_id = ?1 AND w.calibration_id = ?2)",
+                "SELECT (SELECT count(*) FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                 WHERE o.run_id = ?1 AND w.calibration_id = ?2) >= \
+                 (SELECT count(*) FROM track_points WHERE run_id = ?1)",
                 params![run_id, calibration_id],
                 |r| r.get(0),
             )
             .map_err(|e| self.sql_err(e))
     }
 
+    /// Whether the log holds a run with this key.
+    pub fn has_run_key(&self, run_key: &str) -> Result<bool> {
+        self.conn_ref()
+            .query_row(
+                "SELECT EXISTS (SELECT 1 FROM runs WHERE run_key = ?1)",
+                [run_key],
+                |r| r.get(0),
+            )
+            .map_err(|e| self.sql_err(e))
+    }
+
     /// Appends re-projected world points of a run's objects under a calibration, in one
-    /// transaction; does nothing if the run already has points of that calibration.
+    /// transaction, except those the run already has under that calibration.
     /// Each point is (object_id, t_s, x_m, y_m).
     pub fn append_reprojected_world_points(
         &mut self,
@@ -422,14 +498,27 @@ impl Store {
         cameras: &str,
         points: &[(i64, f64, f64, f64)],
     ) -> Result<u64> {
-        if self.run_has_world_points_of(run_id, calibration_id)? {
-            return Ok(0);
-        }
         let sql = sql_error(self.log_path());
         let tx = self
             .conn_mut()
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(&sql)?;
+        // Checked under the write lock: of two processes re-projecting the same run
+        // at once, the second finds the first one's points and adds nothing; points a
+        // resumed run already mapped with this calibration are not added again.
+        let present: std::collections::HashSet<(i64, u64)> = tx
+            .prepare(
+                "SELECT w.object_id, w.t_s FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                 WHERE o.run_id = ?1 AND w.calibration_id = ?2",
+            )
+            .and_then(|mut stmt| {
+                stmt.query_map(params![run_id, calibration_id], |r| {
+                    Ok((r.get::<_, i64>(0)?, r.get::<_, f64>(1)?.to_bits()))
+                })?
+                .collect()
+            })
+            .map_err(&sql)?;
+        let mut added = 0u64;
         {
             let mut stmt = tx
                 .prepare(
@@ -438,11 +527,16 @@ impl Store {
                 )
                 .map_err(&sql)?;
             for (object_id, t_s, x_m, y_m) in points {
+                if present.contains(&(*object_id, t_s.to_bits())) {
+                    continue;
+                }
                 stmt.execute(params![object_id, t_s, x_m, y_m, cameras, calibration_id])
                     .map_err(&sql)?;
+                added += 1;
             }
         }
+        crate::failpoint::hit("commit.reprojection")?;
         tx.commit().map_err(&sql)?;
-        Ok(points.len() as u64)
+        Ok(added)
     }
 }

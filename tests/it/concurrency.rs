@@ -61,7 +61,7 @@ fn ingest_args(seal_every_batches: &str) -> Vec<String> {
     .collect()
 }
 
-fn strs(v: &[String]) -> Vec<&str> {
+pub fn strs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
 
@@ -322,4 +322,106 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
         ],
     ));
     assert!(out.contains("4650"), "{out}");
+}
+
+/// Several processes opening one store that does not exist yet all succeed: the
+/// migrations re-read the schema version under the write lock.
+#[test]
+fn processes_creating_one_new_store_at_once_all_succeed() {
+    for round in 0..3 {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join(format!("new-{round}"));
+        let children: Vec<_> = (0..6)
+            .map(|_| {
+                std::process::Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                    .arg("--store")
+                    .arg(&store)
+                    .arg("init")
+                    .env_remove("CROSSWATCH_STORE")
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        for child in children {
+            let out = child.wait_with_output().unwrap();
+            ok(&out);
+        }
+        let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+        let version: u32 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(version, crosswatch_store::latest_version());
+        let ids: i64 = conn
+            .query_row("SELECT count(*) FROM store_identity", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(ids, 1, "one store identity");
+        drop(conn);
+        import_pets(&store, "2009-03-31T12:00:00Z");
+        ok(&crosswatch(&store, &["check"]));
+    }
+}
+
+/// Jobs sealing at the same time into one shared dataset, each from a scratch log of
+/// its own: two of them import the same input (the same run), a third another. A
+/// reader of the dataset counts every run once; every job's `check` passes.
+#[test]
+fn jobs_sealing_the_same_and_different_runs_into_one_dataset_count_each_run_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = dir.path().join("dataset");
+    let url = format!("file://{}", dataset.display());
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    let starts = [
+        "2009-03-31T12:00:00Z",
+        "2009-03-31T12:00:00Z",
+        "2009-04-01T12:00:00Z",
+    ];
+    let children: Vec<_> = starts
+        .iter()
+        .enumerate()
+        .map(|(i, start)| {
+            std::process::Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                .arg("--store")
+                .arg(dir.path().join(format!("scratch-{i}")))
+                .args(["--dataset-url", &url])
+                .args(["import", "trajectories", csv.to_str().unwrap()])
+                .args(["--site", "pets2009", "--start", start])
+                .env_remove("CROSSWATCH_STORE")
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for child in children {
+        ok(&child.wait_with_output().unwrap());
+    }
+    let rows_per_run = std::fs::read_to_string(&csv).unwrap().lines().count() as i64 - 1;
+    for i in 0..3 {
+        let scratch = dir.path().join(format!("scratch-{i}"));
+        let check = ok(&crosswatch(&scratch, &["--dataset-url", &url, "check"]));
+        assert!(check.contains("is consistent"), "{check}");
+    }
+    // A reader with a log of its own that wrote nothing.
+    let reader = dir.path().join("reader");
+    let out = ok(&crosswatch(
+        &reader,
+        &[
+            "--dataset-url",
+            &url,
+            "query",
+            "--format",
+            "json",
+            "SELECT run_key, count(*) AS n FROM trajectory_points GROUP BY run_key ORDER BY run_key",
+        ],
+    ));
+    let counts: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(counts.len(), 2, "two runs: {counts:?}");
+    for c in &counts {
+        assert_eq!(c["n"].as_i64().unwrap(), rows_per_run, "{counts:?}");
+    }
 }

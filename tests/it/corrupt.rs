@@ -323,10 +323,12 @@ fn a_log_locked_by_another_writer_fails_cleanly_after_the_busy_timeout() {
             "pets2009",
             "--start",
             "2009-03-31T12:00:00Z",
+            "--lock-wait-s",
+            "5",
         ],
     );
     let waited = t0.elapsed();
-    fails_naming(&out, "log.sqlite", "locked");
+    fails_naming(&out, "log.sqlite", "kept the log's write lock");
     assert!(
         waited >= std::time::Duration::from_secs(4),
         "it waited for the busy timeout ({waited:?})"

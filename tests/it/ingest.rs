@@ -618,3 +618,147 @@ fn a_camera_id_that_cannot_name_a_partition_is_refused_before_anything_is_logged
     import_pets(&store, "0");
     ok(&crosswatch(&store, &["check"]));
 }
+
+/// An MP4 cut with `-c copy` carries an edit list: its header announces the packets of
+/// the whole group of pictures it starts inside, but the decoder shows only the frames
+/// after the cut point. That is a healthy file, not a truncated one: the run completes,
+/// and the log records what the header said, what was decoded and what the container
+/// holds (`decode_health`, verdict `header_estimate`).
+#[test]
+fn an_mp4_whose_header_overcounts_its_frames_ingests_and_records_the_estimate() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("source.mp4");
+    let cut = dir.path().join("cut.mp4");
+    let ffmpeg = |args: &[&str]| {
+        let out = Command::new("ffmpeg")
+            .args(["-loglevel", "error", "-y"])
+            .args(args)
+            .output()
+            .expect("ffmpeg runs (scripts/setup.sh installs it)");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc=size=320x240:rate=25",
+        "-t",
+        "8",
+        "-c:v",
+        "libx264",
+        "-g",
+        "50",
+        "-bf",
+        "2",
+        "-pix_fmt",
+        "yuv420p",
+        source.to_str().unwrap(),
+    ]);
+    ffmpeg(&[
+        "-ss",
+        "1.0",
+        "-i",
+        source.to_str().unwrap(),
+        "-c",
+        "copy",
+        "-t",
+        "5",
+        cut.to_str().unwrap(),
+    ]);
+    let camera = dir.path().join("cut.toml");
+    std::fs::write(
+        &camera,
+        "id = \"cut\"\nsite = \"synthetic\"\nwidth_px = 320\nheight_px = 240\n\
+         homography = [[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 1.0]]\n",
+    )
+    .unwrap();
+    let store = dir.path().join("store");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            cut.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--motion-only",
+        ],
+    ));
+    assert!(out.contains("overcounts"), "the summary says so: {out}");
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let (announced, decoded, packets, verdict): (i64, i64, i64, String) = conn
+        .query_row(
+            "SELECT frames_announced, frames_decoded, packets_demuxed, verdict FROM decode_health",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+        )
+        .unwrap();
+    assert_eq!(verdict, "header_estimate");
+    assert!(
+        decoded > 100 && decoded < announced,
+        "{decoded} of {announced}"
+    );
+    assert!(packets >= announced - 1, "the container holds {packets}");
+    let frames: i64 = conn
+        .query_row("SELECT count(*) FROM frames", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(frames, decoded, "every decoded frame is logged");
+    let completed: i64 = conn
+        .query_row(
+            "SELECT count(*) FROM run_outcomes WHERE outcome = 'completed'",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(completed, 1);
+}
+
+/// `--max-frames` larger than what a truncated file holds does not hide the truncation,
+/// and a run stopped by `--max-frames` records the verdict `stopped`, not `whole`.
+#[test]
+fn max_frames_neither_hides_a_truncation_nor_passes_for_a_whole_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let original = std::fs::read(shared_data("video/vtest.avi")).unwrap();
+    let truncated = dir.path().join("truncated.avi");
+    std::fs::write(&truncated, &original[..original.len() * 2 / 5]).unwrap();
+    let camera = camera_file();
+    let store = dir.path().join("store");
+    let ingest = |video: &Path, max_frames: &str| {
+        crosswatch(
+            &store,
+            &[
+                "ingest",
+                video.to_str().unwrap(),
+                "--camera",
+                camera.to_str().unwrap(),
+                "--motion-only",
+                "--max-frames",
+                max_frames,
+            ],
+        )
+    };
+    let out = ingest(&truncated, "700");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains(truncated.to_str().unwrap())
+            && err.contains("truncated or corrupt"),
+        "{err}"
+    );
+    ok(&ingest(&shared_data("video/vtest.avi"), "12"));
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let verdicts: Vec<(String, i64)> = conn
+        .prepare("SELECT verdict, frames_decoded FROM decode_health ORDER BY decode_health_id")
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(verdicts.len(), 2, "{verdicts:?}");
+    assert_eq!(verdicts[0].0, "truncated");
+    assert!(verdicts[0].1 > 100 && verdicts[0].1 < 795, "{verdicts:?}");
+    assert_eq!(verdicts[1].0, "stopped");
+}

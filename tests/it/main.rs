@@ -4,6 +4,7 @@ mod calibrate;
 mod cli;
 mod concurrency;
 mod corrupt;
+mod crash;
 mod dataset;
 mod export;
 mod ingest;

@@ -559,3 +559,63 @@ fn a_site_ingest_seals_into_the_dataset_url() {
     assert!(n > 0, "{out}");
     ok(&crosswatch(&store, &["--dataset-url", &url, "check"]));
 }
+
+/// A calibration change between two site ingests of the same videos (a corrected camera
+/// file): each camera's run is the one begun under the earlier calibration, so no frame
+/// is logged twice. Before, the changed camera began a new run and logged every frame
+/// again.
+#[test]
+fn a_site_ingest_after_a_calibration_change_logs_no_frame_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene");
+    synth(&scene, Some("3"));
+    let store = dir.path().join("store");
+    let site = scene.join("site.toml");
+    let args = [
+        "ingest",
+        "--site",
+        site.to_str().unwrap(),
+        "--motion-only",
+        "--max-frames",
+        "12",
+    ];
+    ok(&crosswatch(&store, &args));
+    let count = |sql: &str| -> i64 {
+        let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+        conn.query_row(sql, [], |r| r.get(0)).unwrap()
+    };
+    let frames = count("SELECT count(*) FROM frames");
+    let runs = count("SELECT count(*) FROM runs WHERE kind = 'ingest_video'");
+    assert!(frames > 0 && runs >= 3, "{frames} frames, {runs} runs");
+    // The south camera moved by 2 cm in its file: a new calibration of that camera.
+    let camera = scene.join("cameras/south.toml");
+    let text = std::fs::read_to_string(&camera).unwrap();
+    let changed: String = text
+        .lines()
+        .map(|l| match l.strip_prefix("tvec_m = [") {
+            Some(rest) => {
+                let (first, others) = rest.split_once(',').expect("tvec_m = [x, y, z]");
+                let x: f64 = first.trim().parse().unwrap();
+                format!("tvec_m = [{},{others}", x + 0.02)
+            }
+            None => l.to_owned(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(text.trim_end(), changed, "{text}");
+    std::fs::write(&camera, changed).unwrap();
+    let again = crosswatch(&store, &args);
+    let out = ok(&again);
+    assert_eq!(
+        count("SELECT count(*) FROM calibrations WHERE camera = 'south'"),
+        2,
+        "{out}"
+    );
+    assert_eq!(count("SELECT count(*) FROM frames"), frames, "{out}");
+    assert_eq!(
+        count("SELECT count(*) FROM runs WHERE kind = 'ingest_video'"),
+        runs,
+        "{out}"
+    );
+    ok(&crosswatch(&store, &["check"]));
+}

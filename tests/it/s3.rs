@@ -192,3 +192,145 @@ fn three_concurrent_jobs_write_one_s3_dataset_that_readers_query_and_derive() {
     ));
     assert!(check.contains("consistent"), "{check}");
 }
+
+/// `crosswatch_s3` with the process crashed at its `k`-th durable step (`*@k`) and every
+/// failpoint it reaches appended to `log`.
+fn crosswatch_s3_env(s3: &S3Server, store: &Path, args: &[&str], env: &[(&str, String)]) -> Output {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_crosswatch"));
+    command.arg("--store").arg(store).args(args);
+    with_s3_env(&mut command, s3);
+    command
+        .env_remove("CROSSWATCH_FAILPOINT")
+        .env_remove("CROSSWATCH_FAILPOINT_LOG");
+    for (k, v) in env {
+        command.env(k, v);
+    }
+    command.output().expect("the crosswatch binary runs")
+}
+
+/// What a reader of an S3 dataset sees: `check` passes, every position once, and the
+/// row count of the derived views.
+fn observe_s3(s3: &S3Server, store: &Path, url: &str) -> Vec<String> {
+    let check = ok(&crosswatch_s3(s3, store, &["--dataset-url", url, "check"]));
+    assert!(check.contains("is consistent"), "{check}");
+    let mut seen = Vec::new();
+    for sql in [
+        "SELECT object_id, t_s, x_m, y_m FROM trajectory_points ORDER BY object_id, t_s",
+        "SELECT count(*) AS n, count(DISTINCT object_id) AS objects FROM speeds",
+        "SELECT count(*) AS n FROM interactions",
+    ] {
+        let out = ok(&crosswatch_s3(
+            s3,
+            store,
+            &["--dataset-url", url, "query", "--format", "csv", sql],
+        ));
+        seen.extend(out.lines().map(str::to_owned));
+    }
+    seen
+}
+
+/// The object-store steps of a seal — a segment's upload (`object.put`), a manifest's
+/// create-if-absent PUT (`manifest.put`) — and the log's commits around them: a crash at
+/// each durable step of an import into an S3 dataset, then the same import again and a
+/// derive, gives the uninterrupted run's positions and views and a passing `check`.
+#[test]
+fn a_crash_at_every_failpoint_of_an_import_into_an_s3_dataset_recovers() {
+    const {
+        assert!(
+            crosswatch_store::failpoint::ENABLED,
+            "test builds compile the failpoints in"
+        )
+    };
+    let s3 = start_s3();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = crate::shared_data("pets2009/s2l1_world_gt.csv");
+    let import = |url: &str| -> Vec<String> {
+        [
+            "--dataset-url",
+            url,
+            "import",
+            "trajectories",
+            csv.to_str().unwrap(),
+            "--site",
+            "pets2009",
+            "--start",
+            "0",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+
+    let reference = dir.path().join("reference");
+    let url = format!("s3://{BUCKET}/reference");
+    let log = dir.path().join("failpoints.log");
+    let args = import(&url);
+    ok(&crosswatch_s3_env(
+        &s3,
+        &reference,
+        &crate::concurrency::strs(&args),
+        &[("CROSSWATCH_FAILPOINT_LOG", log.display().to_string())],
+    ));
+    let hits: Vec<String> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    ok(&crosswatch_s3(
+        &s3,
+        &reference,
+        &["--dataset-url", &url, "derive"],
+    ));
+    let expected = observe_s3(&s3, &reference, &url);
+    assert!(expected.len() > 1000, "{} rows", expected.len());
+
+    let mut fired = std::collections::BTreeSet::new();
+    for k in 1..=hits.len() {
+        let store = dir.path().join(format!("crash-{k}"));
+        let url = format!("s3://{BUCKET}/crash-{k}");
+        let args = import(&url);
+        let out = crosswatch_s3_env(
+            &s3,
+            &store,
+            &crate::concurrency::strs(&args),
+            &[("CROSSWATCH_FAILPOINT", format!("*@{k}"))],
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "survived failpoint #{k}: {err}");
+        let name = err
+            .lines()
+            .find_map(|l| l.strip_prefix("failpoint "))
+            .and_then(|l| l.split_once(' '))
+            .map(|(name, _)| name.to_owned())
+            .unwrap_or_else(|| panic!("no failpoint fired: {err}"));
+        fired.insert(name.clone());
+        ok(&crosswatch_s3(
+            &s3,
+            &store,
+            &crate::concurrency::strs(&args),
+        ));
+        ok(&crosswatch_s3(
+            &s3,
+            &store,
+            &["--dataset-url", &url, "derive"],
+        ));
+        assert_eq!(
+            observe_s3(&s3, &store, &url),
+            expected,
+            "after a crash at failpoint #{k} ({name}): {err}"
+        );
+    }
+    for name in [
+        "object.put",
+        "manifest.put",
+        "commit.import",
+        "commit.seal",
+        "commit.publish",
+    ] {
+        assert!(fired.contains(name), "{name} never fired: {fired:?}");
+    }
+    eprintln!(
+        "{} crashes, each recovered; failpoints fired: {fired:?}",
+        hits.len()
+    );
+}

@@ -33,7 +33,7 @@ fn perfect_tracking() {
     // TP 6, FP 0, FN 0, IDSW 0 → MOTA = 1 − 0/6 = 1; MOTP (mean IoU) = 1;
     // IDTP = 6 (1↔101: 3 frames, 2↔102: 3 frames), IDFP = IDFN = 0 → IDF1 1.
     let gt = two_tracks();
-    let m = evaluate(&gt, &relabel(&gt), 0.5);
+    let m = evaluate(&gt, &relabel(&gt), 0.5).unwrap();
     assert_eq!(
         (
             m.num_frames,
@@ -87,7 +87,7 @@ fn all_missed() {
     // precision, FPPI and MOTP are 0/0 → NaN (JSON null, table "n/a");
     // IDTP 0, IDFN 6 → IDF1 = 0 / (0 + 0 + 6) = 0, IDR 0, IDP 0/0 = NaN.
     // Both GT ids are matched in 0 % of their frames → mostly lost.
-    let m = evaluate(&two_tracks(), &[], 0.5);
+    let m = evaluate(&two_tracks(), &[], 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (0, 0, 6)
@@ -119,7 +119,7 @@ fn only_false_positives() {
         bx(2, 5, 1.0, 0.0, 10.0, 10.0),
         bx(1, 6, 50.0, 0.0, 10.0, 10.0),
     ];
-    let m = evaluate(&[], &pred, 0.5);
+    let m = evaluate(&[], &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (0, 3, 0)
@@ -142,7 +142,7 @@ fn perfect_tracks_plus_false_positives() {
     let mut pred = relabel(&gt);
     pred.push(bx(1, 50, 500.0, 0.0, 10.0, 20.0));
     pred.push(bx(2, 50, 505.0, 0.0, 10.0, 20.0));
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (6, 2, 0)
@@ -174,7 +174,7 @@ fn id_switch_after_gap() {
         bx(2, 7, 10.0, 10.0, 20.0, 40.0),
         bx(4, 8, 10.0, 10.0, 20.0, 40.0),
     ];
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (3, 0, 1)
@@ -215,7 +215,7 @@ fn crossing_tracks_swap_ids() {
         pred.push(bx(f, on_a, a_px, 0.0, 10.0, 10.0));
         pred.push(bx(f, on_b, b_px, 0.0, 10.0, 10.0));
     }
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (8, 0, 0)
@@ -235,7 +235,7 @@ fn match_exactly_at_threshold_and_just_below() {
     let b = bx(1, 9, 0.0, 0.0, 2.0, 1.0);
     assert_eq!(iou(&a, &b), 0.5);
     // IoU ≥ 0.5 matches: TP 1, MOTA 1, MOTP = 0.5, motp_distance = 0.5, IDF1 1.
-    let m = evaluate(&[a], &[b], 0.5);
+    let m = evaluate(&[a], &[b], 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (1, 0, 0)
@@ -250,14 +250,14 @@ fn match_exactly_at_threshold_and_just_below() {
     let eps = 2f64.powi(-20);
     let b_below = bx(1, 9, 0.0, 0.0, 2.0 - eps, 1.0);
     assert_eq!(iou(&a, &b_below), 0.5 - 2f64.powi(-22));
-    let m = evaluate(&[a], &[b_below], 0.5);
+    let m = evaluate(&[a], &[b_below], 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (0, 1, 1)
     );
     assert_eq!((m.mota, m.idf1), (-1.0, 0.0));
     // …but it matches at a threshold equal to its IoU.
-    let m = evaluate(&[a], &[b_below], 0.5 - 2f64.powi(-22));
+    let m = evaluate(&[a], &[b_below], 0.5 - 2f64.powi(-22)).unwrap();
     assert_eq!(m.true_positives, 1);
 }
 
@@ -278,7 +278,7 @@ fn hungarian_beats_greedy() {
     ];
     assert_close(iou(&gt[0], &pred[1]), 7.0 / 13.0, "iou g1 p2");
     assert_close(iou(&gt[1], &pred[1]), 0.25, "iou g2 p2");
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (2, 0, 0)
@@ -303,7 +303,7 @@ fn previous_correspondence_is_kept() {
         bx(2, 11, 2.0, 0.0, 10.0, 10.0),
         bx(2, 12, 0.0, 0.0, 10.0, 10.0),
     ];
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.id_switches),
         (2, 1, 0)
@@ -338,7 +338,7 @@ fn mostly_tracked_lost_boundaries_and_fragmentations() {
             pred.push(bx(f, 13, 200.0, 0.0, 10.0, 10.0));
         }
     }
-    let m = evaluate(&gt, &pred, 0.5);
+    let m = evaluate(&gt, &pred, 0.5).unwrap();
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
         (8, 0, 7)

@@ -2,6 +2,7 @@
 //! hand in the comments of each test.
 
 mod clear;
+mod dense;
 mod files;
 mod pets;
 mod wildtrack;

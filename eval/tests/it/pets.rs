@@ -18,7 +18,7 @@ fn pets_ground_truth_against_itself() {
     assert_eq!(ids.len(), 19);
 
     // Identical boxes and ids: every box matched with IoU 1, no switches.
-    let m = evaluate(&gt, &gt, 0.5);
+    let m = evaluate(&gt, &gt, 0.5).unwrap();
     assert_eq!((m.num_gt, m.num_gt_ids, m.num_pred_ids), (4650, 19, 19));
     assert_eq!(
         (m.true_positives, m.false_positives, m.false_negatives),
@@ -55,7 +55,7 @@ fn pets_shifted_by_half_a_width() {
     let shifted = read_mot(&path).expect("read shifted copy");
     assert_eq!(shifted.len(), 4650);
 
-    let m = evaluate(&gt, &shifted, 0.5);
+    let m = evaluate(&gt, &shifted, 0.5).unwrap();
     assert!(m.mota <= 0.0, "MOTA {} should be ≤ 0:\n{m}", m.mota);
     // Exact values, cross-checked with py-motmetrics 1.4.0
     // (`compare_to_groundtruth(gt, pred, "iou", distth=0.5)` on the same

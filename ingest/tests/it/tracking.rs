@@ -167,7 +167,7 @@ fn pipeline_tracks_the_pets_pedestrians_above_the_baseline() {
             write_mot(dump.join(name), &boxes).expect("dump");
         }
     }
-    let metrics = evaluate(&gt, &pred, 0.5);
+    let metrics = evaluate(&gt, &pred, 0.5).unwrap();
     print_metrics(
         "vtest.avi, YOLOX-nano + MOG2 + KLT tracker, IoU 0.5",
         &metrics,

@@ -134,6 +134,7 @@ fn a_segment_sealed_before_a_column_existed_reads_it_as_null() {
         .put_manifest(&DatasetManifest {
             format: 1,
             table: "trajectory_points".into(),
+            writer: None,
             files: vec![ManifestFile {
                 path: path.into(),
                 site: "north".into(),
@@ -208,7 +209,7 @@ fn one_object_id_in_two_writers_logs_keeps_both_objects_positions() {
             params_json: "{}".into(),
             software_version: "test".into(),
         };
-        let RunState::New { run_id } = store.begin_run(&run).unwrap() else {
+        let RunState::New { run_id } = store.begin_run(&run, "test-build").unwrap() else {
             panic!("a new run")
         };
         let bbox = PixelBox {

@@ -7,6 +7,7 @@ use crosswatch_schema::{GroundSample, ImportedTrack, NewRun, RoadUserClass, RunK
 use crosswatch_store::{AppendOutcome, MIGRATIONS, Store, latest_version};
 
 mod dataset;
+mod sim;
 
 fn run(site: &str, content: &str) -> NewRun {
     NewRun {
@@ -229,15 +230,19 @@ fn a_seal_that_crashed_before_its_commit_is_redone_without_duplicates() {
     // A file the manifest does not list: what a seal leaves when killed after its
     // rename and before its commit, covering rows that will be sealed again.
     let key = &store.runs().unwrap()[0].run_key[..16];
+    let me = store.store_id().to_owned();
     let orphan = dir.path().join(format!(
-        "segments/table=trajectory_points/site=a/date=1970-01-01/camera=_none/part-{key}-000000000001-000000000002.parquet"
+        "segments/table=trajectory_points/site=a/date=1970-01-01/camera=_none/part-{key}-w{me}-000000000001-000000000002.parquet"
     ));
     std::fs::create_dir_all(orphan.parent().unwrap()).unwrap();
     std::fs::write(&orphan, b"partial").unwrap();
-    // Another writer's file in the same partition, not (yet) in a manifest: kept.
-    let other = orphan.with_file_name("part-ffffffffffffffff-000000000001-000000000002.parquet");
+    // Another writer's file in the same partition, of the same run (a job sealing the
+    // same input from a scratch log of its own), not (yet) in a manifest: kept.
+    let other = orphan.with_file_name(format!(
+        "part-{key}-wffffffffffffffff-000000000001-000000000002.parquet"
+    ));
     std::fs::write(&other, b"in flight").unwrap();
-    let tmp = orphan.with_file_name(format!(".part-{key}-x.parquet.123.tmp"));
+    let tmp = orphan.with_file_name(format!(".part-{key}-w{me}-x.parquet.123.tmp"));
     std::fs::write(&tmp, b"partial").unwrap();
     let sealed = store.seal().unwrap();
     assert_eq!(sealed.len(), 1);
@@ -324,11 +329,45 @@ mod video_runs {
         b
     }
 
+    /// An incomplete run is resumed only by the build that began it; a complete
+    /// one is found complete by any build (nothing is added).
+    #[test]
+    fn a_resume_under_another_build_is_refused_and_logs_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut store = Store::open(dir.path()).unwrap();
+        let began = r#"{"crosswatch":"crosswatch 0.1.0","opencv":"4.6.0"}"#;
+        let RunState::New { run_id } = store.begin_run(&video_run(), began).unwrap() else {
+            panic!()
+        };
+        store.append_video_batch(run_id, &batch(0..10)).unwrap();
+        let upgraded = r#"{"crosswatch":"crosswatch 0.2.0","opencv":"4.6.0"}"#;
+        let err = store
+            .begin_run(&video_run(), upgraded)
+            .unwrap_err()
+            .to_string();
+        for needle in ["0.1.0", "0.2.0", "mix two pipelines", "--store"] {
+            assert!(err.contains(needle), "{needle}: {err}");
+        }
+        assert_eq!(store.count_rows("frames").unwrap(), 10, "nothing logged");
+        assert!(matches!(
+            store.begin_run(&video_run(), began).unwrap(),
+            RunState::Incomplete { .. }
+        ));
+        store.append_video_batch(run_id, &batch(10..20)).unwrap();
+        store
+            .finish_run(run_id, RunOutcome::Completed, "20 frames")
+            .unwrap();
+        assert_eq!(
+            store.begin_run(&video_run(), upgraded).unwrap(),
+            RunState::Completed { run_id }
+        );
+    }
+
     #[test]
     fn batches_are_checkpoints_and_a_resume_cannot_duplicate() {
         let dir = tempfile::tempdir().unwrap();
         let mut store = Store::open(dir.path()).unwrap();
-        let RunState::New { run_id } = store.begin_run(&video_run()).unwrap() else {
+        let RunState::New { run_id } = store.begin_run(&video_run(), "test-build").unwrap() else {
             panic!()
         };
         let counts = store.append_video_batch(run_id, &batch(0..10)).unwrap();
@@ -344,7 +383,7 @@ mod video_runs {
         store.append_video_batch(run_id, &batch(10..20)).unwrap();
         // Killed here: the same input again is an incomplete run to resume after frame 19.
         assert_eq!(
-            store.begin_run(&video_run()).unwrap(),
+            store.begin_run(&video_run(), "test-build").unwrap(),
             RunState::Incomplete {
                 run_id,
                 last_frame_index: Some(19),
@@ -361,7 +400,7 @@ mod video_runs {
             .finish_run(run_id, RunOutcome::Completed, "25 frames")
             .unwrap();
         assert_eq!(
-            store.begin_run(&video_run()).unwrap(),
+            store.begin_run(&video_run(), "test-build").unwrap(),
             RunState::Completed { run_id }
         );
         assert_eq!(store.count_rows("frames").unwrap(), 25);
@@ -387,7 +426,7 @@ mod video_runs {
     fn a_world_point_needs_its_track() {
         let dir = tempfile::tempdir().unwrap();
         let mut store = Store::open(dir.path()).unwrap();
-        let RunState::New { run_id } = store.begin_run(&video_run()).unwrap() else {
+        let RunState::New { run_id } = store.begin_run(&video_run(), "test-build").unwrap() else {
             panic!()
         };
         let mut b = batch(0..3);
@@ -532,7 +571,7 @@ fn a_camera_that_cannot_name_a_partition_is_refused_by_the_log() {
     let mut video = run("pets2009", "a video");
     video.kind = RunKind::IngestVideo;
     video.camera = Some("_none".into());
-    let e = store.begin_run(&video).unwrap_err();
+    let e = store.begin_run(&video, "test-build").unwrap_err();
     assert!(e.to_string().contains("\"_none\""), "{e}");
     assert_eq!(store.count_rows("runs").unwrap(), 0);
     assert_eq!(store.count_rows("calibrations").unwrap(), 0);
