@@ -324,6 +324,58 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
     assert!(out.contains("4650"), "{out}");
 }
 
+/// Three derives at once after a calibration change: each re-projects or finds the
+/// re-projection done (the check for existing points runs under the write lock), so the
+/// new calibration's world points are added once, not once per derive.
+#[test]
+fn derives_at_once_after_a_calibration_change_re_project_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let first = crate::crash::write_camera(dir.path(), "h1.toml", 0.0);
+    let corrected = crate::crash::write_camera(dir.path(), "h2.toml", 2.0);
+    ok(&crosswatch(
+        &store,
+        &strs(&crate::crash::ingest_args(&first, 20, 10)),
+    ));
+    ok(&crosswatch(
+        &store,
+        &["calibrate", "add", "--camera", corrected.to_str().unwrap()],
+    ));
+    let children: Vec<_> = (0..3)
+        .map(|_| {
+            Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                .arg("--store")
+                .arg(&store)
+                .arg("derive")
+                .env_remove("CROSSWATCH_DATASET_URL")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("crosswatch starts")
+        })
+        .collect();
+    for child in children {
+        ok(&child.wait_with_output().unwrap());
+    }
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let per_calibration: Vec<(i64, i64)> = conn
+        .prepare(
+            "SELECT calibration_id, count(*) FROM world_points GROUP BY calibration_id ORDER BY 1",
+        )
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(per_calibration.len(), 2, "{per_calibration:?}");
+    assert!(per_calibration[0].1 > 0, "{per_calibration:?}");
+    assert_eq!(
+        per_calibration[0].1, per_calibration[1].1,
+        "the new calibration's points are added once: {per_calibration:?}"
+    );
+    ok(&crosswatch(&store, &["check"]));
+}
+
 /// Several processes opening one store that does not exist yet all succeed: the
 /// migrations re-read the schema version under the write lock.
 #[test]

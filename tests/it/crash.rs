@@ -23,7 +23,7 @@ fn video() -> String {
 }
 
 /// A homography camera for the PETS view (a shifted one is a calibration change).
-fn write_camera(dir: &Path, name: &str, x_offset_m: f64) -> PathBuf {
+pub fn write_camera(dir: &Path, name: &str, x_offset_m: f64) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(
         &path,
@@ -36,7 +36,7 @@ fn write_camera(dir: &Path, name: &str, x_offset_m: f64) -> PathBuf {
     path
 }
 
-fn ingest_args(camera: &Path, frames: u32, batch: u32) -> Vec<String> {
+pub fn ingest_args(camera: &Path, frames: u32, batch: u32) -> Vec<String> {
     [
         "ingest",
         &video(),
