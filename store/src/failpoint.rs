@@ -7,14 +7,14 @@
 //! one failpoint, by name or `*` for "any", and the `nth` time (1-based) a matching
 //! failpoint is reached the process aborts — no destructor runs, nothing is
 //! flushed, as in a power cut of the process — or, in-process, the step returns
-//! [`StoreError::Injected`] and the caller drops everything as it would on a crash.
+//! [`crate::StoreError::Injected`] and the caller drops everything as it would on a crash.
 //!
 //! A process arms itself from `CROSSWATCH_FAILPOINT=NAME[@N]` (default N = 1) when the
 //! binary calls [`arm_from_env`]; `CROSSWATCH_FAILPOINT_LOG=FILE` appends the name of
 //! every failpoint reached to FILE, which is how a test counts a command's durable
 //! steps before crashing it at each one in turn.
 
-use crate::{Result, StoreError};
+use crate::Result;
 
 /// Every failpoint, in the order a seal meets them. `docs/store.md` lists where each is.
 pub const FAILPOINTS: &[&str] = &[
@@ -47,7 +47,7 @@ pub const FAILPOINTS: &[&str] = &[
 pub enum Action {
     /// `std::process::abort()`: the process dies on the spot.
     Abort,
-    /// The step returns [`StoreError::Injected`] (for in-process simulations).
+    /// The step returns [`crate::StoreError::Injected`] (for in-process simulations).
     Error,
 }
 
@@ -100,7 +100,7 @@ pub fn hit(name: &'static str) -> Result<()> {
         }
         Action::Error => {
             *armed = None;
-            Err(StoreError::Injected { failpoint: name })
+            Err(crate::StoreError::Injected { failpoint: name })
         }
     }
 }
@@ -146,7 +146,7 @@ pub fn arm_from_env() -> Result<()> {
             Some((name, n)) => (
                 name,
                 n.parse::<u64>().map_err(|_| {
-                    StoreError::Internal(format!(
+                    crate::StoreError::Internal(format!(
                         "CROSSWATCH_FAILPOINT={spec:?}: expected NAME[@N] with N a count"
                     ))
                 })?,
@@ -154,7 +154,7 @@ pub fn arm_from_env() -> Result<()> {
             None => (spec.as_str(), 1),
         };
         if name != "*" && !FAILPOINTS.contains(&name) {
-            return Err(StoreError::Internal(format!(
+            return Err(crate::StoreError::Internal(format!(
                 "CROSSWATCH_FAILPOINT={spec:?}: no failpoint {name:?} (known: {})",
                 FAILPOINTS.join(", ")
             )));
