@@ -277,20 +277,13 @@ fn queries_and_exports_run_while_an_ingest_writes_and_seals() {
     }
 }
 
-#[test]
-fn derives_at_once_all_succeed_and_list_each_view_once() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("store");
-    let csv = shared_data("pets2009/s2l1_world_gt.csv");
-    ok(&crosswatch(&store, &strs(&import_args(&csv))));
-    ok(&crosswatch(&store, &["init"]));
-    // Four derives of the same formula set and input, started together: each either
-    // derives or finds the views listed; none fails with a raw SQLite error.
-    let children: Vec<_> = (0..4)
+/// `n` derives of `store` started together; each must succeed.
+fn derives_at_once(store: &Path, n: usize) {
+    let children: Vec<_> = (0..n)
         .map(|_| {
             Command::new(env!("CARGO_BIN_EXE_crosswatch"))
                 .arg("--store")
-                .arg(&store)
+                .arg(store)
                 .arg("derive")
                 .env_remove("CROSSWATCH_DATASET_URL")
                 .stdout(Stdio::piped())
@@ -302,6 +295,18 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
     for child in children {
         ok(&child.wait_with_output().unwrap());
     }
+}
+
+#[test]
+fn derives_at_once_all_succeed_and_list_each_view_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(&store, &strs(&import_args(&csv))));
+    ok(&crosswatch(&store, &["init"]));
+    // Four derives of the same formula set and input, started together: each either
+    // derives or finds the views listed; none fails with a raw SQLite error.
+    derives_at_once(&store, 4);
     let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
     let (rows, distinct): (i64, i64) = conn
         .query_row(
@@ -341,22 +346,7 @@ fn derives_at_once_after_a_calibration_change_re_project_once() {
         &store,
         &["calibrate", "add", "--camera", corrected.to_str().unwrap()],
     ));
-    let children: Vec<_> = (0..3)
-        .map(|_| {
-            Command::new(env!("CARGO_BIN_EXE_crosswatch"))
-                .arg("--store")
-                .arg(&store)
-                .arg("derive")
-                .env_remove("CROSSWATCH_DATASET_URL")
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .expect("crosswatch starts")
-        })
-        .collect();
-    for child in children {
-        ok(&child.wait_with_output().unwrap());
-    }
+    derives_at_once(&store, 3);
     let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
     let per_calibration: Vec<(i64, i64)> = conn
         .prepare(

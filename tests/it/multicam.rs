@@ -586,7 +586,16 @@ fn a_site_ingest_after_a_calibration_change_logs_no_frame_twice() {
     };
     let frames = count("SELECT count(*) FROM frames");
     let runs = count("SELECT count(*) FROM runs WHERE kind = 'ingest_video'");
-    assert!(frames > 0 && runs >= 3, "{frames} frames, {runs} runs");
+    let cameras = std::fs::read_to_string(&site)
+        .unwrap()
+        .matches("[[cameras]]")
+        .count() as i64;
+    let camera_runs =
+        count("SELECT count(*) FROM runs WHERE kind = 'ingest_video' AND camera IS NOT NULL");
+    assert!(
+        frames > 0 && cameras >= 2 && camera_runs == cameras && runs == cameras + 1,
+        "{frames} frames, {runs} runs (one fused) of {cameras} cameras"
+    );
     // The south camera moved by 2 cm in its file: a new calibration of that camera.
     let camera = scene.join("cameras/south.toml");
     let text = std::fs::read_to_string(&camera).unwrap();
