@@ -147,6 +147,18 @@ struct DeriveArgs {
     /// formula version.
     #[arg(long)]
     site: Option<PathBuf>,
+    /// Partitions (site, day) derived at once, each on cores/jobs threads; peak
+    /// memory grows with it (docs/derive.md).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Derive only this partition, `SITE:YYYY-MM-DD` (repeatable): one task of a
+    /// cluster job. Reads the log, writes only the partition's files and manifest.
+    #[arg(long, value_name = "SITE:DATE")]
+    partition: Vec<String>,
+    /// Append the formula set and bring the day index up to date, then print the
+    /// stale partitions, one `SITE:DATE` per line, and derive nothing.
+    #[arg(long, conflicts_with = "partition")]
+    plan: bool,
 }
 
 #[derive(Args, Debug)]
@@ -407,6 +419,16 @@ pub(crate) fn print_import(file: &Path, summary: &ImportSummary) {
 }
 
 fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
+    let mut only = Vec::new();
+    for p in &args.partition {
+        let Some((site, date)) = p.rsplit_once(':') else {
+            anyhow::bail!("--partition {p:?}: expected SITE:YYYY-MM-DD");
+        };
+        only.push((site.to_owned(), date.to_owned()));
+    }
+    if args.jobs == 0 {
+        anyhow::bail!("--jobs 0: at least one partition at a time");
+    }
     let request = DeriveRequest {
         set: args.set.clone(),
         from_defaults: args.from_defaults,
@@ -415,8 +437,13 @@ fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
             .as_ref()
             .map(|p| crosswatch_geometry::SiteGeometry::load(p))
             .transpose()?,
+        options: crosswatch_query::DeriveOptions {
+            jobs: args.jobs,
+            only,
+            plan_only: args.plan,
+        },
     };
-    let bar = Bar::new("{spinner} deriving [{bar:20}] {pos}/{len} {msg}");
+    let bar = Bar::new("{spinner} deriving {pos} partitions {msg}");
     let summary = runtime()?.block_on(derive(config, &request, &bar))?;
     drop(bar);
     for r in &summary.reprojected {
@@ -426,26 +453,37 @@ fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
         );
     }
     let report = &summary.report;
+    if args.plan {
+        // One stale partition per line: the tasks of a cluster job.
+        for (site, date) in &report.partitions_derived {
+            println!("{site}:{date}");
+        }
+        return Ok(());
+    }
     if report.up_to_date {
         println!(
-            "formula version {} is already derived from the current log: nothing to do",
-            report.formula_version
+            "formula version {} is already derived from the current log: nothing to do ({} partitions up to date)",
+            report.formula_version, report.partitions
         );
         return Ok(());
     }
     println!(
-        "derived formula version {}{} from {} positions in {:.2} s:",
+        "derived formula version {}{}: {} of {} partitions (site, day) from {} positions in {:.2} s ({} up to date, {} days indexed):",
         report.formula_version,
         if report.new_formula_set {
             " (new formula set)"
         } else {
             ""
         },
+        report.partitions_derived.len(),
+        report.partitions,
         report.input_rows,
-        report.elapsed_s
+        report.elapsed_s,
+        report.partitions_up_to_date,
+        report.track_days_derived,
     );
     for (view, rows, secs) in &report.views {
-        println!("  {view:<15} {rows:>10} rows  {secs:>7.2} s");
+        println!("  {view:<20} {rows:>10} rows  {secs:>7.2} s");
     }
     Ok(())
 }

@@ -2,8 +2,7 @@
 //! view of a formula set.
 
 use crosswatch_geometry::SiteGeometry;
-use crosswatch_query::DeriveReport;
-use crosswatch_query::views::{ViewKind, view_names};
+use crosswatch_query::{DeriveOptions, DeriveReport};
 use crosswatch_schema::FormulaParams;
 use crosswatch_store::Store;
 
@@ -21,6 +20,8 @@ pub struct DeriveRequest {
     pub from_defaults: bool,
     /// A site geometry (zones, crosswalks, count lines): also the site views.
     pub site: Option<SiteGeometry>,
+    /// Partitions at once, only some partitions, or a plan (see [`DeriveOptions`]).
+    pub options: DeriveOptions,
 }
 
 /// What a derive did.
@@ -60,23 +61,25 @@ pub async fn derive(
         };
         params.set(k.trim(), v.trim())?;
     }
-    let reprojected = refresh(&mut store)?;
-    let views = view_names(ViewKind::Formula).len()
-        + request
-            .site
-            .as_ref()
-            .map_or(0, |_| view_names(ViewKind::Site).len());
-    progress.set_total(Some(views as u64));
+    // A partition task (`--partition`) only reads the log: the plan (or the whole
+    // derive) re-projected before it.
+    let reprojected = if request.options.only.is_empty() {
+        refresh(&mut store)?
+    } else {
+        Vec::new()
+    };
+    progress.set_total(None);
     if request.site.is_none() {
         // Without a site file, derive the newest formula set without site geometry.
         params.site_geometry_sha256 = None;
     }
-    let report = crosswatch_query::derive_with_site(
+    let report = crosswatch_query::derive_partitions(
         &mut store,
         &params,
         request.site.as_ref(),
-        &mut |view| {
-            progress.message(view);
+        &request.options,
+        &mut |partition| {
+            progress.message(partition);
             progress.advance(1);
         },
     )

@@ -4,8 +4,10 @@
 //! reference; the query crate's tests check both agree): per site, class and
 //! `grid.cell_m` cell (cell = floor(coordinate / cell_m)), `users` = distinct
 //! objects with a position in the cell, `observations` = positions in it, and
-//! `*_share` = the value over the busiest cell of the same site and class. Rows are
-//! ordered by site, class, cell_x, cell_y.
+//! `*_share` = the value over the busiest cell of the same site, day and class. A
+//! grid is one UTC day's (`date`: the day of each position's instant, see
+//! [`crate::partition`]); longer periods add days up (`users` is then user-days).
+//! Rows are ordered by site, class, cell_x, cell_y.
 
 use std::sync::Arc;
 
@@ -22,6 +24,7 @@ pub fn occupancy_grid_schema() -> SchemaRef {
     let f = |n: &str, t: DataType| Field::new(n, t, true);
     Arc::new(Schema::new(vec![
         f("site", DataType::Utf8),
+        f("date", DataType::Utf8),
         f("class", DataType::Utf8),
         f("cell_x", DataType::Int64),
         f("cell_y", DataType::Int64),
@@ -50,9 +53,17 @@ type CellKey = (u32, u32, i64, i64);
 /// The grid of `s`, whose rows must be grouped by (site, object) — as
 /// [`crate::speeds::compute_speeds`] returns them — so that an object counts once
 /// per cell by comparing with the cell's last object.
-pub fn occupancy_grid(s: &SpeedSamples, cell_m: f64, version: i64) -> Result<RecordBatch> {
+///
+/// Only owned rows count ([`SpeedSamples::owned`]): a partition's grid is its day's,
+/// and `date` is that day.
+pub fn occupancy_grid(
+    s: &SpeedSamples,
+    cell_m: f64,
+    version: i64,
+    date: &str,
+) -> Result<RecordBatch> {
     let rows = dense_cells(s, cell_m).unwrap_or_else(|| sparse_cells(s, cell_m));
-    grid_batch(s, rows, cell_m, version)
+    grid_batch(s, rows, cell_m, version, date)
 }
 
 fn cell_of(s: &SpeedSamples, i: usize, cell_m: f64) -> (i64, i64) {
@@ -66,7 +77,7 @@ fn dense_cells(s: &SpeedSamples, cell_m: f64) -> Option<Vec<(CellKey, Cell)>> {
     let classes = s.classes.len().max(1);
     // Each site's box of cells: (min x, max x, min y, max y).
     let mut boxes = vec![(i64::MAX, i64::MIN, i64::MAX, i64::MIN); s.sites.len()];
-    for i in 0..s.len() {
+    for i in (0..s.len()).filter(|&i| s.owned[i]) {
         let (cx, cy) = cell_of(s, i, cell_m);
         let b = &mut boxes[s.site[i] as usize];
         *b = (b.0.min(cx), b.1.max(cx), b.2.min(cy), b.3.max(cy));
@@ -98,7 +109,7 @@ fn dense_cells(s: &SpeedSamples, cell_m: f64) -> Option<Vec<(CellKey, Cell)>> {
     let mut last = vec![0i64; total];
     let mut users = vec![0i64; total];
     let mut observations = vec![0i64; total];
-    for i in 0..s.len() {
+    for i in (0..s.len()).filter(|&i| s.owned[i]) {
         let (cx, cy) = cell_of(s, i, cell_m);
         let k = index(s.site[i] as usize, s.class[i] as usize, cx, cy);
         observations[k] += 1;
@@ -142,7 +153,7 @@ fn sparse_cells(s: &SpeedSamples, cell_m: f64) -> Vec<(CellKey, Cell)> {
     let mut last: Vec<i64> = Vec::new();
     let mut index: FxHashMap<CellKey, usize> = FxHashMap::default();
     let mut previous: Option<(CellKey, usize)> = None;
-    for i in 0..s.len() {
+    for i in (0..s.len()).filter(|&i| s.owned[i]) {
         let (cx, cy) = cell_of(s, i, cell_m);
         let key = (s.site[i], s.class[i], cx, cy);
         let k = match previous {
@@ -177,6 +188,7 @@ fn grid_batch(
     rows: Vec<(CellKey, Cell)>,
     cell_m: f64,
     version: i64,
+    date: &str,
 ) -> Result<RecordBatch> {
     let mut busiest: FxHashMap<(u32, u32), (i64, i64)> = FxHashMap::default();
     for ((site, class, _, _), c) in &rows {
@@ -190,6 +202,7 @@ fn grid_batch(
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|r| s.sites[r.0.0 as usize].as_str()),
         )),
+        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(date, n))),
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|r| s.classes[r.0.1 as usize].as_str()),
         )),
@@ -246,6 +259,7 @@ mod tests {
                 s.y_m.push(y);
             }
         }
+        s.owned = vec![true; s.t_s.len()];
         s
     }
 

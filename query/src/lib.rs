@@ -11,6 +11,7 @@ pub mod grid;
 pub mod kinematics;
 pub mod manifest_table;
 pub mod movements;
+pub mod partition;
 pub mod pet;
 pub mod risk;
 pub mod samples;
@@ -19,6 +20,6 @@ pub mod speeds;
 pub mod udf;
 pub mod views;
 
-pub use derive::{DeriveReport, derive, derive_with_site};
+pub use derive::{DeriveOptions, DeriveReport, derive, derive_partitions, derive_with_site};
 pub use error::{QueryError, Result};
 pub use session::{Session, open, run_sql};

@@ -33,6 +33,7 @@ use crosswatch_geometry::{SiteGeometry, ZoneKind};
 use crosswatch_schema::formula::ConflictParams;
 
 use crate::Result;
+use crate::partition::Owned;
 use crate::count_lines::{self, LineCount, LineCrossing};
 use crate::pet::{PetEvent, Trajectory};
 
@@ -256,6 +257,8 @@ pub fn tmc(movements: &[Movement], interval_s: f64) -> Vec<TmcRow> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Peak {
     pub site: String,
+    /// The UTC day the window starts on.
+    pub date: String,
     pub class: String,
     /// 3600 (peak hour) or 900 (peak 15 minutes).
     pub window_s: f64,
@@ -265,10 +268,12 @@ pub struct Peak {
     pub users: i64,
 }
 
-/// Peak hour and peak 15 minutes per site and class, rolling: the window may start
-/// at any movement's `t_enter_s` (the exact maximum over all window positions).
-/// Ties go to the earliest window.
-pub fn peak_periods(movements: &[Movement]) -> Vec<Peak> {
+/// Peak hour and peak 15 minutes of one day (`date`) per site and class, rolling:
+/// the window may start at the `t_enter_s` of any movement the day owns (`owned`),
+/// the exact maximum over all window positions; a window counts every movement of
+/// `movements` that enters in it (so one starting late in the day runs into the
+/// next). Ties go to the earliest window.
+pub fn peak_periods(movements: &[Movement], owned: &Owned, date: &str) -> Vec<Peak> {
     let mut times: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
     for m in movements.iter().filter(|m| m.turn != Turn::Crossing) {
         times
@@ -279,9 +284,15 @@ pub fn peak_periods(movements: &[Movement]) -> Vec<Peak> {
     let mut out = Vec::new();
     for ((site, class), mut t) in times {
         t.sort_by(f64::total_cmp);
+        let Some(first_owned) = t.iter().position(|&x| owned.contains_s(x)) else {
+            continue;
+        };
         for window_s in [3600.0, 900.0] {
-            let (mut best, mut start, mut j) = (0usize, t[0], 0usize);
+            let (mut best, mut start, mut j) = (0usize, t[first_owned], 0usize);
             for i in 0..t.len() {
+                if !owned.contains_s(t[i]) {
+                    continue;
+                }
                 j = j.max(i);
                 while j < t.len() && t[j] < t[i] + window_s {
                     j += 1;
@@ -292,6 +303,7 @@ pub fn peak_periods(movements: &[Movement]) -> Vec<Peak> {
             }
             out.push(Peak {
                 site: site.clone(),
+                date: date.to_owned(),
                 class: class.clone(),
                 window_s,
                 start_s: start,
@@ -581,6 +593,8 @@ pub fn conflict_counts(conflicts: &[Conflict], interval_s: f64) -> Vec<ConflictC
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairRisk {
     pub site: String,
+    /// The UTC day of the movements and conflicts counted.
+    pub date: String,
     pub movement_a: String,
     pub movement_b: String,
     pub conflicts: i64,
@@ -594,9 +608,14 @@ pub struct PairRisk {
 }
 
 /// Movement pairs with at least one conflict, ranked by conflicts per 1,000 users of
-/// the pair, over the whole observation. A user without a movement counts as the
-/// movement `-`, which has no users: such a pair's rate is 0 (ranked last).
-pub fn rank_movement_pairs(movements: &[Movement], conflicts: &[Conflict]) -> Vec<PairRisk> {
+/// the pair, over one day (`date`: `movements` and `conflicts` are that day's). A
+/// user without a movement counts as the movement `-`, which has no users: such a
+/// pair's rate is 0 (ranked last).
+pub fn rank_movement_pairs(
+    movements: &[Movement],
+    conflicts: &[Conflict],
+    date: &str,
+) -> Vec<PairRisk> {
     let mut users: HashMap<(&str, &str), i64> = HashMap::new();
     for m in movements {
         *users
@@ -622,6 +641,7 @@ pub fn rank_movement_pairs(movements: &[Movement], conflicts: &[Conflict]) -> Ve
                     0.0
                 },
                 site,
+                date: date.to_owned(),
                 movement_a: a,
                 movement_b: b,
                 conflicts: n,
@@ -720,13 +740,19 @@ pub struct SiteViews {
     pub zone_conflict_counts: Vec<ZoneConflictCount>,
 }
 
-/// Computes every site view.
+/// Computes every site view of one day (`date`, owning `owned`) from what the
+/// partition read: the movements, conflicts and crossings of every trajectory,
+/// kept where the day owns them (see [`crate::partition`]); interval counts over
+/// all of them, kept where the day owns the interval's start; the day's peaks and
+/// movement-pair ranking.
 pub fn site_views(
     site: &SiteGeometry,
     trajs: &[Trajectory],
     interactions: &[InteractionSample],
     pet_events: &[PetEvent],
     params: &crosswatch_schema::FormulaParams,
+    owned: &Owned,
+    date: &str,
 ) -> SiteViews {
     let movements = movements(site, trajs);
     let interval = params.counts.interval_s;
@@ -740,17 +766,35 @@ pub fn site_views(
     );
     label_conflict_areas(site, &mut conflicts);
     let line_crossings = count_lines::line_crossings(site, trajs);
-    SiteViews {
+    let starts = |t: i64| owned.contains_s(t as f64);
+    let mut views = SiteViews {
         line_counts: count_lines::line_counts(&line_crossings, interval),
-        line_crossings,
         zone_conflict_counts: zone_conflict_counts(&conflicts, interval),
         tmc: tmc(&movements, interval),
-        tmc_peaks: peak_periods(&movements),
+        tmc_peaks: peak_periods(&movements, owned, date),
         conflict_counts: conflict_counts(&conflicts, interval),
-        movement_pair_risk: rank_movement_pairs(&movements, &conflicts),
-        movements,
-        conflicts,
-    }
+        ..SiteViews::default()
+    };
+    views.line_counts.retain(|r| starts(r.interval_start_s));
+    views
+        .zone_conflict_counts
+        .retain(|r| starts(r.interval_start_s));
+    views.tmc.retain(|r| starts(r.interval_start_s));
+    views.conflict_counts.retain(|r| starts(r.interval_start_s));
+    views.movements = movements
+        .into_iter()
+        .filter(|m| owned.contains_s(m.t_enter_s))
+        .collect();
+    views.conflicts = conflicts
+        .into_iter()
+        .filter(|c| owned.contains_s(c.t_s))
+        .collect();
+    views.line_crossings = line_crossings
+        .into_iter()
+        .filter(|c| owned.contains_s(c.t_s))
+        .collect();
+    views.movement_pair_risk = rank_movement_pairs(&views.movements, &views.conflicts, date);
+    views
 }
 
 enum Col {
@@ -836,6 +880,7 @@ impl SiteViews {
                 batch(
                     vec![
                         ("site", s(r, |m| m.site.clone())),
+                        ("date", s(r, |m| m.date.clone())),
                         ("class", s(r, |m| m.class.clone())),
                         ("window_s", fo(r, |m| Some(m.window_s))),
                         ("start_s", fo(r, |m| Some(m.start_s))),
@@ -888,6 +933,7 @@ impl SiteViews {
                 batch(
                     vec![
                         ("site", s(r, |c| c.site.clone())),
+                        ("date", s(r, |c| c.date.clone())),
                         ("movement_a", s(r, |c| c.movement_a.clone())),
                         ("movement_b", s(r, |c| c.movement_b.clone())),
                         ("conflicts", i(r, |c| c.conflicts)),
@@ -1004,7 +1050,7 @@ mod tests {
             .into_iter()
             .map(m)
             .collect();
-        let p = peak_periods(&rows);
+        let p = peak_periods(&rows, &Owned::everything(), "1970-01-01");
         let q15 = p.iter().find(|p| p.window_s == 900.0).unwrap();
         assert_eq!((q15.start_s, q15.users), (850.0, 4));
         let h = p.iter().find(|p| p.window_s == 3600.0).unwrap();

@@ -500,7 +500,9 @@ fn interaction(
     let (a, b) = (rows[ia] as usize, rows[ib] as usize);
     let (ax, ay) = (s.x_m[a], s.y_m[a]);
     let (dx, dy) = (s.x_m[b] - ax, s.y_m[b] - ay);
-    stats.interactions += 1;
+    if s.owned[a] {
+        stats.interactions += 1;
+    }
     let velocities = s.has_velocity[a] && s.has_velocity[b];
     let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
     let (ttc, ta, tb) = if velocities {
@@ -558,20 +560,24 @@ fn interaction(
             speed_b_mps: speed_b,
         });
     }
-    out_i.site.push(s.site[a]);
-    out_i.object_a.push(s.object_id[a]);
-    out_i.object_b.push(s.object_id[b]);
-    out_i.class_a.push(s.class[a]);
-    out_i.class_b.push(s.class[b]);
-    out_i.t_s.push(s.t_s[a]);
-    out_i.distance_m.push(d);
-    out_i.ttc_s.push(ttc);
-    out_i.ttcp_a_s.push(ta);
-    out_i.ttcp_b_s.push(tb);
-    out_i.pet_pred_s.push(pet);
-    out_i.severity.push(severity);
-    out_i.speed_a_mps.push(speed_a);
-    out_i.speed_b_mps.push(speed_b);
+    // Rows only for the instants the partition owns (all rows of an instant share
+    // its millisecond); the conflict samples above are kept for every instant.
+    if s.owned[a] {
+        out_i.site.push(s.site[a]);
+        out_i.object_a.push(s.object_id[a]);
+        out_i.object_b.push(s.object_id[b]);
+        out_i.class_a.push(s.class[a]);
+        out_i.class_b.push(s.class[b]);
+        out_i.t_s.push(s.t_s[a]);
+        out_i.distance_m.push(d);
+        out_i.ttc_s.push(ttc);
+        out_i.ttcp_a_s.push(ta);
+        out_i.ttcp_b_s.push(tb);
+        out_i.pet_pred_s.push(pet);
+        out_i.severity.push(severity);
+        out_i.speed_a_mps.push(speed_a);
+        out_i.speed_b_mps.push(speed_b);
+    }
     let crossing = c.pedestrian[s.class[a] as usize] != c.pedestrian[s.class[b] as usize];
     if let (true, Some(x), Some(y), Some(p)) = (crossing, ta, tb, pet) {
         if better((x, p), acc[ia].crit) {
@@ -617,7 +623,7 @@ fn pool_users(
         }
         for &row in &rows[start..end] {
             let r = row as usize;
-            if !s.has_speed[r] {
+            if !s.has_speed[r] || !s.owned[r] {
                 continue;
             }
             let class = s.class[r] as usize;

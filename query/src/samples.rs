@@ -40,12 +40,26 @@ pub struct SpeedSamples {
     pub speed_mps: Vec<f64>,
     pub has_velocity: Vec<bool>,
     pub has_speed: Vec<bool>,
+    /// The rows whose instant the partition being derived owns
+    /// ([`crate::partition::Owned`]): only they are written, and only owned
+    /// instants, intervals and events become rows. All true outside a partition.
+    pub owned: Vec<bool>,
 }
 
 impl SpeedSamples {
     /// The log's object id of derivation object `uid`.
     pub fn log_object_id(&self, uid: i64) -> i64 {
         self.objects[uid as usize].0
+    }
+
+    /// Owns only the rows whose instant `owned` holds.
+    pub fn restrict_to(&mut self, owned: &crate::partition::Owned) {
+        self.owned = self.t_s.iter().map(|&t| owned.contains_s(t)).collect();
+    }
+
+    /// Whether every row is owned.
+    pub fn owns_every_row(&self) -> bool {
+        self.owned.iter().all(|&o| o)
     }
 
     pub fn len(&self) -> usize {

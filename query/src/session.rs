@@ -7,6 +7,7 @@
 //! | `positions` | view: every ground-plane position (per-camera runs of a fused run excluded: the fused run's points stand for them) |
 //! | `fused_camera_runs` | run_key of every per-camera run some fused run combines |
 //! | `formula_sets` | formula_version, params_sha256, params_json |
+//! | `track_days` | one row per road user and UTC day: first and last instant, samples (the index partitioned derivation plans with) |
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
 //! | `VIEW` | the selected formula version (default: the newest derived) |
 
@@ -17,14 +18,14 @@ use std::sync::Arc;
 use arrow::array::{Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::layout;
-use crosswatch_store::{DerivationRecord, Store};
+use crosswatch_store::{Dataset, ManifestFile, Store};
 use datafusion::datasource::MemTable;
 use datafusion::execution::context::SQLOptions;
 use datafusion::execution::object_store::ObjectStoreUrl;
 use datafusion::prelude::{ParquetReadOptions, SessionConfig, SessionContext};
 
 use crate::manifest_table::{ListedFile, ManifestTable};
-use crate::views::{all_view_names, positions_view_sql};
+use crate::views::{TRACK_DAYS, all_view_names, positions_view_sql};
 use crate::{QueryError, Result, udf};
 
 /// An open query session.
@@ -94,6 +95,24 @@ fn listed_file(store: &Store, relative: &str, bytes: u64) -> Result<String> {
 /// each checked to be there with its listed size) and the `positions` view.
 pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> {
     let dataset = store.dataset();
+    let mut files = Vec::new();
+    for table in layout::SEALED_TABLES {
+        for f in dataset.listed_segments(table)? {
+            files.push((table.to_owned(), f));
+        }
+    }
+    register_segments(ctx, dataset, &files, &store.fused_camera_runs()?).await
+}
+
+/// Registers `files` ((table, file) of the dataset, each checked to be there with
+/// its listed size) as the sealed tables, `fused_camera_runs` and the `positions`
+/// view: what a derived partition reads (its days' files) or a session (all).
+pub async fn register_segments(
+    ctx: &SessionContext,
+    dataset: &Dataset,
+    files: &[(String, ManifestFile)],
+    fused_camera_runs: &[String],
+) -> Result<()> {
     let (object_store, store_url) = dataset.object_store();
     if dataset.local_dir().is_none() {
         let _ = ctx.register_object_store(&store_url, object_store);
@@ -102,8 +121,8 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
     for table in layout::SEALED_TABLES {
         let schema = layout::sealed_schema(table)
             .ok_or_else(|| QueryError::Internal(format!("no schema for {table}")))?;
-        let mut files = Vec::new();
-        for f in dataset.listed_segments(table)? {
+        let mut listed = Vec::new();
+        for (_, f) in files.iter().filter(|(t, _)| t == table) {
             let shown = dataset.display(&f.path);
             match dataset.size_of(&f.path)? {
                 Some(n) if n == f.bytes => {}
@@ -120,9 +139,9 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
                 }
             }
             let object_path = dataset.object_path(&f.path)?.to_string();
-            files.push(ListedFile::new(object_path, &f));
+            listed.push(ListedFile::new(object_path, f));
         }
-        let provider = ManifestTable::new(object_store_url.clone(), &schema, files);
+        let provider = ManifestTable::new(object_store_url.clone(), &schema, listed);
         ctx.register_table(table, Arc::new(provider))?;
     }
     // Per-camera runs combined by a fused run: their single-view world points stay
@@ -134,29 +153,12 @@ pub async fn register_inputs(ctx: &SessionContext, store: &Store) -> Result<()> 
     )]));
     let runs = RecordBatch::try_new(
         fused_inputs.clone(),
-        vec![Arc::new(StringArray::from(store.fused_camera_runs()?))],
+        vec![Arc::new(StringArray::from(fused_camera_runs.to_vec()))],
     )?;
     let table = MemTable::try_new(fused_inputs, vec![vec![runs]])?;
     ctx.register_table("fused_camera_runs", Arc::new(table))?;
     ctx.sql(&positions_view_sql()).await?;
     Ok(())
-}
-
-/// The newest materialisation of each (view, formula version).
-pub fn newest_derivations(
-    records: &[DerivationRecord],
-) -> BTreeMap<(String, i64), &DerivationRecord> {
-    let mut newest: BTreeMap<(String, i64), &DerivationRecord> = BTreeMap::new();
-    for r in records {
-        let key = (r.view_name.clone(), r.formula_version);
-        match newest.get(&key) {
-            Some(old) if old.input_watermark >= r.input_watermark => {}
-            _ => {
-                newest.insert(key, r);
-            }
-        }
-    }
-    newest
 }
 
 /// Opens a session with every table and view. `formula_version` picks what the
@@ -188,9 +190,24 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         Arc::new(MemTable::try_new(schema, vec![vec![batch]])?),
     )?;
 
-    let records = store.derivations()?;
-    let newest = newest_derivations(&records);
-    let derived_versions: Vec<i64> = newest.keys().map(|(_, v)| *v).collect();
+    // Derived views: the files the published partitions name (every formula
+    // version, and the formula-independent `track_days`).
+    let mut files_of: BTreeMap<&str, Vec<String>> = BTreeMap::new();
+    let mut derived_versions: Vec<i64> = Vec::new();
+    let partitions = crosswatch_store::derived_partitions(store.dir())?;
+    for p in &partitions {
+        if let Some(v) = p.formula_version {
+            derived_versions.push(v);
+        }
+        for f in &p.files {
+            files_of
+                .entry(f.view.as_str())
+                .or_default()
+                .push(listed_file(store, &f.path, f.bytes)?);
+        }
+    }
+    derived_versions.sort_unstable();
+    derived_versions.dedup();
     let selected = match formula_version {
         Some(v) if derived_versions.contains(&v) => Some(v),
         Some(v) => {
@@ -200,17 +217,16 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         }
         None => derived_versions.iter().copied().max(),
     };
-    for view in all_view_names() {
-        let files: Vec<String> = newest
-            .iter()
-            .filter(|((name, _), _)| name == view)
-            .map(|(_, r)| listed_file(store, &r.path, r.bytes))
-            .collect::<Result<_>>()?;
-        if files.is_empty() {
-            continue;
-        }
+    if let Some(files) = files_of.get(TRACK_DAYS) {
         let schema = parquet_schema(Path::new(&files[0]))?;
-        register_files(&ctx, &format!("{view}_all"), &files, schema).await?;
+        register_files(&ctx, TRACK_DAYS, files, schema).await?;
+    }
+    for view in all_view_names() {
+        let Some(files) = files_of.get(view) else {
+            continue;
+        };
+        let schema = parquet_schema(Path::new(&files[0]))?;
+        register_files(&ctx, &format!("{view}_all"), files, schema).await?;
         if let Some(v) = selected {
             ctx.sql(&format!(
                 "CREATE VIEW {view} AS SELECT * FROM {view}_all WHERE formula_version = {v}"

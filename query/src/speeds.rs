@@ -245,6 +245,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
         speed_mps: vec![0.0; n],
         has_velocity: vec![false; n],
         has_speed: vec![false; n],
+        owned: vec![true; n],
         objects: Vec::new(),
     };
     let (head, tail) = Walked::split(&mut s, split);
@@ -462,7 +463,8 @@ fn speeds_batch_with(
     )?)
 }
 
-/// Writes the speeds to one Parquet file, encoding row groups on `threads` cores.
+/// Writes the owned speeds (see [`SpeedSamples::owned`]) to one Parquet file,
+/// encoding row groups on `threads` cores.
 pub fn write_speeds(
     s: &SpeedSamples,
     version: i64,
@@ -478,7 +480,16 @@ pub fn write_speeds(
             let g = groups[k].clone();
             (g.start..g.end)
                 .step_by(BATCH_ROWS)
-                .map(|a| speeds_batch_for_file(s, a..(a + BATCH_ROWS).min(g.end), version))
+                .map(|a| {
+                    let range = a..(a + BATCH_ROWS).min(g.end);
+                    let batch = speeds_batch_for_file(s, range.clone(), version)?;
+                    let owned = &s.owned[range];
+                    if owned.iter().all(|&o| o) {
+                        return Ok(batch);
+                    }
+                    let mask = arrow::array::BooleanArray::from(owned.to_vec());
+                    Ok(arrow::compute::filter_record_batch(&batch, &mask)?)
+                })
                 .collect()
         })
 }

@@ -65,6 +65,11 @@ pub const VIEWS: [View; 15] = [
     view("zone_conflict_counts", ViewKind::Site),
 ];
 
+/// The formula-independent index of the record: one row per road user and UTC day
+/// (first and last instant, samples), derived per day before the views, which plan
+/// their reads with it ([`crate::partition`]).
+pub const TRACK_DAYS: &str = "track_days";
+
 /// The names of the views of `kind`, in [`VIEWS`] order.
 pub fn view_names(kind: ViewKind) -> Vec<&'static str> {
     VIEWS
@@ -139,19 +144,24 @@ pub fn speeds_sql(p: &FormulaParams, version: i64) -> String {
     )
 }
 
-/// Users and observations per class and `grid.cell_m` cell; `*_share` normalise by
-/// the busiest cell of the class.
+/// The UTC day (YYYY-MM-DD) of a position's instant, the millisecond: the day that
+/// owns its rows ([`crate::partition`]).
+pub const INSTANT_DATE_SQL: &str =
+    "to_char(to_timestamp_millis(CAST(round(t_s * 1000.0) AS BIGINT)), '%Y-%m-%d')";
+
+/// Users and observations per UTC day, class and `grid.cell_m` cell; `*_share`
+/// normalise by the busiest cell of the day and class.
 pub fn occupancy_grid_sql(p: &FormulaParams, version: i64) -> String {
     let c = lit(p.grid.cell_m);
     format!(
-        "SELECT site, class, cell_x, cell_y, users, observations, \
-                CAST(users AS DOUBLE) / CAST(max(users) OVER (PARTITION BY site, class) AS DOUBLE) AS users_share, \
-                CAST(observations AS DOUBLE) / CAST(max(observations) OVER (PARTITION BY site, class) AS DOUBLE) AS observations_share, \
+        "SELECT site, date, class, cell_x, cell_y, users, observations, \
+                CAST(users AS DOUBLE) / CAST(max(users) OVER (PARTITION BY site, date, class) AS DOUBLE) AS users_share, \
+                CAST(observations AS DOUBLE) / CAST(max(observations) OVER (PARTITION BY site, date, class) AS DOUBLE) AS observations_share, \
                 {c} AS cell_m, CAST({version} AS BIGINT) AS formula_version \
-         FROM (SELECT site, class, CAST(floor(x_m / {c}) AS BIGINT) AS cell_x, \
+         FROM (SELECT site, {INSTANT_DATE_SQL} AS date, class, CAST(floor(x_m / {c}) AS BIGINT) AS cell_x, \
                       CAST(floor(y_m / {c}) AS BIGINT) AS cell_y, \
                       count(DISTINCT (run_key, object_id)) AS users, count(*) AS observations \
-               FROM positions GROUP BY site, class, cell_x, cell_y)"
+               FROM positions GROUP BY site, {INSTANT_DATE_SQL}, class, cell_x, cell_y)"
     )
 }
 

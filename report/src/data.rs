@@ -175,7 +175,7 @@ async fn cell_m(session: &Session) -> Result<f64> {
 }
 
 /// The occupancy cells of `site` (one class or all), from the derived
-/// `occupancy_grid`, or recomputed from `positions` with the same cell size and
+/// `occupancy_grid` (its days added up: `users` are user-days), or recomputed from `positions` with the same cell size and
 /// formula for a half-open time range `[start_s, end_s)`.
 pub(crate) async fn load_grid(
     session: &Session,
@@ -198,8 +198,9 @@ pub(crate) async fn load_grid(
         .unwrap_or_default();
     let q = match time_range_s {
         None => format!(
-            "SELECT class, cell_x, cell_y, users, observations FROM occupancy_grid \
-             WHERE site = {}{class_filter}",
+            "SELECT class, cell_x, cell_y, CAST(sum(users) AS BIGINT) AS users, \
+                    CAST(sum(observations) AS BIGINT) AS observations FROM occupancy_grid \
+             WHERE site = {}{class_filter} GROUP BY class, cell_x, cell_y",
             quote(site)
         ),
         Some((a, b)) => {

@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! STORE/log.sqlite                                   the event log (SQLite, WAL)
-//! STORE/derived/VIEW/formula_version=N/part-W.parquet  a view materialised at watermark W
+//! STORE/derived/VIEW/formula_version=N/site=S/date=D/part-H.parquet  one day of a view
+//! STORE/derived/_partitions/formula_version=N/site=S/D.json  that day's manifest
 //! DATASET/table=T/site=S/date=D/camera=C/part-K-F-L.parquet  rows F..=L of T from run K
 //! DATASET/_manifest/T-H.json                          the files of one sealed batch
 //! ```
@@ -102,9 +103,71 @@ pub fn camera_partition(camera: Option<&str>) -> Result<String, SchemaError> {
 }
 
 /// Relative path of a view materialised for one formula version from the segments up
-/// to `input_watermark`.
+/// to `input_watermark` (the layout before partitioned derivation; old stores keep
+/// these files, nothing reads them).
 pub fn derived_path(view: &str, formula_version: i64, input_watermark: i64) -> String {
     format!("derived/{view}/formula_version={formula_version}/part-{input_watermark:012}.parquet")
+}
+
+/// Folder of the derived partitions' manifests, relative to the store.
+pub const DERIVED_MANIFEST_DIR: &str = "derived/_partitions";
+
+/// Characters of a partition's input fingerprint in its files' names: a partition
+/// re-derived from other inputs writes other files, never over the ones a reader
+/// may be reading.
+pub const INPUTS_PREFIX_CHARS: usize = 16;
+
+/// Relative path of one view's file of one (site, date) partition of a formula
+/// version, derived from inputs whose fingerprint is `inputs_sha256`.
+pub fn derived_partition_path(
+    view: &str,
+    formula_version: i64,
+    site: &str,
+    date: &str,
+    inputs_sha256: &str,
+) -> String {
+    let tag = &inputs_sha256[..inputs_sha256.len().min(INPUTS_PREFIX_CHARS)];
+    format!("derived/{view}/formula_version={formula_version}/site={site}/date={date}/part-{tag}.parquet")
+}
+
+/// Relative path of the manifest of one (site, date) partition of a formula version:
+/// the partition's commit point (written after every file it names is durable).
+pub fn derived_partition_manifest_path(formula_version: i64, site: &str, date: &str) -> String {
+    format!("{DERIVED_MANIFEST_DIR}/formula_version={formula_version}/site={site}/{date}.json")
+}
+
+/// Relative path of one day's `track_days` file (formula-independent: one row per
+/// road user and UTC day, the index partitioned derivation plans with).
+pub fn track_days_path(site: &str, date: &str, inputs_sha256: &str) -> String {
+    let tag = &inputs_sha256[..inputs_sha256.len().min(INPUTS_PREFIX_CHARS)];
+    format!("derived/track_days/site={site}/date={date}/part-{tag}.parquet")
+}
+
+/// Relative path of the manifest of one day's `track_days` file.
+pub fn track_days_manifest_path(site: &str, date: &str) -> String {
+    format!("{DERIVED_MANIFEST_DIR}/track_days/site={site}/{date}.json")
+}
+
+/// Days since 1970-01-01 of a `date=` value (YYYY-MM-DD); None when malformed.
+pub fn parse_date_days(date: &str) -> Option<i64> {
+    let b = date.as_bytes();
+    if b.len() != 10 || b[4] != b'-' || b[7] != b'-' {
+        return None;
+    }
+    let y: i64 = date[..4].parse().ok()?;
+    let m: u32 = date[5..7].parse().ok()?;
+    let d: u32 = date[8..].parse().ok()?;
+    if !(1..=12).contains(&m) || !(1..=31).contains(&d) {
+        return None;
+    }
+    let days = days_from_civil(y, m, d);
+    (civil_from_days(days) == (y, m, d)).then_some(days)
+}
+
+/// The `date=` value (YYYY-MM-DD) of a day number (days since 1970-01-01).
+pub fn date_of_days(days: i64) -> String {
+    let (y, m, d) = civil_from_days(days);
+    format!("{y:04}-{m:02}-{d:02}")
 }
 
 /// A site name is a path component and a partition value: letters, digits, `-`, `_`, `.`.

@@ -154,9 +154,17 @@ impl Store {
             .into_iter()
             .map(|(path, (bytes, sha))| (path, bytes, sha, true))
             .collect();
+        // Derived files: those the published partitions name (the `derivations`
+        // table lists the files of derivations before partitioning, also kept).
         for d in self.derivations()? {
             report.derived_files += 1;
             files.push((d.path, d.bytes, d.sha256, false));
+        }
+        for p in crate::derived::derived_partitions(self.dir())? {
+            for f in p.files {
+                report.derived_files += 1;
+                files.push((f.path, f.bytes, f.sha256, false));
+            }
         }
         for (path, bytes, sha256, in_dataset) in files {
             let actual = if in_dataset {

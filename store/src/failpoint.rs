@@ -37,6 +37,7 @@ pub const FAILPOINTS: &[&str] = &[
     "commit.calibration",
     "commit.reprojection",
     "commit.derivations",
+    "derived.publish",
     "commit.import",
     "commit.formula",
     "commit.fused",

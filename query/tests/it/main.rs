@@ -3,6 +3,7 @@
 
 mod dataset;
 mod movements;
+mod partitioned;
 mod pruning;
 mod rederive;
 mod reference;

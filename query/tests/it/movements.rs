@@ -11,7 +11,7 @@ use crosswatch_schema::{
 
 use crate::*;
 
-const SITE: &str = r#"
+pub const SITE: &str = r#"
 site = "test"
 
 [[zones]]
@@ -64,7 +64,7 @@ kind = "crosswalk"
 polygon = [[-14.0, -10.0], [-10.0, -10.0], [-10.0, 10.0], [-14.0, 10.0]]
 "#;
 
-fn site() -> SiteGeometry {
+pub fn site() -> SiteGeometry {
     SiteGeometry::from_toml(SITE, "test site").unwrap()
 }
 
@@ -446,8 +446,14 @@ fn movements_tmc_and_typed_conflicts() {
     .unwrap();
     let v3 = derive_site(&mut store, &FormulaParams::default(), &moved);
     assert!(v3.new_formula_set && v3.formula_version > report.formula_version);
-    // The plain derivation's 6 views + 15 for each site version.
-    assert_eq!(store.derivations().unwrap().len(), 6 + 15 + 15);
+    // One day: the plain derivation's 6 views + 15 for each site version, and the
+    // day's track index.
+    let files: usize = crosswatch_store::derived_partitions(store.dir())
+        .unwrap()
+        .iter()
+        .map(|p| p.files.len())
+        .sum();
+    assert_eq!(files, 6 + 15 + 15 + 1);
 }
 
 #[test]

@@ -385,7 +385,7 @@ fn rust_occupancy_grid_equals_the_sql_formulation() {
         let version = derive(&mut store, &params).formula_version;
         let (new, old) = rt().block_on(async {
             let s = crosswatch_query::open(&store, None).await.unwrap();
-            let order = "ORDER BY site, class, cell_x, cell_y";
+            let order = "ORDER BY site, date, class, cell_x, cell_y";
             let new =
                 crosswatch_query::run_sql(&s.ctx, &format!("SELECT * FROM occupancy_grid {order}"))
                     .await
@@ -407,7 +407,7 @@ fn rust_occupancy_grid_equals_the_sql_formulation() {
                 .any(|(&o, u)| o > u),
             "seed {seed}: users seen several times in a cell"
         );
-        for col in ["site", "class"] {
+        for col in ["site", "date", "class"] {
             assert_eq!(strs(&new, col), strs(&old, col), "seed {seed}: {col}");
         }
         for col in [
