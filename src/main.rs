@@ -441,6 +441,7 @@ fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
             jobs: args.jobs,
             only,
             plan_only: args.plan,
+            read_everything: false,
         },
     };
     let bar = Bar::new("{spinner} deriving {pos} partitions {msg}");

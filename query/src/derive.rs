@@ -23,8 +23,8 @@ use futures::StreamExt;
 
 use crate::movements;
 use crate::partition::{
-    DAY_S, DatasetIndex, Extent, InputFile, Owned, ReadWindow, RunDays, fingerprint,
-    manifests_of, margin_s, read_window, window_files,
+    DAY_S, DatasetIndex, Extent, InputFile, Owned, ReadWindow, RunDays, fingerprint, manifests_of,
+    margin_s, read_window, window_files,
 };
 use crate::pet::{PetEvent, observed_pet};
 use crate::risk::InstantStats;
@@ -53,7 +53,7 @@ pub struct DeriveReport {
     /// (view, rows, seconds), summed over the partitions derived now. The passes
     /// after the speeds run at once, so their seconds overlap; `speeds`' are
     /// computing and writing them. `interactions` and `risk` are one pass
-    /// ([`crate::risk`]): its time is the `interactions` entry's.
+    /// ([`crate::risk`]): both entries carry its time.
     pub views: Vec<(String, u64, f64)>,
     /// What the per-instant passes examined (None when nothing was derived).
     pub instant_stats: Option<InstantStats>,
@@ -162,7 +162,9 @@ pub async fn derive_partitions(
         let mut wanted = Vec::new();
         for (s, d) in &options.only {
             let day = layout::parse_date_days(d).ok_or_else(|| {
-                QueryError::Request(format!("--partition {s}:{d}: {d} is not a date (YYYY-MM-DD)"))
+                QueryError::Request(format!(
+                    "--partition {s}:{d}: {d} is not a date (YYYY-MM-DD)"
+                ))
             })?;
             if !keys.iter().any(|k| k.0 == *s && k.1 == day) {
                 return Err(QueryError::Request(format!(
@@ -234,7 +236,10 @@ pub async fn derive_partitions(
         new_formula_set,
         up_to_date: stale.is_empty(),
         partitions: keys.len(),
-        partitions_derived: stale.iter().map(|t| (t.site.clone(), t.date.clone())).collect(),
+        partitions_derived: stale
+            .iter()
+            .map(|t| (t.site.clone(), t.date.clone()))
+            .collect(),
         partitions_up_to_date: up_to_date,
         track_days_derived,
         input_rows: 0,
@@ -308,7 +313,12 @@ pub async fn derive_partitions(
                 match outcome {
                     Ok(o) => {
                         if let Some(t) = stale.get(k) {
-                            progress(&format!("{} {} ({}/{total})", t.site, t.date, out.len() + 1));
+                            progress(&format!(
+                                "{} {} ({}/{total})",
+                                t.site,
+                                t.date,
+                                out.len() + 1
+                            ));
                         }
                         out.push(o);
                     }
@@ -466,7 +476,11 @@ async fn ensure_track_days(
         date,
         read_from_s: day as f64 * DAY_S,
         read_to_s: (day + 1) as f64 * DAY_S,
-        read_dates: window.days.iter().map(|&d| layout::date_of_days(d)).collect(),
+        read_dates: window
+            .days
+            .iter()
+            .map(|&d| layout::date_of_days(d))
+            .collect(),
         input_manifests: manifests_of(&files),
         inputs_sha256,
         input_rows: info.rows,
@@ -603,7 +617,15 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
     let date = task.date.as_str();
     let ctx = session_context(threads);
     let inputs: Vec<&InputFile> = task.files.iter().collect();
-    register_window(&ctx, cx.dataset, cx.index, &task.site, &task.window, &inputs).await?;
+    register_window(
+        &ctx,
+        cx.dataset,
+        cx.index,
+        &task.site,
+        &task.window,
+        &inputs,
+    )
+    .await?;
     let input_rows = count(&ctx, "partition_positions").await?;
     let formula_views = view_names(ViewKind::Formula);
     let all_views: Vec<&str> = formula_views
@@ -710,7 +732,7 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
         ("speeds", speeds_file.0, speeds_compute_s + speeds_file.1),
         ("interactions", interactions_info, interactions_s),
         ("pet", pet_info, pet_s),
-        ("risk", risk_info, 0.0),
+        ("risk", risk_info, interactions_s),
         ("occupancy_grid", grid_file.0, grid_file.1),
         ("counts", counts_file.0, counts_file.1),
     ];

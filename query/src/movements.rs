@@ -33,8 +33,8 @@ use crosswatch_geometry::{SiteGeometry, ZoneKind};
 use crosswatch_schema::formula::ConflictParams;
 
 use crate::Result;
-use crate::partition::Owned;
 use crate::count_lines::{self, LineCount, LineCrossing};
+use crate::partition::Owned;
 use crate::pet::{PetEvent, Trajectory};
 
 /// Turn classes (and `crossing` for a crosswalk crossing).

@@ -127,7 +127,9 @@ pub fn derived_partition_path(
     inputs_sha256: &str,
 ) -> String {
     let tag = &inputs_sha256[..inputs_sha256.len().min(INPUTS_PREFIX_CHARS)];
-    format!("derived/{view}/formula_version={formula_version}/site={site}/date={date}/part-{tag}.parquet")
+    format!(
+        "derived/{view}/formula_version={formula_version}/site={site}/date={date}/part-{tag}.parquet"
+    )
 }
 
 /// Relative path of the manifest of one (site, date) partition of a formula version:

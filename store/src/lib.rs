@@ -29,7 +29,10 @@ pub use baseline::raw_sqlite_insert_loop;
 pub use calibrations::CalibrationRecord;
 pub use check::{CheckReport, Problem, RepairReport};
 pub use dataset::{Dataset, DatasetManifest, ManifestFile};
-pub use derived::{DerivedFile, DerivedPartition, derived_partitions, publish_derived_partition, read_derived_partition};
+pub use derived::{
+    DerivedFile, DerivedPartition, derived_partitions, publish_derived_partition,
+    read_derived_partition,
+};
 pub use error::{Result, StoreError};
 pub use fusion::{FusedMember, FusedObject, FusionInput, LoggedWorldPoint};
 pub use migrations::{MIGRATIONS, latest_version};

@@ -307,15 +307,27 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
     // Four derives of the same formula set and input, started together: each either
     // derives or finds the views listed; none fails with a raw SQLite error.
     derives_at_once(&store, 4);
-    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
-    let (rows, distinct): (i64, i64) = conn
-        .query_row(
-            "SELECT count(*), count(DISTINCT view_name) FROM derivations",
-            [],
-            |r| Ok((r.get(0)?, r.get(1)?)),
-        )
-        .unwrap();
-    assert_eq!((rows, distinct), (6, 6), "each view listed once");
+    // One day: its partition lists each of the 6 views once, and the day index.
+    let partitions = crosswatch_store::derived_partitions(&store).unwrap();
+    let views: Vec<Vec<&str>> = partitions
+        .iter()
+        .map(|p| p.files.iter().map(|f| f.view.as_str()).collect())
+        .collect();
+    assert_eq!(
+        views,
+        [
+            vec![
+                "speeds",
+                "interactions",
+                "pet",
+                "risk",
+                "occupancy_grid",
+                "counts"
+            ],
+            vec!["track_days"]
+        ],
+        "each view listed once"
+    );
     ok(&crosswatch(&store, &["check"]));
     let out = ok(&crosswatch(
         &store,

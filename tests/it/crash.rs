@@ -89,15 +89,13 @@ fn observe(store: &Path, export_dir: Option<&Path>) -> Observed {
          ORDER BY object_id, calibration_id, t_s",
     );
     // Every derived view's row count, in one query.
-    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
-    let derived: Vec<String> = conn
-        .prepare("SELECT DISTINCT view_name FROM derivations ORDER BY view_name")
+    let derived: Vec<String> = crosswatch_store::derived_partitions(store)
         .unwrap()
-        .query_map([], |r| r.get(0))
-        .unwrap()
-        .map(Result::unwrap)
+        .iter()
+        .flat_map(|p| p.files.iter().map(|f| f.view.clone()))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
         .collect();
-    drop(conn);
     let mut views = BTreeMap::new();
     if !derived.is_empty() {
         let sql = derived
@@ -148,7 +146,7 @@ fn parquet_rows(path: &Path) -> u64 {
     reader.metadata().file_metadata().num_rows() as u64
 }
 
-fn copy_dir(from: &Path, to: &Path) {
+pub fn copy_dir(from: &Path, to: &Path) {
     let status = Command::new("cp")
         .arg("-a")
         .arg(from)
@@ -210,7 +208,7 @@ fn a_crash_at_every_failpoint_of_a_reprojecting_derive_and_an_export_recovers() 
             "commit.publish",
             "commit.reprojection",
             "commit.formula",
-            "commit.derivations",
+            "derived.publish",
         ],
     );
 }

@@ -216,3 +216,104 @@ fn spark_reads_the_dataset_and_agrees_with_datafusion() {
     ));
     assert_eq!(n.lines().nth(1), Some(csv_rows.to_string().as_str()), "{n}");
 }
+
+/// args: the crosswatch binary, the store, the partition keys. Runs one
+/// `crosswatch derive --partition KEY` per key on two executor processes (Spark's
+/// local-cluster mode) and prints which process ran each.
+const SPARK_TASKS: &str = r#"
+import json, os, subprocess, sys
+from pyspark.sql import SparkSession
+crosswatch, store, keys = sys.argv[1], sys.argv[2], sys.argv[3:]
+spark = (SparkSession.builder.master("local-cluster[2,1,1024]").appName("crosswatch-derive")
+         .config("spark.ui.enabled", "false")
+         .config("spark.task.maxFailures", "1")
+         .getOrCreate())
+spark.sparkContext.setLogLevel("ERROR")
+
+def task(partition_keys):
+    for key in partition_keys:
+        subprocess.run([crosswatch, "--store", store, "derive", "--partition", key],
+                       check=True, stdout=subprocess.DEVNULL)
+        yield (key, os.getpid())
+
+ran = spark.sparkContext.parallelize(keys, len(keys)).mapPartitions(task).collect()
+print(json.dumps({"ran": sorted(ran), "executor_processes": len({pid for _, pid in ran})}))
+spark.stop()
+"#;
+
+/// One derived file: (view, path, sha256).
+type DerivedFile = (String, String, String);
+
+/// The files of every derived partition, by manifest path.
+fn derived_files(store: &Path) -> Vec<(String, Vec<DerivedFile>)> {
+    let mut out: Vec<_> = crosswatch_store::derived_partitions(store)
+        .unwrap()
+        .into_iter()
+        .map(|p| {
+            let files = p
+                .files
+                .iter()
+                .map(|f| (f.view.clone(), f.path.clone(), f.sha256.clone()))
+                .collect();
+            (p.manifest_path(), files)
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn spark_runs_the_partition_tasks_and_writes_the_local_runs_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let local = dir.path().join("local");
+    // Three clips, each starting 90 s before a midnight: four days, every one with
+    // users crossing into the next.
+    for day in ["2009-03-30", "2009-03-31", "2009-04-01"] {
+        import(&local, "pets2009", &format!("{day}T23:58:30Z"));
+    }
+    let plan = ok(&crosswatch(&local, &["derive", "--plan"]));
+    let keys: Vec<&str> = plan.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(
+        keys,
+        [
+            "pets2009:2009-03-30",
+            "pets2009:2009-03-31",
+            "pets2009:2009-04-01",
+            "pets2009:2009-04-02"
+        ],
+        "{plan}"
+    );
+    let spark = dir.path().join("spark");
+    crate::crash::copy_dir(&local, &spark);
+    ok(&crosswatch(&local, &["derive"]));
+
+    let out = Command::new(python())
+        .arg("-c")
+        .arg(SPARK_TASKS)
+        .arg(env!("CARGO_BIN_EXE_crosswatch"))
+        .arg(&spark)
+        .args(&keys)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "Spark tasks failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let report: serde_json::Value = serde_json::from_str(
+        stdout
+            .lines()
+            .rfind(|l| l.starts_with('{'))
+            .expect("the script prints its report"),
+    )
+    .unwrap();
+    assert_eq!(report["ran"].as_array().unwrap().len(), 4, "{report}");
+    assert_eq!(report["executor_processes"].as_u64(), Some(2), "{report}");
+    // The same files, byte for byte, and nothing left to derive.
+    let files = derived_files(&local);
+    assert_eq!(files.len(), 4 + 4, "4 partitions and 4 days of the index");
+    assert_eq!(derived_files(&spark), files);
+    let again = ok(&crosswatch(&spark, &["derive"]));
+    assert!(again.contains("already derived"), "{again}");
+}

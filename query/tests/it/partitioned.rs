@@ -75,13 +75,27 @@ fn traffic(days: i64, seed: u64) -> Vec<ImportedTrack> {
     ];
     let mut tracks = Vec::new();
     for day in 0..days {
-        for centre in [DAY0_S + day as f64 * 86_400.0, DAY0_S + (day as f64 + 0.5) * 86_400.0] {
+        for centre in [
+            DAY0_S + day as f64 * 86_400.0,
+            DAY0_S + (day as f64 + 0.5) * 86_400.0,
+        ] {
             for k in 0..24 {
                 let t0 = centre + rng.random_range(-40.0..25.0);
                 let id = format!("d{day}-{centre}-{k}");
                 if k % 4 == 3 {
-                    let (x0, x1) = if rng.random_bool(0.5) { (-12.0, 12.0) } else { (12.0, -12.0) };
-                    tracks.push(path(&id, Pedestrian, &[(x0, -12.0), (x1, -12.0)], 1.4, t0, 10.0));
+                    let (x0, x1) = if rng.random_bool(0.5) {
+                        (-12.0, 12.0)
+                    } else {
+                        (12.0, -12.0)
+                    };
+                    tracks.push(path(
+                        &id,
+                        Pedestrian,
+                        &[(x0, -12.0), (x1, -12.0)],
+                        1.4,
+                        t0,
+                        10.0,
+                    ));
                 } else {
                     let route = routes[rng.random_range(0..routes.len())];
                     let class = if k % 5 == 0 { Cyclist } else { Vehicle };
@@ -94,7 +108,14 @@ fn traffic(days: i64, seed: u64) -> Vec<ImportedTrack> {
     // Two midnights in the box (30 hours from 21:36), at 1 Hz, walking a square.
     let square = [(-6.0, -6.0), (6.0, -6.0), (6.0, 6.0), (-6.0, 6.0)];
     let loops: Vec<(f64, f64)> = (0..2000).flat_map(|_| square.to_vec()).collect();
-    let mut stay = path("stay", Pedestrian, &loops, 0.5, DAY0_S + 0.9 * 86_400.0, 1.0);
+    let mut stay = path(
+        "stay",
+        Pedestrian,
+        &loops,
+        0.5,
+        DAY0_S + 0.9 * 86_400.0,
+        1.0,
+    );
     stay.points.truncate(30 * 3600);
     tracks.push(stay);
     tracks
@@ -204,12 +225,18 @@ fn partitioned_equals_whole_store() {
         &store,
         "SELECT count(*) AS n FROM pet WHERE floor(t_a_s / 86400) <> floor(t_b_s / 86400)",
     );
-    assert!(i64s(&pet_across_midnight, "n")[0] > 0, "a PET spans midnight");
+    assert!(
+        i64s(&pet_across_midnight, "n")[0] > 0,
+        "a PET spans midnight"
+    );
     let movement_across = query(
         &store,
         "SELECT count(*) AS n FROM movements WHERE floor(t_enter_s / 86400) <> floor(t_exit_s / 86400)",
     );
-    assert!(i64s(&movement_across, "n")[0] > 0, "a movement spans midnight");
+    assert!(
+        i64s(&movement_across, "n")[0] > 0,
+        "a movement spans midnight"
+    );
 
     let whole = derive_with(
         &mut store,
@@ -248,15 +275,18 @@ fn a_new_day_rederives_only_itself_and_the_day_before() {
     let mut store = Store::open(dir.path()).unwrap();
     let all = traffic(4, 12);
     let day3 = DAY0_S + 3.0 * 86_400.0 - 60.0;
-    let (old, new): (Vec<ImportedTrack>, Vec<ImportedTrack>) = all
-        .into_iter()
-        .partition(|t| t.points[0].t_s < day3);
+    let (old, new): (Vec<ImportedTrack>, Vec<ImportedTrack>) =
+        all.into_iter().partition(|t| t.points[0].t_s < day3);
     import(&mut store, &old, "days 0-2");
     derive_with(&mut store, &DeriveOptions::default());
     let before = derived_files(dir.path());
     let again = derive_with(&mut store, &DeriveOptions::default());
     assert!(again.up_to_date && again.partitions_derived.is_empty());
-    assert_eq!(derived_files(dir.path()), before, "deriving again touches nothing");
+    assert_eq!(
+        derived_files(dir.path()),
+        before,
+        "deriving again touches nothing"
+    );
 
     import(&mut store, &new, "day 3");
     let added = derive_with(&mut store, &DeriveOptions::default());
