@@ -455,7 +455,7 @@ fn print_size(r: &SizeResult, seed: u64) {
     );
 }
 
-fn tempfile_dir() -> Result<PathBuf> {
+pub fn tempfile_dir() -> Result<PathBuf> {
     let dir = std::env::temp_dir().join(format!("crosswatch-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     Ok(dir)

@@ -3,6 +3,7 @@
 //! asserted, and the product binary does not carry it. `scripts/bench.sh` runs it from
 //! the release build.
 
+mod days;
 mod derive;
 mod duckdb;
 mod ingest;
@@ -30,6 +31,10 @@ enum Command {
     /// The log's append rate next to raw SQLite, sealing, derive per view, the planner
     /// query cold and hot, and the speeds view against DuckDB, on generated scenes.
     Derive(derive::DeriveBenchArgs),
+    /// Partitioned derivation over a long store: a short and a long store derived
+    /// whole (wall time against linear, peak RSS), a day added, a formula change,
+    /// planner queries over the period, bytes per position.
+    Days(days::DaysBenchArgs),
     /// Where video ingest time goes: decode only, detection, the full pipeline at
     /// k = 1, 4, 8, and two parallel streams at k = 4, as ratios to decoding.
     Ingest(IngestBenchArgs),
@@ -69,6 +74,7 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Derive(args) => derive::run(&args),
+        Command::Days(args) => days::run(&args),
         Command::Ingest(a) => ingest::run(
             &a.video,
             a.model.as_deref(),

@@ -478,3 +478,83 @@ fn a_run_resumed_after_a_calibration_change_continues_and_is_re_projected_whole(
         assert_eq!(query_json(&store, sql), want, "{sql}");
     }
 }
+
+/// Kill -9 during a partitioned derive: a store of four days whose users cross
+/// midnight, SIGKILL on entry to the K-th fsync/rename of `derive` (K sampled over
+/// all of them). Right after the kill the store is consistent (`check`: every file a
+/// manifest names is there whole, so no partial partition is visible), and the next
+/// derive gives exactly the uninterrupted run's views.
+#[test]
+fn a_sigkill_during_a_partitioned_derive_leaves_no_partial_partition() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("base");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    for day in ["2009-03-30", "2009-03-31", "2009-04-01"] {
+        ok(&crosswatch(
+            &base,
+            &[
+                "import",
+                "trajectories",
+                csv.to_str().unwrap(),
+                "--site",
+                "pets2009",
+                "--start",
+                &format!("{day}T23:58:30Z"),
+            ],
+        ));
+    }
+    let derive = vec!["derive".to_string()];
+    let reference = dir.path().join("reference");
+    copy_dir(&base, &reference);
+    let log = dir.path().join("strace.log");
+    let total = count_syscalls(&reference, &derive, &log);
+    let expected = observe(&reference, None);
+    assert_eq!(
+        expected.views.len(),
+        7,
+        "6 views and the day index: {expected:?}"
+    );
+    assert!(total > 40, "{total} fsyncs and renames");
+    // strace's `when=K` counts each thread's own calls, and derive writes on several
+    // threads: K runs up to the busiest thread's count.
+    let mut per_thread: BTreeMap<String, usize> = BTreeMap::new();
+    for line in std::fs::read_to_string(&log).unwrap().lines() {
+        if !line.contains("resumed>") {
+            let pid = line
+                .split_whitespace()
+                .next()
+                .unwrap_or_default()
+                .to_owned();
+            *per_thread.entry(pid).or_default() += 1;
+        }
+    }
+    let busiest = per_thread.values().copied().max().unwrap_or(0);
+    let mut killed = 0;
+    let step = (busiest / 12).max(1);
+    for k in (1..=busiest).step_by(step) {
+        let store = dir.path().join(format!("killed-{k}"));
+        copy_dir(&base, &store);
+        if !strace_kill(&store, &derive, k).status.success() {
+            killed += 1;
+        }
+        let check = ok(&crosswatch(&store, &["check"]));
+        assert!(
+            check.contains("is consistent"),
+            "after a kill at #{k}: {check}"
+        );
+        ok(&run(&store, &derive, &[]));
+        assert_eq!(
+            observe(&store, None),
+            expected,
+            "after a SIGKILL on entry to fsync/rename #{k} of {total} of derive"
+        );
+        std::fs::remove_dir_all(&store).unwrap();
+    }
+    assert!(
+        killed >= 8,
+        "only {killed} kills (busiest thread: {busiest} calls)"
+    );
+    eprintln!(
+        "{killed} kills of a partitioned derive ({total} fsyncs and renames), each recovered"
+    );
+}
