@@ -317,3 +317,39 @@ fn a_new_day_rederives_only_itself_and_the_day_before() {
         assert!(named, "{path} is named by a manifest");
     }
 }
+
+#[test]
+fn partitions_derived_at_once_write_the_same_files() {
+    let tracks = traffic(3, 13);
+    let files_of = |jobs: usize| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut store = Store::open(dir.path()).unwrap();
+        import(&mut store, &tracks, "three days");
+        let report = derive_with(
+            &mut store,
+            &DeriveOptions {
+                jobs,
+                ..DeriveOptions::default()
+            },
+        );
+        assert_eq!(report.partitions_derived.len(), 4);
+        let mut files: Vec<(String, String, String)> =
+            crosswatch_store::derived_partitions(dir.path())
+                .unwrap()
+                .into_iter()
+                .flat_map(|p| p.files)
+                // The file names carry the input fingerprint, which names the
+                // segments, whose names carry each store's own writer id: the
+                // partition folder and the content are compared.
+                .map(|f| {
+                    let folder = f.path.rsplit_once('/').unwrap().0.to_owned();
+                    (f.view, folder, f.sha256)
+                })
+                .collect();
+        files.sort();
+        files
+    };
+    let one = files_of(1);
+    assert_eq!(one.len(), 4 * 15 + 4);
+    assert_eq!(files_of(2), one, "two partitions at once: the same files");
+}
