@@ -85,6 +85,30 @@ print(json.dumps({
 spark.stop()
 "#;
 
+/// Runs a PySpark script with `args` and returns the JSON object it prints last;
+/// the script failing fails the test with its stderr.
+fn spark_report(script: &str, args: &[std::ffi::OsString]) -> serde_json::Value {
+    let out = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "the Spark script failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(
+        stdout
+            .lines()
+            .rfind(|l| l.starts_with('{'))
+            .expect("the script prints its report"),
+    )
+    .unwrap()
+}
+
 fn import(store: &Path, site: &str, start: &str) {
     ok(&crosswatch(
         store,
@@ -126,30 +150,17 @@ fn spark_reads_the_dataset_and_agrees_with_datafusion() {
         "SELECT site, class, interval_start_s, interval_s, users, observations, formula_version FROM counts",
     );
 
-    let out = Command::new(python())
-        .arg("-c")
-        .arg(SPARK_COMPARE)
-        .arg(store.join("segments"))
-        .arg(sql("positions"))
-        .arg(sql("speeds"))
-        .arg(sql("counts"))
-        .arg(&cw_speeds)
-        .arg(&cw_counts)
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "Spark comparison failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let report = spark_report(
+        SPARK_COMPARE,
+        &[
+            store.join("segments").into_os_string(),
+            sql("positions").into(),
+            sql("speeds").into(),
+            sql("counts").into(),
+            cw_speeds.into_os_string(),
+            cw_counts.clone().into_os_string(),
+        ],
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let report: serde_json::Value = serde_json::from_str(
-        stdout
-            .lines()
-            .rfind(|l| l.starts_with('{'))
-            .expect("the script prints its report"),
-    )
-    .unwrap();
     let csv_rows = std::fs::read_to_string(shared_data("pets2009/s2l1_world_gt.csv"))
         .unwrap()
         .lines()
@@ -287,27 +298,12 @@ fn spark_runs_the_partition_tasks_and_writes_the_local_runs_files() {
     crate::crash::copy_dir(&local, &spark);
     ok(&crosswatch(&local, &["derive"]));
 
-    let out = Command::new(python())
-        .arg("-c")
-        .arg(SPARK_TASKS)
-        .arg(env!("CARGO_BIN_EXE_crosswatch"))
-        .arg(&spark)
-        .args(&keys)
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "Spark tasks failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let report: serde_json::Value = serde_json::from_str(
-        stdout
-            .lines()
-            .rfind(|l| l.starts_with('{'))
-            .expect("the script prints its report"),
-    )
-    .unwrap();
+    let mut args: Vec<std::ffi::OsString> = vec![
+        env!("CARGO_BIN_EXE_crosswatch").into(),
+        spark.clone().into_os_string(),
+    ];
+    args.extend(keys.iter().map(|k| k.into()));
+    let report = spark_report(SPARK_TASKS, &args);
     assert_eq!(report["ran"].as_array().unwrap().len(), 4, "{report}");
     assert_eq!(report["executor_processes"].as_u64(), Some(2), "{report}");
     // The same files, byte for byte, and nothing left to derive.
