@@ -307,7 +307,7 @@ fn bytes_under(dir: &Path) -> Result<u64> {
 }
 
 /// The planner's queries over the whole period.
-const PLANNER_QUERIES: [(&str, &str); 3] = [
+const PLANNER_QUERIES: [(&str, &str); 5] = [
     (
         "counts_per_class_per_hour",
         "SELECT class, CAST(floor(interval_start_s / 3600) * 3600 AS BIGINT) AS hour_s, \
@@ -324,6 +324,18 @@ const PLANNER_QUERIES: [(&str, &str); 3] = [
         "conflicts_by_type_and_severity_per_week",
         "SELECT floor((t_s - 345600) / 604800) AS week, type, severity, count(*) AS conflicts \
          FROM conflicts GROUP BY floor((t_s - 345600) / 604800), type, severity ORDER BY week, type, severity",
+    ),
+    (
+        "encounters_by_level_per_week",
+        "SELECT floor((first_t_s - 345600) / 604800) AS week, level, count(*) AS encounters \
+         FROM encounters GROUP BY floor((first_t_s - 345600) / 604800), level ORDER BY week, level",
+    ),
+    (
+        "encounters_by_classes_and_hour_of_week",
+        "SELECT class_a, class_b, floor((first_t_s - 345600) % 604800 / 3600) AS hour_of_week, \
+         count(*) AS encounters, min(min_ttc_s) AS min_ttc_s FROM encounters \
+         GROUP BY class_a, class_b, floor((first_t_s - 345600) % 604800 / 3600) \
+         ORDER BY class_a, class_b, hour_of_week",
     ),
 ];
 

@@ -739,12 +739,30 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
             Ok((speeds_file?, grid_file?, counts_file?, pet?, risk?))
         })?;
     let (pet_info, pet_s, trajectories, pet_events) = pet_result;
-    let ((interactions_info, risk_info, stats, conflict_samples), interactions_s) = risk_result;
+    let ((interactions_info, risk_info, stats, conflict_samples, mut encounters), interactions_s) =
+        risk_result;
+    let t0 = Instant::now();
+    crate::encounters::attach_observed_pet(
+        &mut encounters,
+        &pet_events,
+        &s.sites,
+        params.pet.max_s,
+    );
+    let encounters_info = write_batch(
+        &with_log_object_ids(
+            &crate::encounters::encounters_batch(&encounters, s, &owned, version)?,
+            s,
+        )?,
+        &path_of("encounters").1,
+    )?;
+    drop(encounters);
+    let encounters_s = t0.elapsed().as_secs_f64();
     let mut done: Vec<(&str, FileInfo, f64)> = vec![
         ("speeds", speeds_file.0, speeds_compute_s + speeds_file.1),
         ("interactions", interactions_info, interactions_s),
         ("pet", pet_info, pet_s),
         ("risk", risk_info, interactions_s),
+        ("encounters", encounters_info, encounters_s),
         ("occupancy_grid", grid_file.0, grid_file.1),
         ("counts", counts_file.0, counts_file.1),
     ];

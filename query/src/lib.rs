@@ -5,6 +5,7 @@
 pub mod count_lines;
 pub mod counts;
 pub mod derive;
+pub mod encounters;
 pub mod error;
 pub mod export;
 pub mod grid;

@@ -33,6 +33,7 @@ use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, RiskLevel, RoadUserClass};
 use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
 
+use crate::encounters::{Encounter, Fragments, PairInstant};
 use crate::kinematics;
 use crate::movements::InteractionSample;
 use crate::samples::{
@@ -105,6 +106,9 @@ struct Constants {
     radius_m: f64,
     /// Interactions with a TTC up to this are kept in memory for the conflicts.
     conflict_ttc_max_s: f64,
+    /// Whether `interactions` rows are written (`interactions.per_instant`).
+    per_instant: bool,
+    encounter_gap_s: f64,
     collision_m: f64,
     horizon_s: f64,
     theta: [f64; 5],
@@ -131,6 +135,8 @@ impl Constants {
         Ok(Constants {
             radius_m: p.interactions.radius_m,
             conflict_ttc_max_s: p.conflicts.ttc_max_s,
+            per_instant: p.interactions.per_instant,
+            encounter_gap_s: p.encounters.gap_s,
             collision_m: p.ttc.collision_distance_m,
             horizon_s: p.ttc.horizon_s,
             theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
@@ -189,12 +195,16 @@ struct InteractionCols {
     /// The interactions the conflicts may use (TTC up to `conflicts.ttc_max_s`),
     /// in derivation object numbers.
     samples: Vec<InteractionSample>,
+    /// The chunk's encounters, and the current instant's pairs (encounter, row a,
+    /// row b) whose level is known once the instant's risk is.
+    encounters: Fragments,
+    touched: Vec<(usize, usize, usize)>,
 }
 
 impl InteractionCols {
     /// Room for `n` rows: a worker's chunks have about as many interactions each,
     /// and growing sixteen columns by doubling copies and faults in every page again.
-    fn with_capacity(n: usize) -> Self {
+    fn with_capacity(n: usize, encounter_gap_s: f64) -> Self {
         InteractionCols {
             site: Vec::with_capacity(n),
             object_a: Vec::with_capacity(n),
@@ -211,6 +221,8 @@ impl InteractionCols {
             speed_a_mps: NullableCol::with_capacity(n),
             speed_b_mps: NullableCol::with_capacity(n),
             samples: Vec::new(),
+            encounters: Fragments::new(encounter_gap_s),
+            touched: Vec::new(),
         }
     }
 }
@@ -266,6 +278,9 @@ struct Lanes {
     /// dist(j, r) for the current row j and the rows r after it.
     dist_m: Vec<f64>,
     weighted_sum_m: Vec<f64>,
+    /// The [`RiskLevel::rank`] of each row's user at the instant (the highest of
+    /// its rows), None without a speed.
+    level: Vec<Option<u32>>,
     /// Whether this CPU runs [`pair_row_avx2`].
     avx2: bool,
 }
@@ -479,7 +494,12 @@ fn instant(
         }
         a.weighted_sum_m = l.weighted_sum_m[k];
     }
-    pool_users(s, c, rows, acc, out_r, stats);
+    pool_users(s, c, rows, acc, &mut l.level, out_r, stats);
+    for (k, ia, ib) in out_i.touched.drain(..) {
+        out_i
+            .encounters
+            .raise_level(k, l.level[ia].max(l.level[ib]));
+    }
 }
 
 /// One pair within the radius: its `interactions` row, and its crossing for both
@@ -560,9 +580,30 @@ fn interaction(
             speed_b_mps: speed_b,
         });
     }
+    let (ms, x_m, y_m) = (
+        kinematics::round_i64(s.t_s[a] * 1000.0),
+        0.5 * (ax + s.x_m[b]),
+        0.5 * (ay + s.y_m[b]),
+    );
+    let k = out_i.encounters.add(&PairInstant {
+        site: s.site[a],
+        object_a: s.object_id[a],
+        object_b: s.object_id[b],
+        class_a: s.class[a],
+        class_b: s.class[b],
+        t_s: s.t_s[a],
+        ms,
+        distance_m: d,
+        x_m,
+        y_m,
+        ttc_s: ttc,
+        pet_pred_s: pet,
+        severity,
+    });
+    out_i.touched.push((k, ia, ib));
     // Rows only for the instants the partition owns (all rows of an instant share
     // its millisecond); the conflict samples above are kept for every instant.
-    if s.owned[a] {
+    if s.owned[a] && c.per_instant {
         out_i.site.push(s.site[a]);
         out_i.object_a.push(s.object_id[a]);
         out_i.object_b.push(s.object_id[b]);
@@ -595,10 +636,13 @@ fn pool_users(
     c: &Constants,
     rows: &[u32],
     acc: &[Acc],
+    levels: &mut Vec<Option<u32>>,
     out_r: &mut RiskCols,
     stats: &mut InstantStats,
 ) {
     let m = rows.len();
+    levels.clear();
+    levels.resize(m, None);
     // Rows of the same object at one instant form one user: their sums and
     // crossings are pooled (as the SQL's GROUP BY site, object_id, t_ms did).
     let mut start = 0;
@@ -621,9 +665,10 @@ fn pool_users(
                 crit = Some(x);
             }
         }
+        let mut user_level = None;
         for &row in &rows[start..end] {
             let r = row as usize;
-            if !s.has_speed[r] || !s.owned[r] {
+            if !s.has_speed[r] {
                 continue;
             }
             let class = s.class[r] as usize;
@@ -638,11 +683,15 @@ fn pool_users(
             let w = c.weight[class];
             let t = &c.theta;
             let phi = t[0] * speed_kmh + t[1] * wd + t[2] * w + t[3] * tau + t[4] * p;
+            let level = RiskLevel::of_phi(phi, c.levels[class]).rank() as u32;
+            user_level = user_level.max(Some(level));
+            // Every row's level counts for the encounters; only owned rows are written.
+            if !s.owned[r] {
+                continue;
+            }
             out_r.row.push(row);
             out_r.phi.push(phi);
-            out_r
-                .level
-                .push(RiskLevel::of_phi(phi, c.levels[class]).rank() as u32);
+            out_r.level.push(level);
             out_r.speed_kmh.push(speed_kmh);
             out_r.weighted_distance.push(wd);
             out_r.weight.push(w);
@@ -651,9 +700,20 @@ fn pool_users(
             out_r.n_users.push(n_users);
             stats.risk_rows += 1;
         }
+        levels[start..end].fill(user_level);
         start = end;
     }
 }
+
+/// One chunk's `interactions` and `risk` batches, counts, conflict samples and
+/// encounter fragments.
+type ChunkOutput = (
+    RecordBatch,
+    RecordBatch,
+    InstantStats,
+    Vec<InteractionSample>,
+    Vec<Encounter>,
+);
 
 /// Processes the instants `groups[range]` (each a slice of `order`) into the two
 /// output batches.
@@ -664,13 +724,11 @@ fn chunk(
     groups: &[(usize, usize)],
     version: i64,
     interactions_hint: &mut usize,
-) -> Result<(
-    RecordBatch,
-    RecordBatch,
-    InstantStats,
-    Vec<InteractionSample>,
-)> {
-    let mut out_i = InteractionCols::with_capacity(*interactions_hint + *interactions_hint / 8);
+) -> Result<ChunkOutput> {
+    let mut out_i = InteractionCols::with_capacity(
+        *interactions_hint + *interactions_hint / 8,
+        c.encounter_gap_s,
+    );
     let mut out_r = RiskCols::default();
     let mut stats = InstantStats::default();
     let mut acc = Vec::new();
@@ -687,6 +745,7 @@ fn chunk(
         );
     }
     let samples = std::mem::take(&mut out_i.samples);
+    let encounters = std::mem::take(&mut out_i.encounters.encounters);
     let strs = interned_column;
     // The files carry the log's object ids and the run keys.
     let log_ids = |uids: &[i64]| -> ArrayRef {
@@ -744,7 +803,7 @@ fn chunk(
             run_keys(&uids),
         ],
     )?;
-    Ok((interactions, risk, stats, samples))
+    Ok((interactions, risk, stats, samples, encounters))
 }
 
 /// The instants of `s`: row indices grouped by (site, millisecond), instants in
@@ -791,7 +850,9 @@ fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
 /// Computes `interactions` and `risk` for `s` and writes them to the two paths.
 /// `workers` threads compute; the calling thread writes, chunk by chunk in order.
 /// Also returns the interactions with a TTC up to `conflicts.ttc_max_s` (what the
-/// conflicts read), in `s`'s object numbers and ordered by site, pair and time.
+/// conflicts read), in `s`'s object numbers and ordered by site, pair and time, and
+/// every encounter of the window (all instants, owned or not), merged across chunks
+/// and ordered as [`crate::encounters::merge`] leaves them.
 #[allow(clippy::type_complexity)]
 pub fn derive_interactions_and_risk(
     s: &SpeedSamples,
@@ -800,7 +861,13 @@ pub fn derive_interactions_and_risk(
     interactions_path: &Path,
     risk_path: &Path,
     workers: usize,
-) -> Result<(FileInfo, FileInfo, InstantStats, Vec<InteractionSample>)> {
+) -> Result<(
+    FileInfo,
+    FileInfo,
+    InstantStats,
+    Vec<InteractionSample>,
+    Vec<Encounter>,
+)> {
     let c = Constants::new(params, &s.classes)?;
     let (order, groups) = instants(s);
     // Chunks of whole instants, about CHUNK_ROWS rows each.
@@ -827,8 +894,10 @@ pub fn derive_interactions_and_risk(
         EncodedRowGroup,
         InstantStats,
         Vec<InteractionSample>,
+        Vec<Encounter>,
     );
     let mut samples = Vec::new();
+    let mut fragments = Vec::new();
     std::thread::scope(|scope| -> Result<()> {
         let (tx, rx) = sync_channel::<(usize, Result<Encoded>)>(2 * workers);
         for w in 0..workers {
@@ -841,8 +910,8 @@ pub fn derive_interactions_and_risk(
                     let mut hint = 0;
                     for k in (w..chunks.len()).step_by(workers) {
                         let encoded = chunk(s, c, order, chunks[k], version, &mut hint).and_then(
-                            |(bi, br, st, sa)| -> Result<Encoded> {
-                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa))
+                            |(bi, br, st, sa, en)| -> Result<Encoded> {
+                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa, en))
                             },
                         );
                         if tx.send((k, encoded)).is_err() {
@@ -857,10 +926,11 @@ pub fn derive_interactions_and_risk(
         let mut next = 0;
         for (k, result) in rx {
             pending.insert(k, result?);
-            while let Some((gi, gr, st, sa)) = pending.remove(&next) {
+            while let Some((gi, gr, st, sa, en)) = pending.remove(&next) {
                 fi.append(gi)?;
                 fr.append(gr)?;
                 samples.extend(sa);
+                fragments.extend(en);
                 stats.pairs_examined += st.pairs_examined;
                 stats.interactions += st.interactions;
                 stats.risk_rows += st.risk_rows;
@@ -871,17 +941,22 @@ pub fn derive_interactions_and_risk(
     })?;
     // The two files are finished (footer, fsync, rename) at once, so that their
     // writebacks overlap, while the samples are sorted.
-    let (interactions, risk) = std::thread::scope(|scope| {
+    let (interactions, risk, encounters) = std::thread::scope(|scope| {
         let risk = scope.spawn(move || fr.finish());
+        let encounters = scope.spawn(|| crate::encounters::merge(fragments, c.encounter_gap_s));
         samples.sort_by(|a, b| {
             (&a.site, a.object_a, a.object_b)
                 .cmp(&(&b.site, b.object_a, b.object_b))
                 .then(a.t_s.total_cmp(&b.t_s))
         });
         let interactions = fi.finish();
-        (interactions, risk.join().expect("finishing the risk file"))
+        (
+            interactions,
+            risk.join().expect("finishing the risk file"),
+            encounters.join().expect("merging the encounters"),
+        )
     });
-    Ok((interactions?, risk?, stats, samples))
+    Ok((interactions?, risk?, stats, samples, encounters))
 }
 
 #[cfg(test)]

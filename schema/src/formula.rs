@@ -25,6 +25,10 @@ pub struct FormulaParams {
     /// so the hashes of older sets do not change).
     #[serde(default, skip_serializing_if = "ConflictParams::is_default")]
     pub conflicts: ConflictParams,
+    /// How interaction instants are joined into encounters (added later, omitted
+    /// from the canonical JSON while default, as `conflicts`).
+    #[serde(default, skip_serializing_if = "EncounterParams::is_default")]
+    pub encounters: EncounterParams,
     /// sha256 of the site geometry's canonical JSON the site views were derived
     /// with ([`crate::SiteGeometry::sha256`]); a changed polygon is a new formula
     /// version. None: no site geometry (no movement / conflict views).
@@ -97,6 +101,41 @@ pub struct TtcParams {
 pub struct InteractionParams {
     /// Pairs further apart than this at an instant are not interactions.
     pub radius_m: f64,
+    /// Whether the `interactions` view gets its per-instant rows. They are most of a
+    /// long store's derived bytes (about one row per position at a busy junction);
+    /// `false` writes the view empty, while `risk`, `encounters` and the conflicts,
+    /// which are computed from the same pairs, are unchanged. Omitted from the
+    /// canonical JSON while true, so the hashes of older sets do not change.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub per_instant: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
+}
+
+/// Encounters: a pair's interaction instants at most `gap_s` apart are one
+/// encounter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncounterParams {
+    pub gap_s: f64,
+}
+
+impl Default for EncounterParams {
+    fn default() -> Self {
+        EncounterParams { gap_s: 1.0 }
+    }
+}
+
+impl EncounterParams {
+    pub fn is_default(&self) -> bool {
+        *self == EncounterParams::default()
+    }
 }
 
 /// Observed post-encroachment time.
@@ -173,7 +212,10 @@ impl Default for FormulaParams {
                 collision_distance_m: 1.5,
                 horizon_s: 10.0,
             },
-            interactions: InteractionParams { radius_m: 30.0 },
+            interactions: InteractionParams {
+                radius_m: 30.0,
+                per_instant: true,
+            },
             pet: PetParams {
                 distance_m: 1.0,
                 max_s: 10.0,
@@ -200,6 +242,7 @@ impl Default for FormulaParams {
             grid: GridParams { cell_m: 1.0 },
             counts: CountParams { interval_s: 900.0 },
             conflicts: ConflictParams::default(),
+            encounters: EncounterParams::default(),
             site_geometry_sha256: None,
         }
     }
@@ -241,6 +284,12 @@ impl FormulaParams {
         if let Value::Object(map) = &mut tree {
             map.entry("conflicts")
                 .or_insert_with(|| serde_json::to_value(&self.conflicts).expect("serialises"));
+            map.entry("encounters")
+                .or_insert_with(|| serde_json::to_value(&self.encounters).expect("serialises"));
+            if let Some(Value::Object(i)) = map.get_mut("interactions") {
+                i.entry("per_instant")
+                    .or_insert(Value::Bool(self.interactions.per_instant));
+            }
         }
         tree
     }
@@ -283,6 +332,11 @@ impl FormulaParams {
         };
         *slot = match slot {
             Value::Number(_) => parse(value)?,
+            Value::Bool(_) => match value.trim() {
+                "true" => Value::Bool(true),
+                "false" => Value::Bool(false),
+                other => return Err(bad(format!("{other:?} is not true or false"))),
+            },
             Value::Array(old) => {
                 let items = value.split(',').map(parse).collect::<Result<Vec<_>, _>>()?;
                 if items.len() != old.len() {
@@ -320,6 +374,7 @@ impl FormulaParams {
             ("counts.interval_s", self.counts.interval_s),
             ("conflicts.ttc_max_s", self.conflicts.ttc_max_s),
             ("conflicts.pet_max_s", self.conflicts.pet_max_s),
+            ("encounters.gap_s", self.encounters.gap_s),
             (
                 "conflicts.serious_ttc_max_s",
                 self.conflicts.serious_ttc_max_s,
@@ -423,6 +478,26 @@ mod tests {
         assert!(p.set("risk.levels.pedestrian", "10,7,14").is_err());
         assert!(p.set("risk.weight.cyclist", "5").is_err());
         assert_eq!(p, FormulaParams::default(), "failed sets change nothing");
+    }
+
+    #[test]
+    fn the_encounter_gap_and_per_instant_interactions_are_versioned_but_default_keeps_the_hash() {
+        let default = FormulaParams::default();
+        assert!(!default.canonical_json().contains("encounters"));
+        assert!(!default.canonical_json().contains("per_instant"));
+        let keys: Vec<String> = default.entries().into_iter().map(|(k, _)| k).collect();
+        assert!(keys.contains(&"encounters.gap_s".to_owned()));
+        assert!(keys.contains(&"interactions.per_instant".to_owned()));
+        let mut p = default.clone();
+        p.set("interactions.per_instant", "false").unwrap();
+        assert!(!p.interactions.per_instant);
+        assert_ne!(p.sha256(), default.sha256());
+        assert_eq!(FormulaParams::from_json(&p.canonical_json()).unwrap(), p);
+        assert!(p.set("interactions.per_instant", "no").is_err());
+        let mut q = default.clone();
+        q.set("encounters.gap_s", "2").unwrap();
+        assert_ne!(q.sha256(), default.sha256());
+        assert!(q.set("encounters.gap_s", "0").is_err());
     }
 
     #[test]

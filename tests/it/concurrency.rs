@@ -321,6 +321,7 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
                 "interactions",
                 "pet",
                 "risk",
+                "encounters",
                 "occupancy_grid",
                 "counts"
             ],

@@ -511,8 +511,8 @@ fn a_sigkill_during_a_partitioned_derive_leaves_no_partial_partition() {
     let expected = observe(&reference, None);
     assert_eq!(
         expected.views.len(),
-        7,
-        "6 views and the day index: {expected:?}"
+        8,
+        "7 views and the day index: {expected:?}"
     );
     assert!(total > 40, "{total} fsyncs and renames");
     // strace's `when=K` counts each thread's own calls, and derive writes on several

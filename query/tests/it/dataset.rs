@@ -328,6 +328,8 @@ fn derived_views_keep_two_writers_objects_of_one_id_apart() {
         ("risk", "run_key"),
         ("interactions", "run_key_a"),
         ("interactions", "run_key_b"),
+        ("encounters", "run_key_a"),
+        ("encounters", "run_key_b"),
     ] {
         assert_eq!(
             one(&format!(

@@ -2,6 +2,7 @@
 //! against values computed by hand, and the pruned pair searches against brute force.
 
 mod dataset;
+mod encounters;
 mod movements;
 mod partitioned;
 mod pruning;

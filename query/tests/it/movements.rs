@@ -278,13 +278,13 @@ fn movements_tmc_and_typed_conflicts() {
     let (_d, mut store) = store_with(&tracks);
     let site = site();
     let plain = derive(&mut store, &FormulaParams::default());
-    assert_eq!(plain.views.len(), 6, "no site: no site views");
+    assert_eq!(plain.views.len(), 7, "no site: no site views");
     let report = derive_site(&mut store, &FormulaParams::default(), &site);
     assert!(
         report.new_formula_set,
         "the geometry makes a new formula version"
     );
-    assert_eq!(report.views.len(), 15);
+    assert_eq!(report.views.len(), 16);
     let start = starts(&store);
     let by_t0 = |t: f64| {
         expected
@@ -446,14 +446,14 @@ fn movements_tmc_and_typed_conflicts() {
     .unwrap();
     let v3 = derive_site(&mut store, &FormulaParams::default(), &moved);
     assert!(v3.new_formula_set && v3.formula_version > report.formula_version);
-    // One day: the plain derivation's 6 views + 15 for each site version, and the
+    // One day: the plain derivation's 7 views + 16 for each site version, and the
     // day's track index.
     let files: usize = crosswatch_store::derived_partitions(store.dir())
         .unwrap()
         .iter()
         .map(|p| p.files.len())
         .sum();
-    assert_eq!(files, 6 + 15 + 15 + 1);
+    assert_eq!(files, 7 + 16 + 16 + 1);
 }
 
 #[test]

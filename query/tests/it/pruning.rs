@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 
 use crate::*;
 
-fn random_scene(rng: &mut StdRng, tracks: usize) -> Vec<ImportedTrack> {
+pub(crate) fn random_scene(rng: &mut StdRng, tracks: usize) -> Vec<ImportedTrack> {
     (0..tracks)
         .map(|k| {
             let t0 = rng.random_range(0..40) as f64 / 10.0;

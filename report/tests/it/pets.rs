@@ -312,5 +312,5 @@ fn pets_pictures_and_export() {
     let written = rt
         .block_on(crosswatch_query::export::export_parquet(&store, &export))
         .unwrap();
-    assert_eq!(written.len(), 8, "{written:?}");
+    assert_eq!(written.len(), 9, "{written:?}");
 }
