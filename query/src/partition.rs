@@ -114,15 +114,18 @@ pub struct DatasetIndex {
 impl DatasetIndex {
     pub fn load(store: &Store) -> Result<DatasetIndex> {
         let dataset = store.dataset();
+        // One listing of the manifests for every table: on S3 one set of GETs, and
+        // every table sees the same manifests even while writers publish.
+        let manifests = dataset.manifests()?;
         let mut named: BTreeMap<String, String> = BTreeMap::new();
-        for (name, manifest) in dataset.manifests()? {
-            for f in manifest.files {
-                named.entry(f.path).or_insert_with(|| name.clone());
+        for (name, manifest) in &manifests {
+            for f in &manifest.files {
+                named.entry(f.path.clone()).or_insert_with(|| name.clone());
             }
         }
         let mut files: BTreeMap<(String, i64), Vec<InputFile>> = BTreeMap::new();
         for table in layout::SEALED_TABLES {
-            for f in dataset.listed_segments(table)? {
+            for f in crosswatch_store::dataset::listed_segments_of(&manifests, table) {
                 let day = layout::parse_date_days(&f.date).ok_or_else(|| {
                     QueryError::Request(format!(
                         "{}: date={} is not a UTC date (YYYY-MM-DD)",

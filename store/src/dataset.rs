@@ -505,43 +505,7 @@ impl Dataset {
     /// twice to one log adds nothing. The writer kept is the one whose files hold
     /// the most rows of the run (the most complete copy; ties: the smaller id).
     pub fn listed_segments(&self, table: &str) -> Result<Vec<ManifestFile>> {
-        let mut files: Vec<(String, ManifestFile)> = Vec::new();
-        let mut seen_paths = std::collections::HashSet::new();
-        // run key → writer → rows
-        let mut rows: std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>> =
-            Default::default();
-        for (_, manifest) in self.manifests()? {
-            if manifest.table != table {
-                continue;
-            }
-            let writer = manifest.writer.clone().unwrap_or_default();
-            for f in manifest.files {
-                if seen_paths.insert(f.path.clone()) {
-                    *rows
-                        .entry(f.run_key.clone())
-                        .or_default()
-                        .entry(writer.clone())
-                        .or_default() += f.rows;
-                    files.push((writer.clone(), f));
-                }
-            }
-        }
-        let chosen: std::collections::HashMap<String, String> = rows
-            .into_iter()
-            .map(|(run_key, writers)| {
-                let best = writers
-                    .into_iter()
-                    .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
-                    .map(|(w, _)| w)
-                    .unwrap_or_default();
-                (run_key, best)
-            })
-            .collect();
-        Ok(files
-            .into_iter()
-            .filter(|(writer, f)| chosen.get(&f.run_key) == Some(writer))
-            .map(|(_, f)| f)
-            .collect())
+        Ok(listed_segments_of(&self.manifests()?, table))
     }
 
     /// Size of a listed file (None: missing).
@@ -623,4 +587,49 @@ fn trimmed(mut url: Url) -> Url {
     let path = url.path().trim_end_matches('/').to_owned();
     url.set_path(if path.is_empty() { "/" } else { &path });
     url
+}
+
+/// [`Dataset::listed_segments`] over manifests already read (one listing of the
+/// manifests serves every table, and every table sees the same set).
+pub fn listed_segments_of(
+    manifests: &[(String, DatasetManifest)],
+    table: &str,
+) -> Vec<ManifestFile> {
+    let mut files: Vec<(String, ManifestFile)> = Vec::new();
+    let mut seen_paths = std::collections::HashSet::new();
+    // run key → writer → rows
+    let mut rows: std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>> =
+        Default::default();
+    for (_, manifest) in manifests {
+        if manifest.table != table {
+            continue;
+        }
+        let writer = manifest.writer.clone().unwrap_or_default();
+        for f in &manifest.files {
+            if seen_paths.insert(f.path.clone()) {
+                *rows
+                    .entry(f.run_key.clone())
+                    .or_default()
+                    .entry(writer.clone())
+                    .or_default() += f.rows;
+                files.push((writer.clone(), f.clone()));
+            }
+        }
+    }
+    let chosen: std::collections::HashMap<String, String> = rows
+        .into_iter()
+        .map(|(run_key, writers)| {
+            let best = writers
+                .into_iter()
+                .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
+                .map(|(w, _)| w)
+                .unwrap_or_default();
+            (run_key, best)
+        })
+        .collect();
+    files
+        .into_iter()
+        .filter(|(writer, f)| chosen.get(&f.run_key) == Some(writer))
+        .map(|(_, f)| f)
+        .collect()
 }
