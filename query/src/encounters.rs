@@ -141,33 +141,20 @@ impl Encounter {
         }
     }
 
-    /// Adds a later (or same-instant) pair-instant of the same pair.
+    /// Adds a later (or same-instant) pair-instant of the same pair: the fragment of
+    /// one pair-instant, appended.
     fn add(&mut self, p: &PairInstant) {
-        if p.ms != self.last_ms {
-            self.instants += 1;
-            self.last_ms = p.ms;
-            self.last_t_s = p.t_s;
-        }
-        if p.distance_m < self.min_distance_m {
-            self.min_distance_m = p.distance_m;
-            self.min_distance_t_s = p.t_s;
-            self.x_m = p.x_m;
-            self.y_m = p.y_m;
-        }
-        if let Some(t) = p.ttc_s
-            && self.min_ttc.is_none_or(|(m, _)| t < m)
-        {
-            self.min_ttc = Some((t, p.t_s));
-        }
-        self.min_pet_pred_s = min_opt(p.pet_pred_s, self.min_pet_pred_s);
-        self.max_severity = max_opt(p.severity, self.max_severity);
+        self.absorb(&Encounter::start(p));
     }
 
-    /// Appends `later`, the next fragment of the same encounter.
+    /// Appends `later`, the next fragment of the same encounter (or a pair-instant at
+    /// its last instant, which adds no instant and keeps the instant's first time).
     fn absorb(&mut self, later: &Encounter) {
         self.instants += later.instants - i64::from(later.first_ms == self.last_ms);
-        self.last_ms = later.last_ms;
-        self.last_t_s = later.last_t_s;
+        if later.last_ms != self.last_ms {
+            self.last_ms = later.last_ms;
+            self.last_t_s = later.last_t_s;
+        }
         if later.min_distance_m < self.min_distance_m {
             self.min_distance_m = later.min_distance_m;
             self.min_distance_t_s = later.min_distance_t_s;
