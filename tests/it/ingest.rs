@@ -189,8 +189,9 @@ pub(crate) fn assert_only_listed_segments(store: &Path) {
 /// uninterrupted run's measured wall time, which spreads kills over start-up, model
 /// loading, the replay of committed frames and new batches; (b) once a seeded number of
 /// further batches is committed, plus a seeded delay shorter than a batch, so kills land
-/// inside a batch; (c) once the log is nearly full, after every batch is committed plus a
-/// seeded delay: inside the completion record or the seal. Attempts go on until the run
+/// inside a batch; (c) once per round, when the log is nearly full, after every batch is
+/// committed plus a seeded delay: inside the completion record or the seal; later attempts
+/// of that round are not killed. Attempts go on until the run
 /// completes (an attempt outlived its kill time); then the store is resumed and compared
 /// with the reference, and a new round starts on a fresh store until the kills add up.
 #[test]
@@ -257,12 +258,19 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
             })
             .unwrap_or(false)
         };
+        let mut end_phase_killed = false;
         while kills.len() < KILLS + 2 && attempts < 6 * KILLS && !completed() {
             attempts += 1;
             let before = checkpoints();
-            // The end phase once, when the log is nearly full: it usually completes the run.
+            // The end phase once per round, when the log is nearly full; after that the
+            // attempt runs to its end, so a round cannot spin on kills at start-up.
             let mode = if before >= total_batches - 2 {
-                'c'
+                if end_phase_killed {
+                    'r'
+                } else {
+                    end_phase_killed = true;
+                    'c'
+                }
             } else if next() % 2 == 0 {
                 'a'
             } else {
@@ -294,6 +302,12 @@ fn killed_ingests_resume_to_the_uninterrupted_event_set() {
                         std::thread::sleep(Duration::from_millis(2));
                     }
                     std::thread::sleep(Duration::from_millis(next() % batch_ms));
+                }
+                'r' => {
+                    while running(&mut child) && Instant::now() < deadline {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    assert!(!running(&mut child), "an unkilled attempt outlived 20 runs");
                 }
                 _ => {
                     while running(&mut child)
