@@ -30,7 +30,8 @@ mkdir -p crosswatch-export
 cw export mot --run "$RUN" --class pedestrian --out crosswatch-export/vtest_tracks.txt
 echo "== tracking quality against the PETS ground truth (IoU 0.5)"
 cw eval mot --gt "$DATA/pets2009/gt.txt" --pred crosswatch-export/vtest_tracks.txt
-cw derive
+echo "== a formula variant, a new formula version: TTC only for pairs closing in (docs/validation.md)"
+cw derive --set ttc.approaching_only=true
 echo "== pictures"
 cw report heatmap --site pets2009 --class pedestrian --over examples/pets2009/view001.toml \
    --background "$DATA/video/vtest.avi" --out crosswatch-export/pets_gt_heatmap.png

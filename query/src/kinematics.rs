@@ -1,6 +1,8 @@
 //! The pairwise safety formulas as plain functions: the single place they are
 //! computed. The SQL UDFs in [`crate::udf`] and the tests call these.
 
+use crosswatch_schema::formula::{TtcMethod, TtcParams};
+
 /// Classical time to collision under constant velocities: the smallest τ in
 /// `[0, horizon_s]` with ‖Δp + Δv·τ‖ ≤ `collision_distance_m`, where Δp = p_b − p_a
 /// and Δv = v_b − v_a. `Some(0)` when already within the distance, `None` when the
@@ -28,6 +30,143 @@ pub fn ttc_constant_velocity_s(
     }
     let tau = (-b - disc.sqrt()) / (2.0 * a);
     (tau <= horizon_s).then_some(tau.max(0.0))
+}
+
+/// How the pairs' TTC is computed, resolved once from the formula set's `ttc`
+/// section (docs/validation.md): the method, and whether only approaching pairs
+/// get one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TtcRule {
+    pub method: TtcMethod,
+    pub collision_distance_m: f64,
+    pub horizon_s: f64,
+    /// The prediction step of [`TtcMethod::CvDiscrete`].
+    pub step_s: f64,
+    /// With `ttc.approaching_only`: the slowest closing speed that counts.
+    pub closing_speed_min_mps: Option<f64>,
+}
+
+impl TtcRule {
+    pub fn new(p: &TtcParams) -> Self {
+        TtcRule {
+            method: p.method,
+            collision_distance_m: p.collision_distance_m,
+            horizon_s: p.horizon_s,
+            step_s: p.step_s,
+            closing_speed_min_mps: p.approaching_only.then_some(p.closing_speed_min_mps),
+        }
+    }
+
+    /// The TTC of users at `a` and `b` moving at `va` and `vb` (m, m/s), by the rule's
+    /// method; None when they are not predicted to collide within the horizon, or,
+    /// with approaching-only, when they are not closing in at the minimum speed.
+    pub fn ttc_s(&self, a: [f64; 2], va: [f64; 2], b: [f64; 2], vb: [f64; 2]) -> Option<f64> {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let (dvx, dvy) = (vb[0] - va[0], vb[1] - va[1]);
+        if let Some(min_mps) = self.closing_speed_min_mps {
+            let closing = closing_speed_mps(dx, dy, dvx, dvy);
+            if !(closing > 0.0 && closing >= min_mps) {
+                return None;
+            }
+        }
+        let (d, h) = (self.collision_distance_m, self.horizon_s);
+        match self.method {
+            TtcMethod::CvExact => ttc_constant_velocity_s(dx, dy, dvx, dvy, d, h),
+            TtcMethod::CvDiscrete => ttc_discrete_s(dx, dy, dvx, dvy, d, self.step_s, h),
+            TtcMethod::CrossingPoint => ttc_crossing_point_s(a, va, b, vb, d, h),
+        }
+    }
+}
+
+/// How fast the distance between two users falls: −d‖Δp‖/dt = −(Δp·Δv)/‖Δp‖, in m/s
+/// (negative when they part). Users at the same point close at ‖Δv‖.
+pub fn closing_speed_mps(dx_m: f64, dy_m: f64, dvx_mps: f64, dvy_mps: f64) -> f64 {
+    let distance_m = dx_m.hypot(dy_m);
+    if distance_m > 0.0 {
+        -(dx_m * dvx_mps + dy_m * dvy_mps) / distance_m
+    } else {
+        dvx_mps.hypot(dvy_mps)
+    }
+}
+
+/// TTC predicted step by step at constant velocities (TI's
+/// `ConstantPredictionParameters` with `computeCollisionTime`): the first step
+/// k ≥ 1 with ‖Δp + Δv·k·step_s‖ ≤ `collision_distance_m` and k·step_s ≤ `horizon_s`,
+/// as k·step_s. Users already within the distance collide at the first step. The
+/// steps are found from the interval [τ₁, τ₂] the users spend within the distance
+/// rather than by stepping; a step within 1 ns of an end counts as inside.
+pub fn ttc_discrete_s(
+    dx_m: f64,
+    dy_m: f64,
+    dvx_mps: f64,
+    dvy_mps: f64,
+    collision_distance_m: f64,
+    step_s: f64,
+    horizon_s: f64,
+) -> Option<f64> {
+    const SLACK_S: f64 = 1e-9;
+    let c = dx_m * dx_m + dy_m * dy_m - collision_distance_m * collision_distance_m;
+    let a = dvx_mps * dvx_mps + dvy_mps * dvy_mps;
+    let (t_in, t_out) = if a <= f64::EPSILON {
+        if c > 0.0 {
+            return None;
+        }
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        let b = 2.0 * (dx_m * dvx_mps + dy_m * dvy_mps);
+        let disc = b * b - 4.0 * a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let root = disc.sqrt();
+        ((-b - root) / (2.0 * a), (-b + root) / (2.0 * a))
+    };
+    let k = ((t_in - SLACK_S) / step_s).ceil().max(1.0);
+    let t = k * step_s;
+    (t <= t_out + SLACK_S && t <= horizon_s + SLACK_S).then_some(t)
+}
+
+/// TTC at the crossing point of the two straight paths (TI's
+/// `CVDirectPredictionParameters`): 0 when the users are within the collision
+/// distance d; else, with X the intersection of the lines p_a + v_a·s and
+/// p_b + v_b·u and both users heading towards it, each user occupies X while within
+/// d/2 of it, [max(0, ‖X − p‖ − d/2), ‖X − p‖ + d/2] / ‖v‖, and TTC is the centre
+/// of the overlap of the two intervals. None when the paths are parallel, a user
+/// moves away from X, the intervals do not overlap, or TTC exceeds `horizon_s`.
+pub fn ttc_crossing_point_s(
+    a: [f64; 2],
+    va: [f64; 2],
+    b: [f64; 2],
+    vb: [f64; 2],
+    collision_distance_m: f64,
+    horizon_s: f64,
+) -> Option<f64> {
+    let (wx, wy) = (b[0] - a[0], b[1] - a[1]);
+    if wx.hypot(wy) <= collision_distance_m {
+        return Some(0.0);
+    }
+    let cross = |x1: f64, y1: f64, x2: f64, y2: f64| x1 * y2 - y1 * x2;
+    let denom = cross(va[0], va[1], vb[0], vb[1]);
+    if denom == 0.0 {
+        return None;
+    }
+    // X = a + va·s = b + vb·u: s and u are the times to X (negative: behind).
+    let s = cross(wx, wy, vb[0], vb[1]) / denom;
+    let u = cross(wx, wy, va[0], va[1]) / denom;
+    if s <= 0.0 || u <= 0.0 {
+        return None;
+    }
+    let half_m = 0.5 * collision_distance_m;
+    let window = |t: f64, v: [f64; 2]| {
+        let speed = v[0].hypot(v[1]);
+        let dist = t * speed;
+        ((dist - half_m).max(0.0) / speed, (dist + half_m) / speed)
+    };
+    let (a_in, a_out) = window(s, va);
+    let (b_in, b_out) = window(u, vb);
+    let (lo, hi) = (a_in.max(b_in), a_out.min(b_out));
+    let ttc = 0.5 * (lo + hi);
+    (lo <= hi && ttc <= horizon_s).then_some(ttc)
 }
 
 /// The thesis's time to the crossing point (eq 5.5): extrapolate both straight paths
@@ -187,6 +326,59 @@ mod tests {
             ttc_constant_velocity_s(20.0, 0.0, -1.0, 0.0, 2.0, 10.0),
             None
         );
+    }
+
+    #[test]
+    fn discrete_and_crossing_point_ttc() {
+        // Head-on, 20 m apart closing at 10 m/s, d = 2 m: within from 1.8 s to 2.2 s.
+        let discrete = |step| ttc_discrete_s(20.0, 0.0, -10.0, 0.0, 2.0, step, 10.0);
+        assert!((discrete(0.1).unwrap() - 1.8).abs() < 1e-12);
+        assert!((discrete(0.25).unwrap() - 2.0).abs() < 1e-12);
+        // Steps of 0.75 s land at 1.5 and 2.25 s, both outside: no collision seen.
+        assert_eq!(discrete(0.75), None);
+        // Already within: the first step.
+        assert_eq!(
+            ttc_discrete_s(1.0, 0.0, 0.0, 0.0, 2.0, 0.1, 10.0),
+            Some(0.1)
+        );
+        assert_eq!(ttc_discrete_s(20.0, 0.0, -1.0, 0.0, 2.0, 0.1, 10.0), None);
+        // a east at 2 m/s from (0, 0), b north at 1 m/s from (10, −5): X = (10, 0) at 5 s
+        // for both; d = 2: a occupies X during 5 ± 0.5 s, b during 5 ± 1 s.
+        let cp = |b: [f64; 2], vb: [f64; 2]| {
+            ttc_crossing_point_s([0.0, 0.0], [2.0, 0.0], b, vb, 2.0, 10.0)
+        };
+        assert!((cp([10.0, -5.0], [0.0, 1.0]).unwrap() - 5.0).abs() < 1e-12);
+        // b reaches X 2 s later (during 6 … 8 s): no overlap with 4.5 … 5.5 s.
+        assert_eq!(cp([10.0, -7.0], [0.0, 1.0]), None);
+        // b 1 s later (5 … 7 s): the overlap is 5 … 5.5 s, centre 5.25 s.
+        assert!((cp([10.0, -6.0], [0.0, 1.0]).unwrap() - 5.25).abs() < 1e-12);
+        // b moving away from X, parallel paths, and within d.
+        assert_eq!(cp([10.0, -5.0], [0.0, -1.0]), None);
+        assert_eq!(cp([0.0, 5.0], [2.0, 0.0]), None);
+        assert_eq!(cp([1.0, 1.0], [0.0, 1.0]), Some(0.0));
+    }
+
+    #[test]
+    fn approaching_only_needs_the_closing_speed() {
+        let rule = |approaching_only| {
+            let mut p = crosswatch_schema::FormulaParams::default().ttc;
+            p.approaching_only = approaching_only;
+            TtcRule::new(&p)
+        };
+        // 1 m apart, b drifting towards a at 0.3 m/s: within 1.5 m, TTC 0 by default.
+        let drift = ([0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, -0.3]);
+        assert_eq!(
+            rule(false).ttc_s(drift.0, drift.1, drift.2, drift.3),
+            Some(0.0)
+        );
+        assert_eq!(rule(true).ttc_s(drift.0, drift.1, drift.2, drift.3), None);
+        assert!((closing_speed_mps(0.0, 1.0, 0.0, -0.3) - 0.3).abs() < 1e-12);
+        // Closing at 1 m/s from 5 m: (5 − 1.5) / 1 s either way.
+        let head_on = ([0.0, 0.0], [0.0, 0.0], [5.0, 0.0], [-1.0, 0.0]);
+        for r in [rule(false), rule(true)] {
+            let ttc = r.ttc_s(head_on.0, head_on.1, head_on.2, head_on.3).unwrap();
+            assert!((ttc - 3.5).abs() < 1e-12);
+        }
     }
 
     #[test]

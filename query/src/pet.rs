@@ -1,22 +1,31 @@
-//! Observed post-encroachment time from the actual trajectories.
+//! Observed post-encroachment time from the actual trajectories, by one of two
+//! conventions (`pet.method`, docs/validation.md).
 //!
-//! Convention (documented in README): a trajectory is the polyline through its
-//! samples, time linear along each segment. For a pair of users the conflict point
-//! is where their paths come closest (their intersection, when they cross); PET is
-//! the difference of the times at which each user is at its closest point there.
-//! A pair is an encroachment when that closest approach is within `pet.distance_m`
-//! and the time gap within `pet.max_s`; only portions of the paths within
-//! `pet.max_s` of each other in time are compared. Ties in distance (overlapping
-//! paths, e.g. car following) are broken by the smaller time gap.
+//! - `crossing_point` (the default): a trajectory is the polyline through its
+//!   samples, time linear along each segment. For a pair of users the conflict
+//!   point is where their paths come closest (their intersection, when they
+//!   cross); PET is the difference of the times at which each user is at its
+//!   closest point there. A pair is an encroachment when that closest approach is
+//!   within `pet.distance_m`. Ties in distance (overlapping paths, e.g. car
+//!   following) are broken by the smaller time gap.
+//! - `sampled_zone` (Traffic Intelligence's `computePET`): PET is the smallest
+//!   |t_a − t_b| over the pairs of samples, one of each user, within
+//!   `pet.distance_m` of each other; ties in time are broken by the smaller
+//!   distance. Users within the distance at the same instant have PET 0.
+//!
+//! Either way the time gap must be within `pet.max_s`, and only portions of the
+//! paths within `pet.max_s` of each other in time are compared.
 //!
 //! The pair search is pruned with a uniform grid over segment bounding boxes and a
 //! sweep in start order over each cell's recent segments; [`observed_pet_brute_force`]
-//! is the reference.
+//! is the reference. Every pair of samples within the distance lies on a pair of
+//! segments the search compares, so the sampled zone compares the segments' end
+//! samples.
 
 use rustc_hash::FxHashMap;
 use smallvec::SmallVec;
 
-use crosswatch_schema::formula::PetParams;
+use crosswatch_schema::formula::{PetMethod, PetParams};
 
 use crate::kinematics::{closest_points_of_segments, floor_i64};
 
@@ -40,11 +49,14 @@ pub struct PetEvent {
     pub class_a: String,
     pub class_b: String,
     pub pet_s: f64,
-    /// Midpoint of the two closest points: the conflict point.
+    /// Midpoint of the two points (closest points, or samples) the PET is measured
+    /// at: the conflict point.
     pub x_m: f64,
     pub y_m: f64,
     pub t_a_s: f64,
     pub t_b_s: f64,
+    /// The distance between those two points: the paths' closest approach for the
+    /// crossing point; for the sampled zone, that of the PET's two samples.
     pub min_distance_m: f64,
     /// The user that was at the conflict point first.
     pub first_object: i64,
@@ -161,37 +173,92 @@ fn consider(
     let (p2, q2, b0, b1) = endpoints(tb, s2.i);
     let (d, s, u) = closest_points_of_segments(p1, q1, p2, q2);
     if d > params.distance_m {
-        return;
+        return; // no point of either segment is within the distance, nor a sample
     }
-    let t_a = a0 + s * (a1 - a0);
-    let t_b = b0 + u * (b1 - b0);
+    match params.method {
+        PetMethod::CrossingPoint => {
+            let t_a = a0 + s * (a1 - a0);
+            let t_b = b0 + u * (b1 - b0);
+            let point_a = [p1[0] + s * (q1[0] - p1[0]), p1[1] + s * (q1[1] - p1[1])];
+            let point_b = [p2[0] + u * (q2[0] - p2[0]), p2[1] + u * (q2[1] - p2[1])];
+            offer(
+                params,
+                best,
+                (s1.traj, s2.traj),
+                d,
+                (t_a, point_a),
+                (t_b, point_b),
+            );
+        }
+        PetMethod::SampledZone => {
+            for (t_a, point_a) in [(a0, p1), (a1, q1)] {
+                for (t_b, point_b) in [(b0, p2), (b1, q2)] {
+                    let d = (point_a[0] - point_b[0]).hypot(point_a[1] - point_b[1]);
+                    if d <= params.distance_m {
+                        offer(
+                            params,
+                            best,
+                            (s1.traj, s2.traj),
+                            d,
+                            (t_a, point_a),
+                            (t_b, point_b),
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One candidate encroachment of a pair: a's time and point, b's, `distance_m` apart.
+fn offer(
+    params: &PetParams,
+    best: &mut BestMap,
+    key: (usize, usize),
+    distance_m: f64,
+    (t_a, point_a): (f64, [f64; 2]),
+    (t_b, point_b): (f64, [f64; 2]),
+) {
     let gap_s = (t_a - t_b).abs();
     if gap_s > params.max_s {
         return;
     }
     let candidate = Best {
-        distance_m: d,
+        distance_m,
         gap_s,
         t_a,
         t_b,
-        x_m: 0.5 * (p1[0] + s * (q1[0] - p1[0]) + p2[0] + u * (q2[0] - p2[0])),
-        y_m: 0.5 * (p1[1] + s * (q1[1] - p1[1]) + p2[1] + u * (q2[1] - p2[1])),
+        x_m: 0.5 * (point_a[0] + point_b[0]),
+        y_m: 0.5 * (point_a[1] + point_b[1]),
     };
-    keep_better(best, (s1.traj, s2.traj), candidate);
+    keep_better(params.method, best, key, candidate);
 }
 
 /// The pair's best encroachment so far, keyed by (trajectory a, trajectory b).
 type BestMap = FxHashMap<(usize, usize), Best>;
 
-/// Keeps `candidate` when it is closer than the pair's best (beyond 1 nm), or as
-/// close with a smaller time gap.
-fn keep_better(best: &mut BestMap, key: (usize, usize), candidate: Best) {
+/// Keeps `candidate` when it is better than the pair's best by the method's order:
+/// for the crossing point closer (beyond 1 nm), or as close with a smaller time
+/// gap; for the sampled zone a smaller time gap (beyond 1 ns), or as small a gap
+/// and closer.
+fn keep_better(method: PetMethod, best: &mut BestMap, key: (usize, usize), candidate: Best) {
     const TIE_M: f64 = 1e-9;
+    const TIE_S: f64 = 1e-9;
     best.entry(key)
         .and_modify(|b| {
-            let closer = candidate.distance_m < b.distance_m - TIE_M;
-            let tie = (candidate.distance_m - b.distance_m).abs() <= TIE_M;
-            if closer || (tie && candidate.gap_s < b.gap_s) {
+            let better = match method {
+                PetMethod::CrossingPoint => {
+                    let tie = (candidate.distance_m - b.distance_m).abs() <= TIE_M;
+                    candidate.distance_m < b.distance_m - TIE_M
+                        || (tie && candidate.gap_s < b.gap_s)
+                }
+                PetMethod::SampledZone => {
+                    let tie = (candidate.gap_s - b.gap_s).abs() <= TIE_S;
+                    candidate.gap_s < b.gap_s - TIE_S
+                        || (tie && candidate.distance_m < b.distance_m)
+                }
+            };
+            if better {
                 *b = candidate;
             }
         })
@@ -395,7 +462,7 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
     let mut best = bests.remove(0);
     for other in bests {
         for (key, candidate) in other {
-            keep_better(&mut best, key, candidate);
+            keep_better(params.method, &mut best, key, candidate);
         }
     }
     events(trajs, best)

@@ -109,7 +109,7 @@ struct Constants {
     /// Whether `interactions` rows are written (`interactions.per_instant`).
     per_instant: bool,
     encounter_gap_s: f64,
-    collision_m: f64,
+    ttc: kinematics::TtcRule,
     horizon_s: f64,
     theta: [f64; 5],
     /// Per interned class: weight, levels, is pedestrian.
@@ -137,7 +137,7 @@ impl Constants {
             conflict_ttc_max_s: p.conflicts.ttc_max_s,
             per_instant: p.interactions.per_instant,
             encounter_gap_s: p.encounters.gap_s,
-            collision_m: p.ttc.collision_distance_m,
+            ttc: kinematics::TtcRule::new(&p.ttc),
             horizon_s: p.ttc.horizon_s,
             theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
             weight: classes.iter().map(|&c| *r.weight.get(c)).collect(),
@@ -519,7 +519,6 @@ fn interaction(
 ) {
     let (a, b) = (rows[ia] as usize, rows[ib] as usize);
     let (ax, ay) = (s.x_m[a], s.y_m[a]);
-    let (dx, dy) = (s.x_m[b] - ax, s.y_m[b] - ay);
     if s.owned[a] {
         stats.interactions += 1;
     }
@@ -527,14 +526,8 @@ fn interaction(
     let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
     let (ttc, ta, tb) = if velocities {
         (
-            kinematics::ttc_constant_velocity_s(
-                dx,
-                dy,
-                bvx - avx,
-                bvy - avy,
-                c.collision_m,
-                c.horizon_s,
-            ),
+            c.ttc
+                .ttc_s([ax, ay], [avx, avy], [s.x_m[b], s.y_m[b]], [bvx, bvy]),
             kinematics::time_to_crossing_with_speeds_s(
                 [ax, ay],
                 [avx, avy],

@@ -102,6 +102,9 @@ pub struct TtcEvent {
     pub time_utc: String,
     pub ttc_s: f64,
     pub distance_m: f64,
+    /// How fast the two were closing in at that instant, −d‖Δp‖/dt (negative: parting;
+    /// None when the two speeds rows are not found).
+    pub closing_mps: Option<f64>,
 }
 
 /// An observed post-encroachment event (a row of `pet`). Its time is when the
@@ -424,11 +427,21 @@ pub async fn summary_with(
     let b = data::sql(
         session,
         &format!(
-            "SELECT object_a, object_b, class_a, class_b, t_s, ttc_s, distance_m FROM ( \
-               SELECT object_a, object_b, class_a, class_b, t_s, ttc_s, distance_m, \
-                      row_number() OVER (PARTITION BY run_key_a, object_a, run_key_b, object_b ORDER BY ttc_s, t_s) AS rn \
-               FROM interactions WHERE site = {s} AND ttc_s IS NOT NULL) \
-             WHERE rn = 1 ORDER BY ttc_s, t_s, object_a, object_b LIMIT {limit}"
+            "WITH e AS ( \
+               SELECT site, object_a, object_b, run_key_a, run_key_b, class_a, class_b, t_s, ttc_s, distance_m FROM ( \
+                 SELECT site, object_a, object_b, run_key_a, run_key_b, class_a, class_b, t_s, ttc_s, distance_m, \
+                        row_number() OVER (PARTITION BY run_key_a, object_a, run_key_b, object_b ORDER BY ttc_s, t_s) AS rn \
+                 FROM interactions WHERE site = {s} AND ttc_s IS NOT NULL) \
+               WHERE rn = 1 ORDER BY ttc_s, t_s, object_a, object_b LIMIT {limit}) \
+             SELECT e.object_a, e.object_b, e.class_a, e.class_b, e.t_s, e.ttc_s, e.distance_m, \
+                    -((b.x_m - a.x_m) * (b.vx_mps - a.vx_mps) + (b.y_m - a.y_m) * (b.vy_mps - a.vy_mps)) \
+                      / e.distance_m AS closing_mps \
+             FROM e \
+             LEFT JOIN speeds a ON a.site = e.site AND a.object_id = e.object_a AND a.run_key = e.run_key_a \
+                  AND round(a.t_s * 1000.0) = round(e.t_s * 1000.0) \
+             LEFT JOIN speeds b ON b.site = e.site AND b.object_id = e.object_b AND b.run_key = e.run_key_b \
+                  AND round(b.t_s * 1000.0) = round(e.t_s * 1000.0) \
+             ORDER BY e.ttc_s, e.t_s, e.object_a, e.object_b"
         ),
     )
     .await?;
@@ -442,8 +455,10 @@ pub async fn summary_with(
         data::f64s_nn(&b, "ttc_s")?,
         data::f64s_nn(&b, "distance_m")?,
     );
+    let closing = data::f64s(&b, "closing_mps")?;
     let lowest_ttc = (0..oa.len())
         .map(|k| TtcEvent {
+            closing_mps: closing[k],
             object_a: oa[k],
             object_b: ob[k],
             class_a: ca[k],
@@ -656,18 +671,22 @@ impl Summary {
         line(String::new());
         line("## Lowest TTC (one event per pair)".into());
         line(String::new());
-        line("| time (UTC) | object a | object b | classes | TTC (s) | distance (m) |".into());
-        line("|---|---:|---:|---|---:|---:|".into());
+        line(
+            "| time (UTC) | object a | object b | classes | TTC (s) | distance (m) | closing (m/s) |"
+                .into(),
+        );
+        line("|---|---:|---:|---|---:|---:|---:|".into());
         for e in &self.lowest_ttc {
             line(format!(
-                "| {} | {} | {} | {} / {} | {} | {} |",
+                "| {} | {} | {} | {} / {} | {} | {} | {} |",
                 e.time_utc,
                 e.object_a,
                 e.object_b,
                 e.class_a,
                 e.class_b,
                 num(e.ttc_s),
-                num(e.distance_m)
+                num(e.distance_m),
+                e.closing_mps.map(num).unwrap_or_default()
             ));
         }
         line(String::new());

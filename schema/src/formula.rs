@@ -85,7 +85,11 @@ pub struct SpeedParams {
     pub window_s: f64,
 }
 
-/// Classical constant-velocity time to collision.
+/// Time to collision: how it is predicted, and for which pairs (docs/validation.md).
+///
+/// The fields after `horizon_s` were added later: absent in older stored sets,
+/// which parse with the defaults (the thesis's formula), and omitted from the
+/// canonical JSON while default so the hashes of older sets do not change.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TtcParams {
@@ -93,6 +97,72 @@ pub struct TtcParams {
     pub collision_distance_m: f64,
     /// Predictions further ahead than this are not conflicts (TTC null; time to crossing null).
     pub horizon_s: f64,
+    /// How the collision is predicted from the two users' positions and velocities.
+    #[serde(default, skip_serializing_if = "TtcMethod::is_default")]
+    pub method: TtcMethod,
+    /// Whether TTC is given only to pairs closing in on each other (the distance
+    /// between them falling by at least `closing_speed_min_mps`): pairs keeping
+    /// their distance, such as people walking together, get none.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub approaching_only: bool,
+    /// With `approaching_only`, the slowest closing speed −d‖Δp‖/dt that counts as
+    /// approaching: above the speed noise of tracked positions (about 0.2–0.4 m/s
+    /// between two users with a 1 s speed window and 0.1–0.2 m position noise).
+    #[serde(
+        default = "closing_speed_min_mps",
+        skip_serializing_if = "is_default_closing_speed"
+    )]
+    pub closing_speed_min_mps: f64,
+    /// The prediction step of `cv_discrete`: a frame of the data (TI predicts frame
+    /// by frame), 0.1 s by default (10 Hz).
+    #[serde(default = "step_s", skip_serializing_if = "is_default_step")]
+    pub step_s: f64,
+}
+
+/// How TTC is predicted; the names are Traffic Intelligence's prediction methods
+/// (`prediction.py`), documented in docs/validation.md.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TtcMethod {
+    /// Constant velocities, the exact first time the users are within the collision
+    /// distance (the thesis's classical TTC; TI's `CVExactPredictionParameters`).
+    #[default]
+    CvExact,
+    /// Constant velocities predicted step by step (`ttc.step_s`): the first step
+    /// k ≥ 1 at which the users are within the collision distance, k·step_s (TI's
+    /// `ConstantPredictionParameters`).
+    CvDiscrete,
+    /// The crossing point of the two straight paths: each user occupies it while
+    /// within half the collision distance of it; TTC is the centre of the overlap
+    /// of the two occupancy intervals, none when they do not overlap (TI's
+    /// `CVDirectPredictionParameters`).
+    CrossingPoint,
+}
+
+impl TtcMethod {
+    pub fn is_default(&self) -> bool {
+        *self == TtcMethod::default()
+    }
+}
+
+fn closing_speed_min_mps() -> f64 {
+    0.5
+}
+
+fn is_default_closing_speed(v: &f64) -> bool {
+    *v == closing_speed_min_mps()
+}
+
+fn step_s() -> f64 {
+    0.1
+}
+
+fn is_default_step(v: &f64) -> bool {
+    *v == step_s()
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 /// The pruned pair search of `interactions`.
@@ -146,6 +216,30 @@ pub struct PetParams {
     pub distance_m: f64,
     /// Encroachments with a larger time gap are not conflicts.
     pub max_s: f64,
+    /// Which convention (added later; omitted from the canonical JSON while default).
+    #[serde(default, skip_serializing_if = "PetMethod::is_default")]
+    pub method: PetMethod,
+}
+
+/// How observed PET is measured (docs/validation.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PetMethod {
+    /// The paths' closest point: the time between the two users' passages of the
+    /// point where their paths (polylines, time linear along each segment) come
+    /// closest, when that is within `distance_m` (crosswatch's convention).
+    #[default]
+    CrossingPoint,
+    /// The smallest |t_a − t_b| over the two users' samples within `distance_m` of
+    /// each other: the `distance_m` disc around each sample is the conflict zone
+    /// (Traffic Intelligence's `computePET`).
+    SampledZone,
+}
+
+impl PetMethod {
+    pub fn is_default(&self) -> bool {
+        *self == PetMethod::default()
+    }
 }
 
 /// The thesis's risk factor Φ (eqs 5.6–5.8) and pyramid (Table 5.2).
@@ -211,6 +305,10 @@ impl Default for FormulaParams {
             ttc: TtcParams {
                 collision_distance_m: 1.5,
                 horizon_s: 10.0,
+                method: TtcMethod::default(),
+                approaching_only: false,
+                closing_speed_min_mps: closing_speed_min_mps(),
+                step_s: step_s(),
             },
             interactions: InteractionParams {
                 radius_m: 30.0,
@@ -219,6 +317,7 @@ impl Default for FormulaParams {
             pet: PetParams {
                 distance_m: 1.0,
                 max_s: 10.0,
+                method: PetMethod::default(),
             },
             risk: RiskParams {
                 theta_s: 0.5,
@@ -283,12 +382,24 @@ impl FormulaParams {
         let mut tree = serde_json::to_value(self).expect("serialises");
         if let Value::Object(map) = &mut tree {
             map.entry("conflicts")
-                .or_insert_with(|| serde_json::to_value(&self.conflicts).expect("serialises"));
+                .or_insert_with(|| json(&self.conflicts));
             map.entry("encounters")
-                .or_insert_with(|| serde_json::to_value(&self.encounters).expect("serialises"));
+                .or_insert_with(|| json(&self.encounters));
             if let Some(Value::Object(i)) = map.get_mut("interactions") {
                 i.entry("per_instant")
                     .or_insert(Value::Bool(self.interactions.per_instant));
+            }
+            if let Some(Value::Object(t)) = map.get_mut("ttc") {
+                let ttc = &self.ttc;
+                t.entry("method").or_insert_with(|| json(&ttc.method));
+                t.entry("approaching_only")
+                    .or_insert(Value::Bool(ttc.approaching_only));
+                t.entry("closing_speed_min_mps")
+                    .or_insert_with(|| json(&ttc.closing_speed_min_mps));
+                t.entry("step_s").or_insert_with(|| json(&ttc.step_s));
+            }
+            if let Some(Value::Object(t)) = map.get_mut("pet") {
+                t.entry("method").or_insert_with(|| json(&self.pet.method));
             }
         }
         tree
@@ -337,6 +448,8 @@ impl FormulaParams {
                 "false" => Value::Bool(false),
                 other => return Err(bad(format!("{other:?} is not true or false"))),
             },
+            // A method name: serde checks it against the variants below.
+            Value::String(_) => Value::String(value.trim().to_owned()),
             Value::Array(old) => {
                 let items = value.split(',').map(parse).collect::<Result<Vec<_>, _>>()?;
                 if items.len() != old.len() {
@@ -370,6 +483,8 @@ impl FormulaParams {
             ("interactions.radius_m", self.interactions.radius_m),
             ("pet.distance_m", self.pet.distance_m),
             ("pet.max_s", self.pet.max_s),
+            ("ttc.closing_speed_min_mps", self.ttc.closing_speed_min_mps),
+            ("ttc.step_s", self.ttc.step_s),
             ("grid.cell_m", self.grid.cell_m),
             ("counts.interval_s", self.counts.interval_s),
             ("conflicts.ttc_max_s", self.conflicts.ttc_max_s),
@@ -425,6 +540,11 @@ impl FormulaParams {
         }
         Ok(())
     }
+}
+
+/// A value as JSON, for the tree of every settable key.
+fn json<T: Serialize>(v: &T) -> Value {
+    serde_json::to_value(v).expect("serialises")
 }
 
 fn flatten(prefix: &str, value: &Value, out: &mut Vec<(String, String)>) {
@@ -498,6 +618,43 @@ mod tests {
         q.set("encounters.gap_s", "2").unwrap();
         assert_ne!(q.sha256(), default.sha256());
         assert!(q.set("encounters.gap_s", "0").is_err());
+    }
+
+    #[test]
+    fn the_ttc_and_pet_methods_are_versioned_but_default_keeps_the_hash() {
+        let default = FormulaParams::default();
+        let json = default.canonical_json();
+        for key in [
+            "method",
+            "approaching_only",
+            "closing_speed_min_mps",
+            "step_s",
+        ] {
+            assert!(!json.contains(key), "{key} in {json}");
+        }
+        let keys: Vec<String> = default.entries().into_iter().map(|(k, _)| k).collect();
+        for key in [
+            "ttc.method",
+            "ttc.approaching_only",
+            "ttc.closing_speed_min_mps",
+            "ttc.step_s",
+            "pet.method",
+        ] {
+            assert!(keys.contains(&key.to_owned()), "{key}");
+        }
+        let mut p = default.clone();
+        p.set("ttc.method", "cv_discrete").unwrap();
+        p.set("ttc.step_s", "0.04170141784820684").unwrap();
+        p.set("ttc.approaching_only", "true").unwrap();
+        p.set("pet.method", "sampled_zone").unwrap();
+        assert_eq!(p.ttc.method, TtcMethod::CvDiscrete);
+        assert!(p.ttc.approaching_only);
+        assert_eq!(p.pet.method, PetMethod::SampledZone);
+        assert_ne!(p.sha256(), default.sha256());
+        assert_eq!(FormulaParams::from_json(&p.canonical_json()).unwrap(), p);
+        assert!(p.set("ttc.step_s", "0").is_err());
+        assert!(p.set("pet.method", "closest").is_err());
+        assert!(p.set("ttc.closing_speed_min_mps", "-1").is_err());
     }
 
     #[test]

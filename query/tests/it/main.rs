@@ -9,6 +9,7 @@ mod pruning;
 mod rederive;
 mod reference;
 mod scenarios;
+mod variants;
 
 use arrow::array::{Array, Float64Array, Int64Array, RecordBatch, StringArray};
 use crosswatch_schema::{

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 
 use crosswatch_query::pet::{Trajectory, observed_pet, observed_pet_brute_force};
-use crosswatch_schema::formula::PetParams;
+use crosswatch_schema::formula::{PetMethod, PetParams};
 use crosswatch_schema::{FormulaParams, GroundSample, ImportedTrack, RoadUserClass};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -127,6 +127,11 @@ fn pruned_pet_equals_brute_force_on_random_scenes() {
         let params = PetParams {
             distance_m: rng.random_range(0.5..3.0),
             max_s: rng.random_range(0.5..5.0),
+            method: if seed % 2 == 0 {
+                PetMethod::CrossingPoint
+            } else {
+                PetMethod::SampledZone
+            },
         };
         let fast = observed_pet(&trajs, &params, 1 + (seed as usize % 3));
         let slow = observed_pet_brute_force(&trajs, &params);

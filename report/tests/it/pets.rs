@@ -314,3 +314,83 @@ fn pets_pictures_and_export() {
         .unwrap();
     assert_eq!(written.len(), 9, "{written:?}");
 }
+
+/// Pairs of the PETS scene walking together, measured on the default version: within
+/// 2 m of each other for at least 5 s with a mean relative speed below 0.5 m/s.
+/// Their instants side by side (within 2 m, relative speed below 0.5 m/s) by pair.
+fn walking_together(session: &crosswatch_query::Session) -> BTreeMap<(i64, i64), Vec<i64>> {
+    let b = sql(
+        session,
+        "WITH p AS ( \
+           SELECT i.object_a, i.object_b, i.t_s, \
+                  sqrt((a.vx_mps - b.vx_mps) * (a.vx_mps - b.vx_mps) + (a.vy_mps - b.vy_mps) * (a.vy_mps - b.vy_mps)) AS rel_mps \
+           FROM interactions i \
+           JOIN speeds a ON a.object_id = i.object_a AND round(a.t_s * 1000.0) = round(i.t_s * 1000.0) \
+           JOIN speeds b ON b.object_id = i.object_b AND round(b.t_s * 1000.0) = round(i.t_s * 1000.0) \
+           WHERE i.site = 'pets2009' AND i.distance_m <= 2 AND a.vx_mps IS NOT NULL AND b.vx_mps IS NOT NULL), \
+         pairs AS (SELECT object_a, object_b FROM p GROUP BY object_a, object_b \
+                   HAVING max(t_s) - min(t_s) >= 5 AND avg(rel_mps) < 0.5) \
+         SELECT p.object_a, p.object_b, CAST(round(p.t_s * 1000.0) AS BIGINT) AS t_ms FROM p \
+         JOIN pairs ON p.object_a = pairs.object_a AND p.object_b = pairs.object_b \
+         WHERE p.rel_mps < 0.5",
+    );
+    let (a, bb, t) = (i64s(&b, "object_a"), i64s(&b, "object_b"), i64s(&b, "t_ms"));
+    let mut out: BTreeMap<(i64, i64), Vec<i64>> = BTreeMap::new();
+    for k in 0..a.len() {
+        out.entry((a[k].unwrap(), bb[k].unwrap()))
+            .or_default()
+            .push(t[k].unwrap());
+    }
+    out
+}
+
+/// The issue's observation, and its fix: by default the lowest-TTC table of the PETS
+/// summary lists pedestrians walking together (TTC 0 because they walk within the
+/// 1.5 m collision distance); with `ttc.approaching_only` it lists no instant of a
+/// pair walking together, and the pair that walks side by side all along is gone.
+#[test]
+fn approaching_only_ttc_keeps_pairs_walking_together_out_of_the_pets_lowest_ttc_table() {
+    let (_d, mut store) = store_with(&[("pets2009", pets_tracks())]);
+    let rt = rt();
+    rt.block_on(crosswatch_query::derive(
+        &mut store,
+        &FormulaParams::default(),
+        &mut |_| {},
+    ))
+    .unwrap();
+    let session = rt.block_on(crosswatch_query::open(&store, None)).unwrap();
+    let together = walking_together(&session);
+    assert!(together.len() >= 2, "{together:?}");
+    let all_along = *together
+        .iter()
+        .max_by_key(|(_, instants)| instants.len())
+        .unwrap()
+        .0;
+    let side_by_side = |e: &crosswatch_report::TtcEvent| {
+        together
+            .get(&(e.object_a, e.object_b))
+            .is_some_and(|t| t.contains(&((e.t_s * 1000.0).round() as i64)))
+    };
+    let default = rt.block_on(summary(&session, "pets2009", 60.0)).unwrap();
+    assert!(
+        default.lowest_ttc.iter().any(side_by_side),
+        "the default lists a pair walking together: {:?}",
+        default.lowest_ttc
+    );
+
+    let mut p = FormulaParams::default();
+    p.set("ttc.approaching_only", "true").unwrap();
+    rt.block_on(crosswatch_query::derive(&mut store, &p, &mut |_| {}))
+        .unwrap();
+    let session = rt.block_on(crosswatch_query::open(&store, None)).unwrap();
+    let approaching = rt.block_on(summary(&session, "pets2009", 60.0)).unwrap();
+    assert_eq!(approaching.lowest_ttc.len(), 5, "approaches remain");
+    for e in &approaching.lowest_ttc {
+        assert!(!side_by_side(e), "walking together: {e:?}");
+        assert_ne!((e.object_a, e.object_b), all_along, "{e:?}");
+        let closing = e.closing_mps.unwrap();
+        assert!(closing >= 0.5, "closing in: {e:?}");
+    }
+    let md = approaching.to_markdown();
+    assert!(md.contains("| closing (m/s) |"), "{md}");
+}
