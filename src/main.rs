@@ -95,6 +95,13 @@ enum Command {
     Export(ExportCommand),
     /// List the formula parameters (of the newest formula set, or the defaults).
     Formula,
+    /// List the runs in the log: what was imported or ingested, from where, with which
+    /// parameters and software, and whether it completed (the `runs` table).
+    Runs {
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = output::Format::Table)]
+        format: output::Format,
+    },
     /// Verify the store: the SQLite log, every Parquet file the log or a dataset
     /// manifest names (present, size, sha256), rows sealed twice, unwritten manifests.
     Check,
@@ -312,6 +319,25 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{k} = {v}");
             }
             Ok(())
+        }
+        Command::Runs { format } => {
+            let store = config.open()?;
+            let runs = store.catalogue_table("runs")?;
+            // A terminal table leaves out the long columns (hash, parameters, key).
+            let runs = match format {
+                output::Format::Table => {
+                    let shown = ["run_id", "kind", "site", "camera", "source_path", "objects"]
+                        .into_iter()
+                        .chain(["frames", "status", "software_version", "created_at"]);
+                    let schema = runs.schema();
+                    let columns: Vec<usize> = shown
+                        .map(|c| schema.index_of(c))
+                        .collect::<Result<_, _>>()?;
+                    runs.project(&columns)?
+                }
+                _ => runs,
+            };
+            output::print(&[runs], format)
         }
         Command::Check => check(&config),
         Command::Repair => repair(&config),

@@ -7,6 +7,8 @@
 //! | `positions` | view: every ground-plane position (per-camera runs of a fused run excluded: the fused run's points stand for them) |
 //! | `fused_camera_runs` | run_key of every per-camera run some fused run combines |
 //! | `formula_sets` | formula_version, params_sha256, params_json |
+//! | `runs` | one row per run: run_id, run_key, kind, site, camera, source, content hash, parameters, software version, created_at, objects, frames, status |
+//! | `calibrations` | one row per camera calibration version: calibration_id, site, camera, version, model_json, created_at |
 //! | `track_days` | one row per road user and UTC day: first and last instant, samples (the index partitioned derivation plans with) |
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
 //! | `VIEW` | the selected formula version (default: the newest derived) |
@@ -189,6 +191,11 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         "formula_sets",
         Arc::new(MemTable::try_new(schema, vec![vec![batch]])?),
     )?;
+    for table in crosswatch_store::CATALOGUE_TABLES {
+        let batch = store.catalogue_table(table)?;
+        let provider = MemTable::try_new(batch.schema(), vec![vec![batch]])?;
+        ctx.register_table(table, Arc::new(provider))?;
+    }
 
     // Derived views: the files the published partitions name (every formula
     // version, and the formula-independent `track_days`).

@@ -9,6 +9,7 @@
 
 mod baseline;
 mod calibrations;
+mod catalogue;
 mod check;
 pub mod dataset;
 pub mod derived;
@@ -27,6 +28,7 @@ use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 pub use baseline::raw_sqlite_insert_loop;
 pub use calibrations::CalibrationRecord;
+pub use catalogue::{CATALOGUE_TABLES, catalogue_schema};
 pub use check::{CheckReport, Problem, RepairReport};
 pub use dataset::{Dataset, DatasetManifest, ManifestFile};
 pub use derived::{

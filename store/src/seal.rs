@@ -85,7 +85,7 @@ const SPECS: [SealSpec; 2] = [
     },
 ];
 
-enum Column {
+pub(crate) enum Column {
     I64(Int64Builder),
     /// A nullable Int64.
     OptI64(Int64Builder),
@@ -96,7 +96,7 @@ enum Column {
 }
 
 impl Column {
-    fn new(field: &arrow::datatypes::Field) -> Result<Column> {
+    pub(crate) fn new(field: &arrow::datatypes::Field) -> Result<Column> {
         Ok(match field.data_type() {
             DataType::Int64 if field.is_nullable() => Column::OptI64(Int64Builder::new()),
             DataType::Int64 => Column::I64(Int64Builder::new()),
@@ -107,7 +107,7 @@ impl Column {
         })
     }
 
-    fn push(&mut self, row: &rusqlite::Row<'_>, i: usize) -> rusqlite::Result<()> {
+    pub(crate) fn push(&mut self, row: &rusqlite::Row<'_>, i: usize) -> rusqlite::Result<()> {
         match self {
             Column::I64(b) => b.append_value(row.get::<_, i64>(i)?),
             Column::OptI64(b) => b.append_option(row.get::<_, Option<i64>>(i)?),
@@ -118,7 +118,7 @@ impl Column {
         Ok(())
     }
 
-    fn finish(&mut self) -> ArrayRef {
+    pub(crate) fn finish(&mut self) -> ArrayRef {
         match self {
             Column::I64(b) | Column::OptI64(b) => Arc::new(b.finish()),
             Column::F64(b) => Arc::new(b.finish()),

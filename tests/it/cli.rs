@@ -470,3 +470,57 @@ fn absurd_times_are_refused_at_the_door_and_wedge_nothing() {
     import_pets(&store, "0");
     ok(&crosswatch(&store, &["check"]));
 }
+
+/// Runs are listed by `crosswatch runs` and queryable as the `runs` table: two
+/// imports of the PETS trajectories for two sites are two completed runs of 19
+/// objects, and positions join to their run.
+#[test]
+fn runs_are_listed_and_are_a_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let empty = ok(&crosswatch(&store, &["runs", "--format", "json"]));
+    assert_eq!(empty.trim(), "", "no runs yet");
+    import_pets(&store, "2009-03-31T12:00:00Z");
+    let csv = shared_data("pets2009/s2l1_world_gt.csv");
+    ok(&crosswatch(
+        &store,
+        &[
+            "import",
+            "trajectories",
+            csv.to_str().unwrap(),
+            "--site",
+            "elsewhere",
+            "--start",
+            "2009-04-01T12:00:00Z",
+        ],
+    ));
+    let out = ok(&crosswatch(&store, &["runs", "--format", "json"]));
+    let runs: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(runs.len(), 2, "{out}");
+    for (run, site) in runs.iter().zip(["pets2009", "elsewhere"]) {
+        assert_eq!(run["site"], site);
+        assert_eq!(run["kind"], "import_trajectories");
+        assert_eq!(run["objects"], 19);
+        assert_eq!(run["frames"], 0);
+        assert_eq!(run["status"], "completed");
+        assert!(
+            run["source_path"]
+                .as_str()
+                .unwrap()
+                .ends_with("s2l1_world_gt.csv")
+        );
+        assert_eq!(run["content_sha256"].as_str().unwrap().len(), 64);
+    }
+    let per_run = query_json(
+        &store,
+        "SELECT r.site, count(DISTINCT p.object_id) AS users FROM positions p \
+         JOIN runs r ON r.run_id = p.run_id GROUP BY r.site ORDER BY r.site",
+    );
+    assert_eq!(per_run.len(), 2, "{per_run:?}");
+    assert!(per_run.iter().all(|r| r["users"] == 19), "{per_run:?}");
+    let none = query_json(&store, "SELECT count(*) AS n FROM calibrations");
+    assert_eq!(none[0]["n"], 0);
+}

@@ -381,6 +381,38 @@ fn ingested_tracks_export_to_mot_and_map_to_walking_speeds() {
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let s = summary(&crosswatch(&store, &args));
     let run = s["run_id"].as_i64().unwrap().to_string();
+    // The run is listed with its frames, objects and outcome, and its calibration is
+    // a table a result can be joined to.
+    let runs = ok(&crosswatch(&store, &["runs", "--format", "json"]));
+    let runs: Vec<serde_json::Value> = runs
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    assert_eq!(runs[0]["run_id"], s["run_id"]);
+    assert_eq!(runs[0]["kind"], "ingest_video");
+    assert_eq!(runs[0]["frames"], 120);
+    assert_eq!(runs[0]["status"], "completed");
+    assert!(runs[0]["objects"].as_i64().unwrap() > 0);
+    assert!(
+        runs[0]["source_path"]
+            .as_str()
+            .unwrap()
+            .ends_with("vtest.avi")
+    );
+    let joined = query_json(
+        &store,
+        "SELECT c.camera, count(*) AS n FROM world_points w \
+         JOIN calibrations c ON c.calibration_id = w.calibration_id GROUP BY c.camera",
+    );
+    assert_eq!(joined.len(), 1, "{joined:?}");
+    assert_eq!(joined[0]["n"], s["world_points"]);
+    let table = ok(&crosswatch(&store, &["runs"]));
+    assert!(
+        table.contains("ingest_video") && table.contains("completed"),
+        "{table}"
+    );
+    assert!(!table.contains("params_json"), "{table}");
     let mot = dir.path().join("pred.txt");
     ok(&crosswatch(
         &store,
