@@ -39,6 +39,8 @@ cw report trajectories --site pets2009-s2l1 --over examples/pets2009/view001.tom
    --background "$DATA/video/vtest.avi" --out crosswatch-export/vtest_trajectories.png
 cw render --run "$RUN" --out crosswatch-export/vtest_annotated.avi --max-frames 200
 cw report summary --site pets2009 --interval 15m
+echo "== what the approaching-only variant changed (formula version 1 → 2)"
+cw report compare --from-version 1 --to-version 2 --site pets2009 --movers 5
 cw export parquet --out crosswatch-export
 cw check
 echo "== movements and screen-line counts through the scene's zones (examples/pets2009/site.toml)"

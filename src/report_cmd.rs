@@ -20,6 +20,33 @@ pub enum ReportCommand {
     Summary(SummaryArgs),
     /// A site file's zones and count lines over a camera frame as a PNG.
     Zones(ZonesArgs),
+    /// What changed between two formula versions: parameters, rows per view, counts
+    /// by level, conflicts by type, and the pairs whose TTC or PET moved most.
+    Compare(CompareArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    /// The earlier formula version.
+    #[arg(long)]
+    from_version: i64,
+    /// The later formula version.
+    #[arg(long)]
+    to_version: i64,
+    /// Only this site (default: every site).
+    #[arg(long)]
+    site: Option<String>,
+    /// How many pairs to list per metric.
+    #[arg(long, default_value_t = 10)]
+    movers: usize,
+    #[arg(long, value_enum, default_value_t = CompareFormat::Md)]
+    format: CompareFormat,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum CompareFormat {
+    Md,
+    Json,
 }
 
 #[derive(Args, Debug)]
@@ -330,6 +357,29 @@ pub fn run(config: &StoreConfig, cmd: &ReportCommand) -> Result<()> {
                 geometry.zones.len(),
                 geometry.count_lines.len()
             );
+        }
+        ReportCommand::Compare(a) => {
+            if let Some(site) = &a.site {
+                layout::validate_site_name(site)?;
+            }
+            let store = config.open()?;
+            let rt = crate::runtime()?;
+            let session = rt.block_on(crosswatch_query::open(&store, None))?;
+            let comparison = rt.block_on(crosswatch_report::compare(
+                &session,
+                &crosswatch_report::CompareOptions {
+                    from_version: a.from_version,
+                    to_version: a.to_version,
+                    site: a.site.clone(),
+                    movers: a.movers,
+                },
+            ))?;
+            match a.format {
+                CompareFormat::Md => print!("{}", comparison.to_markdown()),
+                CompareFormat::Json => {
+                    println!("{}", serde_json::to_string_pretty(&comparison.to_json())?)
+                }
+            }
         }
         ReportCommand::Summary(a) => {
             let (rt, s) = session(config, &a.common)?;

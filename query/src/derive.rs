@@ -711,7 +711,7 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
             let pet = spawn_pass(scope, "pet", || {
                 let t0 = Instant::now();
                 let trajs = s.trajectories();
-                let events = observed_pet(&trajs, &params.pet, threads);
+                let events = observed_pet(&trajs, &params.pet, &params.footprint, threads);
                 let owned_events: Vec<PetEvent> = events
                     .iter()
                     .filter(|e| owned.contains_s(e.t_a_s.min(e.t_b_s)))

@@ -32,6 +32,99 @@ pub fn ttc_constant_velocity_s(
     (tau <= horizon_s).then_some(tau.max(0.0))
 }
 
+/// A road user's footprint: a rectangle centred on its position, its length along
+/// `heading` (a unit vector).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Footprint {
+    pub centre: [f64; 2],
+    pub heading: [f64; 2],
+    pub half_length_m: f64,
+    pub half_width_m: f64,
+}
+
+impl Footprint {
+    /// The footprint of a user at `centre` heading along `direction` (any length; a
+    /// zero vector, a user standing still, heads along +x).
+    pub fn new(centre: [f64; 2], direction: [f64; 2], (length_m, width_m): (f64, f64)) -> Self {
+        let norm = direction[0].hypot(direction[1]);
+        let heading = if norm > 1e-9 {
+            [direction[0] / norm, direction[1] / norm]
+        } else {
+            [1.0, 0.0]
+        };
+        Footprint {
+            centre,
+            heading,
+            half_length_m: 0.5 * length_m,
+            half_width_m: 0.5 * width_m,
+        }
+    }
+
+    /// The rectangle's half extent along the unit vector `n`.
+    fn extent_along(&self, n: [f64; 2]) -> f64 {
+        let along = (self.heading[0] * n[0] + self.heading[1] * n[1]).abs();
+        let across = (-self.heading[1] * n[0] + self.heading[0] * n[1]).abs();
+        self.half_length_m * along + self.half_width_m * across
+    }
+
+    /// The radius of the circle around the centre that holds the rectangle.
+    pub fn reach_m(&self) -> f64 {
+        self.half_length_m.hypot(self.half_width_m)
+    }
+}
+
+/// The times τ at which footprints `a` and `b`, translated at velocities `va` and `vb`,
+/// overlap (touching counts), as an interval within [0, `horizon_s`]: separating
+/// axes, which for two rectangles are their four edge normals. Along each axis n the
+/// projections overlap while |(c_b − c_a)·n + ((v_b − v_a)·n)·τ| ≤ r_a(n) + r_b(n),
+/// an interval of τ; the footprints overlap on the intersection of the four.
+fn footprint_overlap_s(
+    a: &Footprint,
+    va: [f64; 2],
+    b: &Footprint,
+    vb: [f64; 2],
+    horizon_s: f64,
+) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (0.0f64, horizon_s);
+    let normal = |h: [f64; 2]| [-h[1], h[0]];
+    for n in [a.heading, normal(a.heading), b.heading, normal(b.heading)] {
+        let d = (b.centre[0] - a.centre[0]) * n[0] + (b.centre[1] - a.centre[1]) * n[1];
+        let s = (vb[0] - va[0]) * n[0] + (vb[1] - va[1]) * n[1];
+        let r = a.extent_along(n) + b.extent_along(n);
+        if s.abs() <= 1e-12 {
+            if d.abs() > r {
+                return None;
+            }
+            continue;
+        }
+        let (t1, t2) = ((-r - d) / s, (r - d) / s);
+        lo = lo.max(t1.min(t2));
+        hi = hi.min(t1.max(t2));
+        if lo > hi {
+            return None;
+        }
+    }
+    Some((lo, hi))
+}
+
+/// Footprint TTC (SSAM's rectangles, exactly): the first τ in [0, `horizon_s`] at
+/// which the two footprints, moving at constant velocity, touch; 0 when they overlap
+/// now, None when they do not meet within the horizon.
+pub fn ttc_footprint_s(
+    a: &Footprint,
+    va: [f64; 2],
+    b: &Footprint,
+    vb: [f64; 2],
+    horizon_s: f64,
+) -> Option<f64> {
+    footprint_overlap_s(a, va, b, vb, horizon_s).map(|(lo, _)| lo)
+}
+
+/// Whether two footprints overlap (touching counts).
+pub fn footprints_overlap(a: &Footprint, b: &Footprint) -> bool {
+    footprint_overlap_s(a, [0.0, 0.0], b, [0.0, 0.0], 0.0).is_some()
+}
+
 /// How the pairs' TTC is computed, resolved once from the formula set's `ttc`
 /// section (docs/validation.md): the method, and whether only approaching pairs
 /// get one.
@@ -44,6 +137,15 @@ pub struct TtcRule {
     pub step_s: f64,
     /// With `ttc.approaching_only`: the slowest closing speed that counts.
     pub closing_speed_min_mps: Option<f64>,
+}
+
+/// One user of a pair as the TTC rule takes it: position, velocity, and footprint
+/// extents (length, width; used by [`TtcMethod::Footprint`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mover {
+    pub position_m: [f64; 2],
+    pub velocity_mps: [f64; 2],
+    pub extent_m: (f64, f64),
 }
 
 impl TtcRule {
@@ -60,7 +162,13 @@ impl TtcRule {
     /// The TTC of users at `a` and `b` moving at `va` and `vb` (m, m/s), by the rule's
     /// method; None when they are not predicted to collide within the horizon, or,
     /// with approaching-only, when they are not closing in at the minimum speed.
-    pub fn ttc_s(&self, a: [f64; 2], va: [f64; 2], b: [f64; 2], vb: [f64; 2]) -> Option<f64> {
+    pub fn ttc_s(&self, ua: &Mover, ub: &Mover) -> Option<f64> {
+        let (a, va, b, vb) = (
+            ua.position_m,
+            ua.velocity_mps,
+            ub.position_m,
+            ub.velocity_mps,
+        );
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let (dvx, dvy) = (vb[0] - va[0], vb[1] - va[1]);
         if let Some(min_mps) = self.closing_speed_min_mps {
@@ -74,6 +182,11 @@ impl TtcRule {
             TtcMethod::CvExact => ttc_constant_velocity_s(dx, dy, dvx, dvy, d, h),
             TtcMethod::CvDiscrete => ttc_discrete_s(dx, dy, dvx, dvy, d, self.step_s, h),
             TtcMethod::CrossingPoint => ttc_crossing_point_s(a, va, b, vb, d, h),
+            TtcMethod::Footprint => {
+                let fa = Footprint::new(a, va, ua.extent_m);
+                let fb = Footprint::new(b, vb, ub.extent_m);
+                ttc_footprint_s(&fa, va, &fb, vb, h)
+            }
         }
     }
 }
@@ -366,19 +479,56 @@ mod tests {
             TtcRule::new(&p)
         };
         // 1 m apart, b drifting towards a at 0.3 m/s: within 1.5 m, TTC 0 by default.
-        let drift = ([0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, -0.3]);
-        assert_eq!(
-            rule(false).ttc_s(drift.0, drift.1, drift.2, drift.3),
-            Some(0.0)
-        );
-        assert_eq!(rule(true).ttc_s(drift.0, drift.1, drift.2, drift.3), None);
+        let user = |p: [f64; 2], v: [f64; 2]| Mover {
+            position_m: p,
+            velocity_mps: v,
+            extent_m: (0.5, 0.5),
+        };
+        let drift = (user([0.0, 0.0], [1.0, 0.0]), user([0.0, 1.0], [1.0, -0.3]));
+        assert_eq!(rule(false).ttc_s(&drift.0, &drift.1), Some(0.0));
+        assert_eq!(rule(true).ttc_s(&drift.0, &drift.1), None);
         assert!((closing_speed_mps(0.0, 1.0, 0.0, -0.3) - 0.3).abs() < 1e-12);
         // Closing at 1 m/s from 5 m: (5 − 1.5) / 1 s either way.
-        let head_on = ([0.0, 0.0], [0.0, 0.0], [5.0, 0.0], [-1.0, 0.0]);
+        let head_on = (user([0.0, 0.0], [0.0, 0.0]), user([5.0, 0.0], [-1.0, 0.0]));
         for r in [rule(false), rule(true)] {
-            let ttc = r.ttc_s(head_on.0, head_on.1, head_on.2, head_on.3).unwrap();
+            let ttc = r.ttc_s(&head_on.0, &head_on.1).unwrap();
             assert!((ttc - 3.5).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn footprint_ttc_of_rectangles() {
+        let car = |c: [f64; 2], h: [f64; 2]| Footprint::new(c, h, (4.0, 2.0));
+        // Rear-end: a car 10 m behind another (centres), closing at 5 m/s: the
+        // bumpers (2 m from each centre) meet after (10 − 4) / 5 = 1.2 s.
+        let (a, b) = (car([0.0, 0.0], [1.0, 0.0]), car([10.0, 0.0], [1.0, 0.0]));
+        let ttc = ttc_footprint_s(&a, [15.0, 0.0], &b, [10.0, 0.0], 10.0).unwrap();
+        assert!((ttc - 1.2).abs() < 1e-12, "{ttc}");
+        // Side by side 2.5 m apart in adjacent lanes, same speed: never (a point
+        // model with a 3 m collision distance would say 0).
+        let c = car([0.0, 2.5], [1.0, 0.0]);
+        assert_eq!(
+            ttc_footprint_s(&a, [10.0, 0.0], &c, [10.0, 0.0], 10.0),
+            None
+        );
+        // Crossing: b heading north from (10, −10) at 10 m/s, a east from (0, 0) at
+        // 10 m/s: b's front (y + 2) reaches a's side (y = −1) at (10 − 3) / 10 = 0.7 s,
+        // when a's front is at 7 + 2 = 9 m and b's left side at x = 9: they touch.
+        let d = car([10.0, -10.0], [0.0, 1.0]);
+        let ttc = ttc_footprint_s(&a, [10.0, 0.0], &d, [0.0, 10.0], 10.0).unwrap();
+        assert!((ttc - 0.7).abs() < 1e-12, "{ttc}");
+        // At rest side by side: never; overlapping, or touching at a corner: 0.
+        assert_eq!(ttc_footprint_s(&a, [0.0; 2], &c, [0.0; 2], 10.0), None);
+        assert!(footprints_overlap(&a, &car([3.9, 0.0], [1.0, 0.0])));
+        assert!(!footprints_overlap(&a, &car([4.1, 0.0], [1.0, 0.0])));
+        let diagonal = Footprint::new([2.0 + 2.0f64.sqrt() - 1e-9, 0.0], [1.0, 1.0], (2.0, 2.0));
+        assert!(footprints_overlap(&a, &diagonal));
+        let apart = Footprint::new([2.0 + 2.0f64.sqrt() + 1e-6, 0.0], [1.0, 1.0], (2.0, 2.0));
+        assert!(!footprints_overlap(&a, &apart));
+        assert_eq!(
+            ttc_footprint_s(&a, [0.0; 2], &diagonal, [0.0; 2], 10.0),
+            Some(0.0)
+        );
     }
 
     #[test]

@@ -12,6 +12,10 @@
 //!   |t_a − t_b| over the pairs of samples, one of each user, within
 //!   `pet.distance_m` of each other; ties in time are broken by the smaller
 //!   distance. Users within the distance at the same instant have PET 0.
+//! - `footprint` (TI's `computePET` with bounding polygons, SSAM's rectangles): as
+//!   the sampled zone, over the pairs of samples whose footprints overlap: each user
+//!   a rectangle of its class's `footprint.length_m` × `footprint.width_m`, centred
+//!   on the sample and heading towards the next sample.
 //!
 //! Either way the time gap must be within `pet.max_s`, and only portions of the
 //! paths within `pet.max_s` of each other in time are compared.
@@ -25,9 +29,10 @@
 use rustc_hash::FxHashMap;
 use smallvec::SmallVec;
 
-use crosswatch_schema::formula::{PetMethod, PetParams};
+use crosswatch_schema::RoadUserClass;
+use crosswatch_schema::formula::{FootprintParams, PetMethod, PetParams};
 
-use crate::kinematics::{closest_points_of_segments, floor_i64};
+use crate::kinematics::{Footprint, closest_points_of_segments, floor_i64, footprints_overlap};
 
 /// One user's samples in time order.
 #[derive(Debug, Clone, PartialEq)]
@@ -148,6 +153,60 @@ fn boxes_may_encroach(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2]), distance
     gap(0).max(gap(1)) <= distance_m + 1e-6
 }
 
+/// What the search compares with: the parameters, how near two segments must come
+/// to be compared, and for the footprint method each trajectory's extents.
+struct Rule<'a> {
+    params: &'a PetParams,
+    /// `pet.distance_m`; for footprints, twice the largest footprint's reach (two
+    /// footprints further apart cannot overlap).
+    reach_m: f64,
+    /// (length, width) of each trajectory's footprint.
+    extent_m: Vec<(f64, f64)>,
+}
+
+impl<'a> Rule<'a> {
+    fn new(trajs: &[Trajectory], params: &'a PetParams, footprint: &FootprintParams) -> Self {
+        let extent_m: Vec<(f64, f64)> = trajs
+            .iter()
+            .map(|t| {
+                // A class the derivation does not know is refused by the risk pass;
+                // here it is given a car's footprint.
+                let class = t.class.parse().unwrap_or(RoadUserClass::Vehicle);
+                (
+                    *footprint.length_m.get(class),
+                    *footprint.width_m.get(class),
+                )
+            })
+            .collect();
+        let reach_m = match params.method {
+            PetMethod::Footprint => {
+                2.0 * extent_m
+                    .iter()
+                    .map(|&(l, w)| 0.5 * l.hypot(w))
+                    .fold(0.0, f64::max)
+            }
+            _ => params.distance_m,
+        };
+        Rule {
+            params,
+            reach_m,
+            extent_m,
+        }
+    }
+}
+
+/// The heading of trajectory `tr` at sample i: towards the next sample (from the
+/// previous one at the last); +x for a user that does not move.
+fn heading_at(tr: &Trajectory, i: usize) -> [f64; 2] {
+    let n = tr.t_s.len();
+    let (from, to) = if i + 1 < n {
+        (i, i + 1)
+    } else {
+        (i.saturating_sub(1), i)
+    };
+    [tr.x_m[to] - tr.x_m[from], tr.y_m[to] - tr.y_m[from]]
+}
+
 /// Compares one segment pair and keeps it if it is the pair's best so far.
 /// `site[k]` is trajectory k's site, interned. Callers skip pairs whose boxes are
 /// too far apart first ([`boxes_may_encroach`]).
@@ -156,9 +215,10 @@ fn consider(
     site: &[u32],
     s1: &Segment,
     s2: &Segment,
-    params: &PetParams,
+    rule: &Rule<'_>,
     best: &mut BestMap,
 ) {
+    let params = rule.params;
     let (ta, tb) = (&trajs[s1.traj], &trajs[s2.traj]);
     if s1.traj == s2.traj || site[s1.traj] != site[s2.traj] || ta.object_id == tb.object_id {
         return;
@@ -172,8 +232,8 @@ fn consider(
     let (p1, q1, a0, a1) = endpoints(ta, s1.i);
     let (p2, q2, b0, b1) = endpoints(tb, s2.i);
     let (d, s, u) = closest_points_of_segments(p1, q1, p2, q2);
-    if d > params.distance_m {
-        return; // no point of either segment is within the distance, nor a sample
+    if d > rule.reach_m {
+        return; // no point of either segment is within reach, nor a sample
     }
     match params.method {
         PetMethod::CrossingPoint => {
@@ -202,6 +262,35 @@ fn consider(
                             d,
                             (t_a, point_a),
                             (t_b, point_b),
+                        );
+                    }
+                }
+            }
+        }
+        PetMethod::Footprint => {
+            let n = |tr: &Trajectory| tr.t_s.len() - 1;
+            let samples = |tr: &Trajectory, i: usize| [i, (i + 1).min(n(tr))];
+            for ia in samples(ta, s1.i) {
+                let fa = Footprint::new(
+                    [ta.x_m[ia], ta.y_m[ia]],
+                    heading_at(ta, ia),
+                    rule.extent_m[s1.traj],
+                );
+                for ib in samples(tb, s2.i) {
+                    let fb = Footprint::new(
+                        [tb.x_m[ib], tb.y_m[ib]],
+                        heading_at(tb, ib),
+                        rule.extent_m[s2.traj],
+                    );
+                    if footprints_overlap(&fa, &fb) {
+                        let d = (fa.centre[0] - fb.centre[0]).hypot(fa.centre[1] - fb.centre[1]);
+                        offer(
+                            params,
+                            best,
+                            (s1.traj, s2.traj),
+                            d,
+                            (ta.t_s[ia], fa.centre),
+                            (tb.t_s[ib], fb.centre),
                         );
                     }
                 }
@@ -239,8 +328,8 @@ type BestMap = FxHashMap<(usize, usize), Best>;
 
 /// Keeps `candidate` when it is better than the pair's best by the method's order:
 /// for the crossing point closer (beyond 1 nm), or as close with a smaller time
-/// gap; for the sampled zone a smaller time gap (beyond 1 ns), or as small a gap
-/// and closer.
+/// gap; for the sampled zone and footprints a smaller time gap (beyond 1 ns), or as
+/// small a gap and closer.
 fn keep_better(method: PetMethod, best: &mut BestMap, key: (usize, usize), candidate: Best) {
     const TIE_M: f64 = 1e-9;
     const TIE_S: f64 = 1e-9;
@@ -252,7 +341,7 @@ fn keep_better(method: PetMethod, best: &mut BestMap, key: (usize, usize), candi
                     candidate.distance_m < b.distance_m - TIE_M
                         || (tie && candidate.gap_s < b.gap_s)
                 }
-                PetMethod::SampledZone => {
+                PetMethod::SampledZone | PetMethod::Footprint => {
                     let tie = (candidate.gap_s - b.gap_s).abs() <= TIE_S;
                     candidate.gap_s < b.gap_s - TIE_S
                         || (tie && candidate.distance_m < b.distance_m)
@@ -339,11 +428,17 @@ fn start_time_bounds(segs: &[Segment], threads: usize) -> Vec<f64> {
 /// The threads' bests per pair are merged by the same rule. The result does not
 /// depend on `threads` except, in an exact tie of distance and gap, on which of
 /// two equal encroachments is reported.
-pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) -> Vec<PetEvent> {
+pub fn observed_pet(
+    trajs: &[Trajectory],
+    params: &PetParams,
+    footprint: &FootprintParams,
+    threads: usize,
+) -> Vec<PetEvent> {
     let segs = segments(trajs);
     let site = site_ids(trajs);
-    let cell_m = (2.0 * params.distance_m).max(1.0);
-    let half = 0.5 * params.distance_m;
+    let rule = Rule::new(trajs, params, footprint);
+    let cell_m = (2.0 * rule.reach_m).max(1.0);
+    let half = 0.5 * rule.reach_m;
     let threads = threads.max(1);
     let bounds = start_time_bounds(&segs, threads);
     // The latest start a partner of a thread's segments can have.
@@ -398,7 +493,7 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
                             own = Some(n);
                             continue;
                         }
-                        if !boxes_may_encroach((run.lo, run.hi), (lo, hi), params.distance_m) {
+                        if !boxes_may_encroach((run.lo, run.hi), (lo, hi), rule.reach_m) {
                             continue;
                         }
                         // A trajectory's segments end in time order: those that
@@ -409,8 +504,8 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
                         for e in run.first..=run.last {
                             let earlier = &segs[e as usize];
                             let earlier_box = segment_box(trajs, earlier);
-                            if boxes_may_encroach(earlier_box, (lo, hi), params.distance_m) {
-                                consider(trajs, &site, earlier, seg, params, &mut best);
+                            if boxes_may_encroach(earlier_box, (lo, hi), rule.reach_m) {
+                                consider(trajs, &site, earlier, seg, &rule, &mut best);
                             }
                         }
                     }
@@ -469,18 +564,19 @@ pub fn observed_pet(trajs: &[Trajectory], params: &PetParams, threads: usize) ->
 }
 
 /// The same result by comparing every segment pair: the reference for tests.
-pub fn observed_pet_brute_force(trajs: &[Trajectory], params: &PetParams) -> Vec<PetEvent> {
+pub fn observed_pet_brute_force(
+    trajs: &[Trajectory],
+    params: &PetParams,
+    footprint: &FootprintParams,
+) -> Vec<PetEvent> {
     let segs = segments(trajs);
     let site = site_ids(trajs);
+    let rule = Rule::new(trajs, params, footprint);
     let mut best = BestMap::default();
     for (n, si) in segs.iter().enumerate() {
         for sj in &segs[n + 1..] {
-            if boxes_may_encroach(
-                segment_box(trajs, si),
-                segment_box(trajs, sj),
-                params.distance_m,
-            ) {
-                consider(trajs, &site, si, sj, params, &mut best);
+            if boxes_may_encroach(segment_box(trajs, si), segment_box(trajs, sj), rule.reach_m) {
+                consider(trajs, &site, si, sj, &rule, &mut best);
             }
         }
     }

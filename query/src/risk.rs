@@ -112,7 +112,8 @@ struct Constants {
     ttc: kinematics::TtcRule,
     horizon_s: f64,
     theta: [f64; 5],
-    /// Per interned class: weight, levels, is pedestrian.
+    /// Per interned class: footprint (length, width), weight, levels, is pedestrian.
+    extent_m: Vec<(f64, f64)>,
     weight: Vec<f64>,
     levels: Vec<[f64; 3]>,
     pedestrian: Vec<bool>,
@@ -140,6 +141,10 @@ impl Constants {
             ttc: kinematics::TtcRule::new(&p.ttc),
             horizon_s: p.ttc.horizon_s,
             theta: [r.theta_s, r.theta_d, r.theta_w, r.theta_tau, r.theta_p],
+            extent_m: classes
+                .iter()
+                .map(|&c| (*p.footprint.length_m.get(c), *p.footprint.width_m.get(c)))
+                .collect(),
             weight: classes.iter().map(|&c| *r.weight.get(c)).collect(),
             levels: classes.iter().map(|&c| *r.levels.get(c)).collect(),
             pedestrian: classes
@@ -526,8 +531,18 @@ fn interaction(
     let (avx, avy, bvx, bvy) = (s.vx_mps[a], s.vy_mps[a], s.vx_mps[b], s.vy_mps[b]);
     let (ttc, ta, tb) = if velocities {
         (
-            c.ttc
-                .ttc_s([ax, ay], [avx, avy], [s.x_m[b], s.y_m[b]], [bvx, bvy]),
+            c.ttc.ttc_s(
+                &kinematics::Mover {
+                    position_m: [ax, ay],
+                    velocity_mps: [avx, avy],
+                    extent_m: c.extent_m[s.class[a] as usize],
+                },
+                &kinematics::Mover {
+                    position_m: [s.x_m[b], s.y_m[b]],
+                    velocity_mps: [bvx, bvy],
+                    extent_m: c.extent_m[s.class[b] as usize],
+                },
+            ),
             kinematics::time_to_crossing_with_speeds_s(
                 [ax, ay],
                 [avx, avy],

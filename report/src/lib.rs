@@ -7,8 +7,9 @@
 //! | counts, dominant class, speed percentiles, risk levels, critical events (Markdown, CSV, JSON) | [`summary`] |
 //! | occupancy cells as GeoJSON polygons (site metres or WGS84) | [`geojson`] |
 //! | a site's zones and count lines over a camera frame (PNG) | [`zones_png`] |
+//! | what changed between two formula versions (Markdown, JSON) | [`compare`] |
 //!
-//! Every function reads the session's selected formula version (`Session::formula_version`)
+//! Every function but [`compare`] reads the session's selected formula version (`Session::formula_version`)
 //! and `positions`; none writes the store. Top-down pictures have +y up and x to the
 //! right, metre axes, Hershey-font labels. Over a camera frame, ground points are
 //! projected through the inverse of an image → metres homography
@@ -18,6 +19,7 @@
 
 mod canvas;
 mod colour;
+mod compare;
 mod data;
 mod error;
 mod geo;
@@ -33,6 +35,9 @@ use serde::Serialize;
 
 pub use canvas::{Background, CameraView, ColourBar, Projection, TopDown, first_video_frame};
 pub use colour::{ColourMap, class_bgr, class_rgb};
+pub use compare::{
+    ChangedParameter, CompareOptions, Comparison, CountChange, Mover, Movers, compare,
+};
 pub use data::utc;
 pub use error::{ReportError, Result};
 pub use geo::{GeoReference, WGS84_A_M, WGS84_E2, geojson};

@@ -29,6 +29,10 @@ pub struct FormulaParams {
     /// from the canonical JSON while default, as `conflicts`).
     #[serde(default, skip_serializing_if = "EncounterParams::is_default")]
     pub encounters: EncounterParams,
+    /// Road users' footprints for the footprint TTC and PET (added later, omitted
+    /// from the canonical JSON while default, as `conflicts`).
+    #[serde(default, skip_serializing_if = "FootprintParams::is_default")]
+    pub footprint: FootprintParams,
     /// sha256 of the site geometry's canonical JSON the site views were derived
     /// with ([`crate::SiteGeometry::sha256`]); a changed polygon is a new formula
     /// version. None: no site geometry (no movement / conflict views).
@@ -74,6 +78,41 @@ impl Default for ConflictParams {
 impl ConflictParams {
     pub fn is_default(&self) -> bool {
         *self == ConflictParams::default()
+    }
+}
+
+/// A road user's footprint: a rectangle of the class's length (along the heading)
+/// and width, centred on its position, as SSAM represents vehicles. The defaults are
+/// typical extents: a pedestrian's body ellipse, a bicycle, a passenger car, a bus.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FootprintParams {
+    pub length_m: PerClass<f64>,
+    pub width_m: PerClass<f64>,
+}
+
+impl Default for FootprintParams {
+    fn default() -> Self {
+        FootprintParams {
+            length_m: PerClass {
+                pedestrian: 0.5,
+                cyclist: 1.8,
+                vehicle: 4.5,
+                heavy_vehicle: 12.0,
+            },
+            width_m: PerClass {
+                pedestrian: 0.5,
+                cyclist: 0.6,
+                vehicle: 1.8,
+                heavy_vehicle: 2.5,
+            },
+        }
+    }
+}
+
+impl FootprintParams {
+    pub fn is_default(&self) -> bool {
+        *self == FootprintParams::default()
     }
 }
 
@@ -137,6 +176,10 @@ pub enum TtcMethod {
     /// of the two occupancy intervals, none when they do not overlap (TI's
     /// `CVDirectPredictionParameters`).
     CrossingPoint,
+    /// The users' footprints (`footprint.*`, heading along the velocity) moving at
+    /// constant velocity: the first time the two rectangles touch; 0 when they do
+    /// (SSAM's rectangle-based TTC, computed exactly rather than in 0.1 s steps).
+    Footprint,
 }
 
 impl TtcMethod {
@@ -234,6 +277,10 @@ pub enum PetMethod {
     /// each other: the `distance_m` disc around each sample is the conflict zone
     /// (Traffic Intelligence's `computePET`).
     SampledZone,
+    /// The smallest |t_a − t_b| over pairs of samples whose footprints overlap
+    /// (`footprint.*`, heading along the path): the rectangles are the conflict zone
+    /// (TI's `computePET` with bounding polygons; SSAM's rectangle-based PET).
+    Footprint,
 }
 
 impl PetMethod {
@@ -342,6 +389,7 @@ impl Default for FormulaParams {
             counts: CountParams { interval_s: 900.0 },
             conflicts: ConflictParams::default(),
             encounters: EncounterParams::default(),
+            footprint: FootprintParams::default(),
             site_geometry_sha256: None,
         }
     }
@@ -385,6 +433,8 @@ impl FormulaParams {
                 .or_insert_with(|| json(&self.conflicts));
             map.entry("encounters")
                 .or_insert_with(|| json(&self.encounters));
+            map.entry("footprint")
+                .or_insert_with(|| json(&self.footprint));
             if let Some(Value::Object(i)) = map.get_mut("interactions") {
                 i.entry("per_instant")
                     .or_insert(Value::Bool(self.interactions.per_instant));
@@ -530,6 +580,17 @@ impl FormulaParams {
                     reason: format!("must be finite and not 5 (d divides by |5 − ω|), got {w}"),
                 });
             }
+            for (key, v) in [
+                ("length_m", *self.footprint.length_m.get(class)),
+                ("width_m", *self.footprint.width_m.get(class)),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(SchemaError::BadParameter {
+                        key: format!("footprint.{key}.{class}"),
+                        reason: format!("must be a positive number, got {v}"),
+                    });
+                }
+            }
             let l = self.risk.levels.get(class);
             if !(l.iter().all(|v| v.is_finite()) && l[0] < l[1] && l[1] < l[2]) {
                 return Err(SchemaError::BadParameter {
@@ -567,6 +628,7 @@ fn flatten(prefix: &str, value: &Value, out: &mut Vec<(String, String)>) {
                 .collect::<Vec<_>>()
                 .join(","),
         )),
+        Value::String(text) => out.push((prefix.to_owned(), text.clone())),
         other => out.push((prefix.to_owned(), other.to_string())),
     }
 }

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 
 use crosswatch_query::pet::{Trajectory, observed_pet, observed_pet_brute_force};
-use crosswatch_schema::formula::{PetMethod, PetParams};
+use crosswatch_schema::formula::{FootprintParams, PetMethod, PetParams};
 use crosswatch_schema::{FormulaParams, GroundSample, ImportedTrack, RoadUserClass};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -127,14 +127,15 @@ fn pruned_pet_equals_brute_force_on_random_scenes() {
         let params = PetParams {
             distance_m: rng.random_range(0.5..3.0),
             max_s: rng.random_range(0.5..5.0),
-            method: if seed % 2 == 0 {
-                PetMethod::CrossingPoint
-            } else {
-                PetMethod::SampledZone
-            },
+            method: [
+                PetMethod::CrossingPoint,
+                PetMethod::SampledZone,
+                PetMethod::Footprint,
+            ][seed as usize % 3],
         };
-        let fast = observed_pet(&trajs, &params, 1 + (seed as usize % 3));
-        let slow = observed_pet_brute_force(&trajs, &params);
+        let footprint = FootprintParams::default();
+        let fast = observed_pet(&trajs, &params, &footprint, 1 + (seed as usize / 3) % 3);
+        let slow = observed_pet_brute_force(&trajs, &params, &footprint);
         let key = |e: &crosswatch_query::pet::PetEvent| (e.site.clone(), e.object_a, e.object_b);
         assert_eq!(
             fast.iter().map(key).collect::<Vec<_>>(),
@@ -146,7 +147,13 @@ fn pruned_pet_equals_brute_force_on_random_scenes() {
                 close(f.pet_s, s.pet_s, 1e-9) && close(f.min_distance_m, s.min_distance_m, 1e-9),
                 "seed {seed}: {f:?} vs {s:?}"
             );
-            assert!(f.min_distance_m <= params.distance_m && f.pet_s <= params.max_s);
+            // Footprints overlap only with their centres within the two reaches
+            // (at most two buses' half diagonals).
+            let within_m = match params.method {
+                PetMethod::Footprint => 12.0f64.hypot(2.5),
+                _ => params.distance_m,
+            };
+            assert!(f.min_distance_m <= within_m && f.pet_s <= params.max_s);
         }
         if seed == 0 {
             assert!(!slow.is_empty(), "the scenes have encroachments");

@@ -181,6 +181,10 @@ fn sampled_zone_pet_equals_the_definition_on_random_scenes() {
 /// - `crossing_point`: both occupy X = (0, 0) for ±0.75 m, the car during
 ///   r ± 0.075 s and the pedestrian during r ± 0.5 s: the centre of the overlap is r.
 ///
+/// - `footprint`: the car's 4.5 × 1.8 m rectangle and the pedestrian's 0.5 × 0.5 m
+///   meet when the car's front is 0.25 m from the pedestrian's centre line,
+///   r − 0.25 s (the pedestrian's 0.9 + 0.25 m across the road takes longer).
+///
 /// Within 1.5 m (the last instants) TTC is 0, or one step for `cv_discrete`.
 #[test]
 fn each_ttc_method_on_a_collision_course() {
@@ -195,6 +199,7 @@ fn each_ttc_method_on_a_collision_course() {
         TtcMethod::CvExact,
         TtcMethod::CvDiscrete,
         TtcMethod::CrossingPoint,
+        TtcMethod::Footprint,
     ] {
         let mut p = FormulaParams::default();
         p.ttc.method = method;
@@ -216,6 +221,7 @@ fn each_ttc_method_on_a_collision_course() {
                 }
                 TtcMethod::CrossingPoint if within => 0.0,
                 TtcMethod::CrossingPoint => r,
+                TtcMethod::Footprint => (r - 0.25).max(0.0),
             };
             assert!(
                 close(ttc, expected, 1e-9),
@@ -294,4 +300,61 @@ fn a_method_is_a_formula_version_and_a_wrong_name_is_refused() {
         TtcMethod::CvExact,
         "a refused set changes nothing"
     );
+}
+
+/// Car following (footprint TTC, SSAM's rectangles): a car (object 2) 20 m behind
+/// another (1), both east, at 12 and 10 m/s. The centres' gap is g = 20 − 2t, so the
+/// point TTC is (g − 1.5) / 2 and the footprint TTC, bumper to bumper with 4.5 m
+/// cars, (g − 4.5) / 2, at every instant with a velocity.
+#[test]
+fn footprint_ttc_of_car_following_is_bumper_to_bumper() {
+    let tracks = [
+        line("lead", Vehicle, (20.0, 0.0), (10.0, 0.0), 0.0, 5.0, 10.0),
+        line("follower", Vehicle, (0.0, 0.0), (12.0, 0.0), 0.0, 5.0, 10.0),
+    ];
+    let (_d, mut store) = store_with(&tracks);
+    for (method, length_m) in [(TtcMethod::CvExact, 1.5), (TtcMethod::Footprint, 4.5)] {
+        let mut p = FormulaParams::default();
+        p.ttc.method = method;
+        derive(&mut store, &p);
+        let b = query(
+            &store,
+            "SELECT t_s, ttc_s FROM interactions WHERE speed_a_mps IS NOT NULL ORDER BY t_s",
+        );
+        let (t, ttc) = (f64s(&b, "t_s"), f64s(&b, "ttc_s"));
+        assert_eq!(t.len(), 50, "{method:?}");
+        for k in 0..t.len() {
+            let (t, ttc) = (t[k].unwrap(), ttc[k]);
+            let expected = (20.0 - 2.0 * t - length_m) / 2.0;
+            assert!(
+                ttc.is_some_and(|v| close(v, expected, 1e-9)),
+                "{method:?} at t = {t}: {ttc:?} vs {expected}"
+            );
+        }
+    }
+}
+
+/// The thesis near miss at 10 Hz with footprint PET: the pedestrian (0.5 × 0.5 m,
+/// heading north) and the car (4 × 1.8 m here, heading east) overlap while the car's
+/// centre is within 2 + 0.25 m of the crossing (x = −1.5 m at 5.4 s first) and the
+/// pedestrian's within 0.9 + 0.25 m of the road (y = 1.125 m at 4.8 s last): PET =
+/// 5.4 − 4.8 = 0.6 s, against 0.9 s for 1 m discs and 1.5 s at the crossing point.
+#[test]
+fn footprint_pet_of_the_thesis_near_miss_is_six_frames() {
+    let tracks = [
+        line("ped", Pedestrian, (0.0, -6.075), (0.0, 1.5), 0.0, 8.0, 10.0),
+        line("car", Vehicle, (-55.5, 0.0), (10.0, 0.0), 0.0, 8.0, 10.0),
+    ];
+    let (_d, mut store) = store_with(&tracks);
+    let mut p = FormulaParams::default();
+    p.interactions.radius_m = 60.0;
+    p.set("pet.method", "footprint").unwrap();
+    p.set("footprint.length_m.vehicle", "4").unwrap();
+    derive(&mut store, &p);
+    let got = pets(&store);
+    assert_eq!(got.len(), 1, "{got:?}");
+    let (a, b, pet, t_a, t_b) = got[0];
+    assert_eq!((a, b), (1, 2));
+    assert!(close(pet, 0.6, 1e-6), "{got:?}");
+    assert!(close(t_a, 4.8, 1e-6) && close(t_b, 5.4, 1e-6), "{got:?}");
 }

@@ -5,6 +5,7 @@
 //! GeoJSON and a Parquet export (for the notebooks) in DIR; by default they go to a
 //! temporary folder that is deleted.
 
+mod compare;
 mod geo;
 mod heatmap;
 mod pets;

@@ -1,0 +1,188 @@
+//! `report compare` against hand-built formula versions whose differences are known.
+
+use crosswatch_report::{CompareOptions, Comparison, compare};
+
+use crate::*;
+
+/// Two pedestrians walking side by side 1.2 m apart (objects 1, 2: within the 1.5 m
+/// collision distance, outside the 1 m PET distance), and far away the thesis near
+/// miss: a pedestrian (3) north at 1.5 m/s crossing (0, 200) at 4.05 s, a car (4)
+/// east at 10 m/s crossing it at 5.55 s (PET 1.5 s at the crossing point, 0.9 s with
+/// the sampled zone at 10 Hz).
+fn scene() -> Vec<ImportedTrack> {
+    vec![
+        line(
+            "walker a",
+            Pedestrian,
+            (0.0, 0.0),
+            (1.3, 0.0),
+            T0,
+            20.0,
+            10.0,
+        ),
+        line(
+            "walker b",
+            Pedestrian,
+            (0.0, 1.2),
+            (1.3, 0.0),
+            T0,
+            20.0,
+            10.0,
+        ),
+        line("ped", Pedestrian, (0.0, 193.925), (0.0, 1.5), T0, 8.0, 10.0),
+        line("car", Vehicle, (-55.5, 200.0), (10.0, 0.0), T0, 8.0, 10.0),
+    ]
+}
+
+/// Versions: 1 the defaults (radius 60 m, for the car 55 m away); 2 = 1 with
+/// approaching-only TTC; 3 = 2 with the sampled-zone PET; 4 = 1 with pedestrian
+/// pyramid thresholds so low that every pedestrian instant is fatal/injury.
+fn versions() -> (tempfile::TempDir, Store, Session) {
+    let (d, mut store) = store_with(&[("x", scene())]);
+    let rt = rt();
+    let mut p = FormulaParams::default();
+    p.set("interactions.radius_m", "60").unwrap();
+    let mut sets = vec![p.clone()];
+    p.set("ttc.approaching_only", "true").unwrap();
+    sets.push(p.clone());
+    p.set("pet.method", "sampled_zone").unwrap();
+    sets.push(p);
+    let mut low = sets[0].clone();
+    low.set("risk.levels.pedestrian", "0.1,0.2,0.3").unwrap();
+    sets.push(low);
+    for (k, set) in sets.iter().enumerate() {
+        let report = rt
+            .block_on(crosswatch_query::derive(&mut store, set, &mut |_| {}))
+            .unwrap();
+        assert_eq!(report.formula_version, k as i64 + 1);
+    }
+    let session = rt.block_on(crosswatch_query::open(&store, None)).unwrap();
+    (d, store, session)
+}
+
+fn compared(session: &Session, from: i64, to: i64) -> Comparison {
+    rt().block_on(compare(
+        session,
+        &CompareOptions {
+            from_version: from,
+            to_version: to,
+            site: Some("x".into()),
+            movers: 10,
+        },
+    ))
+    .unwrap()
+}
+
+#[test]
+fn compare_reports_exactly_what_hand_built_versions_change() {
+    let (_d, _store, session) = versions();
+
+    // 1 → 2: the walking pair loses its TTC (0 at every instant), nothing else moves.
+    let c = compared(&session, 1, 2);
+    let params: Vec<(&str, &str, &str)> = c
+        .parameters
+        .iter()
+        .map(|p| (p.key.as_str(), p.from.as_str(), p.to.as_str()))
+        .collect();
+    assert_eq!(params, vec![("ttc.approaching_only", "false", "true")]);
+    let ttc = &c.movers[0];
+    assert_eq!(ttc.metric, "min_ttc_s");
+    assert_eq!((ttc.changed, ttc.appeared, ttc.disappeared), (0, 0, 1));
+    let m = &ttc.top[0];
+    assert_eq!(
+        (m.object_a, m.object_b, m.from, m.to),
+        (1, 2, Some(0.0), None)
+    );
+    assert_eq!(c.movers[1].top, vec![], "PET does not depend on TTC");
+    assert!(c.rows.iter().all(|r| r.change == 0), "{:?}", c.rows);
+    assert!(
+        c.rows
+            .iter()
+            .any(|r| r.name == "interactions" && r.from > 0)
+    );
+    assert!(c.risk_levels.iter().all(|r| r.change == 0));
+    assert!(c.conflicts.is_empty(), "no site views");
+
+    // 2 → 3: the near miss's PET from 1.5 s to 0.9 s, and only that.
+    let c = compared(&session, 2, 3);
+    assert_eq!(c.parameters.len(), 1);
+    assert_eq!(
+        (c.parameters[0].key.as_str(), c.parameters[0].from.as_str()),
+        ("pet.method", "crossing_point")
+    );
+    let pet = &c.movers[1];
+    assert_eq!(pet.metric, "pet_s");
+    assert_eq!((pet.changed, pet.appeared, pet.disappeared), (1, 0, 0));
+    let m = &pet.top[0];
+    assert_eq!((m.object_a, m.object_b), (3, 4));
+    assert!((m.from.unwrap() - 1.5).abs() < 1e-6 && (m.to.unwrap() - 0.9).abs() < 1e-6);
+    assert!((m.change().unwrap() + 0.6).abs() < 1e-6);
+    assert_eq!(c.movers[0].top, vec![]);
+
+    // 1 → 4: every pedestrian instant that was not fatal/injury becomes so; the car's
+    // levels and the number of risk rows stay.
+    let c = compared(&session, 1, 4);
+    let count = |q: &str| i64s(&sql(&session, q), "n")[0].unwrap();
+    let pedestrian_not_fatal = count(
+        "SELECT count(*) AS n FROM risk_all WHERE formula_version = 1 AND class = 'pedestrian' \
+         AND level <> 'fatal_injury'",
+    );
+    assert!(pedestrian_not_fatal > 100);
+    let level = |name: &str| c.risk_levels.iter().find(|l| l.name == name).cloned();
+    let fatal = level("fatal_injury").unwrap();
+    assert_eq!(fatal.change, pedestrian_not_fatal);
+    let total = |f: fn(&crosswatch_report::CountChange) -> u64| -> u64 {
+        c.risk_levels.iter().map(f).sum()
+    };
+    assert_eq!(total(|l| l.from), total(|l| l.to));
+    let ranks: Vec<&str> = c.risk_levels.iter().map(|l| l.name.as_str()).collect();
+    let mut sorted = ranks.clone();
+    sorted.sort_by_key(|n| n.parse::<crosswatch_schema::RiskLevel>().unwrap().rank());
+    assert_eq!(ranks, sorted, "lowest level first");
+    let encounters: u64 = c.encounter_levels.iter().map(|l| l.to).sum();
+    assert_eq!(
+        encounters,
+        c.encounter_levels.iter().map(|l| l.from).sum::<u64>()
+    );
+
+    // The Markdown and JSON carry the same figures.
+    let c = compared(&session, 1, 2);
+    let md = c.to_markdown();
+    assert!(md.contains("# Formula version 1 → 2, site x"), "{md}");
+    assert!(
+        md.contains("| `ttc.approaching_only` | false | true |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("min_ttc_s (0 changed, 0 appeared, 1 disappeared)"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| x | 1 | 2 | pedestrian / pedestrian | 0.000 | – | – |"),
+        "{md}"
+    );
+    let json = c.to_json();
+    assert_eq!(json["movers"][0]["disappeared"], 1);
+    assert_eq!(json["parameters"][0]["key"], "ttc.approaching_only");
+}
+
+#[test]
+fn compare_refuses_a_version_that_is_not_there() {
+    let (_d, _store, session) = derived(&[("x", scene())]);
+    let err = rt()
+        .block_on(compare(
+            &session,
+            &CompareOptions {
+                from_version: 1,
+                to_version: 9,
+                site: None,
+                movers: 5,
+            },
+        ))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("formula version 9") && err.contains("not in the log"),
+        "{err}"
+    );
+}
