@@ -250,47 +250,37 @@ fn consider(
                 (t_b, point_b),
             );
         }
-        PetMethod::SampledZone => {
-            for (t_a, point_a) in [(a0, p1), (a1, q1)] {
-                for (t_b, point_b) in [(b0, p2), (b1, q2)] {
-                    let d = (point_a[0] - point_b[0]).hypot(point_a[1] - point_b[1]);
-                    if d <= params.distance_m {
-                        offer(
-                            params,
-                            best,
-                            (s1.traj, s2.traj),
-                            d,
-                            (t_a, point_a),
-                            (t_b, point_b),
-                        );
-                    }
-                }
-            }
-        }
-        PetMethod::Footprint => {
-            let n = |tr: &Trajectory| tr.t_s.len() - 1;
-            let samples = |tr: &Trajectory, i: usize| [i, (i + 1).min(n(tr))];
+        // Both compare the segments' end samples pairwise: within the distance, or
+        // with overlapping footprints.
+        PetMethod::SampledZone | PetMethod::Footprint => {
+            let samples = |tr: &Trajectory, i: usize| [i, (i + 1).min(tr.t_s.len() - 1)];
+            let footprint = |tr: &Trajectory, traj: usize, i: usize| {
+                Footprint::new(
+                    [tr.x_m[i], tr.y_m[i]],
+                    heading_at(tr, i),
+                    rule.extent_m[traj],
+                )
+            };
             for ia in samples(ta, s1.i) {
-                let fa = Footprint::new(
-                    [ta.x_m[ia], ta.y_m[ia]],
-                    heading_at(ta, ia),
-                    rule.extent_m[s1.traj],
-                );
+                let point_a = [ta.x_m[ia], ta.y_m[ia]];
                 for ib in samples(tb, s2.i) {
-                    let fb = Footprint::new(
-                        [tb.x_m[ib], tb.y_m[ib]],
-                        heading_at(tb, ib),
-                        rule.extent_m[s2.traj],
-                    );
-                    if footprints_overlap(&fa, &fb) {
-                        let d = (fa.centre[0] - fb.centre[0]).hypot(fa.centre[1] - fb.centre[1]);
+                    let point_b = [tb.x_m[ib], tb.y_m[ib]];
+                    let d = (point_a[0] - point_b[0]).hypot(point_a[1] - point_b[1]);
+                    let encroach = match params.method {
+                        PetMethod::Footprint => footprints_overlap(
+                            &footprint(ta, s1.traj, ia),
+                            &footprint(tb, s2.traj, ib),
+                        ),
+                        _ => d <= params.distance_m,
+                    };
+                    if encroach {
                         offer(
                             params,
                             best,
                             (s1.traj, s2.traj),
                             d,
-                            (ta.t_s[ia], fa.centre),
-                            (tb.t_s[ib], fb.centre),
+                            (ta.t_s[ia], point_a),
+                            (tb.t_s[ib], point_b),
                         );
                     }
                 }

@@ -27,18 +27,22 @@ fn pets(store: &crosswatch_store::Store) -> Vec<(i64, i64, f64, f64, f64)> {
         .collect()
 }
 
-/// The thesis near-miss (scenarios.rs) at 10 Hz: the pedestrian (object 1) north at
+/// The thesis near miss of scenarios.rs at 10 Hz: the pedestrian (object 1) north at
 /// 1.5 m/s crosses (0, 0) at 4.05 s, the car (object 2) east at 10 m/s at 5.55 s.
-/// The closest-point PET is 1.5 s. With the sampled zone (d = 1 m) the pairs of
+fn near_miss() -> [ImportedTrack; 2] {
+    [
+        line("ped", Pedestrian, (0.0, -6.075), (0.0, 1.5), 0.0, 8.0, 10.0),
+        line("car", Vehicle, (-55.5, 0.0), (10.0, 0.0), 0.0, 8.0, 10.0),
+    ]
+}
+
+/// The thesis near miss ([`near_miss`]): the closest-point PET is 1.5 s. With the sampled zone (d = 1 m) the pairs of
 /// samples within 1 m are the car's at x = ±0.5 m (t = 5.5, 5.6 s) with the
 /// pedestrian's within √0.75 = 0.866 m of the road (y ≤ 0.866: t ≤ 4.627 s): the
 /// smallest gap is 5.5 − 4.6 = 0.9 s, nine frames, at a distance of √(0.5² + 0.825²).
 #[test]
 fn sampled_zone_pet_of_the_thesis_near_miss_at_10_hz_is_nine_frames() {
-    let tracks = [
-        line("ped", Pedestrian, (0.0, -6.075), (0.0, 1.5), 0.0, 8.0, 10.0),
-        line("car", Vehicle, (-55.5, 0.0), (10.0, 0.0), 0.0, 8.0, 10.0),
-    ];
+    let tracks = near_miss();
     let (_d, mut store) = store_with(&tracks);
     let mut closest = FormulaParams::default();
     closest.interactions.radius_m = 60.0;
@@ -341,10 +345,7 @@ fn footprint_ttc_of_car_following_is_bumper_to_bumper() {
 /// 5.4 − 4.8 = 0.6 s, against 0.9 s for 1 m discs and 1.5 s at the crossing point.
 #[test]
 fn footprint_pet_of_the_thesis_near_miss_is_six_frames() {
-    let tracks = [
-        line("ped", Pedestrian, (0.0, -6.075), (0.0, 1.5), 0.0, 8.0, 10.0),
-        line("car", Vehicle, (-55.5, 0.0), (10.0, 0.0), 0.0, 8.0, 10.0),
-    ];
+    let tracks = near_miss();
     let (_d, mut store) = store_with(&tracks);
     let mut p = FormulaParams::default();
     p.interactions.radius_m = 60.0;

@@ -350,15 +350,8 @@ fn walking_together(session: &crosswatch_query::Session) -> BTreeMap<(i64, i64),
 /// pair walking together, and the pair that walks side by side all along is gone.
 #[test]
 fn approaching_only_ttc_keeps_pairs_walking_together_out_of_the_pets_lowest_ttc_table() {
-    let (_d, mut store) = store_with(&[("pets2009", pets_tracks())]);
+    let (_d, mut store, session) = derived(&[("pets2009", pets_tracks())]);
     let rt = rt();
-    rt.block_on(crosswatch_query::derive(
-        &mut store,
-        &FormulaParams::default(),
-        &mut |_| {},
-    ))
-    .unwrap();
-    let session = rt.block_on(crosswatch_query::open(&store, None)).unwrap();
     let together = walking_together(&session);
     assert!(together.len() >= 2, "{together:?}");
     let all_along = *together
