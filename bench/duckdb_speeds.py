@@ -24,7 +24,7 @@ def main() -> None:
     con.execute(f"SET threads = {int(req['threads'])}").fetchall()
     files = ", ".join("'" + p.replace("'", "''") + "'" for p in req["files"])
     con.execute(
-        "CREATE VIEW positions AS SELECT site, object_id, class, t_s, x_m, y_m, run_key "
+        "CREATE VIEW positions AS SELECT site, object_id, class, t_s, x_m, y_m, run_key, source_track_id "
         f"FROM read_parquet([{files}])"
     ).fetchall()
     seconds = []

@@ -28,7 +28,9 @@ use crate::partition::{
 };
 use crate::pet::{PetEvent, observed_pet};
 use crate::risk::InstantStats;
-use crate::samples::{SpeedSamples, run_key_column, run_key_type, view_file_options};
+use crate::samples::{
+    SpeedSamples, run_key_column, run_key_type, source_track_column, view_file_options,
+};
 use crate::session::{new_context, register_segments};
 use crate::views::{self, TRACK_DAYS, ViewKind, view_names};
 use crate::{QueryError, Result};
@@ -924,18 +926,20 @@ fn write_batch(batch: &RecordBatch, path: &Path) -> Result<FileInfo> {
 
 /// `batch` with its object columns (`object_id`, `object_a`, `object_b`,
 /// `first_object`), which hold the derivation's object numbers, turned into the
-/// log's ids, and each object's run key appended (`run_key`, `run_key_a`,
-/// `run_key_b`): an object is (run_key, object_id) across writers.
+/// log's ids, and each object's run key and source track id appended (`run_key`,
+/// `run_key_a`, `run_key_b`, then `source_track_id`, `source_track_id_a`,
+/// `source_track_id_b`): an object is (run_key, object_id) across writers.
 fn with_log_object_ids(batch: &RecordBatch, speeds: &SpeedSamples) -> Result<RecordBatch> {
     let schema = batch.schema();
     let mut fields: Vec<Field> = Vec::new();
     let mut columns: Vec<arrow::array::ArrayRef> = Vec::new();
     let mut runs: Vec<(Field, arrow::array::ArrayRef)> = Vec::new();
+    let mut tracks: Vec<(Field, arrow::array::ArrayRef)> = Vec::new();
     for (field, column) in schema.fields().iter().zip(batch.columns()) {
-        let run_name = match field.name().as_str() {
-            "object_id" => Some("run_key"),
-            "object_a" => Some("run_key_a"),
-            "object_b" => Some("run_key_b"),
+        let suffix = match field.name().as_str() {
+            "object_id" => Some(""),
+            "object_a" => Some("_a"),
+            "object_b" => Some("_b"),
             "first_object" => None,
             _ => {
                 fields.push(field.as_ref().clone());
@@ -950,7 +954,7 @@ fn with_log_object_ids(batch: &RecordBatch, speeds: &SpeedSamples) -> Result<Rec
             .collect();
         fields.push(field.as_ref().clone());
         columns.push(Arc::new(ids));
-        if let Some(name) = run_name {
+        if let Some(suffix) = suffix {
             if uids.null_count() > 0 {
                 return Err(QueryError::Internal(format!(
                     "{} has NULL objects",
@@ -958,12 +962,16 @@ fn with_log_object_ids(batch: &RecordBatch, speeds: &SpeedSamples) -> Result<Rec
                 )));
             }
             runs.push((
-                Field::new(name, run_key_type(), true),
+                Field::new(format!("run_key{suffix}"), run_key_type(), true),
                 run_key_column(speeds, uids.values()),
+            ));
+            tracks.push((
+                Field::new(format!("source_track_id{suffix}"), run_key_type(), true),
+                source_track_column(speeds, uids.values()),
             ));
         }
     }
-    for (field, column) in runs {
+    for (field, column) in runs.into_iter().chain(tracks) {
         fields.push(field);
         columns.push(column);
     }

@@ -37,8 +37,8 @@ use crate::encounters::{Encounter, Fragments, PairInstant};
 use crate::kinematics;
 use crate::movements::InteractionSample;
 use crate::samples::{
-    SpeedSamples, interned_column, run_key_column, run_key_type, view_file_options,
-    with_dictionary_strings,
+    SpeedSamples, interned_column, run_key_column, run_key_type, source_track_column,
+    view_file_options, with_dictionary_strings,
 };
 use crate::{QueryError, Result};
 
@@ -66,6 +66,8 @@ pub fn interactions_schema() -> SchemaRef {
         f("formula_version", DataType::Int64),
         f("run_key_a", run_key_type()),
         f("run_key_b", run_key_type()),
+        f("source_track_id_a", run_key_type()),
+        f("source_track_id_b", run_key_type()),
     ]))
 }
 
@@ -87,6 +89,7 @@ pub fn risk_schema() -> SchemaRef {
         f("n_users", DataType::Int64),
         f("formula_version", DataType::Int64),
         f("run_key", run_key_type()),
+        f("source_track_id", run_key_type()),
     ]))
 }
 
@@ -755,13 +758,14 @@ fn chunk(
     let samples = std::mem::take(&mut out_i.samples);
     let encounters = std::mem::take(&mut out_i.encounters.encounters);
     let strs = interned_column;
-    // The files carry the log's object ids and the run keys.
+    // The files carry the log's object ids, the run keys and the source track ids.
     let log_ids = |uids: &[i64]| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(
             uids.iter().map(|&u| s.log_object_id(u)),
         ))
     };
     let run_keys = |uids: &[i64]| run_key_column(s, uids);
+    let source_tracks = |uids: &[i64]| source_track_column(s, uids);
     let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
     let i64s = |v: Vec<i64>| -> ArrayRef { Arc::new(Int64Array::from(v)) };
     let n_i = out_i.t_s.len();
@@ -786,6 +790,8 @@ fn chunk(
             Arc::new(Int64Array::from_value(version, n_i)),
             run_keys(&out_i.object_a),
             run_keys(&out_i.object_b),
+            source_tracks(&out_i.object_a),
+            source_tracks(&out_i.object_b),
         ],
     )?;
     let rows = &out_r.row;
@@ -809,6 +815,7 @@ fn chunk(
             i64s(out_r.n_users),
             Arc::new(Int64Array::from_value(version, n_r)),
             run_keys(&uids),
+            source_tracks(&uids),
         ],
     )?;
     Ok((interactions, risk, stats, samples, encounters))

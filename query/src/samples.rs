@@ -18,16 +18,18 @@ use crate::pet::Trajectory;
 ///
 /// `object_id` is the derivation's own object number, unique across writers: object
 /// ids in the log are numbered by each writer, so an object is `(run_key, object_id)`
-/// in the dataset. `objects[uid]` gives the log's id and run back; the files written
-/// carry the log's ids (and the run key).
+/// in the dataset. `objects[uid]` gives the log's id, run and source track id back;
+/// the files written carry the log's ids (and the run key and source track id).
 #[derive(Debug, Default, Clone)]
 pub struct SpeedSamples {
     pub sites: Vec<String>,
     pub classes: Vec<String>,
     /// Interned run keys.
     pub runs: Vec<String>,
-    /// Per derivation object number: (the log's object id, index into `runs`).
-    pub objects: Vec<(i64, u32)>,
+    /// Interned source track ids (the ids the sources gave their tracks).
+    pub source_tracks: Vec<String>,
+    /// Per derivation object number: who it is in the log.
+    pub objects: Vec<LogObject>,
     pub site: Vec<u32>,
     pub class: Vec<u32>,
     pub object_id: Vec<i64>,
@@ -46,10 +48,25 @@ pub struct SpeedSamples {
     pub owned: Vec<bool>,
 }
 
+/// A derivation object as the log knows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LogObject {
+    /// The log's object id (numbered by each writer).
+    pub object_id: i64,
+    /// Index into [`SpeedSamples::runs`].
+    pub run: u32,
+    /// Index into [`SpeedSamples::source_tracks`], or [`NO_SOURCE_TRACK`].
+    pub source_track: u32,
+}
+
+/// [`LogObject::source_track`] of an object whose positions carry no source track id
+/// (segments sealed before it was recorded).
+pub const NO_SOURCE_TRACK: u32 = u32::MAX;
+
 impl SpeedSamples {
     /// The log's object id of derivation object `uid`.
     pub fn log_object_id(&self, uid: i64) -> i64 {
-        self.objects[uid as usize].0
+        self.objects[uid as usize].object_id
     }
 
     /// Owns only the rows whose instant `owned` holds.
@@ -136,7 +153,7 @@ pub fn run_key_type() -> DataType {
 /// The run keys of derivation objects `uids`, as a [`run_key_type`] column.
 pub fn run_key_column(s: &SpeedSamples, uids: &[i64]) -> ArrayRef {
     let keys = arrow::array::Int32Array::from_iter_values(
-        uids.iter().map(|&u| s.objects[u as usize].1 as i32),
+        uids.iter().map(|&u| s.objects[u as usize].run as i32),
     );
     let values: ArrayRef = Arc::new(StringArray::from_iter_values(s.runs.iter()));
     Arc::new(
@@ -145,9 +162,26 @@ pub fn run_key_column(s: &SpeedSamples, uids: &[i64]) -> ArrayRef {
     )
 }
 
+/// The source track ids of derivation objects `uids` (NULL where unknown), as a
+/// [`run_key_type`] column: a file has few distinct ones per object.
+pub fn source_track_column(s: &SpeedSamples, uids: &[i64]) -> ArrayRef {
+    let keys: arrow::array::Int32Array = uids
+        .iter()
+        .map(|&u| match s.objects[u as usize].source_track {
+            NO_SOURCE_TRACK => None,
+            k => Some(k as i32),
+        })
+        .collect();
+    let values: ArrayRef = Arc::new(StringArray::from_iter_values(s.source_tracks.iter()));
+    Arc::new(
+        arrow::array::DictionaryArray::<arrow::datatypes::Int32Type>::try_new(keys, values)
+            .expect("every object's source track is interned"),
+    )
+}
+
 /// How derived views' files are written: snappy (a view is re-derivable, so it is
 /// written for speed, see [`FileOptions`]), and no statistics on the run keys
-/// (64-character ids no one prunes a view by range of) nor on the class and level
+/// (64-character ids no one prunes a view by range of) and source track ids nor on the class and level
 /// columns: in the per-row views (rows in time or object order) every page holds
 /// all classes, so their minimum and maximum prune nothing, and a filter on them is
 /// applied to the values read either way.
@@ -156,6 +190,9 @@ pub fn view_file_options() -> FileOptions {
         "run_key",
         "run_key_a",
         "run_key_b",
+        "source_track_id",
+        "source_track_id_a",
+        "source_track_id_b",
         "class",
         "class_a",
         "class_b",

@@ -225,14 +225,13 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         None => derived_versions.iter().copied().max(),
     };
     if let Some(files) = files_of.get(TRACK_DAYS) {
-        let schema = parquet_schema(Path::new(&files[0]))?;
-        register_files(&ctx, TRACK_DAYS, files, schema).await?;
+        register_files(&ctx, TRACK_DAYS, files, union_schema(files)?).await?;
     }
     for view in all_view_names() {
         let Some(files) = files_of.get(view) else {
             continue;
         };
-        let schema = parquet_schema(Path::new(&files[0]))?;
+        let schema = union_schema(files)?;
         register_files(&ctx, &format!("{view}_all"), files, schema).await?;
         if let Some(v) = selected {
             ctx.sql(&format!(
@@ -245,6 +244,29 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         ctx,
         formula_version: selected,
     })
+}
+
+/// The columns of all `files` (at least one): the first file's, then those only
+/// later files have. Files derived before a column was added (`source_track_id`)
+/// read it as NULL, and it is there whichever file comes first.
+fn union_schema(files: &[String]) -> Result<SchemaRef> {
+    let first = parquet_schema(Path::new(&files[0]))?;
+    let mut fields: Vec<arrow::datatypes::FieldRef> = first.fields().iter().cloned().collect();
+    for f in &files[1..] {
+        let schema = parquet_schema(Path::new(f))?;
+        for field in schema.fields() {
+            if !fields.iter().any(|g| g.name() == field.name()) {
+                fields.push(Arc::new(field.as_ref().clone().with_nullable(true)));
+            }
+        }
+    }
+    if fields.len() == first.fields().len() {
+        return Ok(first);
+    }
+    Ok(Arc::new(Schema::new_with_metadata(
+        fields,
+        first.metadata().clone(),
+    )))
 }
 
 /// The Arrow schema stored in a Parquet file.
@@ -280,4 +302,64 @@ pub async fn run_sql(ctx: &SessionContext, sql: &str) -> Result<Vec<RecordBatch>
         ))
     })?;
     Ok(ctx.execute_logical_plan(plan).await?.collect().await?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(path: &Path, columns: &[&str]) {
+        let schema = Arc::new(Schema::new(
+            columns
+                .iter()
+                .map(|c| Field::new(*c, DataType::Int64, true))
+                .collect::<Vec<_>>(),
+        ));
+        let arrays = columns
+            .iter()
+            .map(|_| Arc::new(Int64Array::from(vec![1, 2])) as arrow::array::ArrayRef)
+            .collect();
+        let batch = RecordBatch::try_new(schema.clone(), arrays).unwrap();
+        let file = std::fs::File::create(path).unwrap();
+        let mut w = parquet::arrow::ArrowWriter::try_new(file, schema, None).unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
+    }
+
+    /// A view's files derived before a column existed sit beside newer ones: the
+    /// table has the column whichever file is listed first, NULL in the old files.
+    #[tokio::test]
+    async fn a_column_only_newer_files_have_reads_as_null_in_older_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = dir.path().join("old.parquet");
+        let new = dir.path().join("new.parquet");
+        write(&old, &["object_id"]);
+        write(&new, &["object_id", "source_track_id"]);
+        for files in [[&old, &new], [&new, &old]] {
+            let files: Vec<String> = files
+                .iter()
+                .map(|p| p.to_string_lossy().into_owned())
+                .collect();
+            let schema = union_schema(&files).unwrap();
+            let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+            assert_eq!(names, ["object_id", "source_track_id"]);
+            let ctx = SessionContext::new();
+            register_files(&ctx, "v", &files, schema).await.unwrap();
+            let b = ctx
+                .sql("SELECT count(*), count(source_track_id) FROM v")
+                .await
+                .unwrap()
+                .collect()
+                .await
+                .unwrap();
+            let n = |i: usize| {
+                b[0].column(i)
+                    .as_any()
+                    .downcast_ref::<Int64Array>()
+                    .unwrap()
+                    .value(0)
+            };
+            assert_eq!((n(0), n(1)), (4, 2));
+        }
+    }
 }

@@ -22,7 +22,7 @@ use crosswatch_store::{AtomicParquetWriter, FileInfo};
 use datafusion::prelude::SessionContext;
 use futures::StreamExt;
 
-use crate::samples::SpeedSamples;
+use crate::samples::{LogObject, NO_SOURCE_TRACK, SpeedSamples};
 use crate::{QueryError, Result};
 
 /// Rows per record batch and per row group of the written file.
@@ -44,6 +44,7 @@ pub fn speeds_schema() -> SchemaRef {
         f("speed_mps", DataType::Float64),
         f("formula_version", DataType::Int64),
         f("run_key", crate::samples::run_key_type()),
+        f("source_track_id", crate::samples::run_key_type()),
     ]))
 }
 
@@ -53,9 +54,12 @@ struct Positions {
     sites: Vec<String>,
     classes: Vec<String>,
     runs: Vec<String>,
+    source_tracks: Vec<String>,
     site: Vec<u32>,
     class: Vec<u32>,
     run: Vec<u32>,
+    /// Index into `source_tracks`, or [`NO_SOURCE_TRACK`].
+    source_track: Vec<u32>,
     object_id: Vec<i64>,
     t_s: Vec<f64>,
     x_m: Vec<f64>,
@@ -100,20 +104,21 @@ fn intern(
 async fn load_positions(ctx: &SessionContext, table: &str) -> Result<Positions> {
     let mut stream = ctx
         .sql(&format!(
-            "SELECT site, object_id, class, t_s, x_m, y_m, coalesce(run_key, '') AS run_key FROM {table}"
+            "SELECT site, object_id, class, t_s, x_m, y_m, coalesce(run_key, '') AS run_key, \
+                    source_track_id FROM {table}"
         ))
         .await?
         .execute_stream()
         .await?;
     let mut p = Positions::default();
-    let (mut site_index, mut class_index, mut run_index) =
-        (Default::default(), Default::default(), Default::default());
-    let (mut last_site, mut last_class, mut last_run) = (None, None, None);
+    let (mut site_index, mut class_index, mut run_index, mut track_index) = Default::default();
+    let (mut last_site, mut last_class, mut last_run, mut last_track) = (None, None, None, None);
     while let Some(batch) = stream.next().await {
         let b = batch?;
         let site = column::<StringArray>(&b, "site")?;
         let class = column::<StringArray>(&b, "class")?;
         let run = column::<StringArray>(&b, "run_key")?;
+        let track = column::<StringArray>(&b, "source_track_id")?;
         let object = column::<Int64Array>(&b, "object_id")?;
         let (t, x, y) = (
             column::<Float64Array>(&b, "t_s")?,
@@ -151,6 +156,16 @@ async fn load_positions(ctx: &SessionContext, table: &str) -> Result<Positions> 
                 &mut run_index,
                 &mut last_run,
             ));
+            p.source_track.push(if track.is_null(i) {
+                NO_SOURCE_TRACK
+            } else {
+                intern(
+                    track.value(i),
+                    &mut p.source_tracks,
+                    &mut track_index,
+                    &mut last_track,
+                )
+            });
         }
         p.object_id.extend_from_slice(object.values());
         p.t_s.extend_from_slice(t.values());
@@ -234,6 +249,7 @@ fn speeds_of(p: Positions, window_s: f64) -> SpeedSamples {
         sites,
         classes,
         runs,
+        source_tracks: p.source_tracks.clone(),
         site: vec![0; n],
         class: vec![0; n],
         object_id: vec![0; n],
@@ -350,15 +366,15 @@ fn merge_sorted(a: &[Key], b: &[Key]) -> Vec<Key> {
 }
 
 /// The speeds of the whole tracks `keys` (sorted, starting at an object) into
-/// `out`, a row per key, objects numbered from 0; returns each object's (log id,
-/// run).
+/// `out`, a row per key, objects numbered from 0; returns each object as the log
+/// knows it.
 fn walk_tracks(
     p: &Positions,
     class_rank: &[u32],
     keys: &[Key],
     window_s: f64,
     out: Walked<'_>,
-) -> Vec<(i64, u32)> {
+) -> Vec<LogObject> {
     let n = keys.len();
     debug_assert_eq!(out.t_s.len(), n);
     // As the SQL's RANGE frame: the first sample with t ≥ t_i − w.
@@ -372,7 +388,12 @@ fn walk_tracks(
             end += 1;
         }
         let uid = objects.len() as i64;
-        objects.push((object, run));
+        objects.push(LogObject {
+            object_id: object,
+            run,
+            // Constant over an object (the log's `objects` row).
+            source_track: p.source_track[keys[start].4 as usize],
+        });
         let mut first = start;
         for k in start..end {
             let i = keys[k].4 as usize;
@@ -459,6 +480,7 @@ fn speeds_batch_with(
             with_nulls(&s.speed_mps[r.clone()]),
             Arc::new(Int64Array::from_value(version, r.len())),
             crate::samples::run_key_column(s, &s.object_id[r.clone()]),
+            crate::samples::source_track_column(s, &s.object_id[r.clone()]),
         ],
     )?)
 }
@@ -509,6 +531,7 @@ mod tests {
             p.site.push(if site == "b" { 0 } else { 1 });
             p.class.push(0);
             p.run.push(0);
+            p.source_track.push(NO_SOURCE_TRACK);
             p.object_id.push(object);
             p.t_s.push(t);
             p.x_m.push(x);

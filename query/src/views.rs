@@ -96,12 +96,15 @@ fn lit(v: f64) -> String {
 /// `world_points` keeps the old ones queryable. The newest is chosen per
 /// `(run_key, object_id)`: object and calibration ids are numbered by each writer's
 /// log, so another writer's object with the same id is another object.
+/// `source_track_id` is the id the source gave the track (NULL in segments sealed
+/// before it was recorded).
 pub fn positions_view_sql() -> String {
     format!(
         "CREATE VIEW positions AS \
-         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'import' AS source FROM trajectory_points \
+         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, source_track_id, 'import' AS source \
+         FROM trajectory_points \
          UNION ALL \
-         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, 'video' AS source FROM ({})",
+         SELECT site, object_id, class, t_s, x_m, y_m, run_id, run_key, source_track_id, 'video' AS source FROM ({})",
         newest_world_points_sql(
             "coalesce(run_key, '') NOT IN (SELECT run_key FROM fused_camera_runs)"
         )
@@ -133,11 +136,11 @@ pub fn speeds_sql(p: &FormulaParams, version: i64) -> String {
     format!(
         "SELECT site, object_id, class, t_s, x_m, y_m, vx_mps, vy_mps, \
                 sqrt(vx_mps * vx_mps + vy_mps * vy_mps) AS speed_mps, \
-                CAST({version} AS BIGINT) AS formula_version, run_key \
-         FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, \
+                CAST({version} AS BIGINT) AS formula_version, run_key, source_track_id \
+         FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, source_track_id, \
                  CASE WHEN t_s > t0_s THEN (x_m - x0_m) / (t_s - t0_s) END AS vx_mps, \
                  CASE WHEN t_s > t0_s THEN (y_m - y0_m) / (t_s - t0_s) END AS vy_mps \
-               FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, \
+               FROM (SELECT site, object_id, class, t_s, x_m, y_m, run_key, source_track_id, \
                        first_value(t_s) {over} AS t0_s, \
                        first_value(x_m) {over} AS x0_m, \
                        first_value(y_m) {over} AS y0_m \

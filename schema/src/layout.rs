@@ -285,6 +285,9 @@ pub fn trajectory_points_schema() -> SchemaRef {
         Field::new("y_m", DataType::Float64, false),
         // Added after the first release: nullable, so older segments read as NULL.
         Field::new("run_key", DataType::Utf8, true),
+        // The id the source gave the track (a CSV's `track_id`, a tracker's number):
+        // added later still, NULL in older segments.
+        Field::new("source_track_id", DataType::Utf8, true),
     ]))
 }
 
@@ -304,6 +307,9 @@ pub fn world_points_schema() -> SchemaRef {
         Field::new("calibration_id", DataType::Int64, true),
         // Added after the first release: nullable, so older segments read as NULL.
         Field::new("run_key", DataType::Utf8, true),
+        // The id the source gave the track (a CSV's `track_id`, a tracker's number):
+        // added later still, NULL in older segments.
+        Field::new("source_track_id", DataType::Utf8, true),
     ]))
 }
 

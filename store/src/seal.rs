@@ -65,7 +65,7 @@ const SPECS: [SealSpec; 2] = [
         table: "trajectory_points",
         id_column: "point_id",
         select: "SELECT p.point_id, o.run_id, r.site, p.object_id, o.class, p.t_s, p.x_m, p.y_m, \
-                 r.run_key, r.camera \
+                 r.run_key, o.source_track_id, r.camera \
                  FROM trajectory_points p JOIN objects o ON o.object_id = p.object_id \
                  JOIN runs r ON r.run_id = o.run_id \
                  WHERE p.point_id > ?1 AND p.point_id <= ?2 ORDER BY p.point_id",
@@ -76,7 +76,7 @@ const SPECS: [SealSpec; 2] = [
         table: "world_points",
         id_column: "world_point_id",
         select: "SELECT w.world_point_id, o.run_id, r.site, w.object_id, o.class, w.t_s, w.x_m, \
-                 w.y_m, w.sigma, w.cameras, w.calibration_id, r.run_key, r.camera \
+                 w.y_m, w.sigma, w.cameras, w.calibration_id, r.run_key, o.source_track_id, r.camera \
                  FROM world_points w JOIN objects o ON o.object_id = w.object_id \
                  JOIN runs r ON r.run_id = o.run_id \
                  WHERE w.world_point_id > ?1 AND w.world_point_id <= ?2 ORDER BY w.world_point_id",
@@ -296,7 +296,10 @@ impl Store {
             return Ok(Vec::new());
         }
         let (first, last) = (high_water + 1, newest);
-        let run_key_col = schema.fields().len() - 1;
+        // The select lists the schema's columns, then the camera (a partition value).
+        let run_key_col = schema
+            .index_of("run_key")
+            .map_err(|e| StoreError::Internal(e.to_string()))?;
         let camera_col = schema.fields().len();
 
         // (site, date, camera, run key) → the file being written.

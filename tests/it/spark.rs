@@ -31,8 +31,8 @@ for m in sorted(glob.glob(f"{root}/_manifest/*.json")):
     for f in doc["files"]:
         listed.setdefault(doc["table"], []).append(os.path.join(root, f["path"]))
 empty = {
-    "trajectory_points": "point_id BIGINT, run_id BIGINT, site STRING, object_id BIGINT, class STRING, t_s DOUBLE, x_m DOUBLE, y_m DOUBLE, run_key STRING, date STRING, camera STRING",
-    "world_points": "world_point_id BIGINT, run_id BIGINT, site STRING, object_id BIGINT, class STRING, t_s DOUBLE, x_m DOUBLE, y_m DOUBLE, sigma DOUBLE, cameras STRING, calibration_id BIGINT, run_key STRING, date STRING, camera STRING",
+    "trajectory_points": "point_id BIGINT, run_id BIGINT, site STRING, object_id BIGINT, class STRING, t_s DOUBLE, x_m DOUBLE, y_m DOUBLE, run_key STRING, source_track_id STRING, date STRING, camera STRING",
+    "world_points": "world_point_id BIGINT, run_id BIGINT, site STRING, object_id BIGINT, class STRING, t_s DOUBLE, x_m DOUBLE, y_m DOUBLE, sigma DOUBLE, cameras STRING, calibration_id BIGINT, run_key STRING, source_track_id STRING, date STRING, camera STRING",
 }
 for table, schema in empty.items():
     files = listed.get(table, [])

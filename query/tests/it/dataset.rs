@@ -106,12 +106,13 @@ fn a_segment_sealed_before_a_column_existed_reads_it_as_null() {
     import(&mut store, "north", 0.0);
     store.seal().unwrap();
 
-    // A segment of the first release: the schema without `run_key`.
+    // A segment of the first release: the schema without `run_key` and
+    // `source_track_id`, the two columns added since.
     let current = layout::trajectory_points_schema();
-    assert_eq!(current.fields().last().unwrap().name(), "run_key");
-    let old = Arc::new(Schema::new(
-        current.fields()[..current.fields().len() - 1].to_vec(),
-    ));
+    let n = current.fields().len();
+    assert_eq!(current.field(n - 2).name(), "run_key");
+    assert_eq!(current.field(n - 1).name(), "source_track_id");
+    let old = Arc::new(Schema::new(current.fields()[..n - 2].to_vec()));
     let columns: Vec<ArrayRef> = vec![
         Arc::new(Int64Array::from(vec![900, 901])),
         Arc::new(Int64Array::from(vec![7, 7])),
@@ -163,13 +164,22 @@ fn a_segment_sealed_before_a_column_existed_reads_it_as_null() {
             .collect()
     };
     assert_eq!(
-        ints("SELECT count(*), count(run_key) FROM trajectory_points WHERE object_id = 99"),
-        vec![2, 0],
-        "the old file's rows are read, run_key NULL"
+        ints(
+            "SELECT count(*), count(run_key), count(source_track_id) FROM trajectory_points WHERE object_id = 99"
+        ),
+        vec![2, 0, 0],
+        "the old file's rows are read, run_key and source_track_id NULL"
     );
     assert_eq!(
-        ints("SELECT count(*), count(run_key) FROM trajectory_points WHERE object_id <> 99"),
-        vec![252, 252]
+        ints(
+            "SELECT count(*), count(run_key), count(source_track_id) FROM trajectory_points WHERE object_id <> 99"
+        ),
+        vec![252, 252, 252]
+    );
+    assert_eq!(
+        ints("SELECT count(*), count(source_track_id) FROM positions WHERE object_id = 99"),
+        vec![2, 0],
+        "positions passes the NULL through"
     );
 }
 
