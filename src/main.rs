@@ -116,6 +116,9 @@ enum Command {
     /// Run a job described by a `job.toml` (inputs, site, camera, dataset URL).
     #[command(subcommand)]
     Job(ingest_cmd::JobCommand),
+    /// The planner's dashboard: a read-only local web page and JSON API over the store
+    /// (docs/dashboard.md).
+    Serve(ServeArgs),
     /// Print the SQL of a view for the newest formula set (for other engines).
     Sql {
         /// `positions`, `speeds`, `counts` or `occupancy_grid`.
@@ -166,6 +169,20 @@ struct DeriveArgs {
     /// stale partitions, one `SITE:DATE` per line, and derive nothing.
     #[arg(long, conflicts_with = "partition")]
     plan: bool,
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    /// Address to listen on. Anything but loopback needs --token.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// A secret every request must carry (open `/?token=…` once; API clients send
+    /// `Authorization: Bearer …`). Required to bind a non-loopback address.
+    #[arg(long, env = "CROSSWATCH_SERVE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// A site file (zones, count lines) to draw on the overview; repeat per site.
+    #[arg(long = "site")]
+    sites: Vec<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -345,6 +362,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Synth(args) => synth_cmd::run(&args),
         Command::Detect(args) => eval_cmd::detect(&args),
         Command::Job(cmd) => ingest_cmd::job(&config, &cmd),
+        Command::Serve(args) => serve(&config, args),
         Command::Sql { view } => {
             let store = config.open()?;
             let (version, params) = newest_formula_set(&store)?;
@@ -373,6 +391,32 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn serve(config: &StoreConfig, args: ServeArgs) -> Result<()> {
+    let options = crosswatch_serve::ServeOptions {
+        bind: args.bind,
+        token: args.token,
+        site_files: args.sites,
+    };
+    options.check()?;
+    let opener_config = config.clone();
+    let state = crosswatch_serve::AppState::new(
+        &config.dir,
+        Box::new(move || opener_config.open().map_err(|e| format!("{e:#}"))),
+        options.token.clone(),
+        &options.site_files,
+    )?;
+    runtime()?.block_on(crosswatch_serve::serve(
+        std::sync::Arc::new(state),
+        &options,
+        |addr| {
+            use std::io::Write;
+            println!("crosswatch dashboard on http://{addr}/ (Ctrl-C stops it)");
+            let _ = std::io::stdout().flush();
+        },
+    ))?;
+    Ok(())
 }
 
 fn check(config: &StoreConfig) -> Result<()> {

@@ -196,7 +196,7 @@ fn normal(rng: &mut StdRng) -> f64 {
 }
 
 /// Imports one generated day as its own run and seals it. Returns its positions.
-fn import_day(store: &mut Store, day: u32, users: usize, seed: u64) -> Result<u64> {
+pub(crate) fn import_day(store: &mut Store, day: u32, users: usize, seed: u64) -> Result<u64> {
     let tracks = generate_day(day, users, seed);
     let positions: usize = tracks.iter().map(|t| t.points.len()).sum();
     let run = NewRun {

@@ -3,12 +3,14 @@
 //! asserted, and the product binary does not carry it. `scripts/bench.sh` runs it from
 //! the release build.
 
+mod dashboard;
 mod days;
 mod derive;
 mod duckdb;
 mod ingest;
 mod planner;
 mod record;
+mod webdriver;
 
 use std::path::PathBuf;
 
@@ -35,6 +37,9 @@ enum Command {
     /// whole (wall time against linear, peak RSS), a day added, a formula change,
     /// planner queries over the period, bytes per position.
     Days(days::DaysBenchArgs),
+    /// The dashboard's page render times in headless Chromium, on the PETS store and
+    /// on the busy junction over many days, first showing and hot.
+    Dashboard(dashboard::DashboardBenchArgs),
     /// Where video ingest time goes: decode only, detection, the full pipeline at
     /// k = 1, 4, 8, and two parallel streams at k = 4, as ratios to decoding.
     Ingest(IngestBenchArgs),
@@ -75,6 +80,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Derive(args) => derive::run(&args),
         Command::Days(args) => days::run(&args),
+        Command::Dashboard(args) => dashboard::run(&args),
         Command::Ingest(a) => ingest::run(
             &a.video,
             a.model.as_deref(),

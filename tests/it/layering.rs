@@ -68,6 +68,16 @@ const ALLOWED: &[(&str, &[&str])] = &[
         ],
     ),
     (
+        "crosswatch-serve",
+        &[
+            "crosswatch-schema",
+            "crosswatch-geometry",
+            "crosswatch-store",
+            "crosswatch-query",
+            "crosswatch-report",
+        ],
+    ),
+    (
         "crosswatch-bench",
         &[
             "crosswatch-schema",
@@ -89,6 +99,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "crosswatch-synth",
             "crosswatch-report",
             "crosswatch-orchestrate",
+            "crosswatch-serve",
         ],
     ),
 ];
@@ -119,6 +130,11 @@ const RESTRICTED: &[(&str, &[&str], &str)] = &[
         "indicatif",
         &["crosswatch"],
         "libraries report progress through a trait; the binary draws it",
+    ),
+    (
+        "axum",
+        &["crosswatch-serve"],
+        "only the dashboard speaks HTTP",
     ),
     (
         "clap",

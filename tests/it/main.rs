@@ -1,5 +1,6 @@
 //! End-to-end tests of the `crosswatch` binary on the shared sample data.
 
+mod browser;
 mod calibrate;
 mod cli;
 mod concurrency;
@@ -13,7 +14,11 @@ mod movements;
 mod multicam;
 mod report;
 mod s3;
+mod serve;
 mod spark;
+/// The WebDriver client the dashboard bench uses too (one file, two crates).
+#[path = "../../bench/src/webdriver.rs"]
+mod webdriver;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,0 +1,152 @@
+//! What the server holds between requests: how to open the store, the token, the
+//! site geometries, and one query session over the store, reopened when the store
+//! changed (a derive or an ingest published something) and reused otherwise.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::SystemTime;
+
+use crosswatch_geometry::SiteGeometry;
+use crosswatch_query::Session;
+use crosswatch_schema::layout;
+use crosswatch_store::Store;
+
+use crate::{Result, ServeError};
+
+/// Opens the store the dashboard reads (the binary's `--store`, `--dataset-url`).
+pub type StoreOpener = Box<dyn Fn() -> std::result::Result<Store, String> + Send + Sync>;
+
+/// The server's state, shared by every request.
+pub struct AppState {
+    dir: PathBuf,
+    opener: StoreOpener,
+    token: Option<String>,
+    sites: BTreeMap<String, SiteGeometry>,
+    session: tokio::sync::Mutex<Option<Cached>>,
+}
+
+struct Cached {
+    fingerprint: Fingerprint,
+    session: Arc<Session>,
+}
+
+/// The store's published state: (path, length, modification time) of the log and of
+/// every derived-partition manifest. A derive, a seal or an ingest changes it.
+type Fingerprint = Vec<(PathBuf, u64, Option<SystemTime>)>;
+
+impl AppState {
+    /// The state for the store in `dir`, which must exist (the dashboard never
+    /// creates a store), and the site files to draw.
+    pub fn new(
+        dir: &Path,
+        opener: StoreOpener,
+        token: Option<String>,
+        site_files: &[PathBuf],
+    ) -> Result<AppState> {
+        if !dir.join(layout::LOG_FILE).is_file() {
+            return Err(ServeError::Request(format!(
+                "{}: no store here (no {}); run `crosswatch import` or `crosswatch ingest` first, or pass --store",
+                dir.display(),
+                layout::LOG_FILE
+            )));
+        }
+        let mut sites = BTreeMap::new();
+        for f in site_files {
+            let g = SiteGeometry::load(f).map_err(|e| {
+                ServeError::Request(format!("--site {}: {}", f.display(), error_chain(&e)))
+            })?;
+            sites.insert(g.site.clone(), g);
+        }
+        Ok(AppState {
+            dir: dir.to_owned(),
+            opener,
+            token,
+            sites,
+            session: tokio::sync::Mutex::new(None),
+        })
+    }
+
+    pub(crate) fn token(&self) -> Option<&str> {
+        self.token.as_deref()
+    }
+
+    pub(crate) fn site_geometry(&self, site: &str) -> Option<&SiteGeometry> {
+        self.sites.get(site)
+    }
+
+    /// Opens the store (for what only the log answers: `check`).
+    pub(crate) fn open_store(&self) -> Result<Store> {
+        (self.opener)().map_err(ServeError::Internal)
+    }
+
+    /// The query session over the store as it is now.
+    pub(crate) async fn session(&self) -> Result<Arc<Session>> {
+        let fingerprint = fingerprint(&self.dir);
+        let mut cached = self.session.lock().await;
+        if let Some(c) = cached.as_ref()
+            && c.fingerprint == fingerprint
+        {
+            return Ok(c.session.clone());
+        }
+        let store = self.open_store()?;
+        // The store's connection is not shared between threads: the session is
+        // opened on this worker thread, which the runtime hands its other tasks.
+        let session = tokio::task::block_in_place(|| {
+            tokio::runtime::Handle::current().block_on(crosswatch_query::open(&store, None))
+        })?;
+        let session = Arc::new(session);
+        *cached = Some(Cached {
+            fingerprint,
+            session: session.clone(),
+        });
+        Ok(session)
+    }
+}
+
+fn fingerprint(dir: &Path) -> Fingerprint {
+    let mut out = Vec::new();
+    for name in [
+        layout::LOG_FILE.to_owned(),
+        format!("{}-wal", layout::LOG_FILE),
+    ] {
+        push(&mut out, &dir.join(name));
+    }
+    let mut stack = vec![dir.join(layout::DERIVED_MANIFEST_DIR)];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                push(&mut out, &path);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn push(out: &mut Fingerprint, path: &Path) {
+    if let Ok(m) = std::fs::metadata(path) {
+        out.push((path.to_owned(), m.len(), m.modified().ok()));
+    }
+}
+
+/// An error and its causes, one line.
+pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let s_text = s.to_string();
+        if !text.ends_with(&s_text) {
+            text.push_str(": ");
+            text.push_str(&s_text);
+        }
+        source = s.source();
+    }
+    text
+}
