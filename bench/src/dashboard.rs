@@ -7,9 +7,8 @@
 //! the server's own time for the page's API requests beside it. Targets: < 300 ms on
 //! the PETS store, < 1 s over 30 busy days.
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -17,7 +16,7 @@ use clap::Args;
 use crosswatch_store::Store;
 
 use crate::record::BUILD_PROFILE;
-use crate::webdriver::{Driver, get};
+use crate::webdriver::{Driver, get, start_serve};
 
 #[derive(Args, Debug)]
 pub struct DashboardBenchArgs {
@@ -75,46 +74,6 @@ const PAGES: [(&str, &[&str]); 5] = [
     ("data", &["/api/runs"]),
 ];
 
-/// A running `crosswatch serve`, stopped when dropped.
-struct Server {
-    child: Child,
-    addr: SocketAddr,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn serve(crosswatch: &Path, store: &Path, site_file: &Path) -> Result<Server> {
-    use std::io::Read;
-    let mut child = Command::new(crosswatch)
-        .arg("--store")
-        .arg(store)
-        .args(["serve", "--bind", "127.0.0.1:0", "--site"])
-        .arg(site_file)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .with_context(|| format!("starting {} serve", crosswatch.display()))?;
-    let mut out = child.stdout.take().context("serve's stdout")?;
-    let mut line = Vec::new();
-    let mut byte = [0u8; 1];
-    while out.read(&mut byte)? == 1 && byte[0] != b'\n' {
-        line.push(byte[0]);
-    }
-    let line = String::from_utf8_lossy(&line).into_owned();
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|r| r.split('/').next())
-        .and_then(|a| a.parse().ok())
-        .with_context(|| format!("serve did not print its address: {line:?}"))?;
-    Ok(Server { child, addr })
-}
-
 fn crosswatch_ok(crosswatch: &Path, store: &Path, args: &[&str]) -> Result<()> {
     let out = Command::new(crosswatch)
         .arg("--store")
@@ -145,7 +104,8 @@ fn measure(
     site_file: &Path,
     repeats: usize,
 ) -> Result<serde_json::Value> {
-    let server = serve(crosswatch, store, site_file)?;
+    let site_arg = site_file.to_string_lossy().into_owned();
+    let server = start_serve(crosswatch, store, &["--site", &site_arg])?;
     let driver = Driver::start()?;
     let base = format!("http://{}/", server.addr);
     let mut pages = serde_json::Map::new();

@@ -1,8 +1,8 @@
 //! A minimal WebDriver client for Debian's headless Chromium (through chromedriver):
 //! enough to open the dashboard, run a script in it, wait for it to settle and take
-//! a screenshot. The dashboard bench and the browser test (`tests/it/browser.rs`,
-//! which includes this file) share it. Also the one-request HTTP/1.1 exchange both
-//! use to talk to servers.
+//! a screenshot. The dashboard bench and the dashboard's tests (`tests/it/`, which
+//! include this file) share it, with the one-request HTTP/1.1 exchange they talk to
+//! servers with and a running `crosswatch serve`.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -95,6 +95,49 @@ pub fn get(addr: SocketAddr, target: &str, headers: &[&str]) -> (u16, String, Ve
     }
     req += "\r\n";
     exchange(addr, req.as_bytes())
+}
+
+/// A running `crosswatch serve` on a free loopback port, stopped when dropped.
+pub struct ServeProcess {
+    child: Child,
+    pub addr: SocketAddr,
+}
+
+impl Drop for ServeProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Starts `CROSSWATCH --store STORE serve --bind 127.0.0.1:0 EXTRA…` and reads the
+/// address it printed.
+pub fn start_serve(crosswatch: &Path, store: &Path, extra: &[&str]) -> Result<ServeProcess> {
+    let mut child = Command::new(crosswatch)
+        .arg("--store")
+        .arg(store)
+        .args(["serve", "--bind", "127.0.0.1:0"])
+        .args(extra)
+        .env_remove("CROSSWATCH_STORE")
+        .env_remove("CROSSWATCH_SERVE_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .with_context(|| format!("starting {} serve", crosswatch.display()))?;
+    let mut out = child.stdout.take().context("serve's stdout")?;
+    let mut line = Vec::new();
+    let mut byte = [0u8; 1];
+    while out.read(&mut byte)? == 1 && byte[0] != b'\n' {
+        line.push(byte[0]);
+    }
+    let line = String::from_utf8_lossy(&line).into_owned();
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|r| r.split('/').next())
+        .and_then(|a| a.parse().ok())
+        .with_context(|| format!("serve did not print its address: {line:?}"))?;
+    Ok(ServeProcess { child, addr })
 }
 
 /// A chromedriver process and one headless Chromium session, ended when dropped.

@@ -32,7 +32,7 @@ use crate::samples::{
     SpeedSamples, run_key_column, run_key_type, source_track_column, view_file_options,
 };
 use crate::session::{new_context, register_segments};
-use crate::views::{self, TRACK_DAYS, ViewKind, view_names};
+use crate::views::{self, TRACK_DAYS, ViewKind, float_literal, view_names};
 use crate::{QueryError, Result};
 
 /// What a derivation did.
@@ -413,11 +413,6 @@ fn session_context(threads: usize) -> SessionContext {
     fresh
 }
 
-/// A float literal DataFusion reads as Float64.
-fn lit(v: f64) -> String {
-    format!("CAST({v:?} AS DOUBLE)")
-}
-
 /// Registers `files` and a view `partition_positions` of the positions of `site`
 /// with from_s ≤ t_s ≤ to_s.
 async fn register_window(
@@ -437,8 +432,8 @@ async fn register_window(
     ctx.sql(&format!(
         "CREATE VIEW partition_positions AS SELECT * FROM positions \
          WHERE site = '{site}' AND t_s >= {} AND t_s <= {}",
-        lit(window.from_s),
-        lit(window.to_s)
+        float_literal(window.from_s),
+        float_literal(window.to_s)
     ))
     .await?;
     Ok(())

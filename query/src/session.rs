@@ -35,6 +35,8 @@ pub struct Session {
     pub ctx: SessionContext,
     /// The formula version the unsuffixed view names show (None: nothing derived yet).
     pub formula_version: Option<i64>,
+    /// Every formula version with derived views, ascending (`VIEW_all` holds them).
+    pub derived_versions: Vec<i64>,
 }
 
 /// A bare context with crosswatch's UDFs and configuration.
@@ -243,6 +245,7 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
     Ok(Session {
         ctx,
         formula_version: selected,
+        derived_versions,
     })
 }
 

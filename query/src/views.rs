@@ -85,8 +85,9 @@ pub fn all_view_names() -> impl Iterator<Item = &'static str> {
     VIEWS.iter().map(|v| v.name)
 }
 
-/// A float literal DataFusion reads as Float64.
-fn lit(v: f64) -> String {
+/// A float literal DataFusion reads as Float64 (the views write theirs this way, so
+/// a query that recomputes one rounds exactly like the derivation).
+pub fn float_literal(v: f64) -> String {
     format!("CAST({v:?} AS DOUBLE)")
 }
 
@@ -156,7 +157,7 @@ pub const INSTANT_DATE_SQL: &str =
 /// Users and observations per UTC day, class and `grid.cell_m` cell; `*_share`
 /// normalise by the busiest cell of the day and class.
 pub fn occupancy_grid_sql(p: &FormulaParams, version: i64) -> String {
-    let c = lit(p.grid.cell_m);
+    let c = float_literal(p.grid.cell_m);
     format!(
         "SELECT site, date, class, cell_x, cell_y, users, observations, \
                 CAST(users AS DOUBLE) / CAST(max(users) OVER (PARTITION BY site, date, class) AS DOUBLE) AS users_share, \
@@ -171,7 +172,7 @@ pub fn occupancy_grid_sql(p: &FormulaParams, version: i64) -> String {
 
 /// Distinct users and observations per class and `counts.interval_s` interval (UTC).
 pub fn counts_sql(p: &FormulaParams, version: i64) -> String {
-    let i = lit(p.counts.interval_s);
+    let i = float_literal(p.counts.interval_s);
     format!(
         "SELECT site, class, to_timestamp_millis(CAST(round(interval_start_s * 1000.0) AS BIGINT)) AS interval_start, \
                 interval_start_s, {i} AS interval_s, users, observations, CAST({version} AS BIGINT) AS formula_version \

@@ -16,11 +16,8 @@ pub(crate) fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "''"))
 }
 
-/// A float literal DataFusion reads as Float64 (the views write theirs the same way,
-/// so a recomputation rounds exactly like the derivation).
-pub(crate) fn lit(v: f64) -> String {
-    format!("CAST({v:?} AS DOUBLE)")
-}
+/// A float literal DataFusion reads as Float64 (the views' own).
+pub(crate) use crosswatch_query::views::float_literal as lit;
 
 /// Runs one statement in the session.
 pub(crate) async fn sql(session: &Session, q: &str) -> Result<Vec<RecordBatch>> {

@@ -18,7 +18,7 @@ use crosswatch_schema::RiskLevel;
 use serde_json::{Value, json};
 
 use crate::params::{Params, Period};
-use crate::state::{AppState, error_chain};
+use crate::state::{AppState, Snapshot, error_chain};
 use crate::{Result, ServeError};
 
 type Shared = State<Arc<AppState>>;
@@ -80,57 +80,17 @@ fn params(pairs: Pairs, allowed: &[&str]) -> Result<Params> {
     Params::new(pairs, allowed)
 }
 
-/// What the store holds now: the session, its sites, the derived formula versions.
-struct Snapshot {
-    session: Arc<Session>,
-    sites: Vec<String>,
-    versions: Vec<i64>,
-}
-
-async fn snapshot(state: &AppState) -> Result<Snapshot> {
-    let session = state.session().await?;
-    let sites = if has_table(&session, "track_days") {
-        strings(
-            &sql(
-                &session,
-                "SELECT DISTINCT site FROM track_days ORDER BY site",
-            )
-            .await?,
-            "site",
-        )?
-    } else {
-        Vec::new()
-    };
-    let versions = derived_versions(&session).await?;
-    Ok(Snapshot {
-        session,
-        sites,
-        versions,
-    })
-}
-
 fn has_table(session: &Session, name: &str) -> bool {
     session.ctx.table_exist(name).unwrap_or(false)
 }
 
-/// The formula versions with derived views (every derivation writes `speeds`).
-async fn derived_versions(session: &Session) -> Result<Vec<i64>> {
-    if !has_table(session, "speeds_all") {
-        return Ok(Vec::new());
-    }
-    let b = sql(
-        session,
-        "SELECT DISTINCT formula_version FROM speeds_all ORDER BY formula_version",
-    )
-    .await?;
-    let v = rows(&b)?;
-    Ok(v.iter()
-        .filter_map(|r| r["formula_version"].as_i64())
-        .collect())
-}
-
 async fn sql(session: &Session, q: &str) -> Result<Vec<RecordBatch>> {
     Ok(crosswatch_query::run_sql(&session.ctx, q).await?)
+}
+
+/// The rows of one query, as JSON objects.
+async fn query_rows(session: &Session, q: &str) -> Result<Vec<Value>> {
+    rows(&sql(session, q).await?)
 }
 
 /// Result rows as JSON objects (NULLs as null).
@@ -149,13 +109,6 @@ fn rows(batches: &[RecordBatch]) -> Result<Vec<Value>> {
         return Ok(Vec::new());
     }
     serde_json::from_slice(&buf).map_err(|e| ServeError::Encode(e.to_string()))
-}
-
-fn strings(batches: &[RecordBatch], column: &str) -> Result<Vec<String>> {
-    Ok(rows(batches)?
-        .iter()
-        .filter_map(|r| r[column].as_str().map(str::to_owned))
-        .collect())
 }
 
 fn quote(s: &str) -> String {
@@ -179,7 +132,7 @@ fn class_filter(class: Option<crosswatch_schema::RoadUserClass>) -> String {
 
 /// The common filters of a site's endpoints.
 struct Scope {
-    snap: Snapshot,
+    snap: Arc<Snapshot>,
     site: String,
     period: Period,
     class: Option<crosswatch_schema::RoadUserClass>,
@@ -189,7 +142,7 @@ struct Scope {
 const SCOPE: [&str; 5] = ["site", "from", "to", "class", "version"];
 
 async fn scope(state: &AppState, p: &Params) -> Result<Scope> {
-    let snap = snapshot(state).await?;
+    let snap = state.snapshot().await?;
     let site = p.site(&snap.sites)?;
     let period = p.period()?;
     let class = p.class()?;
@@ -232,21 +185,19 @@ impl Scope {
 /// and the derived formula versions.
 async fn sites(State(state): Shared, q: Pairs) -> Result<Response> {
     params(q, &[])?;
-    let snap = snapshot(&state).await?;
+    let snap = state.snapshot().await?;
     let list = if snap.sites.is_empty() {
         Vec::new()
     } else {
-        rows(
-            &sql(
-                &snap.session,
-                "SELECT site, min(date) AS first_date, max(date) AS last_date, \
+        query_rows(
+            &snap.session,
+            "SELECT site, min(date) AS first_date, max(date) AS last_date, \
                         min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s, \
                         count(DISTINCT (run_key, object_id)) AS users, \
                         sum(samples) AS observations \
                  FROM track_days GROUP BY site ORDER BY site",
-            )
-            .await?,
-        )?
+        )
+        .await?
     };
     let list: Vec<Value> = list
         .into_iter()
@@ -270,14 +221,8 @@ async fn sites(State(state): Shared, q: Pairs) -> Result<Response> {
 /// `GET /api/versions`: every formula set in the log and which are derived.
 async fn versions(State(state): Shared, q: Pairs) -> Result<Response> {
     params(q, &[])?;
-    let snap = snapshot(&state).await?;
-    let sets = rows(
-        &sql(
-            &snap.session,
-            "SELECT formula_version, params_sha256, params_json FROM formula_sets ORDER BY formula_version",
-        )
-        .await?,
-    )?;
+    let snap = state.snapshot().await?;
+    let sets = query_rows(&snap.session, "SELECT formula_version, params_sha256, params_json FROM formula_sets ORDER BY formula_version").await?;
     Ok(axum::Json(json!({ "formula_sets": sets, "derived": snap.versions })).into_response())
 }
 
@@ -290,20 +235,18 @@ async fn overview(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &allowed)?;
     let s = scope(&state, &p).await?;
     let max_tracks = p.uint("max_tracks", 200, MAX_TRACKS)?;
-    let cells = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT cell_x, cell_y, sum(users) AS users, sum(observations) AS observations, \
+    let cells = query_rows(
+        s.session(),
+        &format!(
+            "SELECT cell_x, cell_y, sum(users) AS users, sum(observations) AS observations, \
                         max(cell_m) AS cell_m \
                  FROM {} AND {} AND {} GROUP BY cell_x, cell_y ORDER BY cell_x, cell_y",
-                s.of("occupancy_grid"),
-                s.period.filter_date("date"),
-                class_filter(s.class)
-            ),
-        )
-        .await?,
-    )?;
+            s.of("occupancy_grid"),
+            s.period.filter_date("date"),
+            class_filter(s.class)
+        ),
+    )
+    .await?;
     let cell_m = cells.first().and_then(|c| c["cell_m"].as_f64());
     let cells: Vec<Value> = cells
         .iter()
@@ -327,20 +270,14 @@ async fn trajectories(s: &Scope, max_tracks: u64) -> Result<Vec<Value>> {
     if max_tracks == 0 {
         return Ok(Vec::new());
     }
-    let chosen = rows(
-        &sql(
-            s.session(),
-            &format!(
+    let chosen = query_rows(s.session(), &format!(
                 "SELECT run_key, object_id, min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s \
                  FROM track_days WHERE site = {} AND {} AND {} \
                  GROUP BY run_key, object_id ORDER BY first_t_s DESC, run_key, object_id LIMIT {max_tracks}",
                 quote(&s.site),
                 s.period.filter_date("date"),
                 class_filter(s.class)
-            ),
-        )
-        .await?,
-    )?;
+            )).await?;
     let (Some(from), Some(to)) = (
         chosen
             .iter()
@@ -420,7 +357,7 @@ async fn trajectories(s: &Scope, max_tracks: u64) -> Result<Vec<Value>> {
 async fn counts(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &SCOPE)?;
     let s = scope(&state, &p).await?;
-    let r = rows(&sql(s.session(), &counts_sql(&s)).await?)?;
+    let r = query_rows(s.session(), &counts_sql(&s)).await?;
     let interval_s = r.first().and_then(|c| c["interval_s"].as_f64());
     Ok(
         axum::Json(json!({ "scope": s.echo(), "interval_s": interval_s, "rows": r }))
@@ -447,25 +384,20 @@ async fn tmc(State(state): Shared, q: Pairs) -> Result<Response> {
     if !has_table(s.session(), "tmc_all") {
         return Ok(axum::Json(json!({ "scope": s.echo(), "available": false })).into_response());
     }
-    let table = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT approach, class, sum(\"left\") AS \"left\", sum(through) AS through, \
+    let table = query_rows(
+        s.session(),
+        &format!(
+            "SELECT approach, class, sum(\"left\") AS \"left\", sum(through) AS through, \
                         sum(\"right\") AS \"right\", sum(u_turn) AS u_turn, \
                         sum(\"left\" + through + \"right\" + u_turn) AS total \
                  FROM {} AND {} AND {} GROUP BY approach, class ORDER BY approach, class",
-                s.of("tmc"),
-                s.period.filter_s("interval_start_s"),
-                class_filter(s.class)
-            ),
-        )
-        .await?,
-    )?;
-    let peaks = rows(
-        &sql(
-            s.session(),
-            &format!(
+            s.of("tmc"),
+            s.period.filter_s("interval_start_s"),
+            class_filter(s.class)
+        ),
+    )
+    .await?;
+    let peaks = query_rows(s.session(), &format!(
                 "SELECT class, start_s, users FROM ( \
                    SELECT class, start_s, users, \
                           row_number() OVER (PARTITION BY class ORDER BY users DESC, start_s) AS rank \
@@ -474,10 +406,7 @@ async fn tmc(State(state): Shared, q: Pairs) -> Result<Response> {
                 s.of("tmc_peaks"),
                 s.period.filter_s("start_s"),
                 class_filter(s.class)
-            ),
-        )
-        .await?,
-    )?;
+            )).await?;
     Ok(axum::Json(
         json!({ "scope": s.echo(), "available": true, "rows": table, "peak_hours": peaks }),
     )
@@ -489,18 +418,16 @@ async fn tmc(State(state): Shared, q: Pairs) -> Result<Response> {
 async fn pyramid(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &SCOPE)?;
     let s = scope(&state, &p).await?;
-    let found = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT level, count(*) AS encounters FROM {} AND {} AND {} GROUP BY level",
-                s.of("encounters"),
-                s.period.filter_s("first_t_s"),
-                pair_class_filter(s.class)
-            ),
-        )
-        .await?,
-    )?;
+    let found = query_rows(
+        s.session(),
+        &format!(
+            "SELECT level, count(*) AS encounters FROM {} AND {} AND {} GROUP BY level",
+            s.of("encounters"),
+            s.period.filter_s("first_t_s"),
+            pair_class_filter(s.class)
+        ),
+    )
+    .await?;
     let count_of = |name: &str| -> i64 {
         found
             .iter()
@@ -548,18 +475,16 @@ async fn encounters(State(state): Shared, q: Pairs) -> Result<Response> {
     } else {
         sort.to_owned()
     };
-    let list = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT {ENCOUNTER_COLUMNS} FROM {filter} \
+    let list = query_rows(
+        s.session(),
+        &format!(
+            "SELECT {ENCOUNTER_COLUMNS} FROM {filter} \
                  ORDER BY {key} {order} NULLS LAST, first_t_s, object_a, object_b \
                  LIMIT {limit} OFFSET {offset}"
-            ),
-        )
-        .await?,
-    )?;
-    let total = rows(&sql(s.session(), &format!("SELECT count(*) AS n FROM {filter}")).await?)?;
+        ),
+    )
+    .await?;
+    let total = query_rows(s.session(), &format!("SELECT count(*) AS n FROM {filter}")).await?;
     Ok(axum::Json(json!({
         "scope": s.echo(),
         "level": level.map(|l| l.as_str()),
@@ -583,27 +508,23 @@ async fn conflicts(State(state): Shared, q: Pairs) -> Result<Response> {
         return Ok(axum::Json(json!({ "scope": s.echo(), "available": false })).into_response());
     }
     let filter = format!("{} AND {}", s.of("conflicts"), s.period.filter_s("t_s"));
-    let list = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT object_a, object_b, t_s, type, angle_deg, movement_a, movement_b, ttc_min_s, \
+    let list = query_rows(
+        s.session(),
+        &format!(
+            "SELECT object_a, object_b, t_s, type, angle_deg, movement_a, movement_b, ttc_min_s, \
                         pet_s, severity, x_m, y_m, zone FROM {filter} \
                  ORDER BY t_s, object_a, object_b LIMIT {limit}"
-            ),
-        )
-        .await?,
-    )?;
-    let by_type = rows(
-        &sql(
-            s.session(),
-            &format!(
-                "SELECT type, severity, count(*) AS conflicts FROM {filter} \
+        ),
+    )
+    .await?;
+    let by_type = query_rows(
+        s.session(),
+        &format!(
+            "SELECT type, severity, count(*) AS conflicts FROM {filter} \
                  GROUP BY type, severity ORDER BY type, severity"
-            ),
-        )
-        .await?,
-    )?;
+        ),
+    )
+    .await?;
     Ok(axum::Json(json!({
         "scope": s.echo(),
         "available": true,
@@ -617,7 +538,7 @@ async fn conflicts(State(state): Shared, q: Pairs) -> Result<Response> {
 /// (`crosswatch report compare`'s JSON).
 async fn compare(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &["from_version", "to_version", "site", "movers"])?;
-    let snap = snapshot(&state).await?;
+    let snap = state.snapshot().await?;
     let from_version = p.version("from_version", &snap.versions)?;
     let to_version = p.version("to_version", &snap.versions)?;
     let site = if p.has("site") {
@@ -642,7 +563,7 @@ async fn compare(State(state): Shared, q: Pairs) -> Result<Response> {
 /// `GET /api/runs`: every run in the log with the period its users cover.
 async fn runs(State(state): Shared, q: Pairs) -> Result<Response> {
     params(q, &[])?;
-    let snap = snapshot(&state).await?;
+    let snap = state.snapshot().await?;
     let period = if has_table(&snap.session, "track_days") {
         "LEFT JOIN (SELECT run_key AS k, min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s \
                     FROM track_days GROUP BY run_key) d ON d.k = r.run_key"
@@ -650,25 +571,21 @@ async fn runs(State(state): Shared, q: Pairs) -> Result<Response> {
         "LEFT JOIN (SELECT '' AS k, CAST(NULL AS DOUBLE) AS first_t_s, CAST(NULL AS DOUBLE) AS last_t_s) d \
          ON d.k = r.run_key"
     };
-    let list = rows(
-        &sql(
-            &snap.session,
-            &format!(
-                "SELECT r.run_id, r.kind, r.site, r.camera, r.source_path, r.created_at, r.objects, \
+    let list = query_rows(
+        &snap.session,
+        &format!(
+            "SELECT r.run_id, r.kind, r.site, r.camera, r.source_path, r.created_at, r.objects, \
                         r.frames, r.status, r.software_version, d.first_t_s, d.last_t_s \
                  FROM runs r {period} ORDER BY r.run_id"
-            ),
-        )
-        .await?,
-    )?;
-    let calibrations = rows(
-        &sql(
-            &snap.session,
-            "SELECT calibration_id, site, camera, version, created_at FROM calibrations \
+        ),
+    )
+    .await?;
+    let calibrations = query_rows(
+        &snap.session,
+        "SELECT calibration_id, site, camera, version, created_at FROM calibrations \
              ORDER BY site, camera, version",
-        )
-        .await?,
-    )?;
+    )
+    .await?;
     Ok(axum::Json(json!({ "runs": list, "calibrations": calibrations })).into_response())
 }
 
@@ -746,18 +663,16 @@ async fn download(State(state): Shared, Path(file): Path<String>, q: Pairs) -> R
         }
         ("grid", "geojson") => {
             let p = params(q, &["site", "version"])?;
-            let snap = snapshot(&state).await?;
+            let snap = state.snapshot().await?;
             let site = p.site(&snap.sites)?;
             let version = p.version("version", &snap.versions)?;
-            let session = if Some(version) == snap.session.formula_version {
-                snap.session.clone()
-            } else {
+            if Some(version) != snap.session.formula_version {
                 return Err(ServeError::Request(format!(
                     "grid.geojson is of the newest formula version ({:?}); use `crosswatch export geojson --formula-version {version}` for others",
                     snap.session.formula_version
                 )));
-            };
-            let value = crosswatch_report::geojson(&session, &site, None).await?;
+            }
+            let value = crosswatch_report::geojson(&snap.session, &site, None).await?;
             Ok(attachment(
                 &file,
                 "application/geo+json",
@@ -766,7 +681,7 @@ async fn download(State(state): Shared, Path(file): Path<String>, q: Pairs) -> R
         }
         (name, "parquet") if name == "positions" || DOWNLOADABLE.contains(&name) => {
             params(q, &[])?;
-            let snap = snapshot(&state).await?;
+            let snap = state.snapshot().await?;
             let table = if name == "positions" {
                 "positions".to_owned()
             } else {

@@ -1,6 +1,7 @@
 //! What the server holds between requests: how to open the store, the token, the
-//! site geometries, and one query session over the store, reopened when the store
-//! changed (a derive or an ingest published something) and reused otherwise.
+//! site geometries, and one snapshot of the store (a query session, its sites and
+//! derived formula versions), taken again when the store changed (a derive or an
+//! ingest published something) and reused otherwise.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,12 +24,21 @@ pub struct AppState {
     opener: StoreOpener,
     token: Option<String>,
     sites: BTreeMap<String, SiteGeometry>,
-    session: tokio::sync::Mutex<Option<Cached>>,
+    snapshot: tokio::sync::Mutex<Option<Cached>>,
 }
 
 struct Cached {
     fingerprint: Fingerprint,
-    session: Arc<Session>,
+    snapshot: Arc<Snapshot>,
+}
+
+/// What the store holds, as of one fingerprint.
+pub(crate) struct Snapshot {
+    pub session: Session,
+    /// The sites with derived views (`track_days`), in name order.
+    pub sites: Vec<String>,
+    /// The formula versions with derived views, ascending.
+    pub versions: Vec<i64>,
 }
 
 /// The store's published state: (path, length, modification time) of the log and of
@@ -63,7 +73,7 @@ impl AppState {
             opener,
             token,
             sites,
-            session: tokio::sync::Mutex::new(None),
+            snapshot: tokio::sync::Mutex::new(None),
         })
     }
 
@@ -80,14 +90,15 @@ impl AppState {
         (self.opener)().map_err(ServeError::Internal)
     }
 
-    /// The query session over the store as it is now.
-    pub(crate) async fn session(&self) -> Result<Arc<Session>> {
+    /// The store as it is now: the cached snapshot, or a new one when the store
+    /// changed since.
+    pub(crate) async fn snapshot(&self) -> Result<Arc<Snapshot>> {
         let fingerprint = fingerprint(&self.dir);
-        let mut cached = self.session.lock().await;
+        let mut cached = self.snapshot.lock().await;
         if let Some(c) = cached.as_ref()
             && c.fingerprint == fingerprint
         {
-            return Ok(c.session.clone());
+            return Ok(c.snapshot.clone());
         }
         let store = self.open_store()?;
         // The store's connection is not shared between threads: the session is
@@ -95,12 +106,37 @@ impl AppState {
         let session = tokio::task::block_in_place(|| {
             tokio::runtime::Handle::current().block_on(crosswatch_query::open(&store, None))
         })?;
-        let session = Arc::new(session);
+        drop(store);
+        let sites = if session.ctx.table_exist("track_days").unwrap_or(false) {
+            let batches = crosswatch_query::run_sql(
+                &session.ctx,
+                "SELECT DISTINCT site FROM track_days ORDER BY site",
+            )
+            .await?;
+            let mut sites = Vec::new();
+            for b in &batches {
+                let column = arrow::compute::cast(b.column(0), &arrow::datatypes::DataType::Utf8)?;
+                let column = column
+                    .as_any()
+                    .downcast_ref::<arrow::array::StringArray>()
+                    .ok_or_else(|| ServeError::Internal("track_days.site is not text".into()))?;
+                sites.extend(column.iter().flatten().map(str::to_owned));
+            }
+            sites
+        } else {
+            Vec::new()
+        };
+        let versions = session.derived_versions.clone();
+        let snapshot = Arc::new(Snapshot {
+            session,
+            sites,
+            versions,
+        });
         *cached = Some(Cached {
             fingerprint,
-            session: session.clone(),
+            snapshot: snapshot.clone(),
         });
-        Ok(session)
+        Ok(snapshot)
     }
 }
 

@@ -117,16 +117,26 @@ fn the_dashboard_in_headless_chromium_shows_the_numbers_of_the_sql() {
         &driver,
         "return JSON.parse(document.getElementById('pyramid').dataset.levels)",
     );
-    for r in query_json(
+    // Every level the page shows has the SQL's count (0 where none), and every
+    // level the SQL finds is shown.
+    let want = query_json(
         &store,
         "SELECT level, count(*) AS n FROM encounters GROUP BY level",
-    ) {
-        assert_eq!(
-            levels[r["level"].as_str().unwrap()],
-            r["n"],
-            "pyramid {levels}"
-        );
+    );
+    let shown = levels.as_object().expect("levels by name");
+    assert_eq!(shown.len(), 4, "the four pyramid levels: {levels}");
+    for (level, n) in shown {
+        let expected = want
+            .iter()
+            .find(|r| r["level"] == level.as_str())
+            .map_or(0, |r| r["n"].as_i64().unwrap());
+        assert_eq!(i(n), expected, "pyramid {level}: {levels}");
     }
+    assert!(
+        want.iter()
+            .all(|r| shown.contains_key(r["level"].as_str().unwrap())),
+        "{want:?} {levels}"
+    );
     let total = js(
         &driver,
         "return document.getElementById('encounters-count').dataset.total",

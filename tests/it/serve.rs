@@ -2,56 +2,18 @@
 //! endpoint's numbers equal the SQL of `crosswatch query`; the server refuses writes,
 //! path traversal, oversized and malformed requests, and requests without its token.
 
-use std::io::Read;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 
 use serde_json::Value;
 
-pub use crate::webdriver::{exchange, get};
+use crate::webdriver::{ServeProcess, exchange, get, start_serve};
 use crate::*;
 
-/// A running `crosswatch serve`, stopped when dropped.
-pub struct Server {
-    child: Child,
-    pub addr: SocketAddr,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// Starts `crosswatch serve` on a free loopback port with `extra` arguments.
-pub fn start(store: &Path, extra: &[&str]) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_crosswatch"))
-        .arg("--store")
-        .arg(store)
-        .args(["serve", "--bind", "127.0.0.1:0"])
-        .args(extra)
-        .env_remove("CROSSWATCH_STORE")
-        .env_remove("CROSSWATCH_SERVE_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("crosswatch serve starts");
-    let mut stdout = child.stdout.take().unwrap();
-    let mut line = Vec::new();
-    let mut byte = [0u8; 1];
-    while stdout.read(&mut byte).unwrap_or(0) == 1 && byte[0] != b'\n' {
-        line.push(byte[0]);
-    }
-    let line = String::from_utf8_lossy(&line).into_owned();
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|r| r.split('/').next())
-        .and_then(|a| a.parse().ok())
-        .unwrap_or_else(|| panic!("serve printed its address: {line:?}"));
-    Server { child, addr }
+pub fn start(store: &Path, extra: &[&str]) -> ServeProcess {
+    start_serve(Path::new(env!("CARGO_BIN_EXE_crosswatch")), store, extra)
+        .expect("crosswatch serve starts")
 }
 
 /// GET `target`, expecting 200 and JSON.
