@@ -14,6 +14,7 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use crosswatch_query::Session;
+use crosswatch_query::views::float_literal;
 use crosswatch_schema::RiskLevel;
 use serde_json::{Value, json};
 
@@ -301,8 +302,8 @@ async fn trajectories(s: &Scope, max_tracks: u64) -> Result<Vec<Value>> {
              FROM positions WHERE site = {} AND t_s >= {} AND t_s <= {} AND {} \
              ORDER BY run_key, object_id, t_s",
             quote(&s.site),
-            crate::params::lit(from),
-            crate::params::lit(to),
+            float_literal(from),
+            float_literal(to),
             class_filter(s.class)
         ),
     )

@@ -5,6 +5,7 @@
 
 use std::collections::BTreeMap;
 
+use crosswatch_query::views::float_literal;
 use crosswatch_schema::{RiskLevel, RoadUserClass, layout};
 
 use crate::{Result, ServeError};
@@ -32,8 +33,8 @@ impl Period {
     pub fn filter_s(&self, column: &str) -> String {
         format!(
             "{column} >= {} AND {column} < {}",
-            lit(self.from_s),
-            lit(self.to_s)
+            float_literal(self.from_s),
+            float_literal(self.to_s)
         )
     }
 
@@ -48,11 +49,6 @@ impl Period {
         }
         parts.join(" AND ")
     }
-}
-
-/// A float literal DataFusion reads as Float64.
-pub fn lit(v: f64) -> String {
-    format!("CAST({v:?} AS DOUBLE)")
 }
 
 impl Params {
