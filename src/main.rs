@@ -183,6 +183,14 @@ struct ServeArgs {
     /// A site file (zones, count lines) to draw on the overview; repeat per site.
     #[arg(long = "site")]
     sites: Vec<PathBuf>,
+    /// A folder holding recordings that moved since their ingest (found by file
+    /// name, checked by content hash) for the encounters' stills; repeatable.
+    #[arg(long = "videos")]
+    video_dirs: Vec<PathBuf>,
+    /// Let the page derive a new formula version (`POST /api/derive`, with a CSRF
+    /// token), as `crosswatch derive --set …` does. Without it nothing is written.
+    #[arg(long)]
+    allow_derive: bool,
 }
 
 #[derive(Args, Debug)]
@@ -398,14 +406,41 @@ fn serve(config: &StoreConfig, args: ServeArgs) -> Result<()> {
         bind: args.bind,
         token: args.token,
         site_files: args.sites,
+        video_dirs: args.video_dirs,
+        allow_derive: args.allow_derive,
     };
     options.check()?;
     let opener_config = config.clone();
+    let derive_config = config.clone();
+    // The page's derivations: the derive job, as `crosswatch derive` runs it.
+    let deriver: crosswatch_serve::Deriver = Box::new(move |call| {
+        let request = DeriveRequest {
+            set: call.set.clone(),
+            from_defaults: call.from_defaults,
+            site: call.site.clone(),
+            options: crosswatch_query::DeriveOptions::default(),
+        };
+        let summary = tokio::runtime::Handle::current()
+            .block_on(derive(
+                &derive_config,
+                &request,
+                &crosswatch_orchestrate::NoProgress,
+            ))
+            .map_err(|e| format!("{:#}", anyhow::Error::from(e)))?;
+        let r = &summary.report;
+        Ok(crosswatch_serve::DeriveDone {
+            formula_version: r.formula_version,
+            new_formula_set: r.new_formula_set,
+            up_to_date: r.up_to_date,
+            partitions_derived: r.partitions_derived.len(),
+            partitions: r.partitions,
+        })
+    });
     let state = crosswatch_serve::AppState::new(
         &config.dir,
         Box::new(move || opener_config.open().map_err(|e| format!("{e:#}"))),
-        options.token.clone(),
-        &options.site_files,
+        &options,
+        options.allow_derive.then_some(deriver),
     )?;
     runtime()?.block_on(crosswatch_serve::serve(
         std::sync::Arc::new(state),

@@ -204,6 +204,7 @@ pub fn render(config: &StoreConfig, a: &RenderArgs) -> Result<()> {
                 level: levels
                     .get(&(p.object_id, (p.t_s * 1000.0).round() as i64))
                     .copied(),
+                highlight: true,
             });
     }
     let stats = crosswatch_report::render_video(&video, &boxes, &a.out, a.max_frames)?;

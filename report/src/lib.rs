@@ -8,6 +8,8 @@
 //! | occupancy cells as GeoJSON polygons (site metres or WGS84) | [`geojson`] |
 //! | a site's zones and count lines over a camera frame (PNG) | [`zones_png`] |
 //! | what changed between two formula versions (Markdown, JSON) | [`compare`] |
+//! | a video with each user's box coloured by risk level; one annotated frame (PNG) | [`render_video`], [`annotated_frame_png`] |
+//! | a camera frame seen from above, in site metres (PNG with alpha) | [`top_down_png`] |
 //!
 //! Every function but [`compare`] reads the session's selected formula version (`Session::formula_version`)
 //! and `positions`; none writes the store. Top-down pictures have +y up and x to the
@@ -17,6 +19,7 @@
 //!
 //! Functions are `async` (DataFusion); drawing itself is synchronous OpenCV.
 
+mod backdrop;
 mod canvas;
 mod colour;
 mod compare;
@@ -33,6 +36,7 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
+pub use backdrop::{MAX_TOP_DOWN_PX, top_down_png};
 pub use canvas::{Background, CameraView, ColourBar, Projection, TopDown, first_video_frame};
 pub use colour::{ColourMap, class_bgr, class_rgb};
 pub use compare::{
@@ -42,7 +46,10 @@ pub use data::utc;
 pub use error::{ReportError, Result};
 pub use geo::{GeoReference, WGS84_A_M, WGS84_E2, geojson};
 pub use heatmap::{Extent, HeatValue, HeatmapOptions, heatmap_png};
-pub use render::{AnnotatedBox, LINE_PX, RenderStats, level_bgr, render_video, risk_levels_of_run};
+pub use render::{
+    AnnotatedBox, CAPTION_LINE_PX, LINE_PX, RenderStats, annotated_frame_png, level_bgr,
+    render_video, risk_levels_of_run,
+};
 pub use summary::{
     CSV_HEADER, ClassCount, InteractionLevelCount, IntervalCounts, PetEvent, RiskLevelCount,
     SpeedPercentiles, Summary, SummaryOptions, TtcEvent, UNRATED, summary, summary_with,

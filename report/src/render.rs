@@ -30,6 +30,8 @@ pub struct AnnotatedBox {
     pub label: String,
     /// The user's risk level at the box's instant, if derived.
     pub level: Option<RiskLevel>,
+    /// Drawn bold (the users a still is about); other boxes are drawn thin.
+    pub highlight: bool,
 }
 
 /// BGR colour of a risk level (grey when unknown).
@@ -86,8 +88,135 @@ pub struct RenderStats {
     pub boxes: u64,
 }
 
-/// Box outline thickness, pixels.
+/// Box outline thickness, pixels (a highlighted box; others are 1 px).
 pub const LINE_PX: i32 = 4;
+
+/// Draws each box in its level's colour, with its label above it: highlighted
+/// boxes [`LINE_PX`] wide, the others 1 px, the highlighted last (on top).
+fn draw_boxes(frame: &mut Mat, boxes: &[AnnotatedBox]) -> Result<()> {
+    let mut order: Vec<&AnnotatedBox> = boxes.iter().collect();
+    order.sort_by_key(|b| b.highlight);
+    for b in order {
+        let [bl, g, r] = level_bgr(b.level);
+        let colour = Scalar::new(bl, g, r, 0.0);
+        let rect = Rect::new(
+            b.left_px.round() as i32,
+            b.top_px.round() as i32,
+            b.width_px.round().max(1.0) as i32,
+            b.height_px.round().max(1.0) as i32,
+        );
+        let line_px = if b.highlight { LINE_PX } else { 1 };
+        imgproc::rectangle(frame, rect, colour, line_px, imgproc::LINE_8, 0)?;
+        imgproc::put_text(
+            frame,
+            &b.label,
+            Point::new(rect.x, (rect.y - 6).max(12)),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            if b.highlight { 0.5 } else { 0.4 },
+            colour,
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
+    }
+    Ok(())
+}
+
+/// Height of one caption line of a still, pixels.
+pub const CAPTION_LINE_PX: i32 = 20;
+
+/// One frame of `video` (index from 0) with `boxes` drawn as [`render_video`] draws
+/// them, and `caption` as lines of white text on a black band above the frame, as
+/// PNG bytes: the annotated still of a moment (the dashboard's encounter stills).
+///
+/// The frame is found by seeking; when the container cannot seek to it exactly,
+/// the frames before it are decoded in order instead.
+pub fn annotated_frame_png(
+    video: &Path,
+    frame_index: u64,
+    boxes: &[AnnotatedBox],
+    caption: &[String],
+) -> Result<Vec<u8>> {
+    let frame = read_frame(video, frame_index)?;
+    let mut frame = frame;
+    draw_boxes(&mut frame, boxes)?;
+    let band_px = CAPTION_LINE_PX * caption.len() as i32 + if caption.is_empty() { 0 } else { 8 };
+    let mut out = Mat::default();
+    opencv::core::copy_make_border(
+        &frame,
+        &mut out,
+        band_px,
+        0,
+        0,
+        0,
+        opencv::core::BORDER_CONSTANT,
+        Scalar::all(0.0),
+    )?;
+    for (i, line) in caption.iter().enumerate() {
+        imgproc::put_text(
+            &mut out,
+            line,
+            Point::new(6, CAPTION_LINE_PX * (i as i32 + 1)),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            0.5,
+            Scalar::all(255.0),
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
+    }
+    let mut buf = opencv::core::Vector::<u8>::new();
+    if !opencv::imgcodecs::imencode(".png", &out, &mut buf, &opencv::core::Vector::new())? {
+        return Err(ReportError::image(
+            video,
+            "PNG encoding of the still failed",
+        ));
+    }
+    Ok(buf.as_slice().to_vec())
+}
+
+/// Frame `frame_index` (from 0) of `video`, decoded.
+fn read_frame(video: &Path, frame_index: u64) -> Result<Mat> {
+    let name = video
+        .to_str()
+        .ok_or_else(|| ReportError::image(video, "path is not valid UTF-8 (OpenCV needs UTF-8)"))?;
+    if !video.is_file() {
+        return Err(ReportError::image(video, "no such video file"));
+    }
+    let open = || -> Result<VideoCapture> {
+        let cap = VideoCapture::from_file(name, videoio::CAP_FFMPEG)
+            .map_err(|e| ReportError::image(video, format!("cannot open as video: {e}")))?;
+        if !cap.is_opened()? {
+            return Err(ReportError::image(video, "cannot open as video"));
+        }
+        Ok(cap)
+    };
+    let missing = || {
+        ReportError::image(
+            video,
+            format!("has no decodable frame {frame_index} (shorter than the run?)"),
+        )
+    };
+    let mut frame = Mat::default();
+    let mut cap = open()?;
+    if frame_index > 0 && cap.set(videoio::CAP_PROP_POS_FRAMES, frame_index as f64)? {
+        let landed = cap.get(videoio::CAP_PROP_POS_FRAMES)?;
+        if landed == frame_index as f64 && cap.read(&mut frame)? && !frame.empty() {
+            return Ok(frame);
+        }
+        cap = open()?;
+    }
+    for _ in 0..frame_index {
+        if !cap.grab()? {
+            return Err(missing());
+        }
+    }
+    if cap.read(&mut frame)? && !frame.empty() {
+        Ok(frame)
+    } else {
+        Err(missing())
+    }
+}
 
 /// Reads `video`, draws `boxes_by_frame` (key: frame index from 0) and writes `out`
 /// (MPEG-4 Part 2 in the container `out`'s extension names, at the input's size and
@@ -138,28 +267,9 @@ pub fn render_video(
             }
             writer = Some(w);
         }
-        for b in boxes_by_frame.get(&index).into_iter().flatten() {
-            let [bl, g, r] = level_bgr(b.level);
-            let colour = Scalar::new(bl, g, r, 0.0);
-            let rect = Rect::new(
-                b.left_px.round() as i32,
-                b.top_px.round() as i32,
-                b.width_px.round().max(1.0) as i32,
-                b.height_px.round().max(1.0) as i32,
-            );
-            imgproc::rectangle(&mut frame, rect, colour, LINE_PX, imgproc::LINE_8, 0)?;
-            imgproc::put_text(
-                &mut frame,
-                &b.label,
-                Point::new(rect.x, (rect.y - 6).max(12)),
-                imgproc::FONT_HERSHEY_SIMPLEX,
-                0.45,
-                colour,
-                1,
-                imgproc::LINE_AA,
-                false,
-            )?;
-            stats.boxes += 1;
+        if let Some(boxes) = boxes_by_frame.get(&index) {
+            draw_boxes(&mut frame, boxes)?;
+            stats.boxes += boxes.len() as u64;
         }
         if let Some(w) = writer.as_mut() {
             w.write(&frame)?;

@@ -156,7 +156,16 @@ function drawMap(node, data, options) {
   for (const m of options.markers || []) extend(b, m.x, m.y);
   if (!Number.isFinite(b[0])) { node.replaceChildren(el("p", { class: "note" }, "Nothing to draw for this period.")); return; }
   const p = projection(b, width, height);
-  const svg = el("svg:svg", { viewBox: `0 0 ${width} ${height}`, width, height, role: "img" });
+  const svg = el("svg:svg", { viewBox: `0 0 ${width} ${height}`, width, height, role: "img", class: options.backdrop ? "with-backdrop" : null });
+  if (options.backdrop) {
+    // A camera's frame from above, over the map's whole extent (transparent where
+    // the camera does not see the ground).
+    const [x0, y0] = [b[0] - (p.px(b[0]) - 0) / p.s, b[1] - (height - p.py(b[1])) / p.s];
+    const [x1, y1] = [x0 + width / p.s, y0 + height / p.s];
+    const r = (v) => v.toFixed(2);
+    const q = new URLSearchParams({ site: $("site").value, camera: options.backdrop, x0: r(x0), y0: r(y0), x1: r(x1), y1: r(y1) });
+    svg.append(el("svg:image", { href: `/api/backdrop?${q}`, x: p.px(Number(r(x0))), y: p.py(Number(r(y1))), width: (Number(r(x1)) - Number(r(x0))) * p.s, height: (Number(r(y1)) - Number(r(y0))) * p.s, preserveAspectRatio: "none", class: "backdrop" }));
+  }
   axes(svg, p, b, width, height);
   if (options.heat && data.cells?.length) {
     const max = Math.max(...data.cells.map((r) => r[2]));
@@ -212,12 +221,16 @@ async function loadOverview() {
   $("overview-summary").textContent = `${data.cells.length} cells, ${data.trajectories.length} trajectories drawn`;
   $("overview-summary").dataset.cells = data.cells.length;
   $("overview-summary").dataset.userDays = users;
+  const chosen = $("backdrop").value;
+  $("backdrop").replaceChildren(el("option", { value: "" }, "nothing"), ...data.cameras.map((c) => el("option", { value: c }, `camera ${c}`)));
+  $("backdrop").value = data.cameras.includes(chosen) ? chosen : "";
+  $("backdrop-row").hidden = !data.cameras.length;
   redrawOverview();
 }
 
 function redrawOverview() {
   if (!state.overview) return;
-  drawMap($("map"), state.overview, { heat: $("show-heat").checked, tracks: $("show-tracks").checked, zones: $("show-zones").checked });
+  drawMap($("map"), state.overview, { heat: $("show-heat").checked, tracks: $("show-tracks").checked, zones: $("show-zones").checked, backdrop: $("backdrop").value });
   const legend = $("map-legend");
   legend.replaceChildren(...CLASSES.map((c) => el("div", { class: "legend" }, el("span", { class: `swatch ${c}` }), c.replace("_", " "))));
 }
@@ -345,6 +358,26 @@ function drawPyramid(levels) {
   node.dataset.levels = JSON.stringify(Object.fromEntries(levels.map((l) => [l.level, l.encounters])));
 }
 
+// A button that shows the encounter's annotated frame, when its video is at hand.
+function stillButton(r) {
+  if (r.still_t_s === null || r.still_t_s === undefined) return "–";
+  const b = el("button", { type: "button", class: "still" }, "view");
+  b.addEventListener("click", () => showStill(r));
+  return b;
+}
+
+function showStill(r) {
+  const q = new URLSearchParams({ run_key: r.run_key_a, t_s: String(r.still_t_s), a: String(r.object_a), b: String(r.object_b), version: $("version").value });
+  const img = $("still-img");
+  img.alt = `video frame of the encounter of ${r.class_a} ${r.object_a} and ${r.class_b} ${r.object_b}`;
+  img.dataset.pair = `${r.object_a}-${r.object_b}`;
+  img.src = `/api/still?${q}`;
+  const moment = r.min_ttc_t_s !== null ? "at the lowest TTC" : "at the closest approach";
+  $("still-caption").textContent = `${utc(r.still_t_s)} (${moment}): ${r.class_a} ${r.source_track_id_a ?? r.object_a} and ${r.class_b} ${r.source_track_id_b ?? r.object_b}; TTC ${fmt(r.min_ttc_s)} s, PET ${fmt(r.pet_s)} s, closest ${fmt(r.min_distance_m)} m, level ${r.level ?? "–"}`;
+  $("still").hidden = false;
+  $("still").scrollIntoView({ block: "nearest" });
+}
+
 async function loadEncounters() {
   const s = { ...scope(), sort: state.encounterSort, order: state.encounterOrder, limit: state.encounterLimit };
   const e = await api("/api/encounters", s);
@@ -362,6 +395,7 @@ async function loadEncounters() {
     { key: "duration_s", label: "duration (s)", digits: 1 },
     { key: "level", label: "level" },
     { key: "place", label: "place (m)", value: (r) => (r.x_m === null ? "–" : `${fmt(r.x_m, 1)}, ${fmt(r.y_m, 1)}`) },
+    { key: "still", label: "still", value: (r) => stillButton(r) },
   ].map((c) => ({ ...c, sort: sortable.has(c.key) }));
   table($("encounters"), cols, e.rows);
   for (const th of $("encounters").querySelectorAll("th.sort")) {
@@ -409,6 +443,29 @@ async function loadVersions() {
     parts.push(el("h3", {}, `Biggest movers: ${m.metric} (${m.changed} changed, ${m.appeared} appeared, ${m.disappeared} disappeared)`), t);
   }
   node.replaceChildren(...parts);
+}
+
+// POST /api/derive with the CSRF token /api/versions gave (only with --allow-derive).
+async function deriveVersion() {
+  const set = $("derive-set").value.split("\n").map((l) => l.trim()).filter((l) => l);
+  const r = await fetch("/api/derive", {
+    method: "POST",
+    credentials: "same-origin",
+    headers: { "Content-Type": "application/json", "X-CSRF-Token": state.csrf },
+    body: JSON.stringify({ set, from_defaults: $("derive-defaults").checked, site: $("site").value }),
+  });
+  const body = await r.json().catch(() => ({ error: `${r.status} ${r.statusText}` }));
+  if (!r.ok) throw new Error(body.error || `${r.status}`);
+  const what = body.up_to_date ? "already derived" : `${body.partitions_derived} of ${body.partitions} partitions derived`;
+  $("derive-result").textContent = `formula version ${body.formula_version}${body.new_formula_set ? " (new)" : ""}: ${what}`;
+  $("derive-result").dataset.version = body.formula_version;
+  const s = await api("/api/sites");
+  state.versions = s.formula_versions;
+  const keep = $("version").value;
+  versionOptions($("version"), s.formula_versions, keep);
+  versionOptions($("compare-from"), s.formula_versions, $("compare-from").value);
+  versionOptions($("compare-to"), s.formula_versions, body.formula_version);
+  await loadVersions();
 }
 
 async function loadData() {
@@ -480,10 +537,16 @@ async function start() {
     setPeriod();
     $("site").addEventListener("change", () => { setPeriod(); state.overview = null; show(state.tab); });
     for (const id of ["from", "to", "class", "version"]) $(id).addEventListener("change", () => { state.overview = null; show(state.tab); });
-    for (const id of ["show-heat", "show-tracks", "show-zones"]) $(id).addEventListener("change", redrawOverview);
+    for (const id of ["show-heat", "show-tracks", "show-zones", "backdrop"]) $(id).addEventListener("change", redrawOverview);
     for (const id of ["compare-from", "compare-to"]) $(id).addEventListener("change", () => show("versions"));
     $("encounters-more").addEventListener("click", () => { state.encounterLimit += 100; busy(loadEncounters); });
     $("check").addEventListener("click", () => busy(check));
+    const v = await api("/api/versions");
+    if (v.derive.allowed) {
+      state.csrf = v.derive.csrf_token;
+      $("derive-form").hidden = false;
+      $("derive-form").addEventListener("submit", (e) => { e.preventDefault(); busy(deriveVersion); });
+    }
     $("refresh").addEventListener("click", () => { state.overview = null; show(state.tab); });
     window.addEventListener("hashchange", () => show(location.hash.slice(1)));
     await show(location.hash.slice(1) || "overview");

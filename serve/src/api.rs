@@ -12,7 +12,7 @@ use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::routing::{get, post};
 use crosswatch_query::Session;
 use crosswatch_query::views::float_literal;
 use crosswatch_schema::RiskLevel;
@@ -67,6 +67,9 @@ pub fn routes() -> Router<Arc<AppState>> {
         .route("/api/conflicts", get(conflicts))
         .route("/api/compare", get(compare))
         .route("/api/runs", get(runs))
+        .route("/api/still", get(still))
+        .route("/api/backdrop", get(backdrop))
+        .route(crate::DERIVE_PATH, post(derive))
         .route("/api/health", get(health))
         .route("/api/download/{file}", get(download))
         .fallback(not_found)
@@ -95,7 +98,7 @@ async fn query_rows(session: &Session, q: &str) -> Result<Vec<Value>> {
 }
 
 /// Result rows as JSON objects (NULLs as null).
-fn rows(batches: &[RecordBatch]) -> Result<Vec<Value>> {
+pub(crate) fn rows(batches: &[RecordBatch]) -> Result<Vec<Value>> {
     let mut buf = Vec::new();
     {
         let mut w = arrow::json::WriterBuilder::new()
@@ -112,7 +115,7 @@ fn rows(batches: &[RecordBatch]) -> Result<Vec<Value>> {
     serde_json::from_slice(&buf).map_err(|e| ServeError::Encode(e.to_string()))
 }
 
-fn quote(s: &str) -> String {
+pub(crate) fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "''"))
 }
 
@@ -224,7 +227,15 @@ async fn versions(State(state): Shared, q: Pairs) -> Result<Response> {
     params(q, &[])?;
     let snap = state.snapshot().await?;
     let sets = query_rows(&snap.session, "SELECT formula_version, params_sha256, params_json FROM formula_sets ORDER BY formula_version").await?;
-    Ok(axum::Json(json!({ "formula_sets": sets, "derived": snap.versions })).into_response())
+    Ok(axum::Json(json!({
+        "formula_sets": sets,
+        "derived": snap.versions,
+        "derive": {
+            "allowed": state.csrf_token().is_some(),
+            "csrf_token": state.csrf_token(),
+        },
+    }))
+    .into_response())
 }
 
 /// `GET /api/overview`: the occupancy grid summed over the period's days (users are
@@ -261,6 +272,14 @@ async fn overview(State(state): Shared, q: Pairs) -> Result<Response> {
         "cells": cells,
         "cells_columns": ["cell_x", "cell_y", "users", "observations"],
         "trajectories": tracks,
+        "cameras": s
+            .snap
+            .recordings
+            .backdrops
+            .keys()
+            .filter(|(site, _)| *site == s.site)
+            .map(|(_, camera)| camera)
+            .collect::<Vec<_>>(),
         "zones": geometry.map(|g| &g.zones),
         "count_lines": geometry.map(|g| &g.count_lines),
     }))
@@ -446,8 +465,9 @@ async fn pyramid(State(state): Shared, q: Pairs) -> Result<Response> {
 const ENCOUNTER_COLUMNS: &str = "object_a, object_b, class_a, class_b, \
      CAST(source_track_id_a AS VARCHAR) AS source_track_id_a, \
      CAST(source_track_id_b AS VARCHAR) AS source_track_id_b, \
-     first_t_s, last_t_s, duration_s, min_distance_m, min_ttc_s, min_pet_pred_s, pet_s, \
-     max_severity, level, x_m, y_m";
+     first_t_s, last_t_s, duration_s, min_distance_m, min_distance_t_s, min_ttc_s, min_ttc_t_s, \
+     min_pet_pred_s, pet_s, max_severity, level, x_m, y_m, \
+     CAST(run_key_a AS VARCHAR) AS run_key_a, CAST(run_key_b AS VARCHAR) AS run_key_b";
 
 /// `GET /api/encounters`: the period's encounters, sorted (`sort`, `order`), a page
 /// at a time (`limit`, `offset`), with the total.
@@ -485,6 +505,22 @@ async fn encounters(State(state): Shared, q: Pairs) -> Result<Response> {
         ),
     )
     .await?;
+    // The moment a still shows: the lowest TTC, else the closest approach; offered
+    // when the first user's run has its video at hand.
+    let list: Vec<Value> = list
+        .into_iter()
+        .map(|mut r| {
+            let moment = r["min_ttc_t_s"]
+                .as_f64()
+                .or_else(|| r["min_distance_t_s"].as_f64());
+            let video = r["run_key_a"]
+                .as_str()
+                .and_then(|k| s.snap.recordings.stills.get(k))
+                .is_some_and(|src| src.video.is_some());
+            r["still_t_s"] = json!(moment.filter(|_| video));
+            r
+        })
+        .collect();
     let total = query_rows(s.session(), &format!("SELECT count(*) AS n FROM {filter}")).await?;
     Ok(axum::Json(json!({
         "scope": s.echo(),
@@ -495,6 +531,98 @@ async fn encounters(State(state): Shared, q: Pairs) -> Result<Response> {
         "rows": list,
     }))
     .into_response())
+}
+
+/// `GET /api/still`: the annotated frame of a video run at a moment (PNG;
+/// `video.rs`): `run_key`, `t_s`, the users to draw bold (`a`, `b`), the formula
+/// version of the box colours (`version`).
+async fn still(State(state): Shared, q: Pairs) -> Result<Response> {
+    let p = params(q, &["run_key", "t_s", "a", "b", "version"])?;
+    let snap = state.snapshot().await?;
+    let png = crate::video::still_png(&state, &snap, &p).await?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}
+
+/// Most `KEY=VALUE` changes one derivation takes.
+const MAX_DERIVE_SETS: usize = 64;
+
+/// The body of `POST /api/derive`.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DeriveBody {
+    #[serde(default)]
+    set: Vec<String>,
+    #[serde(default)]
+    from_defaults: bool,
+    /// Derive with this site's geometry (its site views) when the dashboard has its
+    /// site file.
+    site: Option<String>,
+}
+
+/// `POST /api/derive` (only with `--allow-derive`; the guard checked the CSRF
+/// token): derives a formula set as `crosswatch derive --set …` does, one at a
+/// time, and answers what it did.
+async fn derive(State(state): Shared, body: axum::body::Bytes) -> Result<Response> {
+    let Some((deriver, lock)) = state.deriver() else {
+        return Err(ServeError::Request("the dashboard is read-only".into()));
+    };
+    let body: DeriveBody = serde_json::from_slice(&body).map_err(|e| {
+        ServeError::Request(format!(
+            "body: {e} (expected {{\"set\": [\"KEY=VALUE\", …], \"from_defaults\": false, \"site\": \"…\"}})"
+        ))
+    })?;
+    if body.set.len() > MAX_DERIVE_SETS {
+        return Err(ServeError::Request(format!(
+            "set: {} changes (at most {MAX_DERIVE_SETS})",
+            body.set.len()
+        )));
+    }
+    // Every change is checked before anything is appended.
+    let mut scratch = crosswatch_schema::FormulaParams::default();
+    for kv in &body.set {
+        let Some((k, v)) = kv.split_once('=') else {
+            return Err(ServeError::Request(format!(
+                "set: {kv:?}: expected KEY=VALUE"
+            )));
+        };
+        scratch
+            .set(k.trim(), v.trim())
+            .map_err(|e| ServeError::Request(format!("set: {kv:?}: {}", error_chain(&e))))?;
+    }
+    let site = match &body.site {
+        Some(name) => {
+            let snap = state.snapshot().await?;
+            if !snap.sites.contains(name) {
+                return Err(ServeError::Request(format!(
+                    "site: {name:?} is not in the store (sites: {})",
+                    snap.sites.join(", ")
+                )));
+            }
+            state.site_geometry(name).cloned()
+        }
+        None => None,
+    };
+    let Ok(_one) = lock.try_lock() else {
+        return Err(ServeError::Busy(
+            "a derivation is already running; try again when it ends".into(),
+        ));
+    };
+    let call = crate::DeriveCall {
+        set: body.set,
+        from_defaults: body.from_defaults,
+        site,
+    };
+    let done = tokio::task::block_in_place(|| deriver(&call)).map_err(ServeError::Internal)?;
+    Ok(axum::Json(done).into_response())
+}
+
+/// `GET /api/backdrop`: a camera's first frame seen from above over an extent in
+/// metres (PNG with alpha; `video.rs`), for the overview's map.
+async fn backdrop(State(state): Shared, q: Pairs) -> Result<Response> {
+    let p = params(q, &["site", "camera", "x0", "y0", "x1", "y1"])?;
+    let snap = state.snapshot().await?;
+    let png = crate::video::backdrop_png(&state, &snap, &p)?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
 /// `GET /api/conflicts`: the period's conflicts (site views) and their count per type

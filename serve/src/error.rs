@@ -13,6 +13,9 @@ pub enum ServeError {
     Request(String),
     #[error("{0}")]
     NotFound(String),
+    /// The server is doing this already (a derivation runs).
+    #[error("{0}")]
+    Busy(String),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: String,
@@ -41,6 +44,7 @@ impl IntoResponse for ServeError {
         let status = match &self {
             ServeError::Request(_) => StatusCode::BAD_REQUEST,
             ServeError::NotFound(_) => StatusCode::NOT_FOUND,
+            ServeError::Busy(_) => StatusCode::CONFLICT,
             ServeError::Report(crosswatch_report::ReportError::NotDerived) => StatusCode::NOT_FOUND,
             _ => StatusCode::INTERNAL_SERVER_ERROR,
         };

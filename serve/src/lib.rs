@@ -11,13 +11,18 @@
 //! needs a token, which every request then carries (`Authorization: Bearer`, or the
 //! cookie the page sets from `/?token=`). No endpoint writes: the server only
 //! answers GET and HEAD, bodies are refused, and request lines and headers are
-//! bounded.
+//! bounded. The one exception is `--allow-derive`: then `POST /api/derive` derives
+//! a formula version (the binary's derive job, [`Deriver`]), with a JSON body of at
+//! most [`MAX_DERIVE_BODY_BYTES`], the process's CSRF token in `X-CSRF-Token`, an
+//! `Origin` (when sent) of the server itself, and — without a token — a loopback
+//! `Host` (no DNS rebinding).
 
 mod api;
 mod assets;
 mod error;
 mod params;
 mod state;
+mod video;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -38,6 +43,13 @@ pub const MAX_URI_BYTES: usize = 2048;
 /// buffer (about 400 KiB), the HTTP server closes the connection first.
 pub const MAX_HEADER_BYTES: usize = 16 * 1024;
 
+/// Largest body `POST /api/derive` accepts, bytes.
+pub const MAX_DERIVE_BODY_BYTES: usize = 16 * 1024;
+/// The one path that takes a POST (with `--allow-derive`).
+pub const DERIVE_PATH: &str = "/api/derive";
+/// The request header that carries the CSRF token.
+pub const CSRF_HEADER: &str = "x-csrf-token";
+
 /// How `crosswatch serve` runs.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
@@ -46,7 +58,36 @@ pub struct ServeOptions {
     pub token: Option<String>,
     /// Site geometry files (zones, count lines) to draw on the overview, by site.
     pub site_files: Vec<PathBuf>,
+    /// Folders where recordings that moved since their ingest are looked for (by
+    /// file name) for the encounters' stills.
+    pub video_dirs: Vec<PathBuf>,
+    /// Whether the page may derive a formula version (`POST /api/derive`).
+    pub allow_derive: bool,
 }
+
+/// A derivation the page asks for: as `crosswatch derive --set KEY=VALUE…
+/// [--from-defaults] [--site FILE]`.
+#[derive(Debug, Clone)]
+pub struct DeriveCall {
+    pub set: Vec<String>,
+    pub from_defaults: bool,
+    pub site: Option<crosswatch_geometry::SiteGeometry>,
+}
+
+/// What a derivation did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DeriveDone {
+    pub formula_version: i64,
+    pub new_formula_set: bool,
+    pub up_to_date: bool,
+    pub partitions_derived: usize,
+    pub partitions: usize,
+}
+
+/// Runs a derivation (the binary's derive job); called on a worker thread that may
+/// block, inside the server's runtime.
+pub type Deriver =
+    Box<dyn Fn(&DeriveCall) -> std::result::Result<DeriveDone, String> + Send + Sync>;
 
 impl ServeOptions {
     /// Refuses a non-loopback address without a token, and an empty token.
@@ -94,14 +135,15 @@ pub async fn serve(
     on_bound: impl FnOnce(SocketAddr),
 ) -> Result<()> {
     options.check()?;
-    let listener = tokio::net::TcpListener::bind(options.bind)
+    let bind = options.bind;
+    let listener = tokio::net::TcpListener::bind(bind)
         .await
         .map_err(|source| ServeError::Bind {
-            addr: options.bind.to_string(),
+            addr: bind.to_string(),
             source,
         })?;
     let addr = listener.local_addr().map_err(|source| ServeError::Bind {
-        addr: options.bind.to_string(),
+        addr: bind.to_string(),
         source,
     })?;
     on_bound(addr);
@@ -120,7 +162,14 @@ pub async fn serve(
 /// and headers,
 /// the token when one is set; responses get headers that keep the page to itself.
 async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
-    if !matches!(*request.method(), Method::GET | Method::HEAD) {
+    let derive_post = request.method() == Method::POST && request.uri().path() == DERIVE_PATH;
+    if derive_post && state.csrf_token().is_none() {
+        return refuse(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "the dashboard is read-only: start it with --allow-derive to derive from the page",
+        );
+    }
+    if !derive_post && !matches!(*request.method(), Method::GET | Method::HEAD) {
         return refuse(
             StatusCode::METHOD_NOT_ALLOWED,
             "the dashboard is read-only: only GET and HEAD",
@@ -152,7 +201,7 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
         .get(header::CONTENT_LENGTH)
         .is_some_and(|v| v.as_bytes() != b"0")
         || request.headers().contains_key(header::TRANSFER_ENCODING);
-    if has_body {
+    if has_body && !derive_post {
         return refuse(StatusCode::PAYLOAD_TOO_LARGE, "requests carry no body here");
     }
     let mut set_cookie = None;
@@ -169,6 +218,9 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
                 "this dashboard needs its token: open /?token=… or send Authorization: Bearer …",
             );
         }
+    }
+    if derive_post && let Err(refusal) = derive_request_ok(&state, request.headers()) {
+        return refusal;
     }
     let mut response = next.run(request).await;
     let h = response.headers_mut();
@@ -191,6 +243,84 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
 }
 
 const COOKIE: &str = "crosswatch_token";
+
+/// The checks of `POST /api/derive` beyond the token: a JSON body of known, bounded
+/// length, the CSRF token, a same-origin `Origin`, and a loopback `Host` when the
+/// server has no token.
+fn derive_request_ok(state: &AppState, headers: &HeaderMap) -> std::result::Result<(), Response> {
+    let text = |name: header::HeaderName| headers.get(name).and_then(|v| v.to_str().ok());
+    if headers.contains_key(header::TRANSFER_ENCODING) {
+        return Err(refuse(
+            StatusCode::LENGTH_REQUIRED,
+            "POST /api/derive: send Content-Length (no chunked bodies)",
+        ));
+    }
+    match text(header::CONTENT_LENGTH).map(str::parse::<usize>) {
+        Some(Ok(n)) if n <= MAX_DERIVE_BODY_BYTES => {}
+        Some(Ok(n)) => {
+            return Err(refuse(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                &format!("POST /api/derive: a body of {n} bytes (at most {MAX_DERIVE_BODY_BYTES})"),
+            ));
+        }
+        _ => {
+            return Err(refuse(
+                StatusCode::LENGTH_REQUIRED,
+                "POST /api/derive: send Content-Length",
+            ));
+        }
+    }
+    let forbidden = |why: &str| {
+        Err(refuse(
+            StatusCode::FORBIDDEN,
+            &format!("POST /api/derive: {why}"),
+        ))
+    };
+    let json = text(header::CONTENT_TYPE).is_some_and(|t| {
+        t.split(';')
+            .next()
+            .is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"))
+    });
+    if !json {
+        return forbidden("the body must be Content-Type: application/json");
+    }
+    let csrf = state.csrf_token().unwrap_or_default();
+    let presented = headers
+        .get(CSRF_HEADER)
+        .is_some_and(|v| same(v.as_bytes(), csrf));
+    if !presented {
+        return forbidden("missing or wrong X-CSRF-Token (the page gets it from /api/versions)");
+    }
+    let Some(host) = text(header::HOST) else {
+        return forbidden("no Host header");
+    };
+    if let Some(origin) = text(header::ORIGIN)
+        && !origin.eq_ignore_ascii_case(&format!("http://{host}"))
+    {
+        return forbidden(&format!(
+            "Origin {origin} is not this server (http://{host})"
+        ));
+    }
+    if state.token().is_none() && !loopback_host(host) {
+        return forbidden(&format!(
+            "Host {host:?} is not a loopback address (a loopback dashboard without --token derives only for 127.0.0.1, [::1] or localhost)"
+        ));
+    }
+    Ok(())
+}
+
+/// Whether a `Host` header names a loopback address (with or without a port).
+fn loopback_host(host: &str) -> bool {
+    let name = if let Some(rest) = host.strip_prefix('[') {
+        rest.split(']').next().unwrap_or_default()
+    } else {
+        host.rsplit_once(':').map_or(host, |(name, _)| name)
+    };
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
 
 fn refuse(status: StatusCode, message: &str) -> Response {
     (status, axum::Json(serde_json::json!({ "error": message }))).into_response()
@@ -233,6 +363,8 @@ mod tests {
             bind: bind.parse().unwrap(),
             token: token.map(str::to_owned),
             site_files: Vec::new(),
+            video_dirs: Vec::new(),
+            allow_derive: false,
         };
         assert!(options("127.0.0.1:8080", None).check().is_ok());
         assert!(options("[::1]:8080", None).check().is_ok());
@@ -267,5 +399,29 @@ mod tests {
         assert_eq!(query_token(Some("x=1&token=abc")), Some("abc"));
         assert!(!same(b"abc", "abd"));
         assert!(!same(b"ab", "abc"));
+    }
+
+    #[test]
+    fn only_loopback_hosts_are_loopback() {
+        for host in [
+            "127.0.0.1:8080",
+            "127.0.0.1",
+            "localhost:80",
+            "[::1]:8080",
+            "[::1]",
+            "127.3.4.5:1",
+        ] {
+            assert!(loopback_host(host), "{host}");
+        }
+        for host in [
+            "evil.example",
+            "evil.example:8080",
+            "10.0.0.1:8080",
+            "[::2]:80",
+            "localhost.evil:80",
+            "",
+        ] {
+            assert!(!loopback_host(host), "{host}");
+        }
     }
 }

@@ -183,6 +183,34 @@ impl Params {
         }
     }
 
+    /// `key`: required, as given.
+    pub fn required(&self, key: &str) -> Result<&str> {
+        self.get(key)
+            .ok_or_else(|| ServeError::Request(format!("parameter {key:?} is required")))
+    }
+
+    /// `key`: a required finite number.
+    pub fn float(&self, key: &str) -> Result<f64> {
+        let text = self.required(key)?;
+        match text.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => Err(ServeError::Request(format!(
+                "parameter {key:?}: {text:?} is not a finite number"
+            ))),
+        }
+    }
+
+    /// `key`: an optional integer (an object id).
+    pub fn int(&self, key: &str) -> Result<Option<i64>> {
+        self.get(key)
+            .map(|text| {
+                text.parse::<i64>().map_err(|_| {
+                    ServeError::Request(format!("parameter {key:?}: {text:?} is not an integer"))
+                })
+            })
+            .transpose()
+    }
+
     /// `key`: an integer in `0..=max`, `default` when absent.
     pub fn uint(&self, key: &str, default: u64, max: u64) -> Result<u64> {
         let Some(text) = self.get(key) else {

@@ -13,7 +13,8 @@ use crosswatch_query::Session;
 use crosswatch_schema::layout;
 use crosswatch_store::Store;
 
-use crate::{Result, ServeError};
+use crate::video::{HashCache, Recordings, recordings};
+use crate::{Deriver, Result, ServeError, ServeOptions};
 
 /// Opens the store the dashboard reads (the binary's `--store`, `--dataset-url`).
 pub type StoreOpener = Box<dyn Fn() -> std::result::Result<Store, String> + Send + Sync>;
@@ -24,6 +25,13 @@ pub struct AppState {
     opener: StoreOpener,
     token: Option<String>,
     sites: BTreeMap<String, SiteGeometry>,
+    video_dirs: Vec<PathBuf>,
+    video_hashes: HashCache,
+    /// With `--allow-derive`: the derive job and this process's CSRF token.
+    deriver: Option<Deriver>,
+    csrf_token: Option<String>,
+    /// Held while a derivation runs (one at a time).
+    deriving: tokio::sync::Mutex<()>,
     snapshot: tokio::sync::Mutex<Option<Cached>>,
 }
 
@@ -39,6 +47,8 @@ pub(crate) struct Snapshot {
     pub sites: Vec<String>,
     /// The formula versions with derived views, ascending.
     pub versions: Vec<i64>,
+    /// What the recordings give: stills and backdrops.
+    pub recordings: Recordings,
 }
 
 /// The store's published state: (path, length, modification time) of the log and of
@@ -47,13 +57,22 @@ type Fingerprint = Vec<(PathBuf, u64, Option<SystemTime>)>;
 
 impl AppState {
     /// The state for the store in `dir`, which must exist (the dashboard never
-    /// creates a store), and the site files to draw.
+    /// creates a store), the site files to draw, and the folders where recordings
+    /// that moved since their ingest are looked for (by file name).
+    ///
+    /// With `options.allow_derive`, `deriver` runs the page's derivations (and must
+    /// be given); a random CSRF token is drawn for this process.
     pub fn new(
         dir: &Path,
         opener: StoreOpener,
-        token: Option<String>,
-        site_files: &[PathBuf],
+        options: &ServeOptions,
+        deriver: Option<Deriver>,
     ) -> Result<AppState> {
+        let (token, site_files, video_dirs) = (
+            options.token.clone(),
+            &options.site_files,
+            &options.video_dirs,
+        );
         if !dir.join(layout::LOG_FILE).is_file() {
             return Err(ServeError::Request(format!(
                 "{}: no store here (no {}); run `crosswatch import` or `crosswatch ingest` first, or pass --store",
@@ -68,11 +87,38 @@ impl AppState {
             })?;
             sites.insert(g.site.clone(), g);
         }
+        for d in video_dirs {
+            if !d.is_dir() {
+                return Err(ServeError::Request(format!(
+                    "--videos {}: not a folder",
+                    d.display()
+                )));
+            }
+        }
+        let deriver = match (options.allow_derive, deriver) {
+            (true, Some(d)) => Some(d),
+            (true, None) => {
+                return Err(ServeError::Internal(
+                    "--allow-derive without a deriver".into(),
+                ));
+            }
+            (false, _) => None,
+        };
+        let csrf_token = deriver.as_ref().map(|_| {
+            use rand::Rng;
+            let bytes: [u8; 24] = rand::rng().random();
+            bytes.iter().map(|b| format!("{b:02x}")).collect::<String>()
+        });
         Ok(AppState {
             dir: dir.to_owned(),
             opener,
             token,
             sites,
+            video_dirs: video_dirs.to_vec(),
+            video_hashes: HashCache::default(),
+            deriver,
+            csrf_token,
+            deriving: tokio::sync::Mutex::new(()),
             snapshot: tokio::sync::Mutex::new(None),
         })
     }
@@ -85,7 +131,21 @@ impl AppState {
         self.sites.get(site)
     }
 
-    /// Opens the store (for what only the log answers: `check`).
+    /// The CSRF token `POST /api/derive` needs; None without `--allow-derive`.
+    pub(crate) fn csrf_token(&self) -> Option<&str> {
+        self.csrf_token.as_deref()
+    }
+
+    /// The derive job and the lock that keeps derivations one at a time.
+    pub(crate) fn deriver(&self) -> Option<(&Deriver, &tokio::sync::Mutex<()>)> {
+        self.deriver.as_ref().map(|d| (d, &self.deriving))
+    }
+
+    pub(crate) fn video_hashes(&self) -> &HashCache {
+        &self.video_hashes
+    }
+
+    /// Opens the store (for what only the log answers: `check`, stills).
     pub(crate) fn open_store(&self) -> Result<Store> {
         (self.opener)().map_err(ServeError::Internal)
     }
@@ -103,8 +163,10 @@ impl AppState {
         let store = self.open_store()?;
         // The store's connection is not shared between threads: the session is
         // opened on this worker thread, which the runtime hands its other tasks.
-        let session = tokio::task::block_in_place(|| {
-            tokio::runtime::Handle::current().block_on(crosswatch_query::open(&store, None))
+        let (session, recordings) = tokio::task::block_in_place(|| -> Result<_> {
+            let session =
+                tokio::runtime::Handle::current().block_on(crosswatch_query::open(&store, None))?;
+            Ok((session, recordings(&store, &self.video_dirs)?))
         })?;
         drop(store);
         let sites = if session.ctx.table_exist("track_days").unwrap_or(false) {
@@ -131,6 +193,7 @@ impl AppState {
             session,
             sites,
             versions,
+            recordings,
         });
         *cached = Some(Cached {
             fingerprint,

@@ -208,6 +208,25 @@ impl Store {
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(&sql)
     }
 
+    /// The single-view objects behind each fused object of a fused run:
+    /// `(fused object id, member object id, the member's camera run id)`.
+    pub fn fused_members_of_run(&self, fused_run_id: i64) -> Result<Vec<(i64, i64, i64)>> {
+        let sql = sql_error(self.log_path());
+        let mut stmt = self
+            .conn_ref()
+            .prepare(
+                "SELECT m.fused_object_id, m.member_object_id, mo.run_id FROM fused_members m \
+                 JOIN objects f ON f.object_id = m.fused_object_id \
+                 JOIN objects mo ON mo.object_id = m.member_object_id \
+                 WHERE f.run_id = ?1 ORDER BY m.fused_object_id, m.member_object_id",
+            )
+            .map_err(&sql)?;
+        let rows = stmt
+            .query_map([fused_run_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+            .map_err(&sql)?;
+        rows.collect::<rusqlite::Result<Vec<_>>>().map_err(&sql)
+    }
+
     /// World points of one run, in time order.
     pub fn world_points_of_run(&self, run_id: i64) -> Result<Vec<LoggedWorldPoint>> {
         let sql = sql_error(self.log_path());

@@ -26,6 +26,11 @@ pub const MIGRATIONS: &[(u32, &str, &str)] = &[
         "0004_publication.sql",
         include_str!("../../migrations/0004_publication.sql"),
     ),
+    (
+        5,
+        "0005_track_points_by_frame.sql",
+        include_str!("../../migrations/0005_track_points_by_frame.sql"),
+    ),
 ];
 
 /// The schema version a store has after all migrations.

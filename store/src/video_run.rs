@@ -369,16 +369,60 @@ pub struct RunDigest {
 impl Store {
     /// Every track point of a run, by frame then object.
     pub fn track_points_of_run(&self, run_id: i64) -> Result<Vec<LoggedTrackPoint>> {
+        self.track_points_where(run_id, 0, i64::MAX)
+    }
+
+    /// The track points of one frame of a run, by object.
+    pub fn track_points_of_frame(
+        &self,
+        run_id: i64,
+        frame_index: u64,
+    ) -> Result<Vec<LoggedTrackPoint>> {
+        let frame = i64::try_from(frame_index).unwrap_or(i64::MAX);
+        self.track_points_where(run_id, frame, frame)
+    }
+
+    /// The logged frame of a run nearest to `t_s` (frame index, its time), None for a
+    /// run without frames.
+    pub fn frame_nearest(&self, run_id: i64, t_s: f64) -> Result<Option<(u64, f64)>> {
+        let conn = self.conn_ref();
+        let pick = |sql: &str| {
+            conn.query_row(sql, params![run_id, t_s], |r| {
+                Ok((r.get::<_, i64>(0)? as u64, r.get::<_, f64>(1)?))
+            })
+            .optional()
+            .map_err(|e| self.sql_err(e))
+        };
+        let before = pick(
+            "SELECT frame_index, t_s FROM frames WHERE run_id = ?1 AND t_s <= ?2 \
+             ORDER BY t_s DESC, frame_index DESC LIMIT 1",
+        )?;
+        let after = pick(
+            "SELECT frame_index, t_s FROM frames WHERE run_id = ?1 AND t_s > ?2 \
+             ORDER BY t_s, frame_index LIMIT 1",
+        )?;
+        Ok(match (before, after) {
+            (Some(b), Some(a)) => Some(if a.1 - t_s < t_s - b.1 { a } else { b }),
+            (b, a) => b.or(a),
+        })
+    }
+
+    fn track_points_where(
+        &self,
+        run_id: i64,
+        first_frame: i64,
+        last_frame: i64,
+    ) -> Result<Vec<LoggedTrackPoint>> {
         let mut stmt = self
             .conn_ref()
             .prepare(
                 "SELECT p.object_id, o.class, p.frame_index, p.t_s, p.left_px, p.top_px, p.width_px, \
                  p.height_px, p.foot_u_px, p.foot_v_px, p.source FROM track_points p \
                  JOIN objects o ON o.object_id = p.object_id WHERE p.run_id = ?1 \
-                 ORDER BY p.frame_index, p.object_id",
+                 AND p.frame_index BETWEEN ?2 AND ?3 ORDER BY p.frame_index, p.object_id",
             )
             .map_err(|e| self.sql_err(e))?;
-        stmt.query_map([run_id], |r| {
+        stmt.query_map(params![run_id, first_frame, last_frame], |r| {
             Ok(LoggedTrackPoint {
                 object_id: r.get(0)?,
                 class: r.get(1)?,

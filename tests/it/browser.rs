@@ -36,7 +36,10 @@ fn i(v: &Value) -> i64 {
 fn the_dashboard_in_headless_chromium_shows_the_numbers_of_the_sql() {
     let dir = tempfile::tempdir().unwrap();
     let (store, site) = pets_store(dir.path());
-    let server = start(&store, &["--site", site.to_str().unwrap()]);
+    let server = start(
+        &store,
+        &["--site", site.to_str().unwrap(), "--allow-derive"],
+    );
     let driver = Driver::start().unwrap();
     let shots = screenshots_dir();
     let base = format!("http://{}/", server.addr);
@@ -189,6 +192,41 @@ fn the_dashboard_in_headless_chromium_shows_the_numbers_of_the_sql() {
         }
     }
     driver.screenshot(&shots.join("versions.png")).unwrap();
+
+    // Deriving from the page (--allow-derive): a third version, then compared with v1.
+    js(
+        &driver,
+        "document.getElementById('derive-set').value = 'risk.theta_s=0.7'; \
+         document.getElementById('derive-run').click()",
+    );
+    driver.settle().unwrap();
+    let derived = js(
+        &driver,
+        "return [document.getElementById('derive-result').dataset.version, document.getElementById('compare-to').value]",
+    );
+    assert_eq!(
+        derived,
+        serde_json::json!(["3", "3"]),
+        "the page derived v3 and compares it"
+    );
+    assert_eq!(
+        sql_i("SELECT count(*) AS n FROM formula_sets"),
+        3,
+        "one formula set appended"
+    );
+    let rows = js(
+        &driver,
+        "return [...document.querySelectorAll('#compare-encounter-levels tbody tr')].map(r => \
+           [r.children[0].textContent, Number(r.children[2].textContent.replace(/,/g, ''))])",
+    );
+    for r in rows.as_array().unwrap() {
+        let level = r[0].as_str().unwrap();
+        let n = sql_i(&format!(
+            "SELECT count(*) AS n FROM encounters_all WHERE formula_version = 3 AND level = '{level}'"
+        ));
+        assert_eq!(i(&r[1]), n, "{level} v3");
+    }
+    driver.screenshot(&shots.join("derive.png")).unwrap();
 
     // Data: every run listed.
     driver.goto(&format!("{base}#data")).unwrap();

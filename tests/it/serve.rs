@@ -404,3 +404,482 @@ fn a_token_guards_every_request_and_other_addresses_need_one() {
     let cookie = format!("Cookie: {}", cookie.split(';').next().unwrap());
     assert_eq!(get(a, "/api/sites", &[&cookie]).0, 200);
 }
+
+/// `POST /api/derive` with `body` and extra header lines.
+fn post_derive(addr: SocketAddr, host: &str, headers: &[&str], body: &str) -> (u16, Value) {
+    let mut req = format!(
+        "POST /api/derive HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for h in headers {
+        req += h;
+        req += "\r\n";
+    }
+    req += "\r\n";
+    req += body;
+    let (status, head, body) = exchange(addr, req.as_bytes());
+    let json = serde_json::from_slice(&body)
+        .unwrap_or_else(|e| panic!("POST /api/derive: {head}: not JSON: {e}"));
+    (status, json)
+}
+
+#[test]
+fn the_page_derives_a_version_only_when_allowed_with_its_csrf_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    import_pets(&store, "2009-03-31T12:00:00Z");
+    ok(&crosswatch(&store, &["derive"]));
+    let json_type = "Content-Type: application/json";
+    let body = r#"{"set": ["ttc.approaching_only=true"], "site": "pets2009"}"#;
+
+    // Without --allow-derive: refused, no token offered, nothing appended.
+    {
+        let server = start(&store, &[]);
+        let a = server.addr;
+        let (status, e) = post_derive(a, &a.to_string(), &[json_type], body);
+        assert_eq!(status, 405, "{e}");
+        assert!(
+            e["error"].as_str().unwrap().contains("--allow-derive"),
+            "{e}"
+        );
+        let v = json(a, "/api/versions");
+        assert_eq!(v["derive"]["allowed"], false);
+        assert!(v["derive"]["csrf_token"].is_null());
+    }
+    assert_eq!(
+        query_json(&store, "SELECT count(*) AS n FROM formula_sets")[0]["n"],
+        1
+    );
+
+    let server = start(&store, &["--allow-derive"]);
+    let a = server.addr;
+    let host = a.to_string();
+    let v = json(a, "/api/versions");
+    assert_eq!(v["derive"]["allowed"], true);
+    let csrf = v["derive"]["csrf_token"].as_str().unwrap().to_owned();
+    assert!(csrf.len() >= 32, "{csrf}");
+    let csrf_header = format!("X-CSRF-Token: {csrf}");
+
+    // Each missing or wrong piece is refused, before anything runs.
+    let refusals: [(&str, Vec<String>, &str, u16, &str); 7] = [
+        (
+            "no CSRF token",
+            vec![json_type.into()],
+            &host,
+            403,
+            "X-CSRF-Token",
+        ),
+        (
+            "a wrong CSRF token",
+            vec![json_type.into(), "X-CSRF-Token: 00".into()],
+            &host,
+            403,
+            "X-CSRF-Token",
+        ),
+        (
+            "a form body",
+            vec![
+                "Content-Type: application/x-www-form-urlencoded".into(),
+                csrf_header.clone(),
+            ],
+            &host,
+            403,
+            "application/json",
+        ),
+        (
+            "another origin",
+            vec![
+                json_type.into(),
+                csrf_header.clone(),
+                "Origin: http://evil.example".into(),
+            ],
+            &host,
+            403,
+            "Origin",
+        ),
+        (
+            "a rebound host name",
+            vec![json_type.into(), csrf_header.clone()],
+            "evil.example:80",
+            403,
+            "loopback",
+        ),
+        (
+            "an unknown key",
+            vec![json_type.into(), csrf_header.clone()],
+            &host,
+            400,
+            "ttc.nope",
+        ),
+        (
+            "a bad value",
+            vec![json_type.into(), csrf_header.clone()],
+            &host,
+            400,
+            "risk.theta_s",
+        ),
+    ];
+    for (what, headers, host, want, names) in refusals {
+        let headers: Vec<&str> = headers.iter().map(String::as_str).collect();
+        let body = match what {
+            "an unknown key" => r#"{"set": ["ttc.nope=1"]}"#,
+            "a bad value" => r#"{"set": ["risk.theta_s=fast"]}"#,
+            _ => body,
+        };
+        let (status, e) = post_derive(a, host, &headers, body);
+        assert_eq!(status, want, "{what}: {e}");
+        assert!(e["error"].as_str().unwrap().contains(names), "{what}: {e}");
+    }
+    let big = format!(r#"{{"set": ["{}"]}}"#, "x".repeat(20_000));
+    let (status, _) = post_derive(a, &host, &[json_type, &csrf_header], &big);
+    assert_eq!(status, 413, "an oversized body");
+    let (status, e) = post_derive(a, &host, &[json_type, &csrf_header], r#"{"sets": []}"#);
+    assert_eq!(status, 400, "an unknown field: {e}");
+    assert_eq!(
+        query_json(&store, "SELECT count(*) AS n FROM formula_sets")[0]["n"],
+        1,
+        "nothing refused was appended"
+    );
+
+    // Allowed: a new version, the same one `crosswatch derive --set` makes.
+    let (status, done) = post_derive(
+        a,
+        &host,
+        &[json_type, &csrf_header, &format!("Origin: http://{host}")],
+        body,
+    );
+    assert_eq!(status, 200, "{done}");
+    assert_eq!(done["formula_version"], 2, "{done}");
+    assert_eq!(done["new_formula_set"], true);
+    assert!(done["partitions_derived"].as_u64().unwrap() >= 1, "{done}");
+    assert_eq!(
+        json(a, "/api/versions")["derived"],
+        serde_json::json!([1, 2])
+    );
+    let pyramid = json(a, "/api/pyramid?site=pets2009&version=2");
+    let levels = sql_rows(
+        &store,
+        "SELECT level, count(*) AS encounters FROM encounters_all WHERE formula_version = 2 \
+         GROUP BY level ORDER BY level",
+        &["level", "encounters"],
+    );
+    for row in levels {
+        let shown = pyramid["levels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|l| l["level"] == row[0])
+            .unwrap_or_else(|| panic!("{pyramid}"));
+        assert_eq!(shown["encounters"], row[1], "{pyramid}");
+    }
+    let again = post_derive(a, &host, &[json_type, &csrf_header], body);
+    assert_eq!(
+        (again.0, &again.1["formula_version"], &again.1["up_to_date"]),
+        (200, &serde_json::json!(2), &serde_json::json!(true))
+    );
+    drop(server);
+    let cli = ok(&crosswatch(
+        &store,
+        &["derive", "--set", "ttc.approaching_only=true"],
+    ));
+    assert!(
+        cli.contains("formula version 2 is already derived"),
+        "the page's derivation is the CLI's: {cli}"
+    );
+}
+
+/// Rows of the log's own SQLite tables, as JSON objects.
+fn log_rows(store: &Path, sql: &str) -> Vec<Value> {
+    let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+    let mut stmt = conn.prepare(sql).unwrap();
+    let names: Vec<String> = stmt.column_names().map(|n| n.to_string()).collect();
+    stmt.query_map([], |r| {
+        let mut row = serde_json::Map::new();
+        for (i, n) in names.iter().enumerate() {
+            let v = match r.get_ref(i)? {
+                rusqlite::types::ValueRef::Integer(v) => Value::from(v),
+                rusqlite::types::ValueRef::Real(v) => Value::from(v),
+                rusqlite::types::ValueRef::Text(t) => {
+                    Value::from(String::from_utf8_lossy(t).into_owned())
+                }
+                _ => Value::Null,
+            };
+            row.insert(n.clone(), v);
+        }
+        Ok(Value::Object(row))
+    })
+    .unwrap()
+    .collect::<Result<_, _>>()
+    .unwrap()
+}
+
+/// The pixel (B, G, R) at (x, y) of a decoded picture.
+fn bgr(m: &opencv::core::Mat, x: i32, y: i32) -> [f64; 3] {
+    use opencv::core::{MatTraitConst, Vec3b};
+    let v = m.at_2d::<Vec3b>(y, x).unwrap();
+    [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
+}
+
+#[test]
+fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
+    use opencv::core::MatTraitConst;
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let recorded = dir.path().join("recorded");
+    let moved = dir.path().join("moved");
+    let other = dir.path().join("other");
+    for d in [&recorded, &moved, &other] {
+        std::fs::create_dir(d).unwrap();
+    }
+    let video = recorded.join("cam1.avi");
+    std::fs::copy(shared_data("video/vtest.avi"), &video).unwrap();
+    let camera = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/pets2009/view001.toml");
+    ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--motion-only",
+            "--max-frames",
+            "150",
+        ],
+    ));
+    ok(&crosswatch(&store, &["derive"]));
+    let run_key = query_json(&store, "SELECT run_key FROM runs")[0]["run_key"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+
+    let server = start(&store, &[]);
+    let a = server.addr;
+    let site = json(a, "/api/sites")["sites"][0]["site"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let list = format!("/api/encounters?site={site}&sort=min_distance_m&limit=5");
+    let e = json(a, &list);
+    let rows = e["rows"].as_array().unwrap();
+    assert!(!rows.is_empty(), "150 frames of PETS have encounters: {e}");
+    let r = &rows[0];
+    assert_eq!(r["run_key_a"], run_key.as_str());
+    let t_s = r["still_t_s"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("a still is offered: {r}"));
+    let want_t = r["min_ttc_t_s"]
+        .as_f64()
+        .or(r["min_distance_t_s"].as_f64())
+        .unwrap();
+    assert_eq!(t_s, want_t);
+    let (oa, ob) = (
+        r["object_a"].as_i64().unwrap(),
+        r["object_b"].as_i64().unwrap(),
+    );
+    let target = format!("/api/still?run_key={run_key}&t_s={t_s}&a={oa}&b={ob}");
+    let (status, head, png) = get(a, &target, &[]);
+    assert_eq!(status, 200, "{head}\n{}", String::from_utf8_lossy(&png));
+    assert!(head.contains("content-type: image/png"), "{head}");
+    let still = opencv::imgcodecs::imdecode(
+        &opencv::core::Vector::<u8>::from_slice(&png),
+        opencv::imgcodecs::IMREAD_COLOR,
+    )
+    .unwrap();
+    let band = still.rows() - 576;
+    assert_eq!(still.cols(), 768);
+    assert!(band > 0, "a caption band above the frame");
+    // User a's box at that frame, from the log, is drawn bold in a's risk colour
+    // (or b's, where b's box lies over it).
+    let boxes = log_rows(
+        &store,
+        &format!(
+            "SELECT object_id, left_px, top_px, height_px FROM track_points \
+             WHERE object_id IN ({oa}, {ob}) ORDER BY abs(t_s - {t_s}), object_id LIMIT 2"
+        ),
+    );
+    assert!(!boxes.is_empty(), "the pair is tracked at its moment");
+    let level_of = |o: i64| -> Option<crosswatch_schema::RiskLevel> {
+        query_json(
+            &store,
+            &format!(
+                "SELECT level FROM risk WHERE object_id = {o} AND level IS NOT NULL \
+                 ORDER BY abs(t_s - {t_s}) LIMIT 1"
+            ),
+        )
+        .first()
+        .and_then(|r| r["level"].as_str()?.parse().ok())
+    };
+    let colours = [
+        crosswatch_report::level_bgr(level_of(oa)),
+        crosswatch_report::level_bgr(level_of(ob)),
+    ];
+    for b in &boxes {
+        let x = b["left_px"].as_f64().unwrap().round() as i32 + 1;
+        let y =
+            (b["top_px"].as_f64().unwrap() + b["height_px"].as_f64().unwrap() / 2.0).round() as i32;
+        if !(0..768).contains(&x) || !(0..576).contains(&y) {
+            continue;
+        }
+        let got = bgr(&still, x, y + band);
+        assert!(
+            colours
+                .iter()
+                .any(|c| c.iter().zip(got).all(|(w, g)| (w - g).abs() < 1.0)),
+            "box of {}: {got:?}, want one of {colours:?}",
+            b["object_id"]
+        );
+    }
+
+    // The camera's frame from above, under the overview: each logged foot point's
+    // ground position shows what the first frame shows at that pixel.
+    let camera_name = query_json(&store, "SELECT camera FROM runs")[0]["camera"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let overview = json(a, &format!("/api/overview?site={site}&max_tracks=0"));
+    assert_eq!(
+        overview["cameras"],
+        serde_json::json!([camera_name]),
+        "{overview}"
+    );
+    let feet = log_rows(
+        &store,
+        "SELECT t.foot_u_px AS u, t.foot_v_px AS v, w.x_m AS x, w.y_m AS y FROM track_points t \
+         JOIN world_points w ON w.object_id = t.object_id AND w.t_s = t.t_s ORDER BY t.track_point_id LIMIT 400",
+    );
+    assert!(feet.len() >= 50, "{} foot points", feet.len());
+    let coord = |r: &Value, k: &str| r[k].as_f64().unwrap();
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for r in &feet {
+        (x0, y0) = (x0.min(coord(r, "x")), y0.min(coord(r, "y")));
+        (x1, y1) = (x1.max(coord(r, "x")), y1.max(coord(r, "y")));
+    }
+    let (x0, y0, x1, y1) = (
+        x0.floor() - 2.0,
+        y0.floor() - 2.0,
+        x1.ceil() + 2.0,
+        y1.ceil() + 2.0,
+    );
+    let (status, head, top) = get(
+        a,
+        &format!("/api/backdrop?site={site}&camera={camera_name}&x0={x0}&y0={y0}&x1={x1}&y1={y1}"),
+        &[],
+    );
+    assert_eq!(status, 200, "{head}\n{}", String::from_utf8_lossy(&top));
+    let top = opencv::imgcodecs::imdecode(
+        &opencv::core::Vector::<u8>::from_slice(&top),
+        opencv::imgcodecs::IMREAD_UNCHANGED,
+    )
+    .unwrap();
+    assert_eq!(
+        top.channels(),
+        4,
+        "BGRA: transparent where the camera sees no ground"
+    );
+    let px_per_m = f64::from(top.cols()) / (x1 - x0);
+    assert!((f64::from(top.rows()) / (y1 - y0) - px_per_m).abs() < 0.05 * px_per_m);
+    let first = {
+        use opencv::prelude::VideoCaptureTrait;
+        let mut cap = opencv::videoio::VideoCapture::from_file(
+            video.to_str().unwrap(),
+            opencv::videoio::CAP_FFMPEG,
+        )
+        .unwrap();
+        let mut m = opencv::core::Mat::default();
+        assert!(cap.read(&mut m).unwrap());
+        m
+    };
+    let mut close = 0;
+    for r in &feet {
+        let (j, i) = (
+            ((coord(r, "x") - x0) * px_per_m) as i32,
+            ((y1 - coord(r, "y")) * px_per_m) as i32,
+        );
+        let v = top.at_2d::<opencv::core::Vec4b>(i, j).unwrap();
+        assert_eq!(
+            v[3], 255,
+            "a logged foot point is on the ground the camera sees"
+        );
+        let want = bgr(
+            &first,
+            coord(r, "u").round() as i32,
+            coord(r, "v").round() as i32,
+        );
+        if (0..3).all(|k| (f64::from(v[k]) - want[k]).abs() < 40.0) {
+            close += 1;
+        }
+    }
+    assert!(
+        close * 10 >= feet.len() * 8,
+        "{close} of {} foot points show the frame's colour from above",
+        feet.len()
+    );
+    let (status, _, body) = get(
+        a,
+        &format!("/api/backdrop?site={site}&camera=nope&x0=0&y0=0&x1=1&y1=1"),
+        &[],
+    );
+    assert_eq!(status, 404);
+    assert!(String::from_utf8_lossy(&body).contains(&camera_name));
+    let (status, _, _) = get(
+        a,
+        &format!("/api/backdrop?site={site}&camera={camera_name}&x0=0&y0=0&x1=1e9&y1=1"),
+        &[],
+    );
+    assert_eq!(status, 400);
+    drop(server);
+
+    // The recording moved: no still offered, and asking names the way out.
+    std::fs::rename(&video, moved.join("cam1.avi")).unwrap();
+    let server = start(&store, &[]);
+    let e = json(server.addr, &list);
+    assert!(e["rows"][0]["still_t_s"].is_null(), "{e}");
+    let (status, _, body) = get(server.addr, &target, &[]);
+    assert_eq!(status, 404);
+    assert!(
+        String::from_utf8_lossy(&body).contains("--videos"),
+        "{}",
+        String::from_utf8_lossy(&body)
+    );
+    drop(server);
+    // Found by name in --videos; a different file of that name is not the run's.
+    std::fs::write(other.join("cam1.avi"), b"not the recording").unwrap();
+    let server = start(&store, &["--videos", other.to_str().unwrap()]);
+    let (status, _, body) = get(server.addr, &target, &[]);
+    assert_eq!(status, 404);
+    assert!(
+        String::from_utf8_lossy(&body).contains("not the run's video"),
+        "{}",
+        String::from_utf8_lossy(&body)
+    );
+    drop(server);
+    let server = start(&store, &["--videos", moved.to_str().unwrap()]);
+    let (status, _, again) = get(server.addr, &target, &[]);
+    assert_eq!(status, 200);
+    assert_eq!(again, png, "the same still from the moved recording");
+    // Bad requests name their parameter.
+    for (target, names) in [
+        (format!("/api/still?run_key=nope&t_s={t_s}"), "run_key"),
+        (format!("/api/still?run_key={run_key}&t_s=NaN"), "t_s"),
+        (format!("/api/still?run_key={run_key}"), "t_s"),
+        (format!("/api/still?run_key={run_key}&t_s=1&a=x"), "\"a\""),
+    ] {
+        let (status, _, body) = get(server.addr, &target, &[]);
+        assert!(status == 400 || status == 404, "{target}: {status}");
+        let e: Value = serde_json::from_slice(&body).unwrap();
+        assert!(
+            e["error"].as_str().unwrap().contains(names),
+            "{target}: {e}"
+        );
+    }
+    let out = crosswatch(
+        &store,
+        &[
+            "serve",
+            "--videos",
+            dir.path().join("absent").to_str().unwrap(),
+        ],
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--videos"));
+}

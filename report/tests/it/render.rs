@@ -49,6 +49,7 @@ fn boxes_take_their_risk_colour() {
         height_px: 120.0,
         label: format!("1 {level}"),
         level: Some(level),
+        highlight: true,
     };
     boxes.insert(
         3,
@@ -91,5 +92,86 @@ fn boxes_take_their_risk_colour() {
             .unwrap_err()
             .to_string()
             .contains("/nonexistent.avi")
+    );
+}
+
+#[test]
+fn a_still_is_exactly_its_frame_with_the_boxes_and_a_caption_band() {
+    use crosswatch_report::{CAPTION_LINE_PX, annotated_frame_png};
+    use opencv::imgcodecs;
+    let boxes = vec![
+        AnnotatedBox {
+            left_px: 100.0,
+            top_px: 200.0,
+            width_px: 60.0,
+            height_px: 120.0,
+            label: "7 pedestrian".into(),
+            level: Some(RiskLevel::High),
+            highlight: true,
+        },
+        AnnotatedBox {
+            left_px: 400.0,
+            top_px: 150.0,
+            width_px: 50.0,
+            height_px: 100.0,
+            label: "9 pedestrian".into(),
+            level: None,
+            highlight: false,
+        },
+    ];
+    let caption = ["line one".to_owned(), "line two".to_owned()];
+    for index in [0usize, 1, 437, 794] {
+        let png = annotated_frame_png(&vtest(), index as u64, &boxes, &caption).unwrap();
+        let still = imgcodecs::imdecode(
+            &opencv::core::Vector::<u8>::from_slice(&png),
+            imgcodecs::IMREAD_COLOR,
+        )
+        .unwrap();
+        let original = frame(&vtest(), index);
+        let band = 2 * CAPTION_LINE_PX + 8;
+        assert_eq!(
+            (still.cols(), still.rows()),
+            (original.cols(), original.rows() + band)
+        );
+        // Away from the boxes and labels the still is the frame, pixel for pixel
+        // (PNG is lossless): the seek landed on frame `index`, not a neighbour.
+        for (x, y) in [(700, 40), (20, 500), (600, 550), (300, 20)] {
+            assert_eq!(
+                px(&still, x, y + band),
+                px(&original, x, y),
+                "frame {index} at ({x}, {y})"
+            );
+        }
+        // The highlighted box is bold in its level's colour, the other thin and grey.
+        for (x, y, want) in [
+            (99, 260, level_bgr(Some(RiskLevel::High))),
+            (101, 260, level_bgr(Some(RiskLevel::High))),
+            (400, 200, level_bgr(None)),
+        ] {
+            let got = px(&still, x, y + band);
+            assert!(
+                got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1.0),
+                "frame {index} ({x}, {y}): {got:?} vs {want:?}"
+            );
+        }
+        assert_ne!(
+            px(&still, 402, 200 + band),
+            level_bgr(None),
+            "the thin box is 1 px wide"
+        );
+        assert_ne!(
+            px(&still, 97, 300 + band),
+            level_bgr(Some(RiskLevel::High)),
+            "the bold box is 4 px wide"
+        );
+        // The band is black but for the caption's text.
+        assert_eq!(px(&still, still.cols() - 2, 2), [0.0, 0.0, 0.0]);
+    }
+    let err = annotated_frame_png(&vtest(), 10_000_000, &boxes, &caption)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("vtest.avi") && err.contains("frame 10000000"),
+        "{err}"
     );
 }
