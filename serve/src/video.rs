@@ -279,6 +279,9 @@ async fn levels_near(
     t_s: f64,
 ) -> Result<HashMap<i64, RiskLevel>> {
     use crosswatch_query::views::float_literal;
+    if !snap.session.ctx.table_exist("risk_all").unwrap_or(false) {
+        return Ok(HashMap::new());
+    }
     let q = format!(
         "SELECT object_id, t_s, level FROM risk_all WHERE formula_version = {version} \
          AND site = {} AND run_key = {} AND level IS NOT NULL \
@@ -289,9 +292,6 @@ async fn levels_near(
         float_literal(t_s + LEVEL_TOLERANCE_S),
         float_literal(t_s),
     );
-    if !snap.session.ctx.table_exist("risk_all").unwrap_or(false) {
-        return Ok(HashMap::new());
-    }
     let batches = crosswatch_query::run_sql(&snap.session.ctx, &q).await?;
     let mut out = HashMap::new();
     for row in crate::api::rows(&batches)? {
