@@ -5,7 +5,6 @@
 
 use std::sync::Arc;
 
-use arrow::array::RecordBatch;
 use axum::Router;
 use axum::body::Body;
 use axum::extract::rejection::QueryRejection;
@@ -18,8 +17,10 @@ use crosswatch_query::views::float_literal;
 use crosswatch_schema::RiskLevel;
 use serde_json::{Value, json};
 
+use crate::error::error_chain;
 use crate::params::{Params, Period};
-use crate::state::{AppState, Snapshot, error_chain};
+use crate::sql::{has_table, query_rows, quote, rows, sql};
+use crate::state::{AppState, Snapshot};
 use crate::{Result, ServeError};
 
 type Shared = State<Arc<AppState>>;
@@ -82,41 +83,6 @@ async fn not_found(uri: axum::http::Uri) -> ServeError {
 fn params(pairs: Pairs, allowed: &[&str]) -> Result<Params> {
     let Query(pairs) = pairs.map_err(|e| ServeError::Request(format!("query string: {e}")))?;
     Params::new(pairs, allowed)
-}
-
-fn has_table(session: &Session, name: &str) -> bool {
-    session.ctx.table_exist(name).unwrap_or(false)
-}
-
-async fn sql(session: &Session, q: &str) -> Result<Vec<RecordBatch>> {
-    Ok(crosswatch_query::run_sql(&session.ctx, q).await?)
-}
-
-/// The rows of one query, as JSON objects.
-async fn query_rows(session: &Session, q: &str) -> Result<Vec<Value>> {
-    rows(&sql(session, q).await?)
-}
-
-/// Result rows as JSON objects (NULLs as null).
-pub(crate) fn rows(batches: &[RecordBatch]) -> Result<Vec<Value>> {
-    let mut buf = Vec::new();
-    {
-        let mut w = arrow::json::WriterBuilder::new()
-            .with_explicit_nulls(true)
-            .build::<_, arrow::json::writer::JsonArray>(&mut buf);
-        for b in batches {
-            w.write(b)?;
-        }
-        w.finish()?;
-    }
-    if buf.is_empty() {
-        return Ok(Vec::new());
-    }
-    serde_json::from_slice(&buf).map_err(|e| ServeError::Encode(e.to_string()))
-}
-
-pub(crate) fn quote(s: &str) -> String {
-    format!("'{}'", s.replace('\'', "''"))
 }
 
 /// SQL: either user of a pair is of `class`.
@@ -539,7 +505,7 @@ async fn encounters(State(state): Shared, q: Pairs) -> Result<Response> {
 async fn still(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &["run_key", "t_s", "a", "b", "version"])?;
     let snap = state.snapshot().await?;
-    let png = crate::video::still_png(&state, &snap, &p).await?;
+    let png = crate::video::still_png(&footage(&state, &snap), || state.open_store(), &p).await?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
@@ -616,12 +582,23 @@ async fn derive(State(state): Shared, body: axum::body::Bytes) -> Result<Respons
     Ok(axum::Json(done).into_response())
 }
 
+/// What the recordings' endpoints read.
+fn footage<'a>(state: &'a AppState, snap: &'a Snapshot) -> crate::video::Footage<'a> {
+    crate::video::Footage {
+        recordings: &snap.recordings,
+        session: &snap.session,
+        sites: &snap.sites,
+        versions: &snap.versions,
+        hashes: state.video_hashes(),
+    }
+}
+
 /// `GET /api/backdrop`: a camera's first frame seen from above over an extent in
 /// metres (PNG with alpha; `video.rs`), for the overview's map.
 async fn backdrop(State(state): Shared, q: Pairs) -> Result<Response> {
     let p = params(q, &["site", "camera", "x0", "y0", "x1", "y1"])?;
     let snap = state.snapshot().await?;
-    let png = crate::video::backdrop_png(&state, &snap, &p)?;
+    let png = crate::video::backdrop_png(&footage(&state, &snap), &p)?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 

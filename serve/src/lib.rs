@@ -21,6 +21,7 @@ mod api;
 mod assets;
 mod error;
 mod params;
+mod sql;
 mod state;
 mod video;
 

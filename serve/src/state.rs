@@ -13,6 +13,7 @@ use crosswatch_query::Session;
 use crosswatch_schema::layout;
 use crosswatch_store::Store;
 
+use crate::error::error_chain;
 use crate::video::{HashCache, Recordings, recordings};
 use crate::{Deriver, Result, ServeError, ServeOptions};
 
@@ -233,19 +234,4 @@ fn push(out: &mut Fingerprint, path: &Path) {
     if let Ok(m) = std::fs::metadata(path) {
         out.push((path.to_owned(), m.len(), m.modified().ok()));
     }
-}
-
-/// An error and its causes, one line.
-pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut source = e.source();
-    while let Some(s) = source {
-        let s_text = s.to_string();
-        if !text.ends_with(&s_text) {
-            text.push_str(": ");
-            text.push_str(&s_text);
-        }
-        source = s.source();
-    }
-    text
 }

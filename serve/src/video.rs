@@ -20,7 +20,6 @@ use crosswatch_schema::RiskLevel;
 use crosswatch_store::Store;
 
 use crate::params::Params;
-use crate::state::{AppState, Snapshot};
 use crate::{Result, ServeError};
 
 /// Where a run's stills come from.
@@ -174,24 +173,39 @@ fn verified_video(source: &StillSource, hashes: &HashCache, run_key: &str) -> Re
 /// Longest accepted time distance between a box's frame and a risk row, seconds.
 const LEVEL_TOLERANCE_S: f64 = 0.05;
 
-/// `GET /api/still?run_key=K&t_s=T[&a=ID&b=ID][&version=V]`: PNG.
-pub(crate) async fn still_png(state: &AppState, snap: &Snapshot, p: &Params) -> Result<Vec<u8>> {
+/// What the stills and backdrops read: the store's recordings as of one snapshot,
+/// its query session, sites and derived versions, and the hashes already taken.
+pub(crate) struct Footage<'a> {
+    pub recordings: &'a Recordings,
+    pub session: &'a crosswatch_query::Session,
+    pub sites: &'a [String],
+    pub versions: &'a [i64],
+    pub hashes: &'a HashCache,
+}
+
+/// `GET /api/still?run_key=K&t_s=T[&a=ID&b=ID][&version=V]`: PNG. `open_store` gives
+/// the log (the frames and boxes).
+pub(crate) async fn still_png(
+    footage: &Footage<'_>,
+    open_store: impl FnOnce() -> Result<Store>,
+    p: &Params,
+) -> Result<Vec<u8>> {
     let run_key = p.required("run_key")?;
-    let source = snap.recordings.stills.get(run_key).ok_or_else(|| {
+    let source = footage.recordings.stills.get(run_key).ok_or_else(|| {
         ServeError::NotFound(format!(
             "parameter \"run_key\": {run_key:?} is not a video run of the store"
         ))
     })?;
     let t_s = p.float("t_s")?;
     let highlight: Vec<i64> = [p.int("a")?, p.int("b")?].into_iter().flatten().collect();
-    let version = if snap.versions.is_empty() {
+    let version = if footage.versions.is_empty() {
         None
     } else {
-        Some(p.version("version", &snap.versions)?)
+        Some(p.version("version", footage.versions)?)
     };
-    let video = verified_video(source, state.video_hashes(), run_key)?;
+    let video = verified_video(source, footage.hashes, run_key)?;
 
-    let store = state.open_store()?;
+    let store = open_store()?;
     let (frame_index, frame_t_s) =
         tokio::task::block_in_place(|| store.frame_nearest(source.camera_run_id, t_s))?
             .ok_or_else(|| ServeError::NotFound(format!("run {run_key}: no frames logged")))?;
@@ -210,7 +224,7 @@ pub(crate) async fn still_png(state: &AppState, snap: &Snapshot, p: &Params) -> 
     drop(store);
 
     let levels = match version {
-        Some(v) => levels_near(snap, v, run_key, &source.site, frame_t_s).await?,
+        Some(v) => levels_near(footage.session, v, run_key, &source.site, frame_t_s).await?,
         None => HashMap::new(),
     };
     let mut boxes = Vec::with_capacity(points.len());
@@ -272,29 +286,28 @@ pub(crate) async fn still_png(state: &AppState, snap: &Snapshot, p: &Params) -> 
 /// Each object's risk level at the risk instant nearest `t_s` (within
 /// [`LEVEL_TOLERANCE_S`]).
 async fn levels_near(
-    snap: &Snapshot,
+    session: &crosswatch_query::Session,
     version: i64,
     run_key: &str,
     site: &str,
     t_s: f64,
 ) -> Result<HashMap<i64, RiskLevel>> {
     use crosswatch_query::views::float_literal;
-    if !snap.session.ctx.table_exist("risk_all").unwrap_or(false) {
+    if !crate::sql::has_table(session, "risk_all") {
         return Ok(HashMap::new());
     }
     let q = format!(
         "SELECT object_id, t_s, level FROM risk_all WHERE formula_version = {version} \
          AND site = {} AND run_key = {} AND level IS NOT NULL \
          AND t_s >= {} AND t_s <= {} ORDER BY object_id, abs(t_s - {})",
-        crate::api::quote(site),
-        crate::api::quote(run_key),
+        crate::sql::quote(site),
+        crate::sql::quote(run_key),
         float_literal(t_s - LEVEL_TOLERANCE_S),
         float_literal(t_s + LEVEL_TOLERANCE_S),
         float_literal(t_s),
     );
-    let batches = crosswatch_query::run_sql(&snap.session.ctx, &q).await?;
     let mut out = HashMap::new();
-    for row in crate::api::rows(&batches)? {
+    for row in crate::sql::query_rows(session, &q).await? {
         let (Some(object), Some(level)) = (row["object_id"].as_i64(), row["level"].as_str()) else {
             continue;
         };
@@ -312,17 +325,17 @@ const MAX_BACKDROP_PX_PER_M: f64 = 20.0;
 
 /// `GET /api/backdrop?site=S&camera=C&x0=…&y0=…&x1=…&y1=…`: PNG of the extent
 /// (metres) from above, transparent where the camera does not see the ground.
-pub(crate) fn backdrop_png(state: &AppState, snap: &Snapshot, p: &Params) -> Result<Vec<u8>> {
-    let site = p.site(&snap.sites)?;
+pub(crate) fn backdrop_png(footage: &Footage<'_>, p: &Params) -> Result<Vec<u8>> {
+    let site = p.site(footage.sites)?;
     let camera = p.required("camera")?;
-    let cameras: Vec<&str> = snap
+    let cameras: Vec<&str> = footage
         .recordings
         .backdrops
         .keys()
         .filter(|(s, _)| *s == site)
         .map(|(_, c)| c.as_str())
         .collect();
-    let Some(backdrop) = snap
+    let Some(backdrop) = footage
         .recordings
         .backdrops
         .get(&(site.clone(), camera.to_owned()))
@@ -346,20 +359,20 @@ pub(crate) fn backdrop_png(state: &AppState, snap: &Snapshot, p: &Params) -> Res
     }
     let px_per_m = MAX_BACKDROP_PX_PER_M
         .min((0.95 * crosswatch_report::MAX_TOP_DOWN_PX as f64 / (dx * dy)).sqrt());
-    let source = snap
+    let source = footage
         .recordings
         .stills
         .get(&backdrop.run_key)
         .ok_or_else(|| {
             ServeError::Internal(format!("backdrop run {} unknown", backdrop.run_key))
         })?;
-    let video = verified_video(source, state.video_hashes(), &backdrop.run_key)?;
+    let video = verified_video(source, footage.hashes, &backdrop.run_key)?;
     let mapper = crosswatch_geometry::LoggedCalibration::from_json(&backdrop.calibration_json)
         .and_then(|c| c.mapper())
         .map_err(|e| {
             ServeError::Internal(format!(
                 "site {site} camera {camera}: its logged calibration: {}",
-                crate::state::error_chain(&e)
+                crate::error::error_chain(&e)
             ))
         })?;
     tokio::task::block_in_place(|| {
