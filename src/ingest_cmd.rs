@@ -136,8 +136,20 @@ fn print_site(s: &SiteIngestSummary, json: bool) -> Result<()> {
     }
     for c in &s.cameras {
         println!(
-            "camera {}: run {}: {} frames, {} track points, {} world points",
-            c.camera, c.run_id, c.frames, c.track_points, c.world_points
+            "camera {}: run {}: {} frames, {} track points, {} world points{}",
+            c.camera,
+            c.run_id,
+            c.frames,
+            c.track_points,
+            c.world_points,
+            if c.unmappable_points > 0 {
+                format!(
+                    "; {} track points left out (their decision point does not map to the ground)",
+                    c.unmappable_points
+                )
+            } else {
+                String::new()
+            }
         );
     }
     println!(

@@ -272,6 +272,9 @@ pub struct IngestSummary {
     pub detections: u64,
     pub track_points: u64,
     pub world_points: u64,
+    /// Track points this ingest left out because their decision point does not map to
+    /// the ground (above the horizon, behind the camera).
+    pub unmappable_points: u64,
     /// sha256 over the run's events (equal for equal event sets in any store).
     pub events_sha256: String,
     /// `None` when nothing was processed.
@@ -284,6 +287,7 @@ impl IngestSummary {
         run_id: i64,
         status: String,
         seconds: Option<IngestTimes>,
+        unmappable_points: u64,
     ) -> Result<Self> {
         let d = store.run_digest(run_id)?;
         Ok(IngestSummary {
@@ -293,6 +297,7 @@ impl IngestSummary {
             detections: d.detections,
             track_points: d.track_points,
             world_points: d.world_points,
+            unmappable_points,
             events_sha256: d.sha256,
             seconds,
         })
@@ -349,6 +354,7 @@ pub fn ingest_camera(
                     run_id,
                     "already ingested with these parameters: nothing added".into(),
                     None,
+                    0,
                 );
             }
             RunState::New { run_id } => (run_id, None),
@@ -375,6 +381,7 @@ pub fn ingest_camera(
     let mut processed = 0u64;
     let mut decode_health = None;
     let mut batches_since_seal = 0usize;
+    let mut unmappable_points = 0u64;
     // Turns pipeline outputs into events and commits full batches.
     let mut take = |store: &mut Store,
                     timing: &mut IngestTimes,
@@ -387,13 +394,13 @@ pub fn ingest_camera(
                 continue; // replayed: already in the log
             }
             let t = Instant::now();
-            add_frame(
+            unmappable_points += add_frame(
                 batch,
                 &out,
                 options.start_unix_s,
                 &camera,
                 calibration.calibration_id,
-            )?;
+            );
             timing.map_s += t.elapsed().as_secs_f64();
             if batch.frames.len() >= options.batch_frames {
                 let t = Instant::now();
@@ -481,7 +488,13 @@ pub fn ingest_camera(
                     h.frames_decoded
                 ));
             }
-            IngestSummary::of(&store, run_id, message, Some(timing))
+            if unmappable_points > 0 {
+                message.push_str(&format!(
+                    "; {unmappable_points} track points left out: their decision point does not map to the ground of {} (above its horizon or behind the camera)",
+                    camera.path.display()
+                ));
+            }
+            IngestSummary::of(&store, run_id, message, Some(timing), unmappable_points)
         }
         (Err(e), flushed) => {
             flushed?;
@@ -565,14 +578,17 @@ fn pixel_box(d: &Detection) -> PixelBox {
 
 /// One processed frame as events of a video batch: the frame, its raw and refined
 /// detections, its track points and their world points (through the camera's
-/// calibration `calibration_id`).
+/// calibration `calibration_id`). A track point whose decision point does not map to
+/// the ground (above the horizon, behind the camera) is left out, with its world
+/// point: one such box never ends a run. Returns how many were left out.
 pub(crate) fn add_frame(
     batch: &mut VideoBatch,
     out: &FrameOutput,
     start_unix_s: f64,
     camera: &CameraFile,
     calibration_id: i64,
-) -> Result<()> {
+) -> u64 {
+    let mut unmappable = 0;
     let t_s = start_unix_s + out.t_s;
     batch.frames.push(FrameEvent {
         frame_index: out.frame_index,
@@ -601,13 +617,10 @@ pub(crate) fn add_frame(
         };
         let track_id = p.track_id.to_string();
         let (foot_u_px, foot_v_px) = (f64::from(p.foot_u_px), f64::from(p.foot_v_px));
-        let [x_m, y_m] = camera.mapper.pixel_to_ground([foot_u_px, foot_v_px]).with_context(|| {
-            format!(
-                "{}: the decision point ({foot_u_px:.1}, {foot_v_px:.1}) px of track {track_id} at frame {} does not map to the ground",
-                camera.path.display(),
-                out.frame_index
-            )
-        })?;
+        let Ok([x_m, y_m]) = camera.mapper.pixel_to_ground([foot_u_px, foot_v_px]) else {
+            unmappable += 1;
+            continue;
+        };
         batch.track_points.push(TrackPointEvent {
             track_id: track_id.clone(),
             class: p.class,
@@ -628,5 +641,60 @@ pub(crate) fn add_frame(
             calibration_id: Some(calibration_id),
         });
     }
-    Ok(())
+    unmappable
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crosswatch_ingest::track::TrackPoint;
+
+    fn point(track_id: u64, foot_v_px: f32) -> TrackPoint {
+        TrackPoint {
+            track_id,
+            class: crosswatch_schema::RoadUserClass::Pedestrian,
+            left_px: 370.0,
+            top_px: foot_v_px - 80.0,
+            width_px: 30.0,
+            height_px: 80.0,
+            foot_u_px: 385.0,
+            foot_v_px,
+            source: crosswatch_schema::PointSource::Cnn,
+        }
+    }
+
+    /// A box whose decision point lies above the horizon (PETS View 001: far above
+    /// the frame) is left out and counted; the others of its frame are logged.
+    #[test]
+    fn an_unmappable_track_point_is_left_out_and_counted_not_fatal() {
+        let camera = CameraFile::load(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/pets2009/view001.toml"),
+        )
+        .expect("the PETS camera file (needs ../shared beside the repository)");
+        assert!(camera.mapper.pixel_to_ground([385.0, -5000.0]).is_err());
+        let out = FrameOutput {
+            frame_index: 3,
+            t_s: 0.3,
+            detections: Vec::new(),
+            refined: Vec::new(),
+            track_points: vec![point(1, 400.0), point(2, -5000.0), point(3, 500.0)],
+            detection_frame: false,
+        };
+        let mut batch = VideoBatch::default();
+        let left_out = add_frame(&mut batch, &out, 1000.0, &camera, 7);
+        assert_eq!(left_out, 1);
+        let ids: Vec<&str> = batch
+            .track_points
+            .iter()
+            .map(|p| p.track_id.as_str())
+            .collect();
+        assert_eq!(ids, ["1", "3"]);
+        let world: Vec<&str> = batch
+            .world_points
+            .iter()
+            .map(|p| p.track_id.as_str())
+            .collect();
+        assert_eq!(world, ids, "a world point for every logged track point");
+        assert_eq!(batch.frames.len(), 1, "the frame itself is logged");
+    }
 }

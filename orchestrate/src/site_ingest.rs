@@ -58,6 +58,9 @@ pub struct CameraSummary {
     pub frames: u64,
     pub track_points: u64,
     pub world_points: u64,
+    /// Track points this ingest left out: their decision point does not map to the
+    /// ground (above the horizon, behind the camera).
+    pub unmappable_points: u64,
 }
 
 /// What a site ingest logged: the fused run and each camera's run.
@@ -90,6 +93,8 @@ struct CameraRun {
     batch: VideoBatch,
     batch_frames: usize,
     frames: u64,
+    /// Track points left out: their decision point does not map to the ground.
+    unmappable_points: u64,
     receiver: Option<Receiver<Result<CameraFrame>>>,
     pending: Option<CameraFrame>,
     width_px: usize,
@@ -243,6 +248,7 @@ pub fn ingest_site(
             batch: VideoBatch::default(),
             batch_frames: options.batch_frames,
             frames: 0,
+            unmappable_points: 0,
             receiver: Some(receiver),
             pending: None,
             width_px: cam.camera.width_px as usize,
@@ -405,13 +411,13 @@ fn log_camera_frame(store: &mut Store, c: &mut CameraRun, out: &FrameOutput) -> 
     if after.is_some_and(|a| out.frame_index <= a) {
         return Ok(()); // replayed: already in the log
     }
-    add_frame(
+    c.unmappable_points += add_frame(
         &mut c.batch,
         out,
         c.start_unix_s,
         &c.camera,
         c.calibration_id,
-    )?;
+    );
     if c.batch.frames.len() >= c.batch_frames {
         store.append_video_batch(c.run_id, &std::mem::take(&mut c.batch))?;
     }
@@ -549,6 +555,7 @@ fn summary(
             frames: d.frames,
             track_points: d.track_points,
             world_points: d.world_points,
+            unmappable_points: c.unmappable_points,
         });
     }
     let fused_objects = store
