@@ -109,7 +109,9 @@ pub async fn compare(session: &Session, options: &CompareOptions) -> Result<Comp
             });
         }
     }
-    let derived = derived_versions(session).await?;
+    // The versions with published partitions (the session read their manifests), not
+    // a scan of every speeds row.
+    let derived: BTreeSet<i64> = session.derived_versions.iter().copied().collect();
     for v in [a, b] {
         if !derived.contains(&v) {
             return Err(ReportError::Invalid {
@@ -237,15 +239,6 @@ fn changed_parameters(
 /// Whether the session has a table of this name (a view never derived has none).
 fn has_table(session: &Session, name: &str) -> bool {
     session.ctx.table_exist(name).unwrap_or(false)
-}
-
-/// The formula versions that were derived: those with `speeds` rows.
-async fn derived_versions(session: &Session) -> Result<BTreeSet<i64>> {
-    if !has_table(session, "speeds_all") {
-        return Ok(BTreeSet::new());
-    }
-    let b = data::sql(session, "SELECT DISTINCT formula_version FROM speeds_all").await?;
-    Ok(data::i64s_nn(&b, "formula_version")?.into_iter().collect())
 }
 
 /// Rows of `view` in versions a and b grouped by `key` (SQL), both versions' groups.
