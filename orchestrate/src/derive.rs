@@ -6,7 +6,7 @@ use crosswatch_query::{DeriveOptions, DeriveReport};
 use crosswatch_schema::FormulaParams;
 use crosswatch_store::Store;
 
-use crate::error::{Result, invalid};
+use crate::error::{OrchestrateError, Result};
 use crate::progress::Progress;
 use crate::reproject::{Reprojected, refresh};
 use crate::store_config::StoreConfig;
@@ -54,12 +54,9 @@ pub async fn derive(
         newest_formula_set(&store)?.1
     };
     for kv in &request.set {
-        let Some((k, v)) = kv.split_once('=') else {
-            return invalid(format!(
-                "--set {kv:?}: expected KEY=VALUE (see `crosswatch formula` for the keys)"
-            ));
-        };
-        params.set(k.trim(), v.trim())?;
+        params
+            .assign(kv)
+            .map_err(|e| OrchestrateError::Invalid(format!("--set {kv:?}: {e}")))?;
     }
     // A partition task (`--partition`) only reads the log: the plan (or the whole
     // derive) re-projected before it.

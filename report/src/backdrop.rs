@@ -4,7 +4,7 @@
 
 use crosswatch_geometry::GroundMapper;
 use opencv::core::{self, Mat, MatTrait, MatTraitConst, Scalar, Vector};
-use opencv::{imgcodecs, imgproc};
+use opencv::imgproc;
 
 use crate::{ReportError, Result};
 
@@ -90,11 +90,5 @@ pub fn top_down_png(
     channels.push(alpha);
     let mut bgra = Mat::default();
     core::merge(&channels, &mut bgra)?;
-    let mut buf = Vector::<u8>::new();
-    if !imgcodecs::imencode(".png", &bgra, &mut buf, &Vector::new())? {
-        return Err(ReportError::Internal(
-            "PNG encoding of a top-down frame failed".into(),
-        ));
-    }
-    Ok(buf.as_slice().to_vec())
+    crate::canvas::encode_png(&bgra)
 }

@@ -317,19 +317,29 @@ pub enum Background {
     Mat(Mat),
 }
 
-/// The first frame of a video, BGR.
-pub fn first_video_frame(path: &Path) -> Result<Mat> {
+/// `path` opened as a video (OpenCV's FFmpeg backend); errors name the file.
+pub(crate) fn open_video(path: &Path) -> Result<VideoCapture> {
     if !path.is_file() {
         return Err(ReportError::image(path, "no such video file"));
     }
-    let name = path
-        .to_str()
-        .ok_or_else(|| ReportError::image(path, "path is not valid UTF-8 (OpenCV needs UTF-8)"))?;
-    let mut cap = VideoCapture::from_file(name, videoio::CAP_ANY)
+    let name = utf8_name(path)?;
+    let cap = VideoCapture::from_file(name, videoio::CAP_FFMPEG)
         .map_err(|e| ReportError::image(path, format!("cannot open as video: {e}")))?;
     if !cap.is_opened()? {
         return Err(ReportError::image(path, "cannot open as video"));
     }
+    Ok(cap)
+}
+
+/// A path as the UTF-8 text OpenCV takes.
+pub(crate) fn utf8_name(path: &Path) -> Result<&str> {
+    path.to_str()
+        .ok_or_else(|| ReportError::image(path, "path is not valid UTF-8 (OpenCV needs UTF-8)"))
+}
+
+/// The first frame of a video, BGR.
+pub fn first_video_frame(path: &Path) -> Result<Mat> {
+    let mut cap = open_video(path)?;
     let mut frame = Mat::default();
     if !cap.read(&mut frame)? || frame.empty() {
         return Err(ReportError::image(path, "video has no decodable frame"));
@@ -697,6 +707,20 @@ pub(crate) fn title_width(title: &str, subtitle: &str) -> Result<i32> {
         .max(text_size(subtitle, LABEL_SCALE)?.0))
 }
 
+/// A picture encoded as PNG, in memory.
+pub(crate) fn encode_png(img: &Mat) -> Result<Vec<u8>> {
+    let mut buf = Vector::<u8>::new();
+    if !imgcodecs::imencode(".png", img, &mut buf, &Vector::new())? {
+        return Err(ReportError::Internal(format!(
+            "PNG encoding of a {}×{} picture of {} channels failed",
+            img.cols(),
+            img.rows(),
+            img.channels()
+        )));
+    }
+    Ok(buf.as_slice().to_vec())
+}
+
 /// Writes a picture as PNG: encoded in memory, written to a temporary file beside
 /// `path`, renamed over it.
 pub(crate) fn write_png(path: &Path, img: &Mat) -> Result<()> {
@@ -710,13 +734,8 @@ pub(crate) fn write_png(path: &Path, img: &Mat) -> Result<()> {
             "output file name must end in .png",
         ));
     }
-    let mut buf = Vector::<u8>::new();
-    let ok = imgcodecs::imencode(".png", img, &mut buf, &Vector::new())
-        .map_err(|e| ReportError::image(path, format!("PNG encoding failed: {e}")))?;
-    if !ok {
-        return Err(ReportError::image(path, "PNG encoding failed"));
-    }
-    crosswatch_store::write_file_durably(path, buf.as_slice()).map_err(|e| match e {
+    let png = encode_png(img)?;
+    crosswatch_store::write_file_durably(path, &png).map_err(|e| match e {
         crosswatch_store::StoreError::Io { path, source } => ReportError::Io { path, source },
         other => ReportError::image(path, other.to_string()),
     })

@@ -15,8 +15,9 @@ use opencv::imgproc;
 use opencv::prelude::{
     VideoCaptureTrait, VideoCaptureTraitConst, VideoWriterTrait, VideoWriterTraitConst,
 };
-use opencv::videoio::{self, VideoCapture, VideoWriter};
+use opencv::videoio::{self, VideoWriter};
 
+use crate::canvas::{encode_png, open_video, utf8_name};
 use crate::{ReportError, Result, data};
 
 /// One box to draw on one frame.
@@ -137,8 +138,7 @@ pub fn annotated_frame_png(
     boxes: &[AnnotatedBox],
     caption: &[String],
 ) -> Result<Vec<u8>> {
-    let frame = read_frame(video, frame_index)?;
-    let mut frame = frame;
+    let mut frame = read_frame(video, frame_index)?;
     draw_boxes(&mut frame, boxes)?;
     let band_px = CAPTION_LINE_PX * caption.len() as i32 + if caption.is_empty() { 0 } else { 8 };
     let mut out = Mat::default();
@@ -165,32 +165,11 @@ pub fn annotated_frame_png(
             false,
         )?;
     }
-    let mut buf = opencv::core::Vector::<u8>::new();
-    if !opencv::imgcodecs::imencode(".png", &out, &mut buf, &opencv::core::Vector::new())? {
-        return Err(ReportError::image(
-            video,
-            "PNG encoding of the still failed",
-        ));
-    }
-    Ok(buf.as_slice().to_vec())
+    encode_png(&out)
 }
 
 /// Frame `frame_index` (from 0) of `video`, decoded.
 fn read_frame(video: &Path, frame_index: u64) -> Result<Mat> {
-    let name = video
-        .to_str()
-        .ok_or_else(|| ReportError::image(video, "path is not valid UTF-8 (OpenCV needs UTF-8)"))?;
-    if !video.is_file() {
-        return Err(ReportError::image(video, "no such video file"));
-    }
-    let open = || -> Result<VideoCapture> {
-        let cap = VideoCapture::from_file(name, videoio::CAP_FFMPEG)
-            .map_err(|e| ReportError::image(video, format!("cannot open as video: {e}")))?;
-        if !cap.is_opened()? {
-            return Err(ReportError::image(video, "cannot open as video"));
-        }
-        Ok(cap)
-    };
     let missing = || {
         ReportError::image(
             video,
@@ -198,13 +177,13 @@ fn read_frame(video: &Path, frame_index: u64) -> Result<Mat> {
         )
     };
     let mut frame = Mat::default();
-    let mut cap = open()?;
+    let mut cap = open_video(video)?;
     if frame_index > 0 && cap.set(videoio::CAP_PROP_POS_FRAMES, frame_index as f64)? {
         let landed = cap.get(videoio::CAP_PROP_POS_FRAMES)?;
         if landed == frame_index as f64 && cap.read(&mut frame)? && !frame.empty() {
             return Ok(frame);
         }
-        cap = open()?;
+        cap = open_video(video)?;
     }
     for _ in 0..frame_index {
         if !cap.grab()? {
@@ -227,19 +206,7 @@ pub fn render_video(
     out: &Path,
     max_frames: Option<u64>,
 ) -> Result<RenderStats> {
-    let name = |p: &Path| {
-        p.to_str()
-            .map(str::to_owned)
-            .ok_or_else(|| ReportError::image(p, "path is not valid UTF-8 (OpenCV needs UTF-8)"))
-    };
-    if !video.is_file() {
-        return Err(ReportError::image(video, "no such video file"));
-    }
-    let mut cap = VideoCapture::from_file(&name(video)?, videoio::CAP_FFMPEG)
-        .map_err(|e| ReportError::image(video, format!("cannot open as video: {e}")))?;
-    if !cap.is_opened()? {
-        return Err(ReportError::image(video, "cannot open as video"));
-    }
+    let mut cap = open_video(video)?;
     let fps = cap.get(videoio::CAP_PROP_FPS)?;
     let fps = if fps.is_finite() && fps > 0.0 {
         fps
@@ -257,7 +224,7 @@ pub fn render_video(
         if writer.is_none() {
             let size = Size::new(frame.cols(), frame.rows());
             let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v')?;
-            let w = VideoWriter::new(&name(out)?, fourcc, fps, size, true)
+            let w = VideoWriter::new(utf8_name(out)?, fourcc, fps, size, true)
                 .map_err(|e| ReportError::image(out, format!("cannot create video: {e}")))?;
             if !w.is_opened()? {
                 return Err(ReportError::image(

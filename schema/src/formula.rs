@@ -455,6 +455,18 @@ impl FormulaParams {
         tree
     }
 
+    /// Applies one `KEY=VALUE` change (`risk.theta_s=0.7`; spaces around either side
+    /// ignored), as `crosswatch derive --set` and the dashboard take them.
+    pub fn assign(&mut self, assignment: &str) -> Result<(), SchemaError> {
+        let Some((key, value)) = assignment.split_once('=') else {
+            return Err(SchemaError::BadParameter {
+                key: assignment.trim().into(),
+                reason: "expected KEY=VALUE (see `crosswatch formula` for the keys)".into(),
+            });
+        };
+        self.set(key.trim(), value.trim())
+    }
+
     /// Sets one dotted key (`risk.theta_s`) from its text form. Arrays are comma-separated
     /// (`risk.levels.pedestrian=7,10,14`). The result is validated.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), SchemaError> {

@@ -546,13 +546,8 @@ async fn derive(State(state): Shared, body: axum::body::Bytes) -> Result<Respons
     // Every change is checked before anything is appended.
     let mut scratch = crosswatch_schema::FormulaParams::default();
     for kv in &body.set {
-        let Some((k, v)) = kv.split_once('=') else {
-            return Err(ServeError::Request(format!(
-                "set: {kv:?}: expected KEY=VALUE"
-            )));
-        };
         scratch
-            .set(k.trim(), v.trim())
+            .assign(kv)
             .map_err(|e| ServeError::Request(format!("set: {kv:?}: {}", error_chain(&e))))?;
     }
     let site = match &body.site {

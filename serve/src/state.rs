@@ -69,11 +69,6 @@ impl AppState {
         options: &ServeOptions,
         deriver: Option<Deriver>,
     ) -> Result<AppState> {
-        let (token, site_files, video_dirs) = (
-            options.token.clone(),
-            &options.site_files,
-            &options.video_dirs,
-        );
         if !dir.join(layout::LOG_FILE).is_file() {
             return Err(ServeError::Request(format!(
                 "{}: no store here (no {}); run `crosswatch import` or `crosswatch ingest` first, or pass --store",
@@ -82,13 +77,13 @@ impl AppState {
             )));
         }
         let mut sites = BTreeMap::new();
-        for f in site_files {
+        for f in &options.site_files {
             let g = SiteGeometry::load(f).map_err(|e| {
                 ServeError::Request(format!("--site {}: {}", f.display(), error_chain(&e)))
             })?;
             sites.insert(g.site.clone(), g);
         }
-        for d in video_dirs {
+        for d in &options.video_dirs {
             if !d.is_dir() {
                 return Err(ServeError::Request(format!(
                     "--videos {}: not a folder",
@@ -113,9 +108,9 @@ impl AppState {
         Ok(AppState {
             dir: dir.to_owned(),
             opener,
-            token,
+            token: options.token.clone(),
             sites,
-            video_dirs: video_dirs.to_vec(),
+            video_dirs: options.video_dirs.clone(),
             video_hashes: HashCache::default(),
             deriver,
             csrf_token,

@@ -205,23 +205,25 @@ pub(crate) async fn still_png(
     };
     let video = verified_video(source, footage.hashes, run_key)?;
 
-    let store = open_store()?;
-    let (frame_index, frame_t_s) =
-        tokio::task::block_in_place(|| store.frame_nearest(source.camera_run_id, t_s))?
+    // The frame, its boxes, and (fused run) which fused object each box belongs to.
+    let (frame_index, frame_t_s, points, shown_as) = tokio::task::block_in_place(|| {
+        let store = open_store()?;
+        let (frame_index, frame_t_s) = store
+            .frame_nearest(source.camera_run_id, t_s)?
             .ok_or_else(|| ServeError::NotFound(format!("run {run_key}: no frames logged")))?;
-    let points = tokio::task::block_in_place(|| {
-        store.track_points_of_frame(source.camera_run_id, frame_index)
+        let points = store.track_points_of_frame(source.camera_run_id, frame_index)?;
+        // A camera object → the object the views know it as (itself, or its fused object).
+        let shown_as: HashMap<i64, i64> = match source.fused_run_id {
+            None => points.iter().map(|p| (p.object_id, p.object_id)).collect(),
+            Some(fused) => store
+                .fused_members_of_run(fused)?
+                .into_iter()
+                .filter(|(_, _, run)| *run == source.camera_run_id)
+                .map(|(fused, member, _)| (member, fused))
+                .collect(),
+        };
+        Ok::<_, ServeError>((frame_index, frame_t_s, points, shown_as))
     })?;
-    // A camera object → the object the views know it as (itself, or its fused object).
-    let shown_as: HashMap<i64, i64> = match source.fused_run_id {
-        None => points.iter().map(|p| (p.object_id, p.object_id)).collect(),
-        Some(fused) => tokio::task::block_in_place(|| store.fused_members_of_run(fused))?
-            .into_iter()
-            .filter(|(_, _, run)| *run == source.camera_run_id)
-            .map(|(fused, member, _)| (member, fused))
-            .collect(),
-    };
-    drop(store);
 
     let levels = match version {
         Some(v) => levels_near(footage.session, v, run_key, &source.site, frame_t_s).await?,

@@ -588,6 +588,18 @@ fn the_page_derives_a_version_only_when_allowed_with_its_csrf_token() {
     );
 }
 
+/// GET `target`, expecting a refusal: its status and the error it names.
+fn refused(addr: SocketAddr, target: &str) -> (u16, String) {
+    let (status, head, body) = get(addr, target, &[]);
+    let e: Value = serde_json::from_slice(&body)
+        .unwrap_or_else(|e| panic!("{target}: {head}: not a JSON error: {e}"));
+    let error = e["error"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{target}: no error in {e}"))
+        .to_owned();
+    (status, error)
+}
+
 /// Rows of the log's own SQLite tables, as JSON objects.
 fn log_rows(store: &Path, sql: &str) -> Vec<Value> {
     let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
@@ -694,10 +706,13 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
         &store,
         &format!(
             "SELECT object_id, left_px, top_px, height_px FROM track_points \
-             WHERE object_id IN ({oa}, {ob}) ORDER BY abs(t_s - {t_s}), object_id LIMIT 2"
+             WHERE object_id IN ({oa}, {ob}) AND abs(t_s - {t_s}) < 1e-6"
         ),
     );
-    assert!(!boxes.is_empty(), "the pair is tracked at its moment");
+    assert!(
+        !boxes.is_empty(),
+        "the pair is tracked at its moment's frame"
+    );
     let level_of = |o: i64| -> Option<crosswatch_schema::RiskLevel> {
         query_json(
             &store,
@@ -713,6 +728,7 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
         crosswatch_report::level_bgr(level_of(oa)),
         crosswatch_report::level_bgr(level_of(ob)),
     ];
+    let mut checked = 0;
     for b in &boxes {
         let x = b["left_px"].as_f64().unwrap().round() as i32 + 1;
         let y =
@@ -720,6 +736,7 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
         if !(0..768).contains(&x) || !(0..576).contains(&y) {
             continue;
         }
+        checked += 1;
         let got = bgr(&still, x, y + band);
         assert!(
             colours
@@ -729,6 +746,10 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
             b["object_id"]
         );
     }
+    assert!(
+        checked >= 1,
+        "a box of the pair lies inside the frame: {boxes:?}"
+    );
 
     // The camera's frame from above, under the overview: each logged foot point's
     // ground position shows what the first frame shows at that pixel.
@@ -814,19 +835,21 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
         "{close} of {} foot points show the frame's colour from above",
         feet.len()
     );
-    let (status, _, body) = get(
+    let (status, error) = refused(
         a,
         &format!("/api/backdrop?site={site}&camera=nope&x0=0&y0=0&x1=1&y1=1"),
-        &[],
     );
-    assert_eq!(status, 404);
-    assert!(String::from_utf8_lossy(&body).contains(&camera_name));
-    let (status, _, _) = get(
+    assert_eq!(status, 404, "{error}");
+    assert!(
+        error.contains(&camera_name),
+        "the known cameras are listed: {error}"
+    );
+    let (status, error) = refused(
         a,
         &format!("/api/backdrop?site={site}&camera={camera_name}&x0=0&y0=0&x1=1e9&y1=1"),
-        &[],
     );
-    assert_eq!(status, 400);
+    assert_eq!(status, 400, "{error}");
+    assert!(error.contains("x0"), "{error}");
     drop(server);
 
     // The recording moved: no still offered, and asking names the way out.
@@ -834,43 +857,35 @@ fn an_encounter_has_its_annotated_still_when_the_video_is_at_hand() {
     let server = start(&store, &[]);
     let e = json(server.addr, &list);
     assert!(e["rows"][0]["still_t_s"].is_null(), "{e}");
-    let (status, _, body) = get(server.addr, &target, &[]);
-    assert_eq!(status, 404);
-    assert!(
-        String::from_utf8_lossy(&body).contains("--videos"),
-        "{}",
-        String::from_utf8_lossy(&body)
-    );
+    let (status, error) = refused(server.addr, &target);
+    assert_eq!(status, 404, "{error}");
+    assert!(error.contains("--videos"), "{error}");
     drop(server);
     // Found by name in --videos; a different file of that name is not the run's.
     std::fs::write(other.join("cam1.avi"), b"not the recording").unwrap();
     let server = start(&store, &["--videos", other.to_str().unwrap()]);
-    let (status, _, body) = get(server.addr, &target, &[]);
-    assert_eq!(status, 404);
-    assert!(
-        String::from_utf8_lossy(&body).contains("not the run's video"),
-        "{}",
-        String::from_utf8_lossy(&body)
-    );
+    let (status, error) = refused(server.addr, &target);
+    assert_eq!(status, 404, "{error}");
+    assert!(error.contains("not the run's video"), "{error}");
     drop(server);
     let server = start(&store, &["--videos", moved.to_str().unwrap()]);
     let (status, _, again) = get(server.addr, &target, &[]);
     assert_eq!(status, 200);
     assert_eq!(again, png, "the same still from the moved recording");
     // Bad requests name their parameter.
-    for (target, names) in [
-        (format!("/api/still?run_key=nope&t_s={t_s}"), "run_key"),
-        (format!("/api/still?run_key={run_key}&t_s=NaN"), "t_s"),
-        (format!("/api/still?run_key={run_key}"), "t_s"),
-        (format!("/api/still?run_key={run_key}&t_s=1&a=x"), "\"a\""),
+    for (target, want, names) in [
+        (format!("/api/still?run_key=nope&t_s={t_s}"), 404, "run_key"),
+        (format!("/api/still?run_key={run_key}&t_s=NaN"), 400, "t_s"),
+        (format!("/api/still?run_key={run_key}"), 400, "t_s"),
+        (
+            format!("/api/still?run_key={run_key}&t_s=1&a=x"),
+            400,
+            "\"a\"",
+        ),
     ] {
-        let (status, _, body) = get(server.addr, &target, &[]);
-        assert!(status == 400 || status == 404, "{target}: {status}");
-        let e: Value = serde_json::from_slice(&body).unwrap();
-        assert!(
-            e["error"].as_str().unwrap().contains(names),
-            "{target}: {e}"
-        );
+        let (status, error) = refused(server.addr, &target);
+        assert_eq!(status, want, "{target}: {error}");
+        assert!(error.contains(names), "{target}: {error}");
     }
     let out = crosswatch(
         &store,
