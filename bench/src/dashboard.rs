@@ -34,8 +34,11 @@ pub struct DashboardBenchArgs {
     users_per_day: usize,
     /// A busy store already derived (e.g. `days --keep-stores DIR` → DIR/long) to use
     /// instead of generating one.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "keep_busy_store")]
     busy_store: Option<PathBuf>,
+    /// Build the busy store in this new folder and keep it (for `--busy-store` later).
+    #[arg(long)]
+    keep_busy_store: Option<PathBuf>,
     /// Hot showings of each page (their median is reported).
     #[arg(long, default_value_t = 5)]
     repeats: usize,
@@ -229,7 +232,15 @@ pub fn run(args: &DashboardBenchArgs) -> Result<()> {
         let (store, positions) = match &args.busy_store {
             Some(s) => (s.clone(), None),
             None => {
-                let store = dir.join("busy");
+                let store = match &args.keep_busy_store {
+                    Some(keep) => {
+                        if keep.exists() {
+                            bail!("--keep-busy-store {}: already exists", keep.display());
+                        }
+                        keep.clone()
+                    }
+                    None => dir.join("busy"),
+                };
                 let mut positions = 0;
                 {
                     let mut s = Store::open(&store)?;

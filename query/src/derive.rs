@@ -215,10 +215,14 @@ pub async fn derive_partitions(
         let date = layout::date_of_days(*day);
         let manifest = layout::derived_partition_manifest_path(version, site_name, &date);
         let current = crosswatch_store::read_derived_partition(&dir, &manifest)?;
-        if current
-            .as_ref()
-            .is_some_and(|p| p.inputs_sha256 == inputs_sha256)
-        {
+        // Up to date: the same inputs, and every view this version of crosswatch
+        // derives (a partition derived before a view was added gets it).
+        if current.as_ref().is_some_and(|p| {
+            p.inputs_sha256 == inputs_sha256
+                && derived_views(site.is_some())
+                    .iter()
+                    .all(|v| p.files.iter().any(|f| f.view == *v))
+        }) {
             up_to_date += 1;
             continue;
         }
@@ -439,6 +443,16 @@ async fn register_window(
     Ok(())
 }
 
+/// The views a partition holds: the formula views, then the site views when derived
+/// with a site geometry.
+fn derived_views(with_site: bool) -> Vec<&'static str> {
+    let mut views = view_names(ViewKind::Formula);
+    if with_site {
+        views.extend(view_names(ViewKind::Site));
+    }
+    views
+}
+
 /// Brings one day's `track_days` up to date: derived when missing or stale.
 /// Returns its partition and whether it was derived now.
 async fn ensure_track_days(
@@ -637,15 +651,7 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
     .await?;
     let input_rows = count(&ctx, "partition_positions").await?;
     let formula_views = view_names(ViewKind::Formula);
-    let all_views: Vec<&str> = formula_views
-        .iter()
-        .copied()
-        .chain(if cx.site.is_some() {
-            view_names(ViewKind::Site)
-        } else {
-            Vec::new()
-        })
-        .collect();
+    let all_views = derived_views(cx.site.is_some());
     let path_of = |view: &str| {
         let relative =
             layout::derived_partition_path(view, version, &task.site, date, &task.inputs_sha256);
@@ -736,8 +742,19 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
             Ok((speeds_file?, grid_file?, counts_file?, pet?, risk?))
         })?;
     let (pet_info, pet_s, trajectories, pet_events) = pet_result;
-    let ((interactions_info, risk_info, stats, conflict_samples, mut encounters), interactions_s) =
-        risk_result;
+    let (instants, interactions_s) = risk_result;
+    let crate::risk::InstantsOutput {
+        interactions: interactions_info,
+        risk: risk_info,
+        stats,
+        samples: conflict_samples,
+        mut encounters,
+        levels,
+    } = instants;
+    let t0 = Instant::now();
+    let risk_levels_info =
+        write_batch(&levels.batch(s, version, date)?, &path_of("risk_levels").1)?;
+    let risk_levels_s = t0.elapsed().as_secs_f64();
     let t0 = Instant::now();
     crate::encounters::attach_observed_pet(
         &mut encounters,
@@ -759,6 +776,7 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
         ("interactions", interactions_info, interactions_s),
         ("pet", pet_info, pet_s),
         ("risk", risk_info, interactions_s),
+        ("risk_levels", risk_levels_info, risk_levels_s),
         ("encounters", encounters_info, encounters_s),
         ("occupancy_grid", grid_file.0, grid_file.1),
         ("counts", counts_file.0, counts_file.1),

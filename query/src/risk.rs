@@ -28,7 +28,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
 
-use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
+use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use crosswatch_schema::{FormulaParams, RiskLevel, RoadUserClass};
 use crosswatch_store::{AtomicParquetWriter, EncodedRowGroup, FileInfo};
@@ -91,6 +91,83 @@ pub fn risk_schema() -> SchemaRef {
         f("run_key", run_key_type()),
         f("source_track_id", run_key_type()),
     ]))
+}
+
+/// Schema of the `risk_levels` view: the day's `risk` rows counted per class and
+/// level, so that long-term level counts read a few rows a day, not every instant.
+pub fn risk_levels_schema() -> SchemaRef {
+    let f = |n: &str, t: DataType| Field::new(n, t, true);
+    Arc::new(Schema::new(vec![
+        f("site", DataType::Utf8),
+        f("date", DataType::Utf8),
+        f("class", DataType::Utf8),
+        f("level", DataType::Utf8),
+        f("instants", DataType::Int64),
+        f("users", DataType::Int64),
+        f("formula_version", DataType::Int64),
+    ]))
+}
+
+/// The `risk` rows of a pass counted per (site, class, level): user-instants, and
+/// the users with at least one instant at that level.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct LevelTally {
+    /// (site, class, level rank) → user-instants.
+    instants: BTreeMap<(u32, u32, u32), u64>,
+    /// (site, class, level rank, object) of every user seen at that level.
+    users: rustc_hash::FxHashSet<(u32, u32, u32, i64)>,
+}
+
+impl LevelTally {
+    fn add(&mut self, s: &SpeedSamples, rows: &[u32], levels: &[u32]) {
+        for (&r, &level) in rows.iter().zip(levels) {
+            let r = r as usize;
+            let key = (s.site[r], s.class[r], level);
+            *self.instants.entry(key).or_default() += 1;
+            self.users.insert((key.0, key.1, key.2, s.object_id[r]));
+        }
+    }
+
+    fn merge(&mut self, other: LevelTally) {
+        for (k, n) in other.instants {
+            *self.instants.entry(k).or_default() += n;
+        }
+        self.users.extend(other.users);
+    }
+
+    /// The `risk_levels` rows of the day `date`, in (site, class, level) order.
+    pub fn batch(&self, s: &SpeedSamples, version: i64, date: &str) -> Result<RecordBatch> {
+        let mut users: BTreeMap<(u32, u32, u32), i64> = BTreeMap::new();
+        for &(site, class, level, _) in &self.users {
+            *users.entry((site, class, level)).or_default() += 1;
+        }
+        let keys: Vec<&(u32, u32, u32)> = self.instants.keys().collect();
+        let n = keys.len();
+        let name = |names: &[String], k: u32| names[k as usize].clone();
+        let level_name = |k: u32| RiskLevel::ALL[k as usize].as_str();
+        Ok(RecordBatch::try_new(
+            risk_levels_schema(),
+            vec![
+                Arc::new(StringArray::from_iter_values(
+                    keys.iter().map(|k| name(&s.sites, k.0)),
+                )),
+                Arc::new(StringArray::from_iter_values(std::iter::repeat_n(date, n))),
+                Arc::new(StringArray::from_iter_values(
+                    keys.iter().map(|k| name(&s.classes, k.1)),
+                )),
+                Arc::new(StringArray::from_iter_values(
+                    keys.iter().map(|k| level_name(k.2)),
+                )),
+                Arc::new(Int64Array::from_iter_values(
+                    keys.iter().map(|k| self.instants[k] as i64),
+                )),
+                Arc::new(Int64Array::from_iter_values(
+                    keys.iter().map(|k| users.get(k).copied().unwrap_or(0)),
+                )),
+                Arc::new(Int64Array::from_value(version, n)),
+            ],
+        )?)
+    }
 }
 
 /// How much work the pass did.
@@ -724,6 +801,7 @@ type ChunkOutput = (
     InstantStats,
     Vec<InteractionSample>,
     Vec<Encounter>,
+    LevelTally,
 );
 
 /// Processes the instants `groups[range]` (each a slice of `order`) into the two
@@ -795,6 +873,8 @@ fn chunk(
         ],
     )?;
     let rows = &out_r.row;
+    let mut tally = LevelTally::default();
+    tally.add(s, rows, &out_r.level);
     let pick_u32 = |col: &[u32]| -> Vec<u32> { rows.iter().map(|&r| col[r as usize]).collect() };
     let n_r = rows.len();
     let uids: Vec<i64> = rows.iter().map(|&r| s.object_id[r as usize]).collect();
@@ -818,7 +898,7 @@ fn chunk(
             source_tracks(&uids),
         ],
     )?;
-    Ok((interactions, risk, stats, samples, encounters))
+    Ok((interactions, risk, stats, samples, encounters, tally))
 }
 
 /// The instants of `s`: row indices grouped by (site, millisecond), instants in
@@ -862,13 +942,25 @@ fn instants(s: &SpeedSamples) -> (Vec<u32>, Vec<(usize, usize)>) {
     (order, groups)
 }
 
+/// What [`derive_interactions_and_risk`] wrote and kept.
+pub struct InstantsOutput {
+    pub interactions: FileInfo,
+    pub risk: FileInfo,
+    pub stats: InstantStats,
+    /// The interactions the conflicts read (see below).
+    pub samples: Vec<InteractionSample>,
+    pub encounters: Vec<Encounter>,
+    /// The `risk` rows counted per class and level (the `risk_levels` view).
+    pub levels: LevelTally,
+}
+
 /// Computes `interactions` and `risk` for `s` and writes them to the two paths.
 /// `workers` threads compute; the calling thread writes, chunk by chunk in order.
 /// Also returns the interactions with a TTC up to `conflicts.ttc_max_s` (what the
 /// conflicts read), in `s`'s object numbers and ordered by site, pair and time, and
 /// every encounter of the window (all instants, owned or not), merged across chunks
-/// and ordered as [`crate::encounters::merge`] leaves them.
-#[allow(clippy::type_complexity)]
+/// and ordered as [`crate::encounters::merge`] leaves them, and the `risk` rows'
+/// level counts.
 pub fn derive_interactions_and_risk(
     s: &SpeedSamples,
     params: &FormulaParams,
@@ -876,13 +968,7 @@ pub fn derive_interactions_and_risk(
     interactions_path: &Path,
     risk_path: &Path,
     workers: usize,
-) -> Result<(
-    FileInfo,
-    FileInfo,
-    InstantStats,
-    Vec<InteractionSample>,
-    Vec<Encounter>,
-)> {
+) -> Result<InstantsOutput> {
     let c = Constants::new(params, &s.classes)?;
     let (order, groups) = instants(s);
     // Chunks of whole instants, about CHUNK_ROWS rows each.
@@ -910,9 +996,11 @@ pub fn derive_interactions_and_risk(
         InstantStats,
         Vec<InteractionSample>,
         Vec<Encounter>,
+        LevelTally,
     );
     let mut samples = Vec::new();
     let mut fragments = Vec::new();
+    let mut levels = LevelTally::default();
     std::thread::scope(|scope| -> Result<()> {
         let (tx, rx) = sync_channel::<(usize, Result<Encoded>)>(2 * workers);
         for w in 0..workers {
@@ -925,8 +1013,8 @@ pub fn derive_interactions_and_risk(
                     let mut hint = 0;
                     for k in (w..chunks.len()).step_by(workers) {
                         let encoded = chunk(s, c, order, chunks[k], version, &mut hint).and_then(
-                            |(bi, br, st, sa, en)| -> Result<Encoded> {
-                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa, en))
+                            |(bi, br, st, sa, en, lt)| -> Result<Encoded> {
+                                Ok((ei.encode(k, &[bi])?, er.encode(k, &[br])?, st, sa, en, lt))
                             },
                         );
                         if tx.send((k, encoded)).is_err() {
@@ -941,11 +1029,12 @@ pub fn derive_interactions_and_risk(
         let mut next = 0;
         for (k, result) in rx {
             pending.insert(k, result?);
-            while let Some((gi, gr, st, sa, en)) = pending.remove(&next) {
+            while let Some((gi, gr, st, sa, en, lt)) = pending.remove(&next) {
                 fi.append(gi)?;
                 fr.append(gr)?;
                 samples.extend(sa);
                 fragments.extend(en);
+                levels.merge(lt);
                 stats.pairs_examined += st.pairs_examined;
                 stats.interactions += st.interactions;
                 stats.risk_rows += st.risk_rows;
@@ -971,7 +1060,14 @@ pub fn derive_interactions_and_risk(
             encounters.join().expect("merging the encounters"),
         )
     });
-    Ok((interactions?, risk?, stats, samples, encounters))
+    Ok(InstantsOutput {
+        interactions: interactions?,
+        risk: risk?,
+        stats,
+        samples,
+        encounters,
+        levels,
+    })
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@
 //! | `VIEW_all` | every formula version of a derived view (column `formula_version`) |
 //! | `VIEW` | the selected formula version (default: the newest derived) |
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -37,6 +37,45 @@ pub struct Session {
     pub formula_version: Option<i64>,
     /// Every formula version with derived views, ascending (`VIEW_all` holds them).
     pub derived_versions: Vec<i64>,
+    /// Rows of every published derived file, as its partition's manifest records them.
+    pub derived_rows: Vec<DerivedRows>,
+}
+
+/// The rows of one derived file, from its partition's manifest.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DerivedRows {
+    pub view: String,
+    /// None for the formula-independent `track_days`.
+    pub formula_version: Option<i64>,
+    pub site: String,
+    pub date: String,
+    pub rows: u64,
+}
+
+impl Session {
+    /// Rows of `view` in formula `version` (of one `site`, or all), summed from the
+    /// manifests: `SELECT count(*) FROM {view}_all WHERE formula_version = …` without
+    /// reading a file.
+    pub fn derived_row_count(&self, view: &str, version: i64, site: Option<&str>) -> u64 {
+        self.derived_rows
+            .iter()
+            .filter(|r| {
+                r.view == view
+                    && r.formula_version == Some(version)
+                    && site.is_none_or(|s| s == r.site)
+            })
+            .map(|r| r.rows)
+            .sum()
+    }
+
+    /// The (site, date) partitions of formula `version` that hold `view`.
+    pub fn partitions_with(&self, view: &str, version: i64) -> BTreeSet<(&str, &str)> {
+        self.derived_rows
+            .iter()
+            .filter(|r| r.view == view && r.formula_version == Some(version))
+            .map(|r| (r.site.as_str(), r.date.as_str()))
+            .collect()
+    }
 }
 
 /// A bare context with crosswatch's UDFs and configuration.
@@ -203,6 +242,7 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
     // version, and the formula-independent `track_days`).
     let mut files_of: BTreeMap<&str, Vec<String>> = BTreeMap::new();
     let mut derived_versions: Vec<i64> = Vec::new();
+    let mut derived_rows: Vec<DerivedRows> = Vec::new();
     let partitions = crosswatch_store::derived_partitions(store.dir())?;
     for p in &partitions {
         if let Some(v) = p.formula_version {
@@ -213,6 +253,13 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
                 .entry(f.view.as_str())
                 .or_default()
                 .push(listed_file(store, &f.path, f.bytes)?);
+            derived_rows.push(DerivedRows {
+                view: f.view.clone(),
+                formula_version: p.formula_version,
+                site: p.site.clone(),
+                date: p.date.clone(),
+                rows: f.rows,
+            });
         }
     }
     derived_versions.sort_unstable();
@@ -246,6 +293,7 @@ pub async fn open(store: &Store, formula_version: Option<i64>) -> Result<Session
         ctx,
         formula_version: selected,
         derived_versions,
+        derived_rows,
     })
 }
 

@@ -38,7 +38,7 @@ const fn view(name: &'static str, kind: ViewKind) -> View {
 }
 
 /// Every derived view, formula views first in dependency order, then the site views.
-pub const VIEWS: [View; 16] = [
+pub const VIEWS: [View; 17] = [
     View {
         reference_sql: Some(speeds_sql),
         ..view("speeds", ViewKind::Formula)
@@ -46,6 +46,7 @@ pub const VIEWS: [View; 16] = [
     view("interactions", ViewKind::Formula),
     view("pet", ViewKind::Formula),
     view("risk", ViewKind::Formula),
+    view("risk_levels", ViewKind::Formula),
     view("encounters", ViewKind::Formula),
     View {
         reference_sql: Some(occupancy_grid_sql),

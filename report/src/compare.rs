@@ -3,7 +3,8 @@
 //! lowest TTC or observed PET moved most; as Markdown and JSON.
 //!
 //! Both versions must be derived. Everything is read from the views' `VIEW_all`
-//! tables, so any two versions of the store compare, whichever the session shows.
+//! tables and the partitions' manifests (rows per view), so any two versions of the
+//! store compare, whichever the session shows.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -138,9 +139,9 @@ pub async fn compare(session: &Session, options: &CompareOptions) -> Result<Comp
         if (site_view && !site_views) || !has_table(session, &table) {
             continue;
         }
-        let counts = grouped(session, view.name, "'rows'", &site, a, b).await?;
-        let (from, to) = counts.first().map_or((0, 0), |c| (c.from, c.to));
-        rows.push(change(view.name, from, to));
+        // From the partitions' manifests: no file is read.
+        let count = |v| session.derived_row_count(view.name, v, options.site.as_deref());
+        rows.push(change(view.name, count(a), count(b)));
     }
     let level_order = |mut counts: Vec<CountChange>| {
         let rank = |n: &str| {
@@ -150,13 +151,25 @@ pub async fn compare(session: &Session, options: &CompareOptions) -> Result<Comp
         counts.sort_by_key(|c| rank(&c.name));
         counts
     };
-    let risk_levels = level_order(grouped(session, "risk", "level", &site, a, b).await?);
-    let encounter_levels = level_order(grouped(session, "encounters", "level", &site, a, b).await?);
+    // From the daily counts when every partition of both versions has them (a
+    // partition derived before `risk_levels` existed has not), else every instant.
+    let summarised = [a, b].iter().all(|&v| {
+        has_table(session, "risk_levels_all")
+            && session.partitions_with("risk", v) == session.partitions_with("risk_levels", v)
+    });
+    let risk_levels = level_order(if summarised {
+        grouped(session, "risk_levels", "level", "instants", &site, a, b).await?
+    } else {
+        grouped(session, "risk", "level", "1", &site, a, b).await?
+    });
+    let encounter_levels =
+        level_order(grouped(session, "encounters", "level", "1", &site, a, b).await?);
     let conflicts = if site_views && has_table(session, "conflicts_all") {
         grouped(
             session,
             "conflicts",
             "concat(type, ' / ', severity)",
+            "1",
             &site,
             a,
             b,
@@ -165,18 +178,14 @@ pub async fn compare(session: &Session, options: &CompareOptions) -> Result<Comp
     } else {
         Vec::new()
     };
-    let ttc = "SELECT site, run_key_a, object_a, run_key_b, object_b, class_a, class_b, \
-               min(min_ttc_s) AS value FROM encounters_all WHERE formula_version = {v} AND {site} \
-               AND min_ttc_s IS NOT NULL GROUP BY site, run_key_a, object_a, run_key_b, object_b, class_a, class_b";
-    let pet = "SELECT site, run_key_a, object_a, run_key_b, object_b, class_a, class_b, \
-               min(pet_s) AS value FROM pet_all WHERE formula_version = {v} AND {site} \
-               GROUP BY site, run_key_a, object_a, run_key_b, object_b, class_a, class_b";
     let mut movers = Vec::new();
-    for (metric, sql) in [("min_ttc_s", ttc), ("pet_s", pet)] {
-        let of = |v: i64| sql.replace("{v}", &v.to_string()).replace("{site}", &site);
-        let from = pair_values(session, &of(a)).await?;
-        let to = pair_values(session, &of(b)).await?;
-        movers.push(rank_movers(metric, from, to, options.movers));
+    for (metric, view, present) in [
+        ("min_ttc_s", "encounters", "min_ttc_s IS NOT NULL"),
+        ("pet_s", "pet", "true"),
+    ] {
+        movers.push(
+            ranked_movers(session, metric, view, present, &site, a, b, options.movers).await?,
+        );
     }
     Ok(Comparison {
         from_version: a,
@@ -241,11 +250,13 @@ fn has_table(session: &Session, name: &str) -> bool {
     session.ctx.table_exist(name).unwrap_or(false)
 }
 
-/// Rows of `view` in versions a and b grouped by `key` (SQL), both versions' groups.
+/// The sum of `weight` (SQL: `1` counts rows) over the rows of `view` in versions a
+/// and b, grouped by `key` (SQL).
 async fn grouped(
     session: &Session,
     view: &str,
     key: &str,
+    weight: &str,
     site: &str,
     a: i64,
     b: i64,
@@ -254,8 +265,8 @@ async fn grouped(
         session,
         &format!(
             "SELECT CAST({key} AS VARCHAR) AS name, \
-                    sum(CASE WHEN formula_version = {a} THEN 1 ELSE 0 END) AS n_from, \
-                    sum(CASE WHEN formula_version = {b} THEN 1 ELSE 0 END) AS n_to \
+                    sum(CASE WHEN formula_version = {a} THEN {weight} ELSE 0 END) AS n_from, \
+                    sum(CASE WHEN formula_version = {b} THEN {weight} ELSE 0 END) AS n_to \
              FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} \
              GROUP BY CAST({key} AS VARCHAR) ORDER BY name"
         ),
@@ -277,82 +288,89 @@ async fn grouped(
         .collect())
 }
 
-type PairKey = (String, String, i64, String, i64);
-
-/// (site, run_key_a, object_a, run_key_b, object_b) → (class_a, class_b, value).
-async fn pair_values(
+/// The movers of `metric` (a column of `view`): each pair's lowest value in versions
+/// a and b (rows where `present` holds), compared in SQL, so that only the counts and
+/// the top rows leave the engine. A pair is (site, run_key_a, object_a, run_key_b,
+/// object_b). Gained or lost first, lowest value first; then the largest |change|;
+/// ties by objects, then site and runs.
+#[allow(clippy::too_many_arguments)]
+async fn ranked_movers(
     session: &Session,
-    sql: &str,
-) -> Result<BTreeMap<PairKey, (String, String, f64)>> {
-    let b = data::sql(session, sql).await?;
-    let (site, rka, rkb) = (
-        data::strs(&b, "site")?,
-        data::strs(&b, "run_key_a")?,
-        data::strs(&b, "run_key_b")?,
-    );
-    let (oa, ob) = (
-        data::i64s_nn(&b, "object_a")?,
-        data::i64s_nn(&b, "object_b")?,
-    );
-    let (ca, cb) = (data::strs(&b, "class_a")?, data::strs(&b, "class_b")?);
-    let value = data::f64s_nn(&b, "value")?;
-    let s = |v: &Option<String>| v.clone().unwrap_or_default();
-    Ok((0..oa.len())
-        .map(|k| {
-            (
-                (s(&site[k]), s(&rka[k]), oa[k], s(&rkb[k]), ob[k]),
-                (s(&ca[k]), s(&cb[k]), value[k]),
-            )
-        })
-        .collect())
-}
-
-fn rank_movers(
     metric: &str,
-    from: BTreeMap<PairKey, (String, String, f64)>,
-    to: BTreeMap<PairKey, (String, String, f64)>,
+    view: &str,
+    present: &str,
+    site: &str,
+    a: i64,
+    b: i64,
     limit: usize,
-) -> Movers {
-    let keys: BTreeSet<&PairKey> = from.keys().chain(to.keys()).collect();
-    let mut all: Vec<Mover> = keys
-        .into_iter()
-        .filter_map(|k| {
-            let (f, t) = (from.get(k), to.get(k));
-            let (class_a, class_b) = f.or(t).map(|c| (c.0.clone(), c.1.clone()))?;
-            let mover = Mover {
-                site: k.0.clone(),
-                object_a: k.2,
-                object_b: k.4,
-                class_a,
-                class_b,
-                from: f.map(|v| v.2),
-                to: t.map(|v| v.2),
-            };
-            (mover.from != mover.to).then_some(mover)
+) -> Result<Movers> {
+    // One pass over both versions' rows: a pair's value in a version is the lowest
+    // of its rows there, NULL when it has none (a FULL OUTER JOIN of the two
+    // versions' pairs, without building both sides).
+    let joined = format!(
+        "SELECT site, run_key_a, object_a, run_key_b, object_b, \
+                min(class_a) AS class_a, min(class_b) AS class_b, \
+                min(CASE WHEN formula_version = {a} THEN {metric} END) AS value_from, \
+                min(CASE WHEN formula_version = {b} THEN {metric} END) AS value_to \
+         FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} AND {present} \
+         GROUP BY site, run_key_a, object_a, run_key_b, object_b"
+    );
+    let batches = data::sql(
+        session,
+        &format!(
+            "SELECT site, object_a, object_b, class_a, class_b, value_from, value_to, \
+                    count(*) FILTER (WHERE value_from IS NULL) OVER () AS appeared, \
+                    count(*) FILTER (WHERE value_to IS NULL) OVER () AS disappeared, \
+                    count(*) OVER () AS moved \
+             FROM ({joined}) WHERE value_from IS DISTINCT FROM value_to \
+             ORDER BY CASE WHEN value_from IS NULL OR value_to IS NULL THEN 0 ELSE 1 END, \
+                      CASE WHEN value_from IS NULL OR value_to IS NULL \
+                           THEN coalesce(value_from, value_to) \
+                           ELSE -abs(value_to - value_from) END, \
+                      object_a, object_b, site, run_key_a, run_key_b \
+             LIMIT {}",
+            limit.max(1)
+        ),
+    )
+    .await?;
+    let (sites, class_a, class_b) = (
+        data::strs(&batches, "site")?,
+        data::strs(&batches, "class_a")?,
+        data::strs(&batches, "class_b")?,
+    );
+    let (object_a, object_b) = (
+        data::i64s_nn(&batches, "object_a")?,
+        data::i64s_nn(&batches, "object_b")?,
+    );
+    let (from, to) = (
+        data::f64s(&batches, "value_from")?,
+        data::f64s(&batches, "value_to")?,
+    );
+    let count = |name: &str| -> Result<u64> {
+        Ok(data::i64s_nn(&batches, name)?.first().copied().unwrap_or(0) as u64)
+    };
+    let (appeared, disappeared, moved) =
+        (count("appeared")?, count("disappeared")?, count("moved")?);
+    let s = |v: &Option<String>| v.clone().unwrap_or_default();
+    let top = (0..object_a.len())
+        .take(limit)
+        .map(|k| Mover {
+            site: s(&sites[k]),
+            object_a: object_a[k],
+            object_b: object_b[k],
+            class_a: s(&class_a[k]),
+            class_b: s(&class_b[k]),
+            from: from[k],
+            to: to[k],
         })
         .collect();
-    let appeared = all.iter().filter(|m| m.from.is_none()).count() as u64;
-    let disappeared = all.iter().filter(|m| m.to.is_none()).count() as u64;
-    let changed = all.len() as u64 - appeared - disappeared;
-    // Gained or lost first, lowest value first; then the largest |change|.
-    all.sort_by(|x, y| {
-        let key = |m: &Mover| match m.change() {
-            None => (0, m.from.or(m.to).unwrap_or(f64::INFINITY)),
-            Some(c) => (1, -c.abs()),
-        };
-        let (kx, ky) = (key(x), key(y));
-        kx.0.cmp(&ky.0)
-            .then(kx.1.total_cmp(&ky.1))
-            .then((x.object_a, x.object_b).cmp(&(y.object_a, y.object_b)))
-    });
-    all.truncate(limit);
-    Movers {
+    Ok(Movers {
         metric: metric.to_owned(),
-        changed,
+        changed: moved - appeared - disappeared,
         appeared,
         disappeared,
-        top: all,
-    }
+        top,
+    })
 }
 
 fn num(v: Option<f64>) -> String {

@@ -205,8 +205,9 @@ async fn versions(State(state): Shared, q: Pairs) -> Result<Response> {
 }
 
 /// `GET /api/overview`: the occupancy grid summed over the period's days (users are
-/// user-days) and a sample of trajectories (the period's last `max_tracks` users to
-/// appear), with the site's zones and count lines when a site file was given.
+/// user-days) and a sample of trajectories (the period's last `max_tracks` user-days
+/// to begin, each user drawn over its chosen days), with the site's zones and count
+/// lines when a site file was given.
 async fn overview(State(state): Shared, q: Pairs) -> Result<Response> {
     let mut allowed = SCOPE.to_vec();
     allowed.push("max_tracks");
@@ -256,39 +257,52 @@ async fn trajectories(s: &Scope, max_tracks: u64) -> Result<Vec<Value>> {
     if max_tracks == 0 {
         return Ok(Vec::new());
     }
-    let chosen = query_rows(s.session(), &format!(
-                "SELECT run_key, object_id, min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s \
+    // The period's last user-days to begin (the grid's unit): a top-k of `track_days`
+    // rows, no grouping of every user of a long period.
+    let chosen = query_rows(
+        s.session(),
+        &format!(
+            "SELECT run_key, object_id, first_t_s, last_t_s \
                  FROM track_days WHERE site = {} AND {} AND {} \
-                 GROUP BY run_key, object_id ORDER BY first_t_s DESC, run_key, object_id LIMIT {max_tracks}",
-                quote(&s.site),
-                s.period.filter_date("date"),
-                class_filter(s.class)
-            )).await?;
+                 ORDER BY first_t_s DESC, run_key, object_id LIMIT {max_tracks}",
+            quote(&s.site),
+            s.period.filter_date("date"),
+            class_filter(s.class)
+        ),
+    )
+    .await?;
+    // Each chosen user's time range (the union of its chosen days, which touch).
+    let mut wanted: std::collections::HashMap<(String, i64), (f64, f64)> = Default::default();
+    for r in &chosen {
+        let (Some(run), Some(id), Some(first), Some(last)) = (
+            r["run_key"].as_str(),
+            r["object_id"].as_i64(),
+            r["first_t_s"].as_f64(),
+            r["last_t_s"].as_f64(),
+        ) else {
+            continue;
+        };
+        let range = wanted.entry((run.to_owned(), id)).or_insert((first, last));
+        *range = (range.0.min(first), range.1.max(last));
+    }
     let (Some(from), Some(to)) = (
-        chosen
-            .iter()
-            .filter_map(|r| r["first_t_s"].as_f64())
-            .reduce(f64::min),
-        chosen
-            .iter()
-            .filter_map(|r| r["last_t_s"].as_f64())
-            .reduce(f64::max),
+        wanted.values().map(|r| r.0).reduce(f64::min),
+        wanted.values().map(|r| r.1).reduce(f64::max),
     ) else {
         return Ok(Vec::new());
     };
-    let wanted: std::collections::HashSet<(String, i64)> = chosen
-        .iter()
-        .filter_map(|r| Some((r["run_key"].as_str()?.to_owned(), r["object_id"].as_i64()?)))
-        .collect();
+    let ids: std::collections::BTreeSet<i64> = wanted.keys().map(|k| k.1).collect();
+    let ids: Vec<String> = ids.iter().map(i64::to_string).collect();
     let points = sql(
         s.session(),
         &format!(
             "SELECT coalesce(run_key, '') AS run_key, object_id, class, source_track_id, t_s, x_m, y_m \
-             FROM positions WHERE site = {} AND t_s >= {} AND t_s <= {} AND {} \
+             FROM positions WHERE site = {} AND t_s >= {} AND t_s <= {} AND object_id IN ({}) AND {} \
              ORDER BY run_key, object_id, t_s",
             quote(&s.site),
             float_literal(from),
             float_literal(to),
+            ids.join(", "),
             class_filter(s.class)
         ),
     )
@@ -317,7 +331,11 @@ async fn trajectories(s: &Scope, max_tracks: u64) -> Result<Vec<Value>> {
             continue;
         };
         let key = (run.to_owned(), id);
-        if !wanted.contains(&key) {
+        let t_s = r["t_s"].as_f64().unwrap_or(f64::NAN);
+        if !wanted
+            .get(&key)
+            .is_some_and(|range| range.0 <= t_s && t_s <= range.1)
+        {
             continue;
         }
         if current.as_ref() != Some(&key) {

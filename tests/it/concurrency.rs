@@ -307,7 +307,7 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
     // Four derives of the same formula set and input, started together: each either
     // derives or finds the views listed; none fails with a raw SQLite error.
     derives_at_once(&store, 4);
-    // One day: its partition lists each of the 6 views once, and the day index.
+    // One day: its partition lists each formula view once, and the day index.
     let partitions = crosswatch_store::derived_partitions(&store).unwrap();
     let views: Vec<Vec<&str>> = partitions
         .iter()
@@ -321,6 +321,7 @@ fn derives_at_once_all_succeed_and_list_each_view_once() {
                 "interactions",
                 "pet",
                 "risk",
+                "risk_levels",
                 "encounters",
                 "occupancy_grid",
                 "counts"

@@ -509,10 +509,12 @@ fn a_sigkill_during_a_partitioned_derive_leaves_no_partial_partition() {
     let log = dir.path().join("strace.log");
     let total = count_syscalls(&reference, &derive, &log);
     let expected = observe(&reference, None);
+    let formula_views =
+        crosswatch_query::views::view_names(crosswatch_query::views::ViewKind::Formula);
     assert_eq!(
         expected.views.len(),
-        8,
-        "7 views and the day index: {expected:?}"
+        formula_views.len() + 1,
+        "the formula views and the day index: {expected:?}"
     );
     assert!(total > 40, "{total} fsyncs and renames");
     // strace's `when=K` counts each thread's own calls, and derive writes on several

@@ -50,6 +50,7 @@ fn exported_parquet_reads_in_pyarrow_and_duckdb() {
         "interactions",
         "pet",
         "risk",
+        "risk_levels",
         "encounters",
         "occupancy_grid",
         "counts",

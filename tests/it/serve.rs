@@ -212,6 +212,36 @@ fn every_endpoint_equals_its_sql_on_the_pets_store() {
     let users: i64 = cells.iter().map(|c| c[2].as_i64().unwrap()).sum();
     assert_eq!(users, want[0]["users"].as_i64().unwrap());
     assert_eq!(overview["trajectories"].as_array().unwrap().len(), 19);
+    // A sample: the last user-days to begin, each drawn from its first to its last
+    // position.
+    let five = json(a, "/api/overview?site=pets2009&max_tracks=5");
+    let want = sql_rows(
+        &store,
+        "SELECT t.object_id, p.first_x, p.last_x FROM \
+           (SELECT run_key, object_id, first_t_s FROM track_days WHERE site = 'pets2009' \
+            ORDER BY first_t_s DESC, run_key, object_id LIMIT 5) t \
+         JOIN (SELECT run_key, object_id, first_value(x_m ORDER BY t_s) AS first_x, \
+                      last_value(x_m ORDER BY t_s) AS last_x \
+               FROM positions GROUP BY run_key, object_id) p \
+           ON p.run_key = t.run_key AND p.object_id = t.object_id \
+         ORDER BY t.run_key, t.object_id",
+        &["object_id", "first_x", "last_x"],
+    );
+    let got: Vec<Vec<Value>> = five["trajectories"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            let points = t["points"].as_array().unwrap();
+            vec![
+                t["object_id"].clone(),
+                points[0][0].clone(),
+                points[points.len() - 1][0].clone(),
+            ]
+        })
+        .collect();
+    assert_eq!(want.len(), 5);
+    assert_eq!(got, want);
     assert!(overview["zones"].as_array().unwrap().len() >= 4);
 
     // Formula versions: what `report compare` says.

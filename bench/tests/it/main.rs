@@ -101,6 +101,7 @@ fn quick_bench_writes_a_complete_record() {
             "interactions",
             "pet",
             "risk",
+            "risk_levels",
             "encounters",
             "occupancy_grid",
             "counts"

@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 
 use crosswatch_geometry::SiteGeometry;
+use crosswatch_query::views::{VIEWS, ViewKind, view_names};
 use crosswatch_schema::{
     FormulaParams, GroundSample, ImportedTrack, RoadUserClass, RoadUserClass::*,
 };
@@ -278,13 +279,14 @@ fn movements_tmc_and_typed_conflicts() {
     let (_d, mut store) = store_with(&tracks);
     let site = site();
     let plain = derive(&mut store, &FormulaParams::default());
-    assert_eq!(plain.views.len(), 7, "no site: no site views");
+    let formula_views = view_names(ViewKind::Formula).len();
+    assert_eq!(plain.views.len(), formula_views, "no site: no site views");
     let report = derive_site(&mut store, &FormulaParams::default(), &site);
     assert!(
         report.new_formula_set,
         "the geometry makes a new formula version"
     );
-    assert_eq!(report.views.len(), 16);
+    assert_eq!(report.views.len(), VIEWS.len());
     let start = starts(&store);
     let by_t0 = |t: f64| {
         expected
@@ -446,14 +448,17 @@ fn movements_tmc_and_typed_conflicts() {
     .unwrap();
     let v3 = derive_site(&mut store, &FormulaParams::default(), &moved);
     assert!(v3.new_formula_set && v3.formula_version > report.formula_version);
-    // One day: the plain derivation's 7 views + 16 for each site version, and the
-    // day's track index.
+    // One day: the plain derivation's formula views + every view for each site
+    // version, and the day's track index.
     let files: usize = crosswatch_store::derived_partitions(store.dir())
         .unwrap()
         .iter()
         .map(|p| p.files.len())
         .sum();
-    assert_eq!(files, 7 + 16 + 16 + 1);
+    assert_eq!(
+        files,
+        view_names(ViewKind::Formula).len() + 2 * VIEWS.len() + 1
+    );
 }
 
 #[test]

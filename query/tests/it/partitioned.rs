@@ -350,6 +350,6 @@ fn partitions_derived_at_once_write_the_same_files() {
         files
     };
     let one = files_of(1);
-    assert_eq!(one.len(), 4 * 16 + 4);
+    assert_eq!(one.len(), 4 * crosswatch_query::views::VIEWS.len() + 4);
     assert_eq!(files_of(2), one, "two partitions at once: the same files");
 }

@@ -47,8 +47,11 @@ fn changing_theta_s_rederives_and_keeps_both_versions() {
     // Deriving a version again from the same log does nothing.
     let again = derive(&mut store, &FormulaParams::default());
     assert!(again.up_to_date && again.formula_version == 1);
-    // Two versions of one day's partition, 7 views each, and the day's track index.
+    // Two versions of one day's partition, each with every formula view, and the
+    // day's track index.
     let partitions = crosswatch_store::derived_partitions(store.dir()).unwrap();
     let files: usize = partitions.iter().map(|p| p.files.len()).sum();
-    assert_eq!((partitions.len(), files), (3, 14 + 1));
+    let formula_views =
+        crosswatch_query::views::view_names(crosswatch_query::views::ViewKind::Formula);
+    assert_eq!((partitions.len(), files), (3, 2 * formula_views.len() + 1));
 }

@@ -307,6 +307,46 @@ fn rust_interactions_and_risk_equal_the_sql_formulation() {
                 &f64s(&old_r, col),
             );
         }
+        // The daily level counts are the risk rows grouped by day, class and level.
+        let (levels, grouped) = rt().block_on(async {
+            let s = crosswatch_query::open(&store, None).await.unwrap();
+            let order = "ORDER BY site, date, class, level";
+            let run = |sql: String| {
+                let ctx = s.ctx.clone();
+                async move { crosswatch_query::run_sql(&ctx, &sql).await.unwrap() }
+            };
+            (
+                run(format!("SELECT * FROM risk_levels {order}")).await,
+                run(format!(
+                    "SELECT site, to_char(to_timestamp(t_s), '%Y-%m-%d') AS date, class, level, \
+                            count(*) AS instants, \
+                            count(DISTINCT concat(run_key, '/', CAST(object_id AS VARCHAR))) AS users \
+                     FROM risk GROUP BY site, to_char(to_timestamp(t_s), '%Y-%m-%d'), class, level {order}"
+                ))
+                .await,
+            )
+        });
+        assert!(rows(&levels) > 1, "seed {seed}: several levels");
+        for col in ["site", "date", "class", "level"] {
+            assert_eq!(
+                strs(&levels, col),
+                strs(&grouped, col),
+                "seed {seed}: risk_levels.{col}"
+            );
+        }
+        for col in ["instants", "users"] {
+            assert_eq!(
+                i64s(&levels, col),
+                i64s(&grouped, col),
+                "seed {seed}: risk_levels.{col}"
+            );
+        }
+        assert!(
+            i64s(&levels, "formula_version")
+                .iter()
+                .all(|&v| v == version),
+            "seed {seed}"
+        );
         checked_crossings += f64s(&old_r, "tau_s")
             .iter()
             .filter(|t| t.is_some_and(|t| t > 0.0))

@@ -186,3 +186,84 @@ fn compare_refuses_a_version_that_is_not_there() {
         "{err}"
     );
 }
+
+/// Rows per view come from the manifests and risk levels from the daily
+/// `risk_levels`: both equal a count over every row. A partition derived before
+/// `risk_levels` existed is counted from its instants, and the next derive of its
+/// version adds the view.
+#[test]
+fn compare_counts_from_manifests_and_daily_levels_equal_a_scan_of_every_row() {
+    let (_d, mut store, session) = versions();
+    let dir = store.dir().to_path_buf();
+    let scan = |session: &Session, c: &Comparison| {
+        for r in &c.rows {
+            for (v, n) in [(1, r.from), (4, r.to)] {
+                let q = format!(
+                    "SELECT count(*) AS n FROM {}_all WHERE formula_version = {v} AND site = 'x'",
+                    r.name
+                );
+                assert_eq!(
+                    i64s(&sql(session, &q), "n")[0],
+                    Some(n as i64),
+                    "{} v{v}",
+                    r.name
+                );
+            }
+        }
+        let q = "SELECT level, sum(CASE WHEN formula_version = 1 THEN 1 ELSE 0 END) AS n_from, \
+                 sum(CASE WHEN formula_version = 4 THEN 1 ELSE 0 END) AS n_to \
+                 FROM risk_all WHERE formula_version IN (1, 4) AND site = 'x' GROUP BY level";
+        let b = sql(session, q);
+        let (levels, from, to) = (strs(&b, "level"), i64s(&b, "n_from"), i64s(&b, "n_to"));
+        assert_eq!(levels.len(), c.risk_levels.len());
+        for (k, level) in levels.iter().enumerate() {
+            let got = c.risk_levels.iter().find(|l| &l.name == level).unwrap();
+            assert_eq!(
+                (Some(got.from as i64), Some(got.to as i64)),
+                (from[k], to[k]),
+                "{level}"
+            );
+        }
+    };
+    let c = compared(&session, 1, 4);
+    assert!(c.rows.iter().any(|r| r.name == "risk_levels" && r.from > 0));
+    assert!(c.risk_levels.iter().any(|l| l.change != 0));
+    scan(&session, &c);
+
+    // Version 1's partitions as an older crosswatch wrote them: no `risk_levels`.
+    let mut removed = 0;
+    for mut p in crosswatch_store::derived_partitions(&dir).unwrap() {
+        if p.formula_version != Some(1) {
+            continue;
+        }
+        for f in p.files.iter().filter(|f| f.view == "risk_levels") {
+            std::fs::remove_file(dir.join(&f.path)).unwrap();
+            removed += 1;
+        }
+        p.files.retain(|f| f.view != "risk_levels");
+        crosswatch_store::publish_derived_partition(&dir, &p).unwrap();
+    }
+    assert!(removed > 0);
+    let old = rt().block_on(crosswatch_query::open(&store, None)).unwrap();
+    let without = compared(&old, 1, 4);
+    assert_eq!(
+        without.risk_levels, c.risk_levels,
+        "counted from every instant"
+    );
+    assert_eq!(without.movers, c.movers);
+
+    // Deriving version 1 again derives exactly those partitions, adding the view.
+    let mut p = FormulaParams::default();
+    p.set("interactions.radius_m", "60").unwrap();
+    let report = rt()
+        .block_on(crosswatch_query::derive(&mut store, &p, &mut |_| {}))
+        .unwrap();
+    assert_eq!((report.formula_version, report.new_formula_set), (1, false));
+    assert_eq!(report.partitions_derived.len(), removed);
+    let renewed = rt().block_on(crosswatch_query::open(&store, None)).unwrap();
+    assert_eq!(
+        renewed.partitions_with("risk_levels", 1),
+        renewed.partitions_with("risk", 1)
+    );
+    assert_eq!(compared(&renewed, 1, 4), c);
+}

@@ -312,7 +312,10 @@ fn pets_pictures_and_export() {
     let written = rt
         .block_on(crosswatch_query::export::export_parquet(&store, &export))
         .unwrap();
-    assert_eq!(written.len(), 9, "{written:?}");
+    // positions, formula_sets and every formula view (no site views here).
+    let formula_views =
+        crosswatch_query::views::view_names(crosswatch_query::views::ViewKind::Formula);
+    assert_eq!(written.len(), 2 + formula_views.len(), "{written:?}");
 }
 
 /// Pairs of the PETS scene walking together, measured on the default version: within
