@@ -199,6 +199,7 @@ pub async fn derive_partitions(
     let params_sha = params.sha256();
     let mut stale: Vec<PartitionTask> = Vec::new();
     let mut up_to_date = 0;
+    let views = derived_views(site.is_some());
     for (site_name, day) in &keys {
         let (users, run_days) = &extents[site_name];
         let window = if options.read_everything {
@@ -219,9 +220,7 @@ pub async fn derive_partitions(
         // derives (a partition derived before a view was added gets it).
         if current.as_ref().is_some_and(|p| {
             p.inputs_sha256 == inputs_sha256
-                && derived_views(site.is_some())
-                    .iter()
-                    .all(|v| p.files.iter().any(|f| f.view == *v))
+                && views.iter().all(|v| p.files.iter().any(|f| f.view == *v))
         }) {
             up_to_date += 1;
             continue;
