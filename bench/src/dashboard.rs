@@ -252,10 +252,23 @@ pub fn run(args: &DashboardBenchArgs) -> Result<()> {
                 }
                 let site_arg = junction_site.to_string_lossy().into_owned();
                 crosswatch_ok(&crosswatch, &store, &["derive", "--site", &site_arg])?;
+                // A second version that changes the pyramid, TTC and PET at once, so
+                // that the formula versions page compares the most it can: levels,
+                // and movers of both metrics.
                 crosswatch_ok(
                     &crosswatch,
                     &store,
-                    &["derive", "--site", &site_arg, "--set", "risk.theta_s=0.7"],
+                    &[
+                        "derive",
+                        "--site",
+                        &site_arg,
+                        "--set",
+                        "risk.theta_s=0.7",
+                        "--set",
+                        "pet.method=sampled_zone",
+                        "--set",
+                        "ttc.collision_distance_m=2",
+                    ],
                 )?;
                 (store, Some(positions))
             }

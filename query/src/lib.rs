@@ -23,4 +23,4 @@ pub mod views;
 
 pub use derive::{DeriveOptions, DeriveReport, derive, derive_partitions, derive_with_site};
 pub use error::{QueryError, Result};
-pub use session::{Session, open, run_sql};
+pub use session::{Session, open, run_sql, stream_sql};

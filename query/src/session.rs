@@ -341,6 +341,22 @@ pub fn parquet_schema(path: &Path) -> Result<SchemaRef> {
 /// store's dataset too), no `SET`. Writes happen only through the commands that own
 /// them (ingest, import, derive, export).
 pub async fn run_sql(ctx: &SessionContext, sql: &str) -> Result<Vec<RecordBatch>> {
+    Ok(read_only_frame(ctx, sql).await?.collect().await?)
+}
+
+/// Runs one read-only SQL statement (as [`run_sql`]) and streams its result batch by
+/// batch, for a pass that reads more rows than it keeps.
+pub async fn stream_sql(
+    ctx: &SessionContext,
+    sql: &str,
+) -> Result<datafusion::physical_plan::SendableRecordBatchStream> {
+    Ok(read_only_frame(ctx, sql).await?.execute_stream().await?)
+}
+
+async fn read_only_frame(
+    ctx: &SessionContext,
+    sql: &str,
+) -> Result<datafusion::dataframe::DataFrame> {
     let read_only = SQLOptions::new()
         .with_allow_ddl(false)
         .with_allow_dml(false)
@@ -352,7 +368,7 @@ pub async fn run_sql(ctx: &SessionContext, sql: &str) -> Result<Vec<RecordBatch>
             e.strip_backtrace()
         ))
     })?;
-    Ok(ctx.execute_logical_plan(plan).await?.collect().await?)
+    Ok(ctx.execute_logical_plan(plan).await?)
 }
 
 #[cfg(test)]

@@ -13,6 +13,9 @@ use serde::Serialize;
 
 use crate::data::{self, quote};
 use crate::{ReportError, Result};
+use movers::PairKey;
+
+mod movers;
 
 /// How a comparison is made.
 #[derive(Debug, Clone, PartialEq)]
@@ -158,23 +161,15 @@ pub async fn compare(session: &Session, options: &CompareOptions) -> Result<Comp
             && session.partitions_with("risk", v) == session.partitions_with("risk_levels", v)
     });
     let risk_levels = level_order(if summarised {
-        grouped(session, "risk_levels", "level", "instants", &site, a, b).await?
+        grouped(session, "risk_levels", LEVEL, "instants", &site, a, b).await?
     } else {
-        grouped(session, "risk", "level", "1", &site, a, b).await?
+        grouped(session, "risk", LEVEL, "1", &site, a, b).await?
     });
     let encounter_levels =
-        level_order(grouped(session, "encounters", "level", "1", &site, a, b).await?);
+        level_order(grouped(session, "encounters", LEVEL, "1", &site, a, b).await?);
     let conflicts = if site_views && has_table(session, "conflicts_all") {
-        grouped(
-            session,
-            "conflicts",
-            "concat(type, ' / ', severity)",
-            "1",
-            &site,
-            a,
-            b,
-        )
-        .await?
+        let by_type = ("concat(type, ' / ', severity)", "type, severity");
+        grouped(session, "conflicts", by_type, "1", &site, a, b).await?
     } else {
         Vec::new()
     };
@@ -250,12 +245,16 @@ fn has_table(session: &Session, name: &str) -> bool {
     session.ctx.table_exist(name).unwrap_or(false)
 }
 
+/// Pyramid levels by name.
+const LEVEL: (&str, &str) = ("CAST(level AS VARCHAR)", "level");
+
 /// The sum of `weight` (SQL: `1` counts rows) over the rows of `view` in versions a
-/// and b, grouped by `key` (SQL).
+/// and b, grouped by `key`: (its name, an SQL expression of the group columns; the
+/// group columns). Naming the groups, not every row, keeps a concat out of the scan.
 async fn grouped(
     session: &Session,
     view: &str,
-    key: &str,
+    (name, group_by): (&str, &str),
     weight: &str,
     site: &str,
     a: i64,
@@ -264,11 +263,11 @@ async fn grouped(
     let batches = data::sql(
         session,
         &format!(
-            "SELECT CAST({key} AS VARCHAR) AS name, \
+            "SELECT {name} AS name, \
                     sum(CASE WHEN formula_version = {a} THEN {weight} ELSE 0 END) AS n_from, \
                     sum(CASE WHEN formula_version = {b} THEN {weight} ELSE 0 END) AS n_to \
              FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} \
-             GROUP BY CAST({key} AS VARCHAR) ORDER BY name"
+             GROUP BY {group_by} ORDER BY name"
         ),
     )
     .await?;
@@ -289,10 +288,8 @@ async fn grouped(
 }
 
 /// The movers of `metric` (a column of `view`): each pair's lowest value in versions
-/// a and b (rows where `present` holds), compared in SQL, so that only the counts and
-/// the top rows leave the engine. A pair is (site, run_key_a, object_a, run_key_b,
-/// object_b). Gained or lost first, lowest value first; then the largest |change|;
-/// ties by objects, then site and runs.
+/// a and b (rows where `present` holds), ranked in one streamed pass
+/// ([`movers::pass`]). The classes are looked up for the top pairs only.
 #[allow(clippy::too_many_arguments)]
 async fn ranked_movers(
     session: &Session,
@@ -304,73 +301,94 @@ async fn ranked_movers(
     b: i64,
     limit: usize,
 ) -> Result<Movers> {
-    // One pass over both versions' rows: a pair's value in a version is the lowest
-    // of its rows there, NULL when it has none (a FULL OUTER JOIN of the two
-    // versions' pairs, without building both sides).
-    let joined = format!(
-        "SELECT site, run_key_a, object_a, run_key_b, object_b, \
-                min(class_a) AS class_a, min(class_b) AS class_b, \
-                min(CASE WHEN formula_version = {a} THEN {metric} END) AS value_from, \
-                min(CASE WHEN formula_version = {b} THEN {metric} END) AS value_to \
-         FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} AND {present} \
-         GROUP BY site, run_key_a, object_a, run_key_b, object_b"
-    );
+    let rows =
+        format!("FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} AND {present}");
+    let ranked = movers::pass(session, metric, &rows, a, b, limit).await?;
+    let keys: Vec<PairKey> = ranked.top.iter().map(|m| m.key.clone()).collect();
+    let classes = pair_classes(session, &rows, &keys).await?;
+    let top = ranked
+        .top
+        .into_iter()
+        .map(|m| {
+            let (class_a, class_b) = classes.get(&m.key).cloned().unwrap_or_default();
+            let (site, _, object_a, _, object_b) = m.key;
+            Mover {
+                site,
+                object_a,
+                object_b,
+                class_a,
+                class_b,
+                from: m.from,
+                to: m.to,
+            }
+        })
+        .collect();
+    Ok(Movers {
+        metric: metric.to_owned(),
+        changed: ranked.changed,
+        appeared: ranked.appeared,
+        disappeared: ranked.disappeared,
+        top,
+    })
+}
+
+/// The classes (lowest over the pair's `rows`) of each of these pairs.
+async fn pair_classes(
+    session: &Session,
+    rows: &str,
+    pairs: &[PairKey],
+) -> Result<BTreeMap<PairKey, (String, String)>> {
+    if pairs.is_empty() {
+        return Ok(BTreeMap::new());
+    }
+    let list = |object: fn(&PairKey) -> i64| {
+        let set: BTreeSet<i64> = pairs.iter().map(object).collect();
+        set.iter()
+            .map(i64::to_string)
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let batches = data::sql(
         session,
         &format!(
-            "SELECT site, object_a, object_b, class_a, class_b, value_from, value_to, \
-                    count(*) FILTER (WHERE value_from IS NULL) OVER () AS appeared, \
-                    count(*) FILTER (WHERE value_to IS NULL) OVER () AS disappeared, \
-                    count(*) OVER () AS moved \
-             FROM ({joined}) WHERE value_from IS DISTINCT FROM value_to \
-             ORDER BY CASE WHEN value_from IS NULL OR value_to IS NULL THEN 0 ELSE 1 END, \
-                      CASE WHEN value_from IS NULL OR value_to IS NULL \
-                           THEN coalesce(value_from, value_to) \
-                           ELSE -abs(value_to - value_from) END, \
-                      object_a, object_b, site, run_key_a, run_key_b \
-             LIMIT {}",
-            limit.max(1)
+            "SELECT site, run_key_a, object_a, run_key_b, object_b, \
+                    min(class_a) AS class_a, min(class_b) AS class_b \
+             {rows} AND object_a IN ({}) AND object_b IN ({}) \
+             GROUP BY site, run_key_a, object_a, run_key_b, object_b",
+            list(|p| p.2),
+            list(|p| p.4)
         ),
     )
     .await?;
-    let (sites, class_a, class_b) = (
-        data::strs(&batches, "site")?,
-        data::strs(&batches, "class_a")?,
-        data::strs(&batches, "class_b")?,
+    let text = |name: &str| -> Result<Vec<String>> {
+        Ok(data::strs(&batches, name)?
+            .into_iter()
+            .map(Option::unwrap_or_default)
+            .collect())
+    };
+    let (sites, run_a, run_b, class_a, class_b) = (
+        text("site")?,
+        text("run_key_a")?,
+        text("run_key_b")?,
+        text("class_a")?,
+        text("class_b")?,
     );
     let (object_a, object_b) = (
         data::i64s_nn(&batches, "object_a")?,
         data::i64s_nn(&batches, "object_b")?,
     );
-    let (from, to) = (
-        data::f64s(&batches, "value_from")?,
-        data::f64s(&batches, "value_to")?,
-    );
-    let count = |name: &str| -> Result<u64> {
-        Ok(data::i64s_nn(&batches, name)?.first().copied().unwrap_or(0) as u64)
-    };
-    let (appeared, disappeared, moved) =
-        (count("appeared")?, count("disappeared")?, count("moved")?);
-    let s = |v: &Option<String>| v.clone().unwrap_or_default();
-    let top = (0..object_a.len())
-        .take(limit)
-        .map(|k| Mover {
-            site: s(&sites[k]),
-            object_a: object_a[k],
-            object_b: object_b[k],
-            class_a: s(&class_a[k]),
-            class_b: s(&class_b[k]),
-            from: from[k],
-            to: to[k],
+    Ok((0..sites.len())
+        .map(|k| {
+            let key = (
+                sites[k].clone(),
+                run_a[k].clone(),
+                object_a[k],
+                run_b[k].clone(),
+                object_b[k],
+            );
+            (key, (class_a[k].clone(), class_b[k].clone()))
         })
-        .collect();
-    Ok(Movers {
-        metric: metric.to_owned(),
-        changed: moved - appeared - disappeared,
-        appeared,
-        disappeared,
-        top,
-    })
+        .collect())
 }
 
 fn num(v: Option<f64>) -> String {

@@ -161,11 +161,17 @@ async fn sites(State(state): Shared, q: Pairs) -> Result<Response> {
     } else {
         query_rows(
             &snap.session,
-            "SELECT site, min(date) AS first_date, max(date) AS last_date, \
+            // Users per run summed: distinct (run_key, object_id) without hashing
+            // every row's run key with its object.
+            "SELECT site, min(first_date) AS first_date, max(last_date) AS last_date, \
                         min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s, \
-                        count(DISTINCT (run_key, object_id)) AS users, \
-                        sum(samples) AS observations \
-                 FROM track_days GROUP BY site ORDER BY site",
+                        sum(users) AS users, sum(observations) AS observations \
+                 FROM (SELECT site, run_key, min(date) AS first_date, max(date) AS last_date, \
+                              min(first_t_s) AS first_t_s, max(last_t_s) AS last_t_s, \
+                              count(DISTINCT object_id) AS users, \
+                              sum(samples) AS observations \
+                       FROM track_days GROUP BY site, run_key) \
+                 GROUP BY site ORDER BY site",
         )
         .await?
     };

@@ -267,3 +267,171 @@ fn compare_counts_from_manifests_and_daily_levels_equal_a_scan_of_every_row() {
     );
     assert_eq!(compared(&renewed, 1, 4), c);
 }
+
+/// Random road users converging on the origin: each starts 15–35 m out and heads
+/// for a point within 4 m of it at 1–10 m/s for up to 6 s at 10 Hz, over the 20 s
+/// from `t_s`, so that many pairs meet and many are on a collision course.
+fn random_scene(rng: &mut rand::rngs::StdRng, tracks: usize, t_s: f64) -> Vec<ImportedTrack> {
+    use rand::Rng;
+    (0..tracks)
+        .map(|k| {
+            let t0 = t_s + f64::from(rng.random_range(0..200)) / 10.0;
+            let n = rng.random_range(2..60);
+            let (bearing, r) = (
+                rng.random_range(0.0..std::f64::consts::TAU),
+                rng.random_range(15.0..35.0),
+            );
+            let (mut x, mut y) = (r * bearing.cos(), r * bearing.sin());
+            let (gx, gy) = (rng.random_range(-4.0..4.0), rng.random_range(-4.0..4.0));
+            let speed = rng.random_range(1.0..10.0);
+            let d = (gx - x).hypot(gy - y);
+            let (vx, vy) = (speed * (gx - x) / d, speed * (gy - y) / d);
+            let points = (0..n)
+                .map(|i| {
+                    x += vx * 0.1 + rng.random_range(-0.1..0.1);
+                    y += vy * 0.1 + rng.random_range(-0.1..0.1);
+                    crosswatch_schema::GroundSample {
+                        t_s: t0 + f64::from(i) / 10.0,
+                        x_m: x,
+                        y_m: y,
+                    }
+                })
+                .collect();
+            ImportedTrack {
+                source_track_id: k.to_string(),
+                class: crosswatch_schema::RoadUserClass::ALL[k % 4],
+                points,
+            }
+        })
+        .collect()
+}
+
+/// The movers as one SQL statement: each pair's lowest value per version by GROUP BY
+/// over its five columns, ranked by ORDER BY (the formulation the streamed pass
+/// replaced).
+fn movers_by_sql(
+    session: &Session,
+    (metric, view, present): (&str, &str, &str),
+    site: Option<&str>,
+    (a, b): (i64, i64),
+    limit: usize,
+) -> crosswatch_report::Movers {
+    let site = site.map_or("true".to_owned(), |s| format!("site = '{s}'"));
+    let joined = format!(
+        "SELECT site, run_key_a, object_a, run_key_b, object_b, \
+                min(class_a) AS class_a, min(class_b) AS class_b, \
+                min(CASE WHEN formula_version = {a} THEN {metric} END) AS value_from, \
+                min(CASE WHEN formula_version = {b} THEN {metric} END) AS value_to \
+         FROM {view}_all WHERE formula_version IN ({a}, {b}) AND {site} AND {present} \
+         GROUP BY site, run_key_a, object_a, run_key_b, object_b"
+    );
+    let moved = format!("SELECT * FROM ({joined}) WHERE value_from IS DISTINCT FROM value_to");
+    let n = |filter: &str| {
+        let q = format!("SELECT count(*) AS n FROM ({moved}) WHERE {filter}");
+        i64s(&sql(session, &q), "n")[0].unwrap() as u64
+    };
+    let top = sql(
+        session,
+        &format!(
+            "{moved} ORDER BY CASE WHEN value_from IS NULL OR value_to IS NULL THEN 0 ELSE 1 END, \
+                      CASE WHEN value_from IS NULL OR value_to IS NULL \
+                           THEN coalesce(value_from, value_to) \
+                           ELSE -abs(value_to - value_from) END, \
+                      object_a, object_b, site, run_key_a, run_key_b \
+             LIMIT {limit}"
+        ),
+    );
+    let (sites, class_a, class_b) = (
+        strs(&top, "site"),
+        strs(&top, "class_a"),
+        strs(&top, "class_b"),
+    );
+    let (object_a, object_b) = (i64s(&top, "object_a"), i64s(&top, "object_b"));
+    let (from, to) = (f64s(&top, "value_from"), f64s(&top, "value_to"));
+    crosswatch_report::Movers {
+        metric: metric.to_owned(),
+        changed: n("value_from IS NOT NULL AND value_to IS NOT NULL"),
+        appeared: n("value_from IS NULL"),
+        disappeared: n("value_to IS NULL"),
+        top: (0..sites.len())
+            .map(|k| crosswatch_report::Mover {
+                site: sites[k].clone(),
+                object_a: object_a[k].unwrap(),
+                object_b: object_b[k].unwrap(),
+                class_a: class_a[k].clone(),
+                class_b: class_b[k].clone(),
+                from: from[k],
+                to: to[k],
+            })
+            .collect(),
+    }
+}
+
+/// The streamed movers equal the SQL GROUP BY and ORDER BY, on random scenes of two
+/// sites, one with two runs (one across midnight), between versions that change TTC, PET and which pairs
+/// interact at all, in both directions, per site and over all.
+#[test]
+fn streamed_movers_equal_the_sql_grouping_and_order() {
+    use rand::SeedableRng;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(17);
+    let runs: Vec<(&str, Vec<ImportedTrack>)> = vec![
+        ("x", random_scene(&mut rng, 40, T0)),
+        // Across midnight (T0 is 22:00 UTC): the run's pairs are in two partitions.
+        ("x", random_scene(&mut rng, 35, T0 + 7_200.0 - 10.0)),
+        ("y", random_scene(&mut rng, 30, T0)),
+    ];
+    let (_d, mut store) = store_with(&runs);
+    let rt = rt();
+    let mut p = FormulaParams::default();
+    let mut sets = vec![p.clone()];
+    p.set("ttc.collision_distance_m", "2.5").unwrap();
+    p.set("pet.method", "sampled_zone").unwrap();
+    sets.push(p);
+    let mut near = FormulaParams::default();
+    near.set("interactions.radius_m", "8").unwrap();
+    near.set("pet.max_s", "3").unwrap();
+    sets.push(near);
+    for set in &sets {
+        rt.block_on(crosswatch_query::derive(&mut store, set, &mut |_| {}))
+            .unwrap();
+    }
+    let session = rt.block_on(crosswatch_query::open(&store, None)).unwrap();
+    // Per metric: pairs changed, appeared, disappeared, over every case.
+    let mut moved = [[0u64; 3]; 2];
+    for (a, b) in [(1, 2), (2, 1), (1, 3), (3, 2), (2, 2)] {
+        for site in [None, Some("x")] {
+            for limit in [1, 7, 100_000] {
+                let c = rt
+                    .block_on(compare(
+                        &session,
+                        &CompareOptions {
+                            from_version: a,
+                            to_version: b,
+                            site: site.map(str::to_owned),
+                            movers: limit,
+                        },
+                    ))
+                    .unwrap();
+                for (k, metric) in [
+                    ("min_ttc_s", "encounters", "min_ttc_s IS NOT NULL"),
+                    ("pet_s", "pet", "true"),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    let want = movers_by_sql(&session, metric, site, (a, b), limit);
+                    assert_eq!(c.movers[k], want, "{} {a} → {b} {site:?} {limit}", metric.0);
+                    for (total, n) in
+                        moved[k]
+                            .iter_mut()
+                            .zip([want.changed, want.appeared, want.disappeared])
+                    {
+                        *total += n;
+                    }
+                }
+            }
+        }
+    }
+    // The scenes really move pairs in each way, many more than the 7 listed.
+    assert!(moved.iter().flatten().all(|&n| n > 50), "{moved:?}");
+}
