@@ -148,13 +148,6 @@ pub async fn serve(
         source,
     })?;
     on_bound(addr);
-    // Open the store's session now rather than on the first request, so that the
-    // first page a planner opens does not wait for every manifest to be read. A
-    // failure here is the first request's to report.
-    let warm = state.clone();
-    tokio::spawn(async move {
-        let _ = warm.snapshot().await;
-    });
     axum::serve(listener, router(state))
         .with_graceful_shutdown(async {
             let _ = tokio::signal::ctrl_c().await;

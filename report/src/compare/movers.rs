@@ -108,7 +108,7 @@ struct Groups {
 #[derive(Default)]
 struct List {
     rows: Vec<(i64, i64, f64)>,
-    /// Whether every row so far came in (object_a, object_b) order.
+    /// Whether some row came after a row of a greater (object_a, object_b).
     unsorted: bool,
 }
 
