@@ -30,11 +30,20 @@ pub(crate) fn derived_version(session: &Session) -> Result<i64> {
     session.formula_version.ok_or(ReportError::NotDerived)
 }
 
-fn column(batch: &RecordBatch, name: &str, to: &DataType) -> Result<arrow::array::ArrayRef> {
-    let a = batch
+/// A column of a query result, as the engine gave it.
+pub(crate) fn named<'a>(batch: &'a RecordBatch, name: &str) -> Result<&'a arrow::array::ArrayRef> {
+    batch
         .column_by_name(name)
-        .ok_or_else(|| ReportError::Internal(format!("query result has no column {name:?}")))?;
-    Ok(cast(a, to)?)
+        .ok_or_else(|| ReportError::Internal(format!("query result has no column {name:?}")))
+}
+
+/// A column of a query result, cast to `to` (no copy when it is of that type).
+pub(crate) fn column(
+    batch: &RecordBatch,
+    name: &str,
+    to: &DataType,
+) -> Result<arrow::array::ArrayRef> {
+    Ok(cast(named(batch, name)?, to)?)
 }
 
 /// A column as f64 (NULL → None), over all batches.

@@ -21,7 +21,7 @@ use rustc_hash::FxHashMap;
 
 use crosswatch_query::Session;
 
-use crate::{ReportError, Result};
+use crate::{Result, data};
 
 /// A pair's identity: (site, run_key_a, object_a, run_key_b, object_b).
 pub(super) type PairKey = (String, String, i64, String, i64);
@@ -191,7 +191,7 @@ impl StringKeys {
                 names: d.values().as_string::<i32>().clone(),
             });
         }
-        let plain = typed(column, &DataType::Utf8)?;
+        let plain = cast(column, &DataType::Utf8)?;
         let plain = plain.as_string::<i32>();
         let mut names: Vec<&str> = Vec::new();
         let mut index: FxHashMap<&str, i32> = FxHashMap::default();
@@ -231,47 +231,32 @@ impl StringKeys {
     }
 }
 
-fn typed(column: &ArrayRef, to: &DataType) -> Result<ArrayRef> {
-    Ok(if column.data_type() == to {
-        column.clone()
-    } else {
-        cast(column, to)?
-    })
-}
-
 impl Groups {
     fn add(&mut self, batch: &RecordBatch) -> Result<()> {
-        let column = |k: usize| -> Result<&ArrayRef> {
-            if k < batch.num_columns() {
-                Ok(batch.column(k))
-            } else {
-                Err(ReportError::Internal("a movers row lacks a column".into()))
-            }
-        };
         let (site, run_a, run_b) = (
-            StringKeys::of(column(0)?)?,
-            StringKeys::of(column(1)?)?,
-            StringKeys::of(column(3)?)?,
+            StringKeys::of(data::named(batch, "site")?)?,
+            StringKeys::of(data::named(batch, "run_key_a")?)?,
+            StringKeys::of(data::named(batch, "run_key_b")?)?,
         );
         let (object_a, object_b) = (
-            typed(column(2)?, &DataType::Int64)?,
-            typed(column(4)?, &DataType::Int64)?,
+            data::column(batch, "object_a", &DataType::Int64)?,
+            data::column(batch, "object_b", &DataType::Int64)?,
         );
         let (object_a, object_b) = (
             object_a.as_primitive::<Int64Type>(),
             object_b.as_primitive::<Int64Type>(),
         );
         // Null (no version) as false.
-        let version = |k: usize| -> Result<arrow::array::BooleanArray> {
-            let flags = typed(column(k)?, &DataType::Boolean)?;
+        let version = |name: &str| -> Result<arrow::array::BooleanArray> {
+            let flags = data::column(batch, name, &DataType::Boolean)?;
             let flags = flags.as_boolean();
             Ok(match flags.nulls() {
                 None => flags.clone(),
                 Some(_) => arrow::compute::prep_null_mask_filter(flags),
             })
         };
-        let (is_from, is_to) = (version(5)?, version(6)?);
-        let value = typed(column(7)?, &DataType::Float64)?;
+        let (is_from, is_to) = (version("is_from")?, version("is_to")?);
+        let value = data::column(batch, "value", &DataType::Float64)?;
         let value = value.as_primitive::<Float64Type>();
         // A row without a value counts as no row: SQL's min ignores it.
         let nulls = arrow::buffer::NullBuffer::union(
