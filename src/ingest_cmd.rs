@@ -142,10 +142,10 @@ fn print_site(s: &SiteIngestSummary, json: bool) -> Result<()> {
             c.frames,
             c.track_points,
             c.world_points,
-            if c.unmappable_points > 0 {
+            if c.unmappable_points > 0 || c.unfused_boxes > 0 {
                 format!(
-                    "; {} track points left out (their decision point does not map to the ground)",
-                    c.unmappable_points
+                    "; {} track points and {} boxes to fuse left out (their decision point does not map to the ground)",
+                    c.unmappable_points, c.unfused_boxes
                 )
             } else {
                 String::new()

@@ -554,8 +554,18 @@ fn derive_cmd(config: &StoreConfig, args: &DeriveArgs) -> Result<()> {
     drop(bar);
     for r in &summary.reprojected {
         println!(
-            "re-projected run {} with calibration version {}: {} world points",
-            r.run_id, r.calibration_version, r.world_points
+            "re-projected run {} with calibration version {}: {} world points{}",
+            r.run_id,
+            r.calibration_version,
+            r.world_points,
+            if r.unmappable_points > 0 {
+                format!(
+                    "; {} track points left out (their decision point does not map to the ground under this calibration)",
+                    r.unmappable_points
+                )
+            } else {
+                String::new()
+            }
         );
     }
     let report = &summary.report;

@@ -8,6 +8,7 @@ mod days;
 mod derive;
 mod duckdb;
 mod ingest;
+mod multiview;
 mod planner;
 mod record;
 mod webdriver;
@@ -43,6 +44,7 @@ enum Command {
     /// Where video ingest time goes: decode only, detection, the full pipeline at
     /// k = 1, 4, 8, and two parallel streams at k = 4, as ratios to decoding.
     Ingest(IngestBenchArgs),
+    Multiview(multiview::MultiviewBenchArgs),
 }
 
 #[derive(Args, Debug)]
@@ -81,6 +83,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Derive(args) => derive::run(&args),
         Command::Days(args) => days::run(&args),
         Command::Dashboard(args) => dashboard::run(&args),
+        Command::Multiview(args) => multiview::run(&args),
         Command::Ingest(a) => ingest::run(
             &a.video,
             a.model.as_deref(),

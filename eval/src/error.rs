@@ -104,6 +104,14 @@ pub enum EvalError {
         /// How dense it is, and the limit.
         detail: String,
     },
+    /// An evaluation input that cannot be evaluated.
+    #[error("{what}: {problem}")]
+    InvalidInput {
+        /// The input.
+        what: String,
+        /// What is wrong with it.
+        problem: String,
+    },
     /// A bug in this crate (an invariant that should hold does not).
     #[error("internal error (a bug in crosswatch-eval): {0}")]
     Internal(String),

@@ -10,6 +10,11 @@
 //!   Euclidean distance, and reports the position error of matched pairs.
 //! * [`wildtrack`] fuses the Wildtrack annotations by geometry alone and scores the
 //!   fused ground positions (the multi-camera acceptance evaluation).
+//! * [`noise`] measures what a camera's pipeline reports against ground-truth boxes
+//!   (misses by visibility, box error, merged neighbours, false tracks, identity
+//!   changes) and applies that model to projected boxes; [`multiview`] is the bench that
+//!   sees ground-truth trajectories through real calibrations with that noise and a
+//!   calibration error per view, and scores each camera alone and all fused.
 //!
 //! The Hungarian solver both matchings use is `crosswatch_assign`'s, run on each
 //! connected group of possible matches (memory follows the overlapping pairs).
@@ -39,6 +44,8 @@ mod error;
 mod ground;
 mod metrics;
 mod mot;
+pub mod multiview;
+pub mod noise;
 mod sparse;
 pub mod wildtrack;
 

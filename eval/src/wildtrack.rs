@@ -297,12 +297,12 @@ pub fn evaluate_wildtrack(dataset_dir: &Path, params: &FusionParams) -> Result<W
                 single_m.push(distance(g, frame.persons[p].ground_m));
             }
         }
-        let fused = fuse_frame(&cameras, &observations, None, params).map_err(|source| {
-            EvalError::Fusion {
+        let fused = fuse_frame(&cameras, &observations, None, params)
+            .map_err(|source| EvalError::Fusion {
                 what: format!("Wildtrack frame {}", frame.file),
                 source: Box::new(source),
-            }
-        })?;
+            })?
+            .points;
         report.fused_points += fused.len();
         let mut fused_of_person: Vec<Vec<usize>> = vec![Vec::new(); frame.persons.len()];
         for (k, point) in fused.iter().enumerate() {

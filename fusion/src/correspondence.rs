@@ -197,7 +197,7 @@ fn sample_segment(camera: &FusionCamera, ground_endpoints_m: [[f64; 2]; 2]) -> V
         f64::from(camera.image_size_px[1]),
     ];
     (0..=steps)
-        .map(|i| {
+        .filter_map(|i| {
             let s = i as f64 / steps as f64;
             camera.model.distort_pixel([
                 start[0] + s * (end[0] - start[0]),

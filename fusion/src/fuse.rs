@@ -14,10 +14,12 @@ use crate::correspondence::{
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
 use crate::params::class_index;
-use crate::{FusedPoint, FusionCamera, FusionParams, GrayImage, Observation};
+use crate::{FusedFrame, FusedPoint, FusionCamera, FusionParams, GrayImage, Observation};
 
 /// What fusion knows about one observation.
 struct View {
+    /// Its index in the slice given to [`fuse_frame`].
+    observation: usize,
     camera: usize,
     class: RoadUserClass,
     height_px: f64,
@@ -33,7 +35,8 @@ struct View {
 
 /// One contribution to a fused point.
 struct Member {
-    observation: usize,
+    /// Index of its [`View`].
+    view: usize,
     camera: usize,
     /// The pixel used for triangulation: the NCC correspondence when there is one, else the
     /// observation's decision point.
@@ -83,7 +86,8 @@ impl Cluster {
     }
 }
 
-/// Fuses one frame: every observation ends up in exactly one [`FusedPoint`].
+/// Fuses one frame: every observation ends up in exactly one [`FusedPoint`], but for those
+/// whose box does not map to the ground ([`FusedFrame::unmapped`]).
 ///
 /// Method (thesis 3.4 / DESIGN.md §2 step 6, generalised to any camera seeing a point):
 /// 1. Every observation's decision point (bottom centre of the box) is mapped to the ground
@@ -109,15 +113,17 @@ impl Cluster {
 ///    for two views.
 ///
 /// `images`, when given, holds one 8-bit image per camera (same order and size as
-/// `cameras`); `None` matches by geometry only. Errors name the camera or observation at
-/// fault: an observation of an unknown camera, a non-finite or empty box, a decision point
-/// that does not map to the ground, images that do not fit their cameras.
+/// `cameras`); `None` matches by geometry only. An observation whose decision point does
+/// not map to the ground (above its camera's horizon, outside its lens model) is left out
+/// and listed in [`FusedFrame::unmapped`]: one such box never fails a frame. Errors name
+/// the camera or observation at fault: an observation of an unknown camera, a non-finite or
+/// empty box, images that do not fit their cameras.
 pub fn fuse_frame(
     cameras: &[FusionCamera],
     observations: &[Observation],
     images: Option<&[GrayImage<'_>]>,
     params: &FusionParams,
-) -> Result<Vec<FusedPoint>> {
+) -> Result<FusedFrame> {
     if cameras.is_empty() {
         return Err(FusionError::invalid_input("cameras", "no camera given"));
     }
@@ -126,11 +132,15 @@ pub fn fuse_frame(
     if let Some(images) = images {
         validate_images(cameras, images)?;
     }
-    let views = observations
-        .iter()
-        .enumerate()
-        .map(|(i, o)| view_of(cameras, i, o, params))
-        .collect::<Result<Vec<_>>>()?;
+    let mut views = Vec::with_capacity(observations.len());
+    let mut unmapped = Vec::new();
+    for (i, o) in observations.iter().enumerate() {
+        match view_of(cameras, i, o, params) {
+            Ok(view) => views.push(view),
+            Err(FusionError::Geometry { .. }) => unmapped.push(i),
+            Err(e) => return Err(e),
+        }
+    }
 
     let n = cameras.len();
     let mut fundamental = vec![Matrix3::zeros(); n * n];
@@ -201,26 +211,18 @@ pub fn fuse_frame(
         for (r, c) in pairs {
             taken[c] = true;
             let view = &views[candidates[c]];
-            let member = match searches[r].ncc_peak_px {
-                Some(peak_px) => {
+            // The NCC peak replaces the box's decision point, unless it does not map to
+            // the ground (then the box's own point is the measurement).
+            let member = searches[r]
+                .ncc_peak_px
+                .and_then(|peak_px| {
                     let camera_ref = &cameras[camera];
-                    let geometry = |what: &str| {
-                        let what = what.to_string();
-                        move |source| FusionError::Geometry {
-                            camera_id: camera_ref.camera_id.clone(),
-                            what,
-                            source,
-                        }
-                    };
                     // The peak is the seed's decision point (the near edge as the
                     // seed's camera sees it) found in this camera's image: its footprint
                     // centre lies along the seed camera's viewing direction.
-                    let near_m = camera_ref
-                        .model
-                        .pixel_to_ground(peak_px)
-                        .map_err(geometry("NCC correspondence to ground"))?;
+                    let near_m = camera_ref.model.pixel_to_ground(peak_px).ok()?;
                     let seed = &clusters[open[r]].members[0];
-                    let seed_view = &views[seed.observation];
+                    let seed_view = &views[seed.view];
                     let seed_model = &cameras[seed.camera].model;
                     let (half_depth_m, half_depth_std_m) = half_depth(
                         params,
@@ -232,35 +234,36 @@ pub fn fuse_frame(
                     let (ground_m, depth_covariance_m2) =
                         footprint_centre(seed_model, near_m, half_depth_m, half_depth_std_m);
                     let undistorted_px = undistorted_of_ground(&camera_ref.model, ground_m);
-                    let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)?
+                    let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)
+                        .ok()?
                         + depth_covariance_m2
                         + floor_covariance(params);
-                    Member {
-                        observation: candidates[c],
+                    Some(Member {
+                        view: candidates[c],
                         camera,
                         pixel_px: peak_px,
                         undistorted_px,
                         ground_m,
                         covariance_m2,
-                    }
-                }
-                None => member_of(candidates[c], view),
-            };
+                    })
+                })
+                .unwrap_or_else(|| member_of(candidates[c], view));
             let cluster = &mut clusters[open[r]];
             cluster.members.push(member);
             cluster.refit()?;
         }
-        for (c, &observation) in candidates.iter().enumerate() {
+        for (c, &view) in candidates.iter().enumerate() {
             if !taken[c] {
-                clusters.push(Cluster::new(member_of(observation, &views[observation])));
+                clusters.push(Cluster::new(member_of(view, &views[view])));
             }
         }
     }
 
-    clusters
+    let points = clusters
         .into_iter()
         .map(|cluster| fused_point(cameras, observations, &views, cluster, &has_baseline))
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    Ok(FusedFrame { points, unmapped })
 }
 
 /// The search of one fused point in one more camera: the seed's epipolar segment and, with
@@ -280,7 +283,7 @@ fn search_for(
     has_baseline: &[bool],
 ) -> Search {
     let seed = &cluster.members[0];
-    let seed_view = &views[seed.observation];
+    let seed_view = &views[seed.view];
     let n = cameras.len();
     if !has_baseline[seed.camera * n + camera] {
         return Search {
@@ -330,7 +333,7 @@ fn match_cost(
     n: usize,
 ) -> Option<f64> {
     let view = &views[candidate];
-    let seed_view = &views[cluster.members[0].observation];
+    let seed_view = &views[cluster.members[0].view];
     let gate_m = params.ground_gate_m[class_index(view.class)]
         .max(params.ground_gate_m[class_index(seed_view.class)]);
     let ground_m = distance(view.ground_m, cluster.fused_m);
@@ -386,9 +389,9 @@ fn match_cost(
     Some(cost)
 }
 
-fn member_of(observation: usize, view: &View) -> Member {
+fn member_of(index: usize, view: &View) -> Member {
     Member {
-        observation,
+        view: index,
         camera: view.camera,
         pixel_px: view.decision_px,
         undistorted_px: view.undistorted_px,
@@ -498,6 +501,7 @@ fn view_of(
         + depth_covariance_m2
         + floor_covariance(params);
     Ok(View {
+        observation: index,
         camera: observation.camera,
         class,
         height_px: observation.height_px,
@@ -602,10 +606,10 @@ fn fused_point(
     has_baseline: &[bool],
 ) -> Result<FusedPoint> {
     let n = cameras.len();
-    let seed_class = views[cluster.members[0].observation].class;
+    let seed_class = views[cluster.members[0].view].class;
     let mut votes = [0usize; 4];
     for m in &cluster.members {
-        votes[class_index(views[m.observation].class)] += 1;
+        votes[class_index(views[m.view].class)] += 1;
     }
     let best_votes = votes.iter().copied().max().unwrap_or(0);
     let class = if votes[class_index(seed_class)] == best_votes {
@@ -637,11 +641,14 @@ fn fused_point(
     let mut members: Vec<(usize, u64)> = cluster
         .members
         .iter()
-        .map(|m| (m.camera, observations[m.observation].track_id))
+        .map(|m| (m.camera, observations[views[m.view].observation].track_id))
         .collect();
     members.sort_unstable();
-    let mut observation_indices: Vec<usize> =
-        cluster.members.iter().map(|m| m.observation).collect();
+    let mut observation_indices: Vec<usize> = cluster
+        .members
+        .iter()
+        .map(|m| views[m.view].observation)
+        .collect();
     observation_indices.sort_unstable();
     let c = cluster.covariance_m2;
     Ok(FusedPoint {

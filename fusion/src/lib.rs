@@ -75,6 +75,16 @@ pub struct Observation {
     pub heading_rad: Option<f64>,
 }
 
+/// One frame fused ([`fuse_frame`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FusedFrame {
+    /// One point per road user.
+    pub points: Vec<FusedPoint>,
+    /// Indices (in the slice given to [`fuse_frame`]) of the observations left out because
+    /// their decision point does not map to the ground of their camera, ascending.
+    pub unmapped: Vec<usize>,
+}
+
 /// One road user at one frame, fused over the cameras that see it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusedPoint {

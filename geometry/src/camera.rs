@@ -1,10 +1,12 @@
-//! The pinhole camera with OpenCV's radial/tangential distortion (thesis eqs 3.1–3.3).
+//! The pinhole camera with a lens model (thesis eqs 3.1–3.3): OpenCV's radial/tangential
+//! distortion, or Tsai's one-term radial model in the undistortion direction ([`Lens`]).
 //!
 //! Frames: the **world** frame is metric (metres) with the ground plane at z = 0; the
 //! **camera** frame has its origin at the optical centre, z along the optical axis, x right
 //! and y down in the image. `camera_from_world` maps a world point into the camera frame:
 //! `point_in_camera = R · point_in_world + t`. **Normalised** image coordinates are
-//! (x/z, y/z) of a point in the camera frame; **pixels** are `K · distort(normalised)`.
+//! (x/z, y/z) of a point in the camera frame; **pixels** are `K · distort(normalised)`,
+//! `distort` being the lens's.
 
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -294,6 +296,109 @@ impl Distortion {
     }
 }
 
+/// How a camera's lens bends rays: the map between ideal normalised coordinates and the
+/// distorted ones that `K` turns into recorded pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Lens {
+    /// OpenCV's radial/tangential model, in the distortion direction (ideal → distorted).
+    OpenCv(Distortion),
+    /// Tsai's radial model in the undistortion direction (PETS 2009 calibrations):
+    /// `ideal = distorted · (1 + κ·r_d²)` with `r_d` the distorted radius, in normalised
+    /// units (κ = Tsai's κ1 × f²).
+    TsaiRadial {
+        /// κ, dimensionless (normalised units).
+        kappa: f64,
+    },
+}
+
+impl Lens {
+    /// No distortion.
+    pub const NONE: Lens = Lens::OpenCv(Distortion::NONE);
+
+    /// Whether the lens is an ideal pinhole.
+    pub fn is_ideal(&self) -> bool {
+        match self {
+            Lens::OpenCv(d) => d.is_zero(),
+            Lens::TsaiRadial { kappa } => *kappa == 0.0,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        match self {
+            Lens::OpenCv(d) => d.validate(),
+            Lens::TsaiRadial { kappa } => ensure_finite("Tsai κ", &[*kappa]),
+        }
+    }
+
+    /// Ideal normalised coordinates → distorted ones; `None` where the lens has no
+    /// distorted point for them (Tsai with κ < 0 beyond the fold of its radial model).
+    pub fn distort_normalized(&self, ideal: [f64; 2]) -> Option<[f64; 2]> {
+        match self {
+            Lens::OpenCv(d) => Some(d.distort_normalized(ideal)),
+            Lens::TsaiRadial { kappa } => {
+                let ru = ideal[0].hypot(ideal[1]);
+                let rd = tsai_distorted_radius(*kappa, ru)?;
+                let ratio = if ru > 0.0 { rd / ru } else { 1.0 };
+                Some([ideal[0] * ratio, ideal[1] * ratio])
+            }
+        }
+    }
+
+    /// Distorted normalised coordinates → ideal ones. Errors with
+    /// [`GeometryError::NoConvergence`] outside the region the model is valid in (OpenCV:
+    /// Newton fails or the polynomial folds; Tsai: beyond the fold of κ < 0).
+    pub fn undistort_normalized(&self, distorted: [f64; 2]) -> Result<[f64; 2]> {
+        match self {
+            Lens::OpenCv(d) => d.undistort_normalized(distorted),
+            Lens::TsaiRadial { kappa } => {
+                ensure_finite("distorted coordinates", &distorted)?;
+                let rd2 = distorted[0] * distorted[0] + distorted[1] * distorted[1];
+                // ru(rd) = rd·(1 + κ·rd²) is monotonic while 1 + 3κ·rd² > 0.
+                if 1.0 + 3.0 * kappa * rd2 <= 0.0 {
+                    return Err(GeometryError::NoConvergence(format!(
+                        "undistortion of normalised point ({:.6}, {:.6}): beyond the fold of the Tsai radial model",
+                        distorted[0], distorted[1]
+                    )));
+                }
+                let factor = 1.0 + kappa * rd2;
+                Ok([distorted[0] * factor, distorted[1] * factor])
+            }
+        }
+    }
+}
+
+/// Solves `ru = rd·(1 + κ·rd²)` for the distorted radius `rd ≥ 0` on the monotonic branch
+/// (Newton from rd = ru); `None` when there is none.
+pub(crate) fn tsai_distorted_radius(kappa: f64, ru: f64) -> Option<f64> {
+    if kappa == 0.0 || ru == 0.0 {
+        return Some(ru);
+    }
+    if !ru.is_finite() {
+        return None;
+    }
+    if kappa < 0.0 {
+        // ru(rd) peaks at rd = 1/√(−3κ); beyond it there is no inverse.
+        let rd_max = 1.0 / (-3.0 * kappa).sqrt();
+        if ru > rd_max * (1.0 + kappa * rd_max * rd_max) {
+            return None;
+        }
+    }
+    let mut rd = ru;
+    for _ in 0..100 {
+        let f = rd * (1.0 + kappa * rd * rd) - ru;
+        let df = 1.0 + 3.0 * kappa * rd * rd;
+        if df <= 0.0 {
+            return None;
+        }
+        let step = f / df;
+        rd -= step;
+        if step.abs() <= 1e-14 * ru {
+            return (rd >= 0.0 && rd.is_finite()).then_some(rd);
+        }
+    }
+    None
+}
+
 /// A viewing ray in world coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
@@ -331,11 +436,12 @@ impl Ray {
     }
 }
 
-/// A calibrated pinhole camera: intrinsics, OpenCV distortion and `camera_from_world`.
+/// A calibrated pinhole camera: intrinsics, a lens model and `camera_from_world`. Every
+/// full calibration kind is one (a Tsai camera through [`crate::TsaiModel::camera_model`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
     intrinsics: Intrinsics,
-    distortion: Distortion,
+    lens: Lens,
     rotation_camera_from_world: Rotation3<f64>,
     translation_camera_from_world_m: Vector3<f64>,
 }
@@ -351,8 +457,23 @@ impl CameraModel {
         rotation_camera_from_world: Matrix3<f64>,
         translation_camera_from_world_m: Vector3<f64>,
     ) -> Result<Self> {
+        Self::with_lens(
+            intrinsics,
+            Lens::OpenCv(distortion),
+            rotation_camera_from_world,
+            translation_camera_from_world_m,
+        )
+    }
+
+    /// A camera with any [`Lens`]; otherwise as [`CameraModel::new`].
+    pub fn with_lens(
+        intrinsics: Intrinsics,
+        lens: Lens,
+        rotation_camera_from_world: Matrix3<f64>,
+        translation_camera_from_world_m: Vector3<f64>,
+    ) -> Result<Self> {
         intrinsics.validate()?;
-        distortion.validate()?;
+        lens.validate()?;
         ensure_finite("rotation", rotation_camera_from_world.as_slice())?;
         ensure_finite("translation", translation_camera_from_world_m.as_slice())?;
         let r = rotation_camera_from_world;
@@ -369,7 +490,7 @@ impl CameraModel {
         let rotation = UnitQuaternion::from_matrix(&r).to_rotation_matrix();
         Ok(CameraModel {
             intrinsics,
-            distortion,
+            lens,
             rotation_camera_from_world: rotation,
             translation_camera_from_world_m,
         })
@@ -398,15 +519,23 @@ impl CameraModel {
         &self.intrinsics
     }
 
-    /// The distortion coefficients.
-    pub fn distortion(&self) -> &Distortion {
-        &self.distortion
+    /// The lens model.
+    pub fn lens(&self) -> &Lens {
+        &self.lens
+    }
+
+    /// The OpenCV distortion coefficients, when the lens is an OpenCV one.
+    pub fn distortion(&self) -> Option<&Distortion> {
+        match &self.lens {
+            Lens::OpenCv(d) => Some(d),
+            Lens::TsaiRadial { .. } => None,
+        }
     }
 
     /// The same camera without distortion (for images that were already undistorted).
     pub fn without_distortion(&self) -> CameraModel {
         CameraModel {
-            distortion: Distortion::NONE,
+            lens: Lens::NONE,
             ..self.clone()
         }
     }
@@ -461,12 +590,13 @@ impl CameraModel {
     /// point is behind the camera or on its focal plane.
     ///
     /// Points far outside the field of view can fold back into the image through the
-    /// distortion polynomial (as in OpenCV); test against the frame if that matters.
+    /// distortion polynomial (as in OpenCV); test against the frame if that matters. `None`
+    /// too where the lens has no distorted point (Tsai, κ < 0, beyond its fold).
     pub fn project(&self, point_in_world: [f64; 3]) -> Option<[f64; 2]> {
         let normalized = self.normalized_from_world(point_in_world)?;
         Some(
             self.intrinsics
-                .pixel_from_normalized(self.distortion.distort_normalized(normalized)),
+                .pixel_from_normalized(self.lens.distort_normalized(normalized)?),
         )
     }
 
@@ -482,15 +612,18 @@ impl CameraModel {
         (z > 0.0 && x.is_finite() && y.is_finite()).then(|| [x / z, y / z])
     }
 
-    /// Undistorted pixel → distorted pixel (what the real lens records).
-    pub fn distort_pixel(&self, undistorted_px: [f64; 2]) -> [f64; 2] {
+    /// Undistorted pixel → distorted pixel (what the real lens records); `None` where the
+    /// lens has no distorted point for it (see [`Lens::distort_normalized`]).
+    pub fn distort_pixel(&self, undistorted_px: [f64; 2]) -> Option<[f64; 2]> {
         let normalized = self.intrinsics.normalized_from_pixel(undistorted_px);
-        self.intrinsics
-            .pixel_from_normalized(self.distortion.distort_normalized(normalized))
+        Some(
+            self.intrinsics
+                .pixel_from_normalized(self.lens.distort_normalized(normalized)?),
+        )
     }
 
     /// Distorted pixel → undistorted pixel with the same `K` (iterative inverse of the
-    /// distortion, see [`Distortion::undistort_normalized`]).
+    /// distortion, see [`Lens::undistort_normalized`]).
     pub fn undistort_pixel(&self, pixel_px: [f64; 2]) -> Result<[f64; 2]> {
         Ok(self
             .intrinsics
@@ -500,7 +633,7 @@ impl CameraModel {
     /// Distorted pixel → ideal normalised image coordinates (x/z, y/z in the camera frame).
     pub fn normalized_from_pixel(&self, pixel_px: [f64; 2]) -> Result<[f64; 2]> {
         ensure_finite("pixel", &pixel_px)?;
-        self.distortion
+        self.lens
             .undistort_normalized(self.intrinsics.normalized_from_pixel(pixel_px))
             .map_err(|_| {
                 GeometryError::NoConvergence(format!("undistortion of {}", fmt_px(pixel_px)))

@@ -295,6 +295,10 @@ impl CameraFile {
                 "calibration kind checked above".into(),
             ));
         };
+        if let Some(model) = mapper.camera_model() {
+            ensure_sees_ground(model, spec.width_px, spec.height_px)
+                .map_err(|problem| bad(mapper.kind(), problem))?;
+        }
         Ok(CameraFile {
             path: path.to_path_buf(),
             id: spec.id.clone(),
@@ -307,4 +311,37 @@ impl CameraFile {
             spec,
         })
     }
+}
+
+/// Pixels per side of the grid [`ensure_sees_ground`] tries.
+const GROUND_CHECK_GRID: u32 = 16;
+
+/// Refuses a camera that sees the ground plane z = 0 at no pixel of its image: every
+/// pixel's ray meets it behind the camera (or runs parallel). That is a camera looking
+/// away from the ground, as a left-handed world frame, a world with z down, or a sign
+/// error in the extrinsics gives; no detection of it could ever be placed.
+fn ensure_sees_ground(
+    model: &CameraModel,
+    width_px: u32,
+    height_px: u32,
+) -> std::result::Result<(), String> {
+    let (w, h) = (f64::from(width_px), f64::from(height_px));
+    let n = f64::from(GROUND_CHECK_GRID);
+    let sees = (0..=GROUND_CHECK_GRID).any(|i| {
+        (0..=GROUND_CHECK_GRID).any(|j| {
+            let pixel_px = [w * f64::from(i) / n, h * f64::from(j) / n];
+            model.pixel_to_ground(pixel_px).is_ok()
+        })
+    });
+    if sees {
+        return Ok(());
+    }
+    let [_, _, centre_z_m] = model.centre_in_world();
+    Err(format!(
+        "the ground plane z = 0 lies behind the camera at every pixel of its {width_px}×{height_px} px image \
+         (camera centre at z = {centre_z_m:.3} m): the camera looks away from the ground. \
+         A left-handed world frame (as game engines export), a world with z pointing down, or \
+         a sign error in the rotation or translation does this; crosswatch's world frame is \
+         right-handed with z up and the ground at z = 0"
+    ))
 }

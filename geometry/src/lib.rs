@@ -1,12 +1,13 @@
 //! Camera geometry for crosswatch (DESIGN.md §2 steps 5–6, §5): pure Rust on nalgebra.
 //!
-//! - [`CameraModel`]: pinhole camera with OpenCV radial/tangential distortion and
-//!   `camera_from_world` extrinsics; projection, undistortion, viewing rays, pixel → ground.
+//! - [`CameraModel`]: pinhole camera with a [`Lens`] (OpenCV radial/tangential distortion,
+//!   or Tsai's radial model) and `camera_from_world` extrinsics; projection, undistortion,
+//!   viewing rays, pixel → ground. Every full calibration is one.
 //! - Two-view geometry: [`essential_matrix`], [`fundamental_matrix`], [`epipolar_line`],
 //!   [`point_line_distance_px`], DLT triangulation ([`triangulate_dlt`]).
 //! - [`Homography`] (`world_from_image`, pixels → ground metres): normalised DLT, RANSAC,
 //!   residuals, and the ground homography of a pinhole camera.
-//! - [`TsaiModel`]: the PETS 2009 Tsai calibrations.
+//! - [`TsaiModel`]: the PETS 2009 Tsai calibrations (a [`CameraModel`] with a Tsai lens).
 //! - [`GroundMapper`]: one pixel ↔ ground interface over all three calibration kinds.
 //! - Readers: PETS Tsai XML ([`TsaiModel::from_xml_file`]), OpenCV XML / Wildtrack
 //!   ([`read_opencv_intrinsics`], [`load_wildtrack_cameras`]) and the camera TOML file
@@ -30,7 +31,7 @@ mod tsai;
 mod two_view;
 mod wildtrack;
 
-pub use camera::{CameraModel, Distortion, Intrinsics, Ray};
+pub use camera::{CameraModel, Distortion, Intrinsics, Lens, Ray};
 pub use camera_file::{CameraFile, CameraFileSpec, PinholeSpec};
 pub use error::{GeometryError, Result};
 pub use homography::{Homography, HomographyFit, RansacOptions, Residual};

@@ -35,6 +35,16 @@ impl GroundMapper {
         }
     }
 
+    /// The full camera model of the calibration (pinhole and Tsai); `None` for a homography,
+    /// which knows the ground plane only.
+    pub fn camera_model(&self) -> Option<&CameraModel> {
+        match self {
+            GroundMapper::Homography(_) => None,
+            GroundMapper::Camera(c) => Some(c),
+            GroundMapper::Tsai(t) => Some(t.camera_model()),
+        }
+    }
+
     /// Maps an image pixel to the ground, in metres. Errors for pixels on or above the
     /// horizon (camera models: "maps behind the camera"; a homography only detects the
     /// horizon line itself).

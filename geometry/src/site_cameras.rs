@@ -8,7 +8,7 @@
 //! [[cameras]]
 //! id = "south"                   # unique; equals the `id` of its calibration file
 //! video = "south.avi"            # relative paths: against the site file's folder
-//! calibration = "cameras/south.toml"   # a camera file with a full model ([pinhole])
+//! calibration = "cameras/south.toml"   # a camera file with a full model ([pinhole] or tsai)
 //! time_offset_s = 0.0            # site time of the video's t = 0 (optional, default 0)
 //!
 //! # [[zones]] and [[count_lines]] may follow: they belong to the site geometry
@@ -27,7 +27,6 @@ use serde::Deserialize;
 use crate::camera::CameraModel;
 use crate::camera_file::CameraFile;
 use crate::error::{GeometryError, Result};
-use crate::mapper::GroundMapper;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -63,7 +62,7 @@ pub struct SiteCamera {
     pub video: PathBuf,
     /// The loaded calibration file.
     pub camera: CameraFile,
-    /// Its full camera model (the calibration's `[pinhole]`).
+    /// Its full camera model (the calibration's `[pinhole]`, or its Tsai camera).
     pub model: CameraModel,
     /// Site time = video time + this, seconds.
     pub time_offset_s: f64,
@@ -143,9 +142,9 @@ impl SiteCameras {
                     spec.site
                 )));
             }
-            let GroundMapper::Camera(model) = camera.mapper.clone() else {
+            let Some(model) = camera.mapper.camera_model().cloned() else {
                 return Err(cam(format!(
-                    "calibration file {} is a {} calibration; multi-camera fusion needs a full camera model (`[pinhole]`)",
+                    "calibration file {} is a {} calibration; multi-camera fusion needs a full camera model (`[pinhole]` or `tsai`)",
                     calibration.display(),
                     camera.mapper.kind()
                 )));

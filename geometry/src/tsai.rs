@@ -12,13 +12,17 @@
 //!
 //! Ground → image inverts the radial model exactly: `ru = rd·(1 + κ1·rd²)` is solved for rd
 //! by Newton's method.
+//!
+//! This is a pinhole camera with its own lens model: [`TsaiModel::camera_model`] is the
+//! same camera as a [`CameraModel`] (`K` from f, dpx, dpy, sx; [`Lens::TsaiRadial`]), and
+//! every mapping here goes through it.
 
 use std::path::Path;
 
 use nalgebra::{Rotation3, Vector3};
 
-use crate::camera::Ray;
-use crate::error::{GeometryError, Result, fmt_px};
+use crate::camera::{CameraModel, Intrinsics, Lens, Ray};
+use crate::error::{GeometryError, Result};
 
 /// Millimetres → metres.
 const M_PER_MM: f64 = 1e-3;
@@ -46,6 +50,8 @@ pub struct TsaiModel {
     pub sx: f64,
     rotation_camera_from_world: Rotation3<f64>,
     translation_camera_from_world_m: Vector3<f64>,
+    /// The same camera as a [`CameraModel`] (see [`TsaiModel::camera_model`]).
+    camera: CameraModel,
 }
 
 /// The raw parameters of a Tsai calibration, in the file's units (millimetres, radians).
@@ -114,18 +120,38 @@ impl TsaiModel {
         let rotation = Rotation3::from_axis_angle(&Vector3::z_axis(), p.rz_rad)
             * Rotation3::from_axis_angle(&Vector3::y_axis(), p.ry_rad)
             * Rotation3::from_axis_angle(&Vector3::x_axis(), p.rx_rad);
+        let (dpx_m, dpy_m, focal_m) = (
+            p.dpx_mm * M_PER_MM,
+            p.dpy_mm * M_PER_MM,
+            p.focal_mm * M_PER_MM,
+        );
+        let kappa1_per_m2 = p.kappa1_per_mm2 / (M_PER_MM * M_PER_MM);
+        let translation_camera_from_world_m = Vector3::new(p.tx_mm, p.ty_mm, p.tz_mm) * M_PER_MM;
+        let camera = CameraModel::with_lens(
+            Intrinsics::new(p.sx * focal_m / dpx_m, focal_m / dpy_m, p.cx_px, p.cy_px),
+            Lens::TsaiRadial {
+                kappa: kappa1_per_m2 * focal_m * focal_m,
+            },
+            *rotation.matrix(),
+            translation_camera_from_world_m,
+        )
+        .map_err(|e| GeometryError::InvalidParameter {
+            name: "Tsai calibration".into(),
+            problem: format!("not a valid pinhole camera: {e}"),
+        })?;
         Ok(TsaiModel {
             width_px: p.width_px,
             height_px: p.height_px,
-            dpx_m: p.dpx_mm * M_PER_MM,
-            dpy_m: p.dpy_mm * M_PER_MM,
-            focal_m: p.focal_mm * M_PER_MM,
-            kappa1_per_m2: p.kappa1_per_mm2 / (M_PER_MM * M_PER_MM),
+            dpx_m,
+            dpy_m,
+            focal_m,
+            kappa1_per_m2,
             cx_px: p.cx_px,
             cy_px: p.cy_px,
             sx: p.sx,
             rotation_camera_from_world: rotation,
-            translation_camera_from_world_m: Vector3::new(p.tx_mm, p.ty_mm, p.tz_mm) * M_PER_MM,
+            translation_camera_from_world_m,
+            camera,
         })
     }
 
@@ -229,53 +255,31 @@ impl TsaiModel {
 
     /// The viewing ray of a pixel (image → undistorted sensor point (xu, yu, f)).
     pub fn ray_in_world(&self, pixel_px: [f64; 2]) -> Result<Ray> {
-        crate::error::ensure_finite("pixel", &pixel_px)?;
-        let xd = self.dpx_m * (pixel_px[0] - self.cx_px) / self.sx;
-        let yd = self.dpy_m * (pixel_px[1] - self.cy_px);
-        let factor = 1.0 + self.kappa1_per_m2 * (xd * xd + yd * yd);
-        let direction_in_camera = Vector3::new(xd * factor, yd * factor, self.focal_m);
-        let direction_in_world =
-            (self.rotation_camera_from_world.inverse() * direction_in_camera).normalize();
-        Ok(Ray {
-            origin_in_world: self.centre_in_world(),
-            direction_in_world: direction_in_world.into(),
-        })
+        self.camera.ray_in_world(pixel_px)
     }
 
     /// Where the ray of a pixel meets the ground z = 0, in metres (exact in the model).
     /// Errors as [`crate::CameraModel::pixel_to_ground`].
     pub fn pixel_to_ground(&self, pixel_px: [f64; 2]) -> Result<[f64; 2]> {
-        self.ray_in_world(pixel_px)?
-            .intersect_ground(&fmt_px(pixel_px))
+        self.camera.pixel_to_ground(pixel_px)
     }
 
     /// Projects a world point in metres to a pixel. Errors: behind the camera, or no
     /// distorted radius exists for it (κ1 < 0 beyond the fold of the radial model).
     pub fn project(&self, point_in_world: [f64; 3]) -> Result<[f64; 2]> {
         crate::error::ensure_finite("world point", &point_in_world)?;
-        let p = self.rotation_camera_from_world * Vector3::from(point_in_world)
-            + self.translation_camera_from_world_m;
         let what = || {
             format!(
                 "world point ({:.3}, {:.3}, {:.3}) m",
                 point_in_world[0], point_in_world[1], point_in_world[2]
             )
         };
-        if p[2] <= 0.0 {
+        if self.camera.point_in_camera(point_in_world)[2] <= 0.0 {
             return Err(GeometryError::BehindCamera(what()));
         }
-        let xu = self.focal_m * p[0] / p[2];
-        let yu = self.focal_m * p[1] / p[2];
-        let ru = xu.hypot(yu);
-        let rd = self.distorted_radius_m(ru).ok_or_else(|| {
-            GeometryError::NoConvergence(format!("Tsai distortion of {}", what()))
-        })?;
-        let ratio = if ru > 0.0 { rd / ru } else { 1.0 };
-        let (xd, yd) = (xu * ratio, yu * ratio);
-        Ok([
-            xd * self.sx / self.dpx_m + self.cx_px,
-            yd / self.dpy_m + self.cy_px,
-        ])
+        self.camera
+            .project(point_in_world)
+            .ok_or_else(|| GeometryError::NoConvergence(format!("Tsai distortion of {}", what())))
     }
 
     /// Projects a ground point (x, y, 0) in metres to a pixel.
@@ -283,33 +287,11 @@ impl TsaiModel {
         self.project([point_on_ground_m[0], point_on_ground_m[1], 0.0])
     }
 
-    /// Solves `ru = rd·(1 + κ1·rd²)` for the distorted radius rd ≥ 0 (Newton from rd = ru);
-    /// `None` when there is no solution on the monotonic branch.
-    fn distorted_radius_m(&self, ru: f64) -> Option<f64> {
-        let k = self.kappa1_per_m2;
-        if k == 0.0 || ru == 0.0 {
-            return Some(ru);
-        }
-        if k < 0.0 {
-            // ru(rd) peaks at rd = 1/√(−3κ); beyond it there is no inverse.
-            let rd_max = 1.0 / (-3.0 * k).sqrt();
-            if ru > rd_max * (1.0 + k * rd_max * rd_max) {
-                return None;
-            }
-        }
-        let mut rd = ru;
-        for _ in 0..100 {
-            let f = rd * (1.0 + k * rd * rd) - ru;
-            let df = 1.0 + 3.0 * k * rd * rd;
-            if df <= 0.0 {
-                return None;
-            }
-            let step = f / df;
-            rd -= step;
-            if step.abs() <= 1e-14 * ru {
-                return (rd >= 0.0 && rd.is_finite()).then_some(rd);
-            }
-        }
-        None
+    /// The same camera as a [`CameraModel`], the one interface fusion, triangulation and
+    /// epipolar geometry take: `K = [[sx·f/dpx, 0, cx], [0, f/dpy, cy], [0, 0, 1]]`, the
+    /// lens [`Lens::TsaiRadial`] with κ = κ1·f², and the same `camera_from_world`. Both map
+    /// every pixel and point alike (to rounding).
+    pub fn camera_model(&self) -> &CameraModel {
+        &self.camera
     }
 }

@@ -34,6 +34,9 @@ pub struct Reprojected {
     /// The calibration version the run's points were mapped with.
     pub calibration_version: i64,
     pub world_points: u64,
+    /// Track points left out: their decision point does not map to the ground under the
+    /// new calibration.
+    pub unmappable_points: u64,
 }
 
 /// Re-projects every video run whose camera has a newer calibration than its world
@@ -52,29 +55,30 @@ pub fn refresh(store: &mut Store) -> Result<Vec<Reprojected>> {
             .with_context(|| {
                 format!("calibration version {} of {site}/{camera}", newest.version)
             })?;
-        let points = store
-            .track_points_of_run(run_id)?
+        // A decision point that does not map under the new calibration (above its
+        // horizon) is left out and counted: one such point never fails a re-projection.
+        let track_points = store.track_points_of_run(run_id)?;
+        let points: Vec<_> = track_points
             .iter()
-            .map(|p| {
-                let [x_m, y_m] = mapper.pixel_to_ground([p.foot_u_px, p.foot_v_px]).with_context(|| {
-                    format!(
-                        "calibration version {} of {site}/{camera}: decision point ({:.1}, {:.1}) px at frame {}",
-                        newest.version, p.foot_u_px, p.foot_v_px, p.frame_index
-                    )
-                })?;
-                Ok((p.object_id, p.t_s, x_m, y_m))
+            .filter_map(|p| {
+                let [x_m, y_m] = mapper.pixel_to_ground([p.foot_u_px, p.foot_v_px]).ok()?;
+                Some((p.object_id, p.t_s, x_m, y_m))
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect();
+        let unmappable_points = (track_points.len() - points.len()) as u64;
         let n = store.append_reprojected_world_points(
             run_id,
             newest.calibration_id,
             &camera,
             &points,
+            track_points.len() as u64,
+            unmappable_points,
         )?;
         done.push(Reprojected {
             run_id,
             calibration_version: newest.version,
             world_points: n,
+            unmappable_points,
         });
     }
     // Always: a crash after an earlier re-projection's commit and before its seal

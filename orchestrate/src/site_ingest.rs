@@ -61,6 +61,9 @@ pub struct CameraSummary {
     /// Track points this ingest left out: their decision point does not map to the
     /// ground (above the horizon, behind the camera).
     pub unmappable_points: u64,
+    /// Boxes of this camera that fusion left out for the same reason (counted again when
+    /// a completed camera run is replayed for fusion).
+    pub unfused_boxes: u64,
 }
 
 /// What a site ingest logged: the fused run and each camera's run.
@@ -95,6 +98,8 @@ struct CameraRun {
     frames: u64,
     /// Track points left out: their decision point does not map to the ground.
     unmappable_points: u64,
+    /// Boxes fusion left out: their decision point does not map to the ground.
+    unfused_boxes: u64,
     receiver: Option<Receiver<Result<CameraFrame>>>,
     pending: Option<CameraFrame>,
     width_px: usize,
@@ -249,6 +254,7 @@ pub fn ingest_site(
             batch_frames: options.batch_frames,
             frames: 0,
             unmappable_points: 0,
+            unfused_boxes: 0,
             receiver: Some(receiver),
             pending: None,
             width_px: cam.camera.width_px as usize,
@@ -330,7 +336,10 @@ pub fn ingest_site(
                 &fusion_params,
             )
             .with_context(|| format!("fusing the frames at t = {t_min:.3} s"))?;
-            fused.extend(tracker.update(t_min, &points));
+            for &i in &points.unmapped {
+                cameras[observations[i].camera].unfused_boxes += 1;
+            }
+            fused.extend(tracker.update(t_min, &points.points));
             progress.advance(group.len() as u64);
             for &i in &group {
                 refill(&mut cameras[i])?;
@@ -556,6 +565,7 @@ fn summary(
             track_points: d.track_points,
             world_points: d.world_points,
             unmappable_points: c.unmappable_points,
+            unfused_boxes: c.unfused_boxes,
         });
     }
     let fused_objects = store

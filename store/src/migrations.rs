@@ -31,6 +31,11 @@ pub const MIGRATIONS: &[(u32, &str, &str)] = &[
         "0005_track_points_by_frame.sql",
         include_str!("../../migrations/0005_track_points_by_frame.sql"),
     ),
+    (
+        6,
+        "0006_reprojections.sql",
+        include_str!("../../migrations/0006_reprojections.sql"),
+    ),
 ];
 
 /// The schema version a store has after all migrations.

@@ -508,13 +508,18 @@ impl Store {
 
     /// Whether every track point of a run has its world point mapped with this
     /// calibration (a run resumed after a calibration change has the new one's for
-    /// its later batches only).
+    /// its later batches only), or a re-projection under it accounted for all of the
+    /// run's track points (those that do not map under it are left out and counted,
+    /// [`Store::append_reprojected_world_points`]).
     pub fn run_has_world_points_of(&self, run_id: i64, calibration_id: i64) -> Result<bool> {
         self.conn_ref()
             .query_row(
-                "SELECT (SELECT count(*) FROM world_points w JOIN objects o ON o.object_id = w.object_id \
-                 WHERE o.run_id = ?1 AND w.calibration_id = ?2) >= \
-                 (SELECT count(*) FROM track_points WHERE run_id = ?1)",
+                "WITH tracked AS (SELECT count(*) AS n FROM track_points WHERE run_id = ?1) \
+                 SELECT (SELECT count(*) FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+                         WHERE o.run_id = ?1 AND w.calibration_id = ?2) >= (SELECT n FROM tracked) \
+                     OR EXISTS (SELECT 1 FROM reprojections \
+                                WHERE run_id = ?1 AND calibration_id = ?2 \
+                                  AND track_points = (SELECT n FROM tracked))",
                 params![run_id, calibration_id],
                 |r| r.get(0),
             )
@@ -533,14 +538,18 @@ impl Store {
     }
 
     /// Appends re-projected world points of a run's objects under a calibration, in one
-    /// transaction, except those the run already has under that calibration.
-    /// Each point is (object_id, t_s, x_m, y_m).
+    /// transaction, except those the run already has under that calibration, together
+    /// with the re-projection's `reprojections` row: the run's `track_points` it
+    /// re-projected, and the `unmappable_points` among them that do not map to the ground
+    /// under this calibration (left out). Each point is (object_id, t_s, x_m, y_m).
     pub fn append_reprojected_world_points(
         &mut self,
         run_id: i64,
         calibration_id: i64,
         cameras: &str,
         points: &[(i64, f64, f64, f64)],
+        track_points: u64,
+        unmappable_points: u64,
     ) -> Result<u64> {
         let sql = sql_error(self.log_path());
         let tx = self
@@ -579,6 +588,20 @@ impl Store {
                 added += 1;
             }
         }
+        tx.execute(
+            &format!(
+                "INSERT OR IGNORE INTO reprojections (run_id, calibration_id, track_points, world_points, unmappable_points, created_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, {NOW})"
+            ),
+            params![
+                run_id,
+                calibration_id,
+                track_points as i64,
+                added as i64,
+                unmappable_points as i64
+            ],
+        )
+        .map_err(&sql)?;
         crate::failpoint::hit("commit.reprojection")?;
         tx.commit().map_err(&sql)?;
         Ok(added)

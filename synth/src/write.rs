@@ -77,7 +77,8 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 pub fn camera_toml(scene: &Scene, i: usize) -> String {
     let c = &scene.cameras[i];
     let k = c.model.intrinsics();
-    let d = c.model.distortion();
+    // Synthetic cameras have OpenCV lenses (scene.rs); an ideal lens otherwise.
+    let d = c.model.distortion().copied().unwrap_or_default();
     let [w, h] = FRAME_SIZE_PX;
     format!(
         "# Synthetic camera of scene {:?} (crosswatch synth, seed {}).\n\

@@ -544,6 +544,80 @@ fn a_corrected_calibration_moves_positions_without_reingest() {
     assert!(same.contains("nothing added"), "{same}");
 }
 
+/// A new calibration under which some decision points lie above the horizon: those are
+/// left out and counted, the rest re-projected, and the next derive does not re-project
+/// the run again.
+#[test]
+fn a_calibration_with_points_above_its_horizon_reprojects_the_rest_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let camera = |name: &str, calibration: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "id = \"view001\"\nsite = \"pets-h\"\nwidth_px = 768\nheight_px = 576\nfps = 7.0\n{calibration}"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let first = camera(
+        "h.toml",
+        "homography = [[0.05, 0.0, 0.0], [0.0, -0.05, 28.8], [0.0, 0.0, 1.0]]\n",
+    );
+    // 10 m up, looking level along +y: the horizon is the image's middle row (v = 288).
+    let level = camera(
+        "level.toml",
+        "[pinhole]\nfx = 800.0\nfy = 800.0\ncx = 384.0\ncy = 288.0\n\
+         rvec = [1.5707963267948966, 0.0, 0.0]\ntvec_m = [0.0, 10.0, 0.0]\n",
+    );
+    let video = shared_data("video/vtest.avi");
+    ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            first.to_str().unwrap(),
+            "--motion-only",
+            "--max-frames",
+            "40",
+        ],
+    ));
+    let count = |sql: &str| -> u64 {
+        let conn = rusqlite::Connection::open(store.join("log.sqlite")).unwrap();
+        conn.query_row(sql, [], |r| r.get::<_, i64>(0)).unwrap() as u64
+    };
+    let tracked = count("SELECT count(*) FROM track_points");
+    let above = count("SELECT count(*) FROM track_points WHERE foot_v_px <= 288");
+    assert!(above > 0 && above < tracked, "{above} of {tracked}");
+    ok(&crosswatch(
+        &store,
+        &["calibrate", "add", "--camera", level.to_str().unwrap()],
+    ));
+    let derived = ok(&crosswatch(&store, &["derive"]));
+    let expected = format!(
+        "re-projected run 1 with calibration version 2: {} world points; {above} track points left out",
+        tracked - above
+    );
+    assert!(
+        derived.contains(&expected),
+        "{derived}\n(expected {expected})"
+    );
+    let again = ok(&crosswatch(&store, &["derive"]));
+    assert!(!again.contains("re-projected"), "{again}");
+    assert_eq!(
+        count("SELECT count(*) FROM world_points WHERE calibration_id = 2"),
+        tracked - above
+    );
+    assert_eq!(
+        count("SELECT unmappable_points FROM reprojections WHERE calibration_id = 2"),
+        above
+    );
+    ok(&crosswatch(&store, &["check"]));
+}
+
 /// A truncated copy and a copy with garbage overwriting its middle: a clear error naming
 /// the file, the frames decoded before are committed, the run stays incomplete, and a
 /// second attempt neither loses nor duplicates anything.

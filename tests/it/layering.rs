@@ -81,9 +81,12 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "crosswatch-bench",
         &[
             "crosswatch-schema",
+            "crosswatch-geometry",
             "crosswatch-store",
             "crosswatch-ingest",
             "crosswatch-query",
+            "crosswatch-fusion",
+            "crosswatch-eval",
         ],
     ),
     (

@@ -628,3 +628,78 @@ fn a_site_ingest_after_a_calibration_change_logs_no_frame_twice() {
     );
     ok(&crosswatch(&store, &["check"]));
 }
+
+/// A site whose cameras are PETS 2009 Tsai calibrations ingests and fuses with the CNN.
+/// Only View 001's recording (vtest.avi) is in the shared data: it stands in for View
+/// 002's too (same frame size), so this checks the path — Tsai models loaded as full
+/// cameras, detections fused on their ground plane — not the fused result's quality.
+#[test]
+fn a_site_of_tsai_cameras_ingests_and_fuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = crate::shared_data("video/vtest.avi");
+    for view in ["001", "002"] {
+        std::fs::write(
+            dir.path().join(format!("view{view}.toml")),
+            format!(
+                "id = \"view{view}\"\nsite = \"pets2009\"\nwidth_px = 768\nheight_px = 576\nfps = 7.0\ntsai = {:?}\n",
+                crate::shared_data(&format!("pets2009/View_{view}.xml"))
+                    .display()
+                    .to_string()
+            ),
+        )
+        .unwrap();
+    }
+    let site = dir.path().join("site.toml");
+    std::fs::write(
+        &site,
+        format!(
+            "site = \"pets2009\"\nreference_camera = \"view001\"\n\
+             [[cameras]]\nid = \"view001\"\nvideo = {v:?}\ncalibration = \"view001.toml\"\n\
+             [[cameras]]\nid = \"view002\"\nvideo = {v:?}\ncalibration = \"view002.toml\"\n",
+            v = video.display().to_string()
+        ),
+    )
+    .unwrap();
+    let store = dir.path().join("store");
+    let ort_lib = std::env::var("CROSSWATCH_ORT_LIB")
+        .expect("CROSSWATCH_ORT_LIB is not set: run the tests through scripts/test.sh");
+    let model = crate::shared_data("models/yolox_nano_416.onnx");
+    let out = ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            site.to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+            "--ort-lib",
+            &ort_lib,
+            "--max-frames",
+            "40",
+        ],
+    ));
+    let rows = query_json(
+        &store,
+        "SELECT count(DISTINCT run_key) AS runs, count(DISTINCT object_id) AS objects, \
+         max(abs(x_m)) AS max_x_m, max(abs(y_m)) AS max_y_m FROM positions",
+    );
+    let row = &rows[0];
+    assert_eq!(
+        row["runs"].as_i64(),
+        Some(1),
+        "one fused run: {out}\n{rows:?}"
+    );
+    assert!(row["objects"].as_i64().unwrap_or(0) >= 3, "{out}\n{rows:?}");
+    // The PETS scene lies within about 30 m of the calibration's origin.
+    for key in ["max_x_m", "max_y_m"] {
+        assert!(
+            row[key].as_f64().unwrap_or(f64::NAN) < 40.0,
+            "{key}: {rows:?}"
+        );
+    }
+    let cameras = query_json(
+        &store,
+        "SELECT count(*) AS n FROM runs WHERE kind = 'ingest_video' AND camera IS NOT NULL",
+    );
+    assert_eq!(cameras[0]["n"].as_i64(), Some(2), "{out}");
+}

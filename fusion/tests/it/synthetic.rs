@@ -62,7 +62,9 @@ fn noise_free_boxes_fuse_to_the_true_ground_points() {
     let cameras = three_cameras();
     let (observations, owner) = observe(&PEOPLE_M);
     assert_eq!(observations.len(), 3 * PEOPLE_M.len());
-    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets())
+        .unwrap()
+        .points;
     assert_eq!(fused.len(), PEOPLE_M.len(), "{fused:#?}");
     for point in &fused {
         let person = owner[point.observations[0]];
@@ -101,7 +103,9 @@ fn close_neighbours_are_told_apart_by_the_epipolar_constraint() {
     let people = [[0.0, 0.0], [0.6, 0.0], [-4.0, 3.0]];
     let cameras = three_cameras();
     let (observations, owner) = observe(&people);
-    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets())
+        .unwrap()
+        .points;
     assert_eq!(fused.len(), 3);
     for point in &fused {
         let person = owner[point.observations[0]];
@@ -121,7 +125,9 @@ fn a_user_seen_by_one_camera_stays_a_single_view_point() {
     );
     let lonely = box_of(&cameras[1], 1, 999, [6.0, 6.0], 1.7).expect("C2 sees it");
     observations.push(lonely);
-    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets())
+        .unwrap()
+        .points;
     assert_eq!(fused.len(), 3);
     let single: Vec<_> = fused
         .iter()
@@ -145,7 +151,9 @@ fn three_perturbed_views_fuse_better_than_their_average_single_view() {
     for o in &mut observations {
         o.top_px += 4.0;
     }
-    let fused = fuse_frame(&cameras, &observations, None, &point_targets()).unwrap();
+    let fused = fuse_frame(&cameras, &observations, None, &point_targets())
+        .unwrap()
+        .points;
     assert_eq!(fused.len(), 1);
     let single_errors: Vec<f64> = observations
         .iter()
@@ -236,8 +244,12 @@ fn with_images_the_ncc_correspondence_corrects_a_badly_placed_box() {
         ncc_min: 0.4,
         ..point_targets()
     };
-    let geometric = fuse_frame(&cameras, &observations, None, &params).unwrap();
-    let with_images = fuse_frame(&cameras, &observations, Some(&images[..]), &params).unwrap();
+    let geometric = fuse_frame(&cameras, &observations, None, &params)
+        .unwrap()
+        .points;
+    let with_images = fuse_frame(&cameras, &observations, Some(&images[..]), &params)
+        .unwrap()
+        .points;
     assert_eq!(geometric.len(), 1);
     assert_eq!(with_images.len(), 1);
     let (e_geometric, e_images) = (
@@ -269,14 +281,16 @@ fn bad_input_is_refused_with_the_camera_named() {
         Err(FusionError::InvalidInput { .. })
     ));
 
-    // A decision point above the horizon of C1.
+    // A decision point above the horizon of C1: left out and listed, the frame fused.
     let (mut observations, _) = observe(&PEOPLE_M[..1]);
     observations[0].top_px = -400.0;
     observations[0].height_px = 10.0;
-    let message = fuse_frame(&cameras, &observations, None, &params)
-        .unwrap_err()
-        .to_string();
-    assert!(message.contains("camera C1"), "{message}");
+    let fused = fuse_frame(&cameras, &observations, None, &params).unwrap();
+    assert_eq!(fused.unmapped, vec![0], "{fused:#?}");
+    // The person's other two views still fuse into one point.
+    assert_eq!(observations.len(), 3);
+    assert_eq!(fused.points.len(), 1, "{fused:#?}");
+    assert_eq!(fused.points[0].observations, vec![1, 2], "{fused:#?}");
 
     let small = vec![0u8; 16];
     let images: Vec<_> = cameras
@@ -328,7 +342,9 @@ fn a_car_seen_from_three_sides_fuses_to_its_footprint_centre() {
         .collect();
     assert_eq!(observations.len(), 3);
     let fused_error_m = |observations: &[Observation], params: &FusionParams| {
-        let fused = fuse_frame(&cameras, observations, None, params).unwrap();
+        let fused = fuse_frame(&cameras, observations, None, params)
+            .unwrap()
+            .points;
         assert_eq!(fused.len(), 1, "one car: {fused:#?}");
         distance(fused[0].ground_m, car_m)
     };
@@ -394,7 +410,7 @@ fn classify_by_size_tells_pedestrians_vehicles_and_buses_apart() {
             else {
                 continue;
             };
-            let fused = fuse_frame(&cameras, &[o], None, &params).unwrap();
+            let fused = fuse_frame(&cameras, &[o], None, &params).unwrap().points;
             assert_eq!(fused[0].class, class, "camera {c}, {size_m:?}");
         }
     }

@@ -161,6 +161,51 @@ fn camera_file_errors_name_the_file_and_field() {
     );
 }
 
+/// A camera that sees the ground at no pixel is refused at load, naming the file and why:
+/// a world with z down (the camera 10 m *below* a ground it looks away from, as a
+/// left-handed export puts it), and a camera looking straight up.
+#[test]
+fn a_camera_whose_ground_is_behind_it_everywhere_is_refused_at_load() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let pinhole = |rvec: &str, tvec: &str| {
+        format!(
+            "{HEADER}[pinhole]\nfx = 800\nfy = 800\ncx = 384\ncy = 288\nrvec = {rvec}\ntvec_m = {tvec}\n"
+        )
+    };
+    // Looking down 45° from 10 m: loads.
+    let seen = write(
+        d,
+        "seen.toml",
+        &pinhole(
+            "[-2.356194490192345, 0.0, 0.0]",
+            "[0.0, 0.0, 14.142135623730951]",
+        ),
+    );
+    CameraFile::load(&seen).expect("a camera that sees the ground");
+    // The same camera in a world whose z points down.
+    camera_file_error(
+        d,
+        &pinhole(
+            "[-2.356194490192345, 0.0, 0.0]",
+            "[0.0, 0.0, -14.142135623730951]",
+        ),
+        &[
+            "pinhole",
+            "behind the camera at every pixel",
+            "768×576",
+            "z = -10.000 m",
+            "left-handed",
+        ],
+    );
+    // Looking straight up from 5 m.
+    camera_file_error(
+        d,
+        &pinhole("[0.0, 0.0, 0.0]", "[0.0, 0.0, -5.0]"),
+        &["behind the camera at every pixel", "z = 5.000 m"],
+    );
+}
+
 #[test]
 fn valid_camera_files_load() {
     let dir = tempfile::tempdir().expect("tempdir");

@@ -197,3 +197,87 @@ fn example_camera_file_loads_the_tsai_model() {
     let pixel = file.mapper.ground_to_pixel(ground).expect("back");
     assert!(distance2(pixel, [499.20 + 31.03 / 2.0, 157.69 + 75.17]) < 1e-6);
 }
+
+/// Tsai's image → ground mapping written out from the PETS convention (Tsai 1987), in the
+/// file's millimetres: the reference the camera model is compared with. `None` above the
+/// horizon and where the radial model folds (κ1 < 0 and 1 + 3κ1·r² ≤ 0: the pixel's
+/// ideal radius no longer grows with its distorted one, so no projection reaches it).
+fn tsai_reference_pixel_to_ground(xml: &str, pixel_px: [f64; 2]) -> Option<[f64; 2]> {
+    let attribute = |name: &str| -> f64 {
+        let start = xml.find(&format!(" {name}=\"")).expect(name) + name.len() + 3;
+        let end = start + xml[start..].find('"').expect("closing quote");
+        xml[start..end].parse().expect("number")
+    };
+    let (dpx, dpy, f, kappa) = (
+        attribute("dpx"),
+        attribute("dpy"),
+        attribute("focal"),
+        attribute("kappa1"),
+    );
+    let (cx, cy, sx) = (attribute("cx"), attribute("cy"), attribute("sx"));
+    let t = nalgebra::Vector3::new(attribute("tx"), attribute("ty"), attribute("tz"));
+    let rotation =
+        nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), attribute("rz"))
+            * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::y_axis(), attribute("ry"))
+            * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::x_axis(), attribute("rx"));
+    let xd = dpx * (pixel_px[0] - cx) / sx;
+    let yd = dpy * (pixel_px[1] - cy);
+    if 1.0 + 3.0 * kappa * (xd * xd + yd * yd) <= 0.0 {
+        return None;
+    }
+    let factor = 1.0 + kappa * (xd * xd + yd * yd);
+    let direction = rotation.inverse() * nalgebra::Vector3::new(xd * factor, yd * factor, f);
+    let centre = -(rotation.inverse() * t);
+    let s = -centre[2] / direction[2];
+    (s > 0.0).then(|| {
+        let p = centre + direction * s;
+        [p[0] / 1000.0, p[1] / 1000.0]
+    })
+}
+
+/// Every PETS view's Tsai calibration, as the camera model fusion takes
+/// (`TsaiModel::camera_model`), maps pixels to the ground as Tsai's own formulas do, and
+/// ground points back to their pixels; each file loads as a full model of a site.
+#[test]
+fn every_pets_view_is_a_full_camera_model_that_maps_as_tsai() {
+    for view in 1..=8 {
+        let path = shared_data(&format!("pets2009/View_{view:03}.xml"));
+        let xml = read(&path);
+        let tsai = TsaiModel::from_xml_file(&path).expect("Tsai XML");
+        let model = tsai.camera_model();
+        let mapper = GroundMapper::Tsai(tsai.clone());
+        assert_eq!(mapper.camera_model(), Some(model));
+        let (w, h) = (f64::from(tsai.width_px), f64::from(tsai.height_px));
+        let (mut compared, mut worst_m, mut worst_px) = (0, 0.0f64, 0.0f64);
+        for i in 0..=24 {
+            for j in 0..=18 {
+                let pixel = [w * f64::from(i) / 24.0, h * f64::from(j) / 18.0];
+                let Some(reference) = tsai_reference_pixel_to_ground(&xml, pixel) else {
+                    assert!(
+                        model.pixel_to_ground(pixel).is_err(),
+                        "View {view} {pixel:?}"
+                    );
+                    continue;
+                };
+                // Points beyond 200 m are on the horizon: millimetres there are noise.
+                if reference[0].hypot(reference[1]) > 200.0 {
+                    continue;
+                }
+                let ground = model.pixel_to_ground(pixel).expect("maps");
+                worst_m = worst_m.max(distance2(ground, reference));
+                let back = model.ground_to_pixel(ground).expect("projects");
+                worst_px = worst_px.max(distance2(back, pixel));
+                compared += 1;
+            }
+        }
+        println!(
+            "View_{view:03}: {compared} pixels, ground max {worst_m:.2e} m, round trip max {worst_px:.2e} px"
+        );
+        assert!(
+            compared > 100,
+            "View {view}: {compared} pixels see the ground"
+        );
+        assert!(worst_m < 1e-6, "View {view}: {worst_m} m");
+        assert!(worst_px < 1e-6, "View {view}: {worst_px} px");
+    }
+}

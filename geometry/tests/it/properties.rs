@@ -89,7 +89,11 @@ fn undistort_inverts_distort_pixel() {
                 rng.random_range(0.0..HEIGHT_PX),
             ];
             let back = camera
-                .undistort_pixel(camera.distort_pixel(ideal))
+                .undistort_pixel(
+                    camera
+                        .distort_pixel(ideal)
+                        .expect("an OpenCV lens distorts every point"),
+                )
                 .expect("undistort");
             worst_px = worst_px.max(distance2(back, ideal));
         }
