@@ -153,7 +153,7 @@ fn print_site(s: &SiteIngestSummary, json: bool) -> Result<()> {
         );
     }
     println!(
-        "fused: run {} {}: {} objects, {} world points",
+        "fused: run {} {}: {} objects, {} world points{}",
         s.fused_run_id,
         if s.added {
             "ingested"
@@ -161,7 +161,15 @@ fn print_site(s: &SiteIngestSummary, json: bool) -> Result<()> {
             "already in the log: nothing added"
         },
         s.fused_objects,
-        s.fused_world_points
+        s.fused_world_points,
+        if s.merged_tracks + s.dropped_tracks > 0 {
+            format!(
+                " ({} tracks merged: one road user's views split in two; {} dropped: the other cameras did not see them)",
+                s.merged_tracks, s.dropped_tracks
+            )
+        } else {
+            String::new()
+        }
     );
     Ok(())
 }

@@ -27,18 +27,25 @@ use crate::record;
 
 /// Frames per second of PETS 2009 S2.L1 (its ground truth's frame grid).
 const PETS_FPS: f64 = 7.0;
-/// The calibration error of a view is drawn from this range, pixels.
-const CALIBRATION_ERROR_PX: std::ops::Range<f64> = 3.0..15.0;
 
 #[derive(Args, Debug)]
 pub struct MultiviewBenchArgs {
-    /// The folder of the shared data (`pets2009/`, `video/`, `models/`).
-    #[arg(long, env = "CROSSWATCH_SHARED_DATA", default_value = "../shared/data")]
-    data: PathBuf,
+    /// The shared folder beside the repository (its `data/` has `pets2009/`, `video/`,
+    /// `models/`).
+    #[arg(long, env = "CROSSWATCH_SHARED", default_value = "../shared")]
+    shared: PathBuf,
     #[arg(long, env = "CROSSWATCH_MODEL")]
     model: Option<PathBuf>,
     #[arg(long, env = "CROSSWATCH_ORT_LIB")]
     ort_lib: Option<PathBuf>,
+    /// The range each view's calibration error is drawn from, pixels (`MIN,MAX`; the
+    /// issue's case: Wildtrack's measured box-to-calibration disagreement, 3–15 px).
+    #[arg(long, value_delimiter = ',', default_values_t = [3.0, 15.0])]
+    calibration_error_px: Vec<f64>,
+    /// The fused tracker's `min_multiview_support` (default: the product's): drop fused
+    /// tracks that two cameras saw at fewer than this share of the frames two could.
+    #[arg(long)]
+    min_multiview_support: Option<f64>,
     /// Seeds of the noise and calibration errors: one run per seed.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
     seeds: Vec<u64>,
@@ -112,16 +119,17 @@ fn pets_truth(path: &Path) -> Result<Vec<TruthPoint>> {
 }
 
 pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
+    let data = args.shared.join("data");
     let model = args
         .model
         .clone()
-        .unwrap_or_else(|| args.data.join("models/yolox_nano_416.onnx"));
+        .unwrap_or_else(|| data.join("models/yolox_nano_416.onnx"));
     let ort_lib = args
         .ort_lib
         .as_deref()
         .context("--ort-lib (or CROSSWATCH_ORT_LIB) is needed for the multiview benchmark")?;
-    let pets = args.data.join("pets2009");
-    let video = args.data.join("video/vtest.avi");
+    let pets = data.join("pets2009");
+    let video = data.join("video/vtest.avi");
     let started = std::time::Instant::now();
 
     // 1. The noise of View 001's pipeline against its ground-truth boxes.
@@ -143,12 +151,25 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
         })
         .collect::<Result<_>>()?;
     let truth = pets_truth(&pets.join("s2l1_world_gt.csv"))?;
+    let defaults = TrackerParams::default();
+    let tracker = TrackerParams {
+        min_multiview_support: args
+            .min_multiview_support
+            .unwrap_or(defaults.min_multiview_support),
+        ..defaults
+    };
     let mut runs = Vec::new();
     for &seed in &args.seeds {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let &[min_px, max_px] = args.calibration_error_px.as_slice() else {
+            bail!("--calibration-error-px: expected MIN,MAX");
+        };
+        if !(0.0 <= min_px && min_px <= max_px) {
+            bail!("--calibration-error-px {min_px},{max_px}: expected 0 ≤ MIN ≤ MAX");
+        }
         let errors: Vec<f64> = cameras
             .iter()
-            .map(|_| rng.random_range(CALIBRATION_ERROR_PX))
+            .map(|_| min_px + (max_px - min_px) * rng.random::<f64>())
             .collect();
         let report = run_projected(&ProjectedCase {
             cameras: &cameras,
@@ -158,7 +179,7 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
             noise: &noise,
             seed,
             fusion: FusionParams::default(),
-            tracker: TrackerParams::default(),
+            tracker: tracker.clone(),
         })?;
         runs.push((seed, report));
     }
@@ -167,6 +188,8 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
         "unix_time_s": record::unix_time_s()?,
         "build": record::BUILD_PROFILE,
         "case": "pets2009-s2l1-projected",
+        "calibration_error_px": args.calibration_error_px,
+        "min_multiview_support": tracker.min_multiview_support,
         "noise": noise,
         "pipeline_s": pipeline_s,
         "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
@@ -247,8 +270,12 @@ fn print_report(seed: u64, r: &MultiviewReport) {
         .find(|c| c.camera_id == r.best_camera)
         .map_or(f64::NAN, |c| c.metrics.mot.mota);
     println!(
-        "  fused − best ({}): MOTA {:+.3}",
+        "  fused − best ({}): MOTA {:+.3}; {} fused ids for {} people, {} tracks merged, {} dropped",
         r.best_camera,
-        r.fused.mot.mota - best
+        r.fused.mot.mota - best,
+        r.fused.mot.num_pred_ids,
+        r.fused.mot.num_gt_ids,
+        r.merged_tracks,
+        r.dropped_tracks
     );
 }

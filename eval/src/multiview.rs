@@ -9,8 +9,10 @@
 //! tracker. What a camera's run then logs is what `crosswatch ingest` logs: each box's
 //! bottom centre mapped to the ground, through the camera's *erroneous* model. The fused
 //! run is what `crosswatch ingest --site` does with the same boxes and erroneous models:
-//! [`fuse_frame`] by geometry (no images), the [`GroundTracker`], its smoothing, and no
-//! predicted tail after an object's last observation. Both are scored on the ground against
+//! [`fuse_frame`] by geometry (no images), the [`GroundTracker`], its smoothing, the merge
+//! of split tracks ([`merge_duplicate_tracks`]), the drop of tracks the other cameras do
+//! not support ([`drop_unsupported_tracks`]), and no predicted tail after an object's
+//! last observation. Both are scored on the ground against
 //! the trajectories ([`evaluate_ground_samples`], 1 m).
 //!
 //! The calibration error of a view is a rotation of its camera about its centre that moves
@@ -20,7 +22,8 @@
 use std::collections::BTreeMap;
 
 use crosswatch_fusion::{
-    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, fuse_frame,
+    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, drop_unsupported_tracks,
+    fuse_frame, merge_duplicate_tracks,
 };
 use crosswatch_geometry::{CameraModel, bottom_centre_px};
 use crosswatch_schema::RoadUserClass;
@@ -71,6 +74,10 @@ pub struct MultiviewReport {
     pub fused: GroundMetrics,
     /// Boxes fusion left out (their point does not map to the ground).
     pub unfused_boxes: u64,
+    /// Fused tracks merged into others as one road user split in two.
+    pub merged_tracks: usize,
+    /// Fused tracks dropped as unsupported by the other cameras.
+    pub dropped_tracks: usize,
     /// The camera with the highest MOTA alone.
     pub best_camera: String,
 }
@@ -257,6 +264,8 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
         fused.extend(tracker.update(t_s, &frame_fused.points));
     }
     tracker.smooth(&mut fused);
+    let merged_tracks = merge_duplicate_tracks(&mut fused, &case.tracker);
+    let dropped_tracks = drop_unsupported_tracks(&mut fused, &case.tracker);
     // As the fused run logs them: no predicted tail after an object's last observation.
     let mut last_seen: BTreeMap<u64, f64> = BTreeMap::new();
     for p in fused.iter().filter(|p| !p.predicted) {
@@ -306,6 +315,8 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
         cameras,
         fused: score(&fused_samples)?,
         unfused_boxes,
+        merged_tracks,
+        dropped_tracks,
         best_camera,
     })
 }

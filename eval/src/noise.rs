@@ -283,8 +283,9 @@ impl BoxNoise {
 }
 
 /// A camera's identities and false-positive tracks over frames: each true road user's
-/// current track id (changed at the measured rate, and after every frame it was not
-/// reported), and the live false tracks.
+/// current track id (changed at the measured rate, which is measured between consecutive
+/// matched frames and so covers re-identification after misses), and the live false
+/// tracks.
 #[derive(Debug, Default)]
 pub struct CameraNoiseState {
     next_id: u64,
@@ -306,10 +307,8 @@ impl CameraNoiseState {
         mut false_box: impl FnMut(&mut R) -> Option<[f64; 4]>,
     ) -> Vec<(u64, [f64; 4])> {
         let mut out = Vec::new();
-        let mut seen = std::collections::HashSet::new();
         for r in reported {
             let Some(truth) = r.truth else { continue };
-            seen.insert(truth);
             let change = rng.random::<f64>() < noise.id_change_rate;
             let id = match self.track_of.get(&truth) {
                 Some(&id) if !change => id,
@@ -321,8 +320,6 @@ impl CameraNoiseState {
             };
             out.push((id, r.ltwh_px));
         }
-        // A road user not reported this frame gets a new track when seen again.
-        self.track_of.retain(|truth, _| seen.contains(truth));
         self.false_tracks.retain_mut(|(_, _, left)| {
             *left = left.saturating_sub(1);
             *left > 0

@@ -11,12 +11,17 @@
 //! - [`GroundTracker`]: constant-velocity Kalman filters on the ground plane ("double
 //!   tracking") that turn fused points into fused objects with stable ids, predicted through
 //!   misses.
+//! - [`merge_duplicate_tracks`]: after the last frame, the fused tracks that are one road
+//!   user split by per-frame fusion (close all along, never seen at once by one camera)
+//!   become one; [`drop_unsupported_tracks`] drops the tracks that other cameras should
+//!   have seen but almost never did (one camera's false track).
 //!
 //! Frames and units: the world frame is metric with the ground at z = 0 (as in
 //! `crosswatch-geometry`); pixels are those of the recorded (distorted) image unless a name
 //! says `undistorted`. Pure Rust on nalgebra: no OpenCV.
 
 mod correspondence;
+mod duplicates;
 mod error;
 mod fuse;
 mod ncc;
@@ -30,6 +35,7 @@ pub use correspondence::{
     SearchSegment, cameras_seeing_ground, epipolar_search_segment, ground_covariance,
     image_from_ground, sees_ground,
 };
+pub use duplicates::{drop_unsupported_tracks, merge_duplicate_tracks};
 pub use error::{FusionError, Result};
 pub use fuse::fuse_frame;
 pub use ncc::{Template, best_ncc_along};
@@ -105,4 +111,7 @@ pub struct FusedPoint {
     /// The DLT triangulation of the members' correspondences (metres; a foot point
     /// triangulates near z = 0), when two members have a baseline and it succeeds.
     pub triangulated_m: Option<[f64; 3]>,
+    /// How many cameras have the fused position inside their image (in front of them):
+    /// the views that could have seen the road user, occlusion aside.
+    pub cameras_seeing: usize,
 }

@@ -45,6 +45,29 @@ pub struct TrackerParams {
     pub footprint_width_m: [f64; 4],
     /// Below this speed (m/s) a track's heading is unknown.
     pub heading_min_speed_mps: f64,
+    /// A point left over by the assignment within this distance (m, per class) of a
+    /// confirmed track's point of the same frame, seen by none of that point's cameras,
+    /// is the same road user's view that per-frame fusion split off: it starts no track.
+    /// Two tracks that no camera ever sees at once are one road user split by per-frame
+    /// fusion when their mean distance, over the frames both were observed, is at most
+    /// this (m) per class, and their largest at most twice it
+    /// ([`crate::merge_duplicate_tracks`]). Calibration errors of a few pixels put a
+    /// road user's views metres apart at the far side of a site.
+    pub duplicate_gate_m: [f64; 4],
+    /// ... and when both were observed at this many frames or more.
+    pub duplicate_min_frames: u32,
+    /// A fused track is one camera's false track, and dropped, when at least
+    /// `support_min_frames` of its observed points lie where two or more cameras see the
+    /// ground but fewer than this share of those points were seen by two cameras or more
+    /// ([`crate::drop_unsupported_tracks`]). Where only one camera sees, a track stands
+    /// on that camera alone, as in a single-camera run. 0 (the default) drops nothing:
+    /// the rule also drops true road users that the other views rarely detect (a poor
+    /// detector, an occluder the rule cannot know: the synthetic crossing scene's fused
+    /// recall fell from 0.63 to 0.35 at 0.5), and everything in the overlap when one
+    /// camera's calibration or video is wrong. docs/bench.md (`multiview`) measures it.
+    pub min_multiview_support: f64,
+    /// See `min_multiview_support`.
+    pub support_min_frames: u32,
 }
 
 impl Default for TrackerParams {
@@ -61,6 +84,10 @@ impl Default for TrackerParams {
             footprint_length_m: TYPICAL_FOOTPRINT_M.map(|[length_m, _]| length_m),
             footprint_width_m: TYPICAL_FOOTPRINT_M.map(|[_, width_m]| width_m),
             heading_min_speed_mps: 1.0,
+            duplicate_gate_m: [2.0, 2.5, 4.0, 6.0],
+            duplicate_min_frames: 5,
+            min_multiview_support: 0.0,
+            support_min_frames: 5,
         }
     }
 }
@@ -82,6 +109,11 @@ impl TrackerParams {
                 .iter()
                 .chain(&self.footprint_width_m)
                 .map(|&v| ("footprint_length_m / footprint_width_m", v)),
+        )
+        .chain(
+            self.duplicate_gate_m
+                .iter()
+                .map(|&v| ("duplicate_gate_m", v)),
         ) {
             if !(value.is_finite() && value > 0.0) {
                 return Err(FusionError::invalid_parameter(
@@ -94,6 +126,12 @@ impl TrackerParams {
             return Err(FusionError::invalid_parameter(
                 "max_miss_s",
                 format!("must be finite and ≥ 0, got {}", self.max_miss_s),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_multiview_support) {
+            return Err(FusionError::invalid_parameter(
+                "min_multiview_support",
+                format!("must be in [0, 1], got {}", self.min_multiview_support),
             ));
         }
         if self.confirm_hits == 0 {
@@ -136,6 +174,8 @@ pub struct FusedTrackPoint {
     pub members: Vec<(usize, u64)>,
     /// No fused point was associated at `t_s`: the position is the filter's prediction.
     pub predicted: bool,
+    /// The fused point's [`crate::FusedPoint::cameras_seeing`] (0 when predicted).
+    pub cameras_seeing: usize,
 }
 
 struct Track {
@@ -301,6 +341,35 @@ impl GroundTracker {
             }
         }
 
+        // Confirmed tracks updated this frame, with their point's cameras: a leftover
+        // point near one that no camera of that point saw is a split view of it.
+        let camera_bits = |p: &FusedPoint| {
+            p.members
+                .iter()
+                .fold(0u128, |bits, &(camera, _)| bits | 1u128 << camera.min(127))
+        };
+        let anchors: Vec<([f64; 2], u128, f64)> = self
+            .tracks
+            .iter()
+            .zip(&point_of_track)
+            .filter(|(t, _)| t.fused_id.is_some())
+            .filter_map(|(t, c)| {
+                let point = &points[(*c)?];
+                Some((
+                    [t.state[0], t.state[1]],
+                    camera_bits(point),
+                    self.params.duplicate_gate_m[class_index(t.class())],
+                ))
+            })
+            .collect();
+        let is_split_view = |p: &FusedPoint| {
+            let bits = camera_bits(p);
+            anchors.iter().any(|(at, cameras, gate_m)| {
+                cameras & bits == 0
+                    && (at[0] - p.ground_m[0]).hypot(at[1] - p.ground_m[1]) <= *gate_m
+            })
+        };
+
         // Report confirmed tracks; drop tentative tracks that missed and confirmed tracks
         // not updated for longer than `max_miss_s`.
         let mut out = Vec::new();
@@ -353,7 +422,7 @@ impl GroundTracker {
         self.tracks
             .retain(|t| t.fused_id.is_some() || !in_footprint([t.state[0], t.state[1]]));
         for (c, point) in points.iter().enumerate() {
-            if used[c] || in_footprint(point.ground_m) {
+            if used[c] || in_footprint(point.ground_m) || is_split_view(point) {
                 continue;
             }
             let r = measurement_covariances[c];
@@ -467,6 +536,7 @@ fn track_point(
         class: track.class(),
         members: point.map_or_else(Vec::new, |p| p.members.clone()),
         predicted: point.is_none(),
+        cameras_seeing: point.map_or(0, |p| p.cameras_seeing),
     }
 }
 

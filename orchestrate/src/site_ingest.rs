@@ -29,7 +29,7 @@ use std::sync::mpsc::{Receiver, sync_channel};
 
 use crosswatch_fusion::{
     FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker, Observation,
-    TrackerParams, fuse_frame,
+    TrackerParams, drop_unsupported_tracks, fuse_frame, merge_duplicate_tracks,
 };
 use crosswatch_geometry::{CameraFile, LoggedCalibration, SiteCameras};
 use crosswatch_ingest::decode::DecodedStream;
@@ -74,6 +74,12 @@ pub struct SiteIngestSummary {
     pub added: bool,
     pub fused_objects: usize,
     pub fused_world_points: u64,
+    /// Fused tracks merged into others: one road user whose views per-frame fusion had
+    /// split in two ([`crosswatch_fusion::merge_duplicate_tracks`]).
+    pub merged_tracks: usize,
+    /// Fused tracks dropped: other cameras should have seen them but almost never did
+    /// ([`crosswatch_fusion::drop_unsupported_tracks`]).
+    pub dropped_tracks: usize,
     pub cameras: Vec<CameraSummary>,
 }
 
@@ -381,6 +387,11 @@ pub fn ingest_site(
     }
     // The log is written after the last frame: every point can use later measurements.
     tracker.smooth(&mut fused);
+    // One road user whose views per-frame fusion split in two is one object.
+    let merged_tracks = merge_duplicate_tracks(&mut fused, &tracker_params);
+    // A track the other cameras should have seen but almost never did is one camera's
+    // false track.
+    let dropped_tracks = drop_unsupported_tracks(&mut fused, &tracker_params);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let params = FusedRunParams {
@@ -396,7 +407,7 @@ pub fn ingest_site(
     };
     let fused_run = append_fused(&mut store, &site, site_path, &cameras, &params, &fused)?;
     store.seal()?;
-    summary(&store, &cameras, fused_run)
+    summary(&store, &cameras, fused_run, merged_tracks, dropped_tracks)
 }
 
 /// Receives the camera's next frame (None when its thread has ended).
@@ -549,6 +560,8 @@ fn summary(
     store: &Store,
     cameras: &[CameraRun],
     fused: AppendOutcome,
+    merged_tracks: usize,
+    dropped_tracks: usize,
 ) -> Result<SiteIngestSummary> {
     let (fused_run_id, added) = match fused {
         AppendOutcome::Added { run_id, .. } => (run_id, true),
@@ -579,6 +592,8 @@ fn summary(
         added,
         fused_objects,
         fused_world_points: fused_digest.world_points,
+        merged_tracks,
+        dropped_tracks,
         cameras: per_camera,
     })
 }

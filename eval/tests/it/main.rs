@@ -4,6 +4,7 @@
 mod clear;
 mod dense;
 mod files;
+mod multiview;
 mod pets;
 mod wildtrack;
 

@@ -13,6 +13,7 @@ fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
         members,
         covariance_m2: [[0.01, 0.0], [0.0, 0.01]],
         triangulated_m: None,
+        cameras_seeing: 2,
     }
 }
 
