@@ -265,7 +265,7 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
     }
     tracker.smooth(&mut fused);
     let merged_tracks = merge_duplicate_tracks(&mut fused, &case.tracker);
-    let dropped_tracks = drop_unsupported_tracks(&mut fused, &case.tracker);
+    let dropped_tracks = drop_unsupported_tracks(&mut fused, &erroneous, &case.tracker);
     // As the fused run logs them: no predicted tail after an object's last observation.
     let mut last_seen: BTreeMap<u64, f64> = BTreeMap::new();
     for p in fused.iter().filter(|p| !p.predicted) {

@@ -513,10 +513,23 @@ mod tests {
             b(1, 1, 100.0, 100.0, 40.0, 100.0),
             b(1, 2, 120.0, 90.0, 40.0, 100.0),
         ];
+        // Reported as one box over both: a merge (neither is counted as a miss).
         let reported = [b(1, 5, 100.0, 90.0, 60.0, 110.0)];
         let noise = BoxNoise::measure(&truth, &reported, [640.0, 480.0]);
         assert_eq!(noise.merge_rate, 1.0, "{noise:?}");
         assert_eq!(noise.false_tracks_per_frame, 0.0, "{noise:?}");
+        assert_eq!(noise.boxes_by_visibility, [0; 4], "{noise:?}");
+        // Only the front box reported: box 2, 45 % hidden (visibility 0.55), is a miss
+        // in the 0.5–0.75 bin; box 1 is seen whole.
+        let reported = [b(1, 5, 100.0, 100.0, 40.0, 100.0)];
+        let noise = BoxNoise::measure(&truth, &reported, [640.0, 480.0]);
+        assert_eq!(noise.merge_rate, 0.0, "{noise:?}");
+        assert_eq!(noise.boxes_by_visibility, [0, 0, 1, 1], "{noise:?}");
+        assert_eq!(
+            noise.miss_rate_by_visibility,
+            [0.0, 0.0, 1.0, 0.0],
+            "{noise:?}"
+        );
     }
 
     #[test]

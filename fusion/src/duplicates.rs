@@ -19,9 +19,10 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use crate::FusedTrackPoint;
+use crate::correspondence::cameras_seeing_ground;
 use crate::params::class_index;
 use crate::tracker::TrackerParams;
+use crate::{FusedTrackPoint, FusionCamera, camera_bits};
 
 /// Share of shared frames at which one camera may see both tracks of a pair that is still
 /// one road user: a camera's box given to the wrong fused point (a neighbour's) now and
@@ -32,15 +33,6 @@ const MAX_CONFLICT_SHARE: f64 = 0.1;
 /// times, so equal times are equal keys).
 fn time_key(t_s: f64) -> i64 {
     (t_s * 1e6).round() as i64
-}
-
-/// Cameras of a point's members as a bit set (cameras ≥ 128 share the last bit, which
-/// only makes the camera rule stricter).
-fn camera_bits(point: &FusedTrackPoint) -> u128 {
-    point
-        .members
-        .iter()
-        .fold(0u128, |bits, &(camera, _)| bits | 1u128 << camera.min(127))
 }
 
 /// One track's points by time: (index in the slice, cameras, observed).
@@ -93,7 +85,7 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
         tracks
             .entry(p.fused_id)
             .or_default()
-            .insert(time_key(p.t_s), (i, camera_bits(p), !p.predicted));
+            .insert(time_key(p.t_s), (i, camera_bits(&p.members), !p.predicted));
     }
     let ids: Vec<u64> = tracks.keys().copied().collect();
     let span = |id: &u64| {
@@ -215,11 +207,7 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
             .collect();
         members_all.sort_unstable();
         members_all.dedup();
-        let cameras = members_all
-            .iter()
-            .map(|m| m.0)
-            .collect::<std::collections::BTreeSet<_>>()
-            .len();
+        let cameras = camera_bits(&members_all).count_ones();
         out.push(FusedTrackPoint {
             fused_id: group,
             t_s: first.t_s,
@@ -235,11 +223,6 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
             class: points[tracks[&group].values().next().map_or(used[0], |v| v.0)].class,
             members: members_all,
             predicted: observed.is_empty(),
-            cameras_seeing: used
-                .iter()
-                .map(|&i| points[i].cameras_seeing)
-                .max()
-                .unwrap_or(0),
         });
     }
     *points = out;
@@ -247,26 +230,27 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
 }
 
 /// Drops the fused tracks of `points` that the other cameras should have seen but almost
-/// never did: of a track's observed points where two or more cameras see the ground
-/// ([`FusedTrackPoint::cameras_seeing`]), fewer than
+/// never did: of a track's observed points where two or more of `cameras` see the ground
+/// ([`crate::cameras_seeing_ground`]), fewer than
 /// [`TrackerParams::min_multiview_support`] were seen by two cameras or more, and there
 /// are at least [`TrackerParams::support_min_frames`] such points. One camera's false
 /// track (a shadow, a reflection, two people boxed as one) is such a track; a road user
 /// hidden from every other camera for most of its track is too, and is lost. Returns how
-/// many tracks were dropped.
-pub fn drop_unsupported_tracks(points: &mut Vec<FusedTrackPoint>, params: &TrackerParams) -> usize {
+/// many tracks were dropped (none, and nothing is computed, at the default share 0).
+pub fn drop_unsupported_tracks(
+    points: &mut Vec<FusedTrackPoint>,
+    cameras: &[FusionCamera],
+    params: &TrackerParams,
+) -> usize {
+    if params.min_multiview_support <= 0.0 {
+        return 0;
+    }
     let mut support: BTreeMap<u64, (u32, u32)> = BTreeMap::new();
     for p in points.iter().filter(|p| !p.predicted) {
         let entry = support.entry(p.fused_id).or_default();
-        if p.cameras_seeing >= 2 {
+        if cameras_seeing_ground(cameras, [p.x_m, p.y_m], 0.0).len() >= 2 {
             entry.0 += 1;
-            let cameras = p
-                .members
-                .iter()
-                .map(|m| m.0)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len();
-            if cameras >= 2 {
+            if camera_bits(&p.members).count_ones() >= 2 {
                 entry.1 += 1;
             }
         }
@@ -300,7 +284,6 @@ mod tests {
             class: RoadUserClass::Pedestrian,
             members: members.to_vec(),
             predicted: members.is_empty(),
-            cameras_seeing: 2,
         }
     }
 
@@ -326,39 +309,6 @@ mod tests {
         assert_eq!(first.members, vec![(0, 5), (1, 9)]);
         assert_eq!(first.sigma, 1.0);
         assert_eq!(points.len(), 30);
-    }
-
-    #[test]
-    fn a_track_other_cameras_never_confirm_is_dropped() {
-        let mut points = Vec::new();
-        for f in 0..10 {
-            let t = f64::from(f) * 0.1;
-            // Seen by cameras 0 and 1 every other frame: supported.
-            let both: &[(usize, u64)] = if f % 2 == 0 {
-                &[(0, 1), (1, 2)]
-            } else {
-                &[(0, 1)]
-            };
-            points.push(point(1, t, t, both));
-            // Camera 2 alone where two cameras see the ground: a false track.
-            points.push(point(2, t, 30.0, &[(2, 7)]));
-            // Camera 3 alone where only it sees: kept.
-            let mut lone = point(3, t, 60.0, &[(3, 8)]);
-            lone.cameras_seeing = 1;
-            points.push(lone);
-        }
-        // Off by default: nothing is dropped.
-        assert_eq!(
-            drop_unsupported_tracks(&mut points.clone(), &TrackerParams::default()),
-            0
-        );
-        let params = TrackerParams {
-            min_multiview_support: 0.5,
-            ..TrackerParams::default()
-        };
-        assert_eq!(drop_unsupported_tracks(&mut points, &params), 1);
-        let ids: std::collections::BTreeSet<u64> = points.iter().map(|p| p.fused_id).collect();
-        assert_eq!(ids, [1, 3].into());
     }
 
     #[test]

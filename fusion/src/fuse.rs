@@ -651,12 +651,7 @@ fn fused_point(
         .collect();
     observation_indices.sort_unstable();
     let c = cluster.covariance_m2;
-    let cameras_seeing = cameras
-        .iter()
-        .filter(|camera| sees_ground(camera, cluster.fused_m, 0.0))
-        .count();
     Ok(FusedPoint {
-        cameras_seeing,
         ground_m: cluster.fused_m,
         std_m: (0.5 * c.trace()).max(0.0).sqrt(),
         sigma: if cameras_seen.len() >= 2 { 1.0 } else { 0.0 },

@@ -81,6 +81,15 @@ pub struct Observation {
     pub heading_rad: Option<f64>,
 }
 
+/// The cameras of a point's members, (camera, track id), as a bit set (cameras ≥ 128 share
+/// the last bit, which only makes the camera rules stricter); its `count_ones` is how many
+/// cameras saw the point.
+pub(crate) fn camera_bits(members: &[(usize, u64)]) -> u128 {
+    members
+        .iter()
+        .fold(0u128, |bits, &(camera, _)| bits | 1u128 << camera.min(127))
+}
+
 /// One frame fused ([`fuse_frame`]).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct FusedFrame {
@@ -111,7 +120,4 @@ pub struct FusedPoint {
     /// The DLT triangulation of the members' correspondences (metres; a foot point
     /// triangulates near z = 0), when two members have a baseline and it succeeds.
     pub triangulated_m: Option<[f64; 3]>,
-    /// How many cameras have the fused position inside their image (in front of them):
-    /// the views that could have seen the road user, occlusion aside.
-    pub cameras_seeing: usize,
 }

@@ -7,9 +7,9 @@ use crosswatch_assign::min_cost_assignment;
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 
-use crate::FusedPoint;
 use crate::error::{FusionError, Result};
 use crate::params::{TYPICAL_FOOTPRINT_M, class_index};
+use crate::{FusedPoint, camera_bits};
 
 /// Parameters of the [`GroundTracker`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -174,8 +174,6 @@ pub struct FusedTrackPoint {
     pub members: Vec<(usize, u64)>,
     /// No fused point was associated at `t_s`: the position is the filter's prediction.
     pub predicted: bool,
-    /// The fused point's [`crate::FusedPoint::cameras_seeing`] (0 when predicted).
-    pub cameras_seeing: usize,
 }
 
 struct Track {
@@ -343,11 +341,6 @@ impl GroundTracker {
 
         // Confirmed tracks updated this frame, with their point's cameras: a leftover
         // point near one that no camera of that point saw is a split view of it.
-        let camera_bits = |p: &FusedPoint| {
-            p.members
-                .iter()
-                .fold(0u128, |bits, &(camera, _)| bits | 1u128 << camera.min(127))
-        };
         let anchors: Vec<([f64; 2], u128, f64)> = self
             .tracks
             .iter()
@@ -357,13 +350,13 @@ impl GroundTracker {
                 let point = &points[(*c)?];
                 Some((
                     [t.state[0], t.state[1]],
-                    camera_bits(point),
+                    camera_bits(&point.members),
                     self.params.duplicate_gate_m[class_index(t.class())],
                 ))
             })
             .collect();
         let is_split_view = |p: &FusedPoint| {
-            let bits = camera_bits(p);
+            let bits = camera_bits(&p.members);
             anchors.iter().any(|(at, cameras, gate_m)| {
                 cameras & bits == 0
                     && (at[0] - p.ground_m[0]).hypot(at[1] - p.ground_m[1]) <= *gate_m
@@ -536,7 +529,6 @@ fn track_point(
         class: track.class(),
         members: point.map_or_else(Vec::new, |p| p.members.clone()),
         predicted: point.is_none(),
-        cameras_seeing: point.map_or(0, |p| p.cameras_seeing),
     }
 }
 

@@ -250,7 +250,7 @@ impl TsaiModel {
 
     /// The optical centre in world coordinates, `−Rᵀ·T`, in metres.
     pub fn centre_in_world(&self) -> [f64; 3] {
-        (-(self.rotation_camera_from_world.inverse() * self.translation_camera_from_world_m)).into()
+        self.camera.centre_in_world()
     }
 
     /// The viewing ray of a pixel (image → undistorted sensor point (xu, yu, f)).

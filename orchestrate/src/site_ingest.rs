@@ -391,7 +391,7 @@ pub fn ingest_site(
     let merged_tracks = merge_duplicate_tracks(&mut fused, &tracker_params);
     // A track the other cameras should have seen but almost never did is one camera's
     // false track.
-    let dropped_tracks = drop_unsupported_tracks(&mut fused, &tracker_params);
+    let dropped_tracks = drop_unsupported_tracks(&mut fused, &fusion_cameras, &tracker_params);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let params = FusedRunParams {

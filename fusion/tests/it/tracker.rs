@@ -1,7 +1,12 @@
 //! The ground tracker on synthetic constant-velocity road users.
 
-use crosswatch_fusion::{FusedPoint, GroundTracker, TrackerParams};
+use crosswatch_fusion::{
+    FusedPoint, FusedTrackPoint, GroundTracker, TrackerParams, cameras_seeing_ground,
+    drop_unsupported_tracks,
+};
 use crosswatch_schema::RoadUserClass;
+
+use crate::common::three_cameras;
 
 fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
     FusedPoint {
@@ -13,7 +18,6 @@ fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
         members,
         covariance_m2: [[0.01, 0.0], [0.0, 0.01]],
         triangulated_m: None,
-        cameras_seeing: 2,
     }
 }
 
@@ -190,4 +194,64 @@ fn smoothing_brings_the_track_closer_to_the_truth_than_filtering() {
         smoothed_gap_m < 0.5 * filtered_gap_m,
         "gap RMS {smoothed_gap_m} m smoothed vs {filtered_gap_m} m filtered"
     );
+}
+
+fn track_point(id: u64, t_s: f64, ground_m: [f64; 2], members: &[(usize, u64)]) -> FusedTrackPoint {
+    FusedTrackPoint {
+        fused_id: id,
+        t_s,
+        x_m: ground_m[0],
+        y_m: ground_m[1],
+        vx_mps: 0.0,
+        vy_mps: 0.0,
+        sigma: 0.0,
+        class: RoadUserClass::Pedestrian,
+        members: members.to_vec(),
+        predicted: members.is_empty(),
+    }
+}
+
+/// Where all three cameras see the ground, a track two cameras saw every other frame is
+/// supported and a track only one camera ever saw is its false track; where one camera
+/// alone sees the ground, its track stands on it. The rule is off by default.
+#[test]
+fn a_track_the_other_cameras_never_confirm_is_dropped_when_asked() {
+    let cameras = three_cameras();
+    let everyone = [6.0, 6.0];
+    assert_eq!(
+        cameras_seeing_ground(&cameras, everyone, 0.0),
+        vec![0, 1, 2]
+    );
+    let also_everyone = [8.0, 4.0];
+    assert_eq!(
+        cameras_seeing_ground(&cameras, also_everyone, 0.0),
+        vec![0, 1, 2]
+    );
+    let lone = (-40..=40)
+        .flat_map(|x| (-40..=40).map(move |y| [f64::from(x), f64::from(y)]))
+        .find(|&g| cameras_seeing_ground(&cameras, g, 0.0) == vec![1])
+        .expect("a ground point only C2 sees");
+    let mut points = Vec::new();
+    for f in 0..10 {
+        let t = f64::from(f) * 0.1;
+        let both: &[(usize, u64)] = if f % 2 == 0 {
+            &[(0, 1), (1, 2)]
+        } else {
+            &[(0, 1)]
+        };
+        points.push(track_point(1, t, everyone, both));
+        points.push(track_point(2, t, also_everyone, &[(2, 7)]));
+        points.push(track_point(3, t, lone, &[(1, 8)]));
+    }
+    assert_eq!(
+        drop_unsupported_tracks(&mut points.clone(), &cameras, &TrackerParams::default()),
+        0
+    );
+    let params = TrackerParams {
+        min_multiview_support: 0.5,
+        ..TrackerParams::default()
+    };
+    assert_eq!(drop_unsupported_tracks(&mut points, &cameras, &params), 1);
+    let ids: std::collections::BTreeSet<u64> = points.iter().map(|p| p.fused_id).collect();
+    assert_eq!(ids, [1, 3].into());
 }
