@@ -7,7 +7,10 @@ set -euo pipefail
 
 CROSSWATCH_CACHE="${CROSSWATCH_CACHE:-$HOME/.cache/crosswatch}"
 # chromium + chromium-driver: the dashboard's browser test (tests/it/browser.rs).
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config ffmpeg python3-venv openjdk-17-jre-headless chromium chromium-driver)
+# GStreamer's RTSP server for Debian's python3 (python3-gi) with the plugins that decode
+# vtest.avi and send RTP/JPEG: the live-ingest tests' server (tests/it/live.rs).
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config ffmpeg python3-venv openjdk-17-jre-headless chromium chromium-driver
+  python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-libav)
 PY_REQUIREMENTS="onnxruntime==1.32.0 pyarrow==26.0.1 duckdb==2.0.1 pandas==3.1.2 matplotlib==3.11.2 nbclient==0.11.0 nbformat==5.11.1 ipykernel==7.4.0"
 
 missing=()

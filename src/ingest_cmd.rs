@@ -5,13 +5,21 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
+use crosswatch_ingest::stream::{StreamParams, StreamUrl};
 use crosswatch_orchestrate::StoreConfig;
 use crosswatch_orchestrate::camera_ingest::{
     DEFAULT_BATCH_FRAMES, DEFAULT_DETECT_EVERY, DetectorChoice, IngestOptions, IngestSummary,
     ingest_camera, parse_start_unix_s,
 };
 use crosswatch_orchestrate::job::{Job, JobDefaults, JobOutcome};
+use crosswatch_orchestrate::recordings::{
+    RecordingsSummary, StartTimes, ingest_recordings, plan_recordings,
+};
 use crosswatch_orchestrate::site_ingest::{SiteIngestSummary, ingest_site};
+use crosswatch_orchestrate::stream_ingest::{
+    DEFAULT_RUN_LENGTH_S, StreamOptions, StreamSummary, ingest_stream,
+};
+use crosswatch_schema::layout::check_name_pattern;
 
 use crate::progress::Bar;
 
@@ -19,15 +27,16 @@ const INGEST_BAR: &str = "{spinner} ingesting {msg} [{bar:25}] {pos}/{len} frame
 
 #[derive(Args, Debug)]
 pub struct IngestArgs {
-    /// The video file.
-    #[arg(required_unless_present = "site")]
-    pub video: Option<PathBuf>,
+    /// The video: one file, several files or globs (quote them: 'recordings/*.mp4') of one
+    /// camera, taken in time order; or one live stream URL (rtsp://, http(s)://, udp://).
+    #[arg(required_unless_present = "site", value_name = "VIDEO")]
+    pub inputs: Vec<String>,
     /// The camera file (TOML: id, site, frame size, fps override, calibration).
     #[arg(long, required_unless_present = "site")]
     pub camera: Option<PathBuf>,
     /// A site file listing several cameras: ingest them all in parallel and fuse them
     /// on the ground plane.
-    #[arg(long, conflicts_with_all = ["video", "camera"])]
+    #[arg(long, conflicts_with_all = ["inputs", "camera"])]
     pub site: Option<PathBuf>,
     /// The ONNX detector; without it (and with --motion-only) detection is by motion.
     #[arg(long, env = "CROSSWATCH_MODEL")]
@@ -44,9 +53,36 @@ pub struct IngestArgs {
     /// Decimate to about this many frames per second.
     #[arg(long)]
     pub fps: Option<f64>,
-    /// UTC time of the video's first frame: Unix seconds or RFC 3339.
-    #[arg(long, default_value = "0")]
+    /// UTC time of the video's first frame: Unix seconds or RFC 3339 (one file).
+    #[arg(long, default_value = "0", conflicts_with_all = ["time_from_name", "time_from_metadata", "times"])]
     pub start: String,
+    /// Each file's start time from its name, by a pattern of %Y %m %d %H %M %S %f
+    /// (UTC), found anywhere in the name: '%Y%m%d_%H%M%S'.
+    #[arg(long, value_name = "PATTERN", conflicts_with_all = ["time_from_metadata", "times"])]
+    pub time_from_name: Option<String>,
+    /// Each file's start time from its container's creation_time (MP4, MOV).
+    #[arg(long, conflicts_with = "times")]
+    pub time_from_metadata: bool,
+    /// Each file's start time from a CSV with columns file (name or path) and start (Unix
+    /// seconds or RFC 3339).
+    #[arg(long, value_name = "CSV")]
+    pub times: Option<PathBuf>,
+    /// A live stream: stop after this many runs (hours) are completed; without it, run
+    /// until stopped.
+    #[arg(long)]
+    pub runs: Option<u32>,
+    /// A live stream: rewrite this JSON health file about once a second (connected, fps in
+    /// and out, lag, last frame time, dropped frames).
+    #[arg(long, value_name = "FILE")]
+    pub health_file: Option<PathBuf>,
+    /// A live stream: longest wait to connect, and for a frame before the connection
+    /// counts as lost, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub stream_timeout_s: f64,
+    /// A live stream: the length of one run in seconds (runs are UTC hours: 3600). For
+    /// tests, which cannot wait hours.
+    #[arg(long, default_value_t = DEFAULT_RUN_LENGTH_S, hide = true)]
+    pub run_length_s: f64,
     /// Frames per committed batch (a checkpoint).
     #[arg(long, default_value_t = DEFAULT_BATCH_FRAMES)]
     pub batch_frames: usize,
@@ -86,29 +122,138 @@ fn options(args: &IngestArgs) -> Result<IngestOptions> {
         )?,
         detect_every: args.detect_every,
         fps: args.fps,
-        start_unix_s: parse_start_unix_s("--start", &args.start)?,
+        start_unix_s: match start_times(args)? {
+            StartTimes::Given(t) => t,
+            _ => 0.0, // each file's own
+        },
         batch_frames: args.batch_frames,
         max_frames: args.max_frames,
         seal_every_batches: args.seal_every_batches,
     })
 }
 
+fn start_times(args: &IngestArgs) -> Result<StartTimes> {
+    Ok(if let Some(pattern) = &args.time_from_name {
+        if let Some(problem) = check_name_pattern(pattern) {
+            bail!("--time-from-name {pattern:?}: {problem}");
+        }
+        StartTimes::FromName(pattern.clone())
+    } else if args.time_from_metadata {
+        StartTimes::FromContainer
+    } else if let Some(csv) = &args.times {
+        StartTimes::FromCsv(csv.clone())
+    } else {
+        StartTimes::Given(parse_start_unix_s("--start", &args.start)?)
+    })
+}
+
 pub fn run(config: &StoreConfig, args: &IngestArgs) -> Result<()> {
     let options = options(args)?;
-    let bar = Bar::new(INGEST_BAR);
-    match (&args.video, &args.camera, &args.site) {
-        (Some(video), Some(camera), _) => {
-            let summary = ingest_camera(config, video, camera, &options, &bar)?;
-            drop(bar);
-            print_camera(video, &summary, args.json)
-        }
-        (_, _, Some(site)) => {
-            let summary = ingest_site(config, site, &options, &bar)?;
-            drop(bar);
-            print_site(&summary, args.json)
-        }
-        _ => bail!("give a video and --camera, or --site"),
+    if let Some(site) = &args.site {
+        let bar = Bar::new(INGEST_BAR);
+        let summary = ingest_site(config, site, &options, &bar)?;
+        drop(bar);
+        return print_site(&summary, args.json);
     }
+    let Some(camera) = &args.camera else {
+        bail!("give a video and --camera, or --site");
+    };
+    if args.inputs.iter().any(|i| StreamUrl::is_url(i)) {
+        let [url] = args.inputs.as_slice() else {
+            bail!("a live stream is ingested alone: give one URL per camera (or use watch)");
+        };
+        let stream_options = StreamOptions {
+            stream: StreamParams {
+                open_timeout_s: args.stream_timeout_s,
+                read_timeout_s: args.stream_timeout_s,
+                ..StreamParams::default()
+            },
+            run_length_s: args.run_length_s,
+            runs: args.runs,
+            health_file: args.health_file.clone(),
+        };
+        let bar = Bar::spinner();
+        let summary = ingest_stream(config, url, camera, &options, &stream_options, &bar)?;
+        drop(bar);
+        return print_stream(&summary, args.json);
+    }
+    let timeline = plan_recordings(&args.inputs, &start_times(args)?)?;
+    let bar = Bar::new(INGEST_BAR);
+    if let ([one], StartTimes::Given(_)) = (timeline.recordings.as_slice(), start_times(args)?) {
+        let summary = ingest_camera(config, &one.path, camera, &options, &bar)?;
+        drop(bar);
+        return print_camera(&one.path, &summary, args.json);
+    }
+    let summary = ingest_recordings(config, &timeline, camera, &options, &bar)?;
+    drop(bar);
+    print_recordings(&summary, args.json)
+}
+
+fn print_recordings(s: &RecordingsSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    for f in &s.files {
+        print_camera(&f.path, &f.ingest, false)?;
+    }
+    for g in &s.gaps {
+        println!(
+            "gap of {:.2} s between {} and {}",
+            g.seconds,
+            g.after.display(),
+            g.before.display()
+        );
+    }
+    for o in &s.overlaps {
+        println!(
+            "overlap of {:.2} s: {} starts before {} ends",
+            -o.seconds,
+            o.before.display(),
+            o.after.display()
+        );
+    }
+    let frames: u64 = s.files.iter().map(|f| f.ingest.frames).sum();
+    println!(
+        "{} files, {frames} frames, {} gaps, {} overlaps",
+        s.files.len(),
+        s.gaps.len(),
+        s.overlaps.len()
+    );
+    Ok(())
+}
+
+fn print_stream(s: &StreamSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    for r in &s.runs {
+        println!(
+            "{}: run {} from {} {}: {} frames, {} track points, {} dropped",
+            s.url,
+            r.run_id,
+            crosswatch_schema::layout::utc_rfc3339(r.period_start_unix_s),
+            if r.completed {
+                "completed"
+            } else {
+                "incomplete (resumable)"
+            },
+            r.frames,
+            r.track_points,
+            r.frames_dropped
+        );
+    }
+    println!(
+        "{}: {} runs, {} gaps, {} frames received, {} dropped, {} reconnects",
+        s.url,
+        s.runs.len(),
+        s.gaps,
+        s.health.frames_received,
+        s.health.frames_dropped,
+        s.health.reconnects
+    );
+    Ok(())
 }
 
 fn print_camera(video: &Path, s: &IngestSummary, json: bool) -> Result<()> {

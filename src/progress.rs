@@ -39,6 +39,10 @@ impl Progress for Bar {
         self.0.inc(steps);
     }
 
+    fn reset(&self) {
+        self.0.reset();
+    }
+
     fn message(&self, message: &str) {
         self.0.set_message(message.to_owned());
     }

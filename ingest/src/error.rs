@@ -62,6 +62,11 @@ pub enum IngestError {
         got_height_px: u32,
     },
 
+    /// A live stream could not be opened, or delivered no frame (the URL is shown with any
+    /// password hidden).
+    #[error("{url}: stream: {reason}")]
+    Stream { url: String, reason: String },
+
     /// The decoding thread of a video could not be started or died.
     #[error("{path}: video: decode thread: {reason}")]
     DecodeThread { path: PathBuf, reason: String },

@@ -3,11 +3,13 @@
 //! events to `crosswatch-store`'s log API.
 
 pub mod calibrate;
+pub mod container;
 pub mod decode;
 pub mod detect;
 pub mod error;
 pub mod pipeline;
 pub mod refine;
+pub mod stream;
 pub mod track;
 pub mod trajectory_csv;
 pub mod video;

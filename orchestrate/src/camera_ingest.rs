@@ -400,6 +400,7 @@ pub fn ingest_camera(
                 options.start_unix_s,
                 &camera,
                 calibration.calibration_id,
+                "",
             );
             timing.map_s += t.elapsed().as_secs_f64();
             if batch.frames.len() >= options.batch_frames {
@@ -580,13 +581,16 @@ fn pixel_box(d: &Detection) -> PixelBox {
 /// detections, its track points and their world points (through the camera's
 /// calibration `calibration_id`). A track point whose decision point does not map to
 /// the ground (above the horizon, behind the camera) is left out, with its world
-/// point: one such box never ends a run. Returns how many were left out.
+/// point: one such box never ends a run. Returns how many were left out. Track ids are
+/// the tracker's, after `track_prefix` (a live stream's segment: a new pipeline's ids
+/// must not name an earlier segment's objects).
 pub(crate) fn add_frame(
     batch: &mut VideoBatch,
     out: &FrameOutput,
     start_unix_s: f64,
     camera: &CameraFile,
     calibration_id: i64,
+    track_prefix: &str,
 ) -> u64 {
     let mut unmappable = 0;
     let t_s = start_unix_s + out.t_s;
@@ -615,7 +619,7 @@ pub(crate) fn add_frame(
             width_px: f64::from(p.width_px),
             height_px: f64::from(p.height_px),
         };
-        let track_id = p.track_id.to_string();
+        let track_id = format!("{track_prefix}{}", p.track_id);
         let (foot_u_px, foot_v_px) = (f64::from(p.foot_u_px), f64::from(p.foot_v_px));
         let Ok([x_m, y_m]) = camera.mapper.pixel_to_ground([foot_u_px, foot_v_px]) else {
             unmappable += 1;
@@ -681,7 +685,7 @@ mod tests {
             detection_frame: false,
         };
         let mut batch = VideoBatch::default();
-        let left_out = add_frame(&mut batch, &out, 1000.0, &camera, 7);
+        let left_out = add_frame(&mut batch, &out, 1000.0, &camera, 7, "");
         assert_eq!(left_out, 1);
         let ids: Vec<&str> = batch
             .track_points

@@ -4,6 +4,8 @@
 //! - [`StoreConfig`]: where the log is and where its segments go; every job opens
 //!   the store through it (no process-wide state).
 //! - [`camera_ingest`]: one camera's video → checkpointed batches in the log.
+//! - [`recordings`]: a camera's files (a folder, a glob) in time order, each its own run.
+//! - [`stream_ingest`]: a live camera, one run per UTC hour, through losses and restarts.
 //! - [`site_ingest`]: every camera of a site in parallel, fused on the ground plane.
 //! - [`import`]: a trajectory CSV into the log.
 //! - [`reproject`]: world points again after a calibration change (no video).
@@ -23,9 +25,11 @@ pub mod export;
 pub mod import;
 pub mod job;
 pub mod progress;
+pub mod recordings;
 pub mod reproject;
 pub mod site_ingest;
 pub mod store_config;
+pub mod stream_ingest;
 
 pub use error::{Context, OrchestrateError, Result};
 pub use progress::{NoProgress, Progress};

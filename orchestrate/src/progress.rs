@@ -7,6 +7,8 @@ pub trait Progress: Sync {
     fn set_total(&self, _total: Option<u64>) {}
     /// `steps` more steps are done.
     fn advance(&self, _steps: u64) {}
+    /// A new stage of the job starts: steps done back to 0.
+    fn reset(&self) {}
     /// What the job is doing now.
     fn message(&self, _message: &str) {}
     /// The job is done with this progress (the caller may clear its display).

@@ -437,6 +437,7 @@ fn log_camera_frame(store: &mut Store, c: &mut CameraRun, out: &FrameOutput) -> 
         c.start_unix_s,
         &c.camera,
         c.calibration_id,
+        "",
     );
     if c.batch.frames.len() >= c.batch_frames {
         store.append_video_batch(c.run_id, &std::mem::take(&mut c.batch))?;

@@ -179,4 +179,18 @@ pub struct VideoBatch {
     pub detections: Vec<DetectionEvent>,
     pub track_points: Vec<TrackPointEvent>,
     pub world_points: Vec<WorldPointEvent>,
+    /// Frames of a live stream dropped since the previous batch because processing fell
+    /// behind (0 for files, which are never dropped).
+    pub frames_dropped: u64,
+    /// Gaps of a live stream that end at this batch's frames (none for files).
+    pub gaps: Vec<StreamGapEvent>,
+}
+
+/// A gap in a live camera's stream: no frame from `from_t_s` (the last frame received
+/// before it) to `to_t_s` (the first after it), Unix seconds, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamGapEvent {
+    pub from_t_s: f64,
+    pub to_t_s: f64,
+    pub reason: String,
 }

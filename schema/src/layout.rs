@@ -211,6 +211,20 @@ pub fn utc_date(t_s: f64) -> String {
     format!("{y:04}-{m:02}-{d:02}")
 }
 
+/// A Unix time as RFC 3339 UTC to the second (`2009-03-31T12:00:00Z`), the form
+/// [`parse_utc_s`] reads.
+pub fn utc_rfc3339(t_s: f64) -> String {
+    let whole = t_s.floor() as i64;
+    let (days, secs) = (whole.div_euclid(86_400), whole.rem_euclid(86_400));
+    let (y, m, d) = civil_from_days(days);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        secs / 3600,
+        secs % 3600 / 60,
+        secs % 60
+    )
+}
+
 /// Parses a UTC time: Unix seconds (`1238500800.5`) or RFC 3339 in UTC
 /// (`2009-03-31T12:00:00Z`, fractional seconds allowed). None when malformed.
 pub fn parse_utc_s(text: &str) -> Option<f64> {
@@ -247,6 +261,98 @@ pub fn parse_utc_s(text: &str) -> Option<f64> {
 }
 
 /// Howard Hinnant's civil-to-days algorithm (proleptic Gregorian, UTC).
+/// The UTC time a file name carries, by a strftime-style `pattern` matched anywhere in
+/// `name`: `%Y` (four digits), `%m`, `%d`, `%H`, `%M`, `%S` (two digits), `%f` (fraction
+/// digits after a second, 1–9), `%%`; any other character matches itself. The first
+/// position where the pattern matches a valid time wins. `None` when it matches nowhere.
+/// A pattern without `%Y`, `%m` and `%d` is refused by [`check_name_pattern`].
+pub fn parse_time_in_name(name: &str, pattern: &str) -> Option<f64> {
+    let bytes = name.as_bytes();
+    (0..bytes.len()).find_map(|start| match_time_at(&bytes[start..], pattern))
+}
+
+/// Why `pattern` cannot give a file's time (`None`: it can).
+pub fn check_name_pattern(pattern: &str) -> Option<String> {
+    let mut chars = pattern.chars();
+    let mut seen = Vec::new();
+    while let Some(c) = chars.next() {
+        if c == '%' {
+            match chars.next() {
+                Some(f @ ('Y' | 'm' | 'd' | 'H' | 'M' | 'S' | 'f' | '%')) => seen.push(f),
+                Some(f) => return Some(format!("%{f} is not one of %Y %m %d %H %M %S %f %%")),
+                None => return Some("ends with a lone %".to_string()),
+            }
+        }
+    }
+    let missing: Vec<String> = ['Y', 'm', 'd']
+        .iter()
+        .filter(|f| !seen.contains(f))
+        .map(|f| format!("%{f}"))
+        .collect();
+    (!missing.is_empty()).then(|| format!("has no {} (a date needs all three)", missing.join(", ")))
+}
+
+fn match_time_at(text: &[u8], pattern: &str) -> Option<f64> {
+    let (mut y, mut mo, mut d, mut h, mut mi, mut s, mut frac) = (None, None, None, 0, 0, 0, 0.0);
+    let mut at = 0usize;
+    let digits = |at: &mut usize, n: usize| -> Option<u32> {
+        let field = text.get(*at..*at + n)?;
+        if !field.iter().all(u8::is_ascii_digit) {
+            return None;
+        }
+        *at += n;
+        std::str::from_utf8(field).ok()?.parse().ok()
+    };
+    let mut chars = pattern.chars();
+    while let Some(c) = chars.next() {
+        if c != '%' {
+            let mut buf = [0u8; 4];
+            let lit = c.encode_utf8(&mut buf).as_bytes();
+            if text.get(at..at + lit.len())? != lit {
+                return None;
+            }
+            at += lit.len();
+            continue;
+        }
+        match chars.next()? {
+            'Y' => y = Some(digits(&mut at, 4)?),
+            'm' => mo = Some(digits(&mut at, 2)?),
+            'd' => d = Some(digits(&mut at, 2)?),
+            'H' => h = digits(&mut at, 2)?,
+            'M' => mi = digits(&mut at, 2)?,
+            'S' => s = digits(&mut at, 2)?,
+            'f' => {
+                let n = text[at..]
+                    .iter()
+                    .take(9)
+                    .take_while(|b| b.is_ascii_digit())
+                    .count();
+                if n == 0 {
+                    return None;
+                }
+                let v = digits(&mut at, n)?;
+                frac = f64::from(v) / 10f64.powi(n as i32);
+            }
+            '%' => {
+                if text.get(at) != Some(&b'%') {
+                    return None;
+                }
+                at += 1;
+            }
+            _ => return None,
+        }
+    }
+    let (y, mo, d) = (y?, mo?, d?);
+    if !((1..=12).contains(&mo) && (1..=31).contains(&d) && h < 24 && mi < 60 && s < 60) {
+        return None;
+    }
+    let days = days_from_civil(i64::from(y), mo, d);
+    if civil_from_days(days) != (i64::from(y), mo, d) {
+        return None;
+    }
+    Some(days as f64 * 86_400.0 + f64::from(h * 3600 + mi * 60 + s) + frac)
+}
+
 fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
     let y = if m <= 2 { y - 1 } else { y };
     let era = y.div_euclid(400);
@@ -325,6 +431,31 @@ pub fn sealed_schema(table: &str) -> Option<SchemaRef> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_time_is_found_anywhere_in_a_file_name() {
+        let t = |name, pattern| parse_time_in_name(name, pattern);
+        assert_eq!(
+            t("cam1_20090331_120000.mp4", "%Y%m%d_%H%M%S"),
+            Some(1_238_500_800.0)
+        );
+        assert_eq!(
+            t("north-2009-03-31T12-00-07.250.avi", "%Y-%m-%dT%H-%M-%S.%f"),
+            Some(1_238_500_807.25)
+        );
+        assert_eq!(
+            t("cam1_20090231_120000.mp4", "%Y%m%d_%H%M%S"),
+            None,
+            "31 February"
+        );
+        assert_eq!(t("cam1.mp4", "%Y%m%d_%H%M%S"), None);
+        // The first valid position wins: "2" + "0090331…" is no date, "20090331…" is.
+        assert_eq!(t("v2_20090331.avi", "%Y%m%d"), Some(1_238_457_600.0));
+        assert_eq!(utc_rfc3339(1_238_500_807.25), "2009-03-31T12:00:07Z");
+        assert!(check_name_pattern("%Y%m%d_%H%M%S").is_none());
+        assert!(check_name_pattern("%H%M%S").unwrap().contains("%Y, %m, %d"));
+        assert!(check_name_pattern("%Y%m%d%q").unwrap().contains("%q"));
+    }
 
     #[test]
     fn the_accepted_time_range() {

@@ -15,7 +15,7 @@ pub use class::RoadUserClass;
 pub use error::{Result, SchemaError};
 pub use events::{
     DetectionEvent, DetectionStage, FrameEvent, GroundSample, ImportedTrack, NewRun, PixelBox,
-    PointSource, RunKind, TrackPointEvent, VideoBatch, WorldPointEvent,
+    PointSource, RunKind, StreamGapEvent, TrackPointEvent, VideoBatch, WorldPointEvent,
 };
 pub use formula::FormulaParams;
 pub use object::ObjectKey;

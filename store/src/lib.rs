@@ -44,7 +44,8 @@ pub use parquet_file::{
 };
 pub use seal::SegmentRecord;
 pub use video_run::{
-    BatchCounts, DecodeHealthRecord, LoggedTrackPoint, RunDigest, RunOutcome, RunState,
+    BatchCounts, DecodeHealthRecord, FrameSpan, LoggedTrackPoint, RunDigest, RunOutcome, RunState,
+    StreamGap,
 };
 
 /// How long a write waits, by default, for another process's write transaction (a

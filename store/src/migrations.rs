@@ -36,6 +36,11 @@ pub const MIGRATIONS: &[(u32, &str, &str)] = &[
         "0006_reprojections.sql",
         include_str!("../../migrations/0006_reprojections.sql"),
     ),
+    (
+        7,
+        "0007_live_streams.sql",
+        include_str!("../../migrations/0007_live_streams.sql"),
+    ),
 ];
 
 /// The schema version a store has after all migrations.

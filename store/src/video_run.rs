@@ -263,11 +263,21 @@ impl Store {
                 counts.world_points += 1;
             }
         }
+        for gap in &batch.gaps {
+            tx.execute(
+                &format!(
+                    "INSERT INTO stream_gaps (site, camera, from_t_s, to_t_s, reason, run_id, created_at) \
+                     SELECT site, camera, ?2, ?3, ?4, run_id, {NOW} FROM runs WHERE run_id = ?1 AND camera IS NOT NULL"
+                ),
+                params![run_id, gap.from_t_s, gap.to_t_s, gap.reason],
+            )
+            .map_err(&sql)?;
+        }
         tx.execute(
             &format!(
                 "INSERT INTO run_checkpoints (run_id, batch_index, first_frame_index, last_frame_index, \
-                 frames, detections, track_points, world_points, created_at) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW})"
+                 frames, detections, track_points, world_points, frames_dropped, created_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, {NOW})"
             ),
             params![
                 run_id,
@@ -277,7 +287,8 @@ impl Store {
                 counts.frames as i64,
                 counts.detections as i64,
                 counts.track_points as i64,
-                counts.world_points as i64
+                counts.world_points as i64,
+                i64::try_from(batch.frames_dropped).unwrap_or(i64::MAX)
             ],
         )
         .map_err(&sql)?;
@@ -338,6 +349,31 @@ pub struct DecodeHealthRecord {
     pub verdict: &'static str,
 }
 
+/// A run's logged frames ([`Store::frame_span`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameSpan {
+    pub frames: u64,
+    pub first_index: u64,
+    pub first_t_s: f64,
+    pub last_index: u64,
+    pub last_t_s: f64,
+    /// Frames of a live stream dropped over the run (checkpoints' `frames_dropped`).
+    pub frames_dropped: u64,
+}
+
+/// A gap in a camera's live stream (migration 0007): no frame from `from_t_s` (the last
+/// frame before it) to `to_t_s` (the first after it), Unix seconds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamGap {
+    pub site: String,
+    pub camera: String,
+    pub from_t_s: f64,
+    pub to_t_s: f64,
+    pub reason: String,
+    /// The run the gap ends in.
+    pub run_id: i64,
+}
+
 /// One logged track point, for export (MOTChallenge) and re-projection.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedTrackPoint {
@@ -380,6 +416,61 @@ impl Store {
     ) -> Result<Vec<LoggedTrackPoint>> {
         let frame = i64::try_from(frame_index).unwrap_or(i64::MAX);
         self.track_points_where(run_id, frame, frame)
+    }
+
+    /// A run's logged frames: the first and last (index, time) and how many, None for a
+    /// run without frames.
+    pub fn frame_span(&self, run_id: i64) -> Result<Option<FrameSpan>> {
+        self.conn_ref()
+            .query_row(
+                "SELECT count(*), \
+                 (SELECT frame_index FROM frames WHERE run_id = ?1 ORDER BY frame_index LIMIT 1), \
+                 (SELECT t_s FROM frames WHERE run_id = ?1 ORDER BY frame_index LIMIT 1), \
+                 (SELECT frame_index FROM frames WHERE run_id = ?1 ORDER BY frame_index DESC LIMIT 1), \
+                 (SELECT t_s FROM frames WHERE run_id = ?1 ORDER BY frame_index DESC LIMIT 1), \
+                 (SELECT coalesce(sum(frames_dropped), 0) FROM run_checkpoints WHERE run_id = ?1) \
+                 FROM frames WHERE run_id = ?1",
+                [run_id],
+                |r| {
+                    let frames: i64 = r.get(0)?;
+                    Ok((frames > 0).then(|| -> rusqlite::Result<FrameSpan> {
+                        Ok(FrameSpan {
+                            frames: frames as u64,
+                            first_index: r.get::<_, i64>(1)? as u64,
+                            first_t_s: r.get(2)?,
+                            last_index: r.get::<_, i64>(3)? as u64,
+                            last_t_s: r.get(4)?,
+                            frames_dropped: r.get::<_, i64>(5)? as u64,
+                        })
+                    }))
+                },
+            )
+            .map_err(|e| self.sql_err(e))?
+            .transpose()
+            .map_err(|e| self.sql_err(e))
+    }
+
+    /// The gaps of a camera's stream, in time order.
+    pub fn stream_gaps(&self, site: &str, camera: &str) -> Result<Vec<StreamGap>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare(
+                "SELECT site, camera, from_t_s, to_t_s, reason, run_id FROM stream_gaps \
+                 WHERE site = ?1 AND camera = ?2 ORDER BY from_t_s",
+            )
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map(params![site, camera], |r| {
+            Ok(StreamGap {
+                site: r.get(0)?,
+                camera: r.get(1)?,
+                from_t_s: r.get(2)?,
+                to_t_s: r.get(3)?,
+                reason: r.get(4)?,
+                run_id: r.get(5)?,
+            })
+        })
+        .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| self.sql_err(e))
     }
 
     /// The logged frame of a run nearest to `t_s` (frame index, its time), None for a
