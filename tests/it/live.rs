@@ -276,7 +276,7 @@ fn rtsp_periods_with_a_server_restart() {
         1,
         Duration::from_secs(60),
     );
-    let period = sleep_into_period(length, 8.0);
+    let period = sleep_into_period(length, 5.0);
     let killed_at = now_s();
     drop(server);
     std::thread::sleep(Duration::from_secs(2));
