@@ -360,13 +360,22 @@ fn a_killed_live_ingest_resumes_its_period() {
     );
     let period = sleep_into_period(length, 10.0);
     let committed_before: i64 = log(&store)
-        .query_row("SELECT count(*) FROM frames", [], |r| r.get(0))
+        .query_row(
+            "SELECT count(*) FROM frames WHERE t_s >= ?1",
+            [period],
+            |r| r.get(0),
+        )
         .unwrap();
     first.0.kill().unwrap();
     first.0.wait().unwrap();
     let killed_at = now_s();
+    // The killed period's frames, committed before the kill.
     let frames_at_kill: i64 = log(&store)
-        .query_row("SELECT count(*) FROM frames", [], |r| r.get(0))
+        .query_row(
+            "SELECT count(*) FROM frames WHERE t_s >= ?1",
+            [period],
+            |r| r.get(0),
+        )
         .unwrap();
     assert!(frames_at_kill >= committed_before);
     std::thread::sleep(Duration::from_secs(2));
@@ -399,8 +408,8 @@ fn a_killed_live_ingest_resumes_its_period() {
         )
         .unwrap();
     assert!(
-        frames > frames_at_kill,
-        "the resumed run has the frames before the kill and after the restart"
+        frames_at_kill > 20 && frames > frames_at_kill + 20,
+        "the resumed run has the frames before the kill ({frames_at_kill}) and after the restart ({frames} in all)"
     );
 }
 
