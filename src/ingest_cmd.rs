@@ -113,7 +113,9 @@ pub enum JobCommand {
     },
 }
 
-fn options(args: &IngestArgs) -> Result<IngestOptions> {
+/// The library's options; `start_times` from [`start_times`] (each file's own start
+/// unless `--start` gave one).
+fn options(args: &IngestArgs, start_times: &StartTimes) -> Result<IngestOptions> {
     Ok(IngestOptions {
         detector: DetectorChoice::from_flags(
             args.model.as_deref(),
@@ -122,8 +124,8 @@ fn options(args: &IngestArgs) -> Result<IngestOptions> {
         )?,
         detect_every: args.detect_every,
         fps: args.fps,
-        start_unix_s: match start_times(args)? {
-            StartTimes::Given(t) => t,
+        start_unix_s: match start_times {
+            StartTimes::Given(t) => *t,
             _ => 0.0, // each file's own
         },
         batch_frames: args.batch_frames,
@@ -148,8 +150,14 @@ fn start_times(args: &IngestArgs) -> Result<StartTimes> {
 }
 
 pub fn run(config: &StoreConfig, args: &IngestArgs) -> Result<()> {
-    let options = options(args)?;
+    let start_times = start_times(args)?;
+    let options = options(args, &start_times)?;
     if let Some(site) = &args.site {
+        if !matches!(start_times, StartTimes::Given(_)) {
+            bail!(
+                "--time-from-name, --time-from-metadata and --times time a camera's files; with --site, give --start"
+            );
+        }
         let bar = Bar::new(INGEST_BAR);
         let summary = ingest_site(config, site, &options, &bar)?;
         drop(bar);
@@ -160,7 +168,7 @@ pub fn run(config: &StoreConfig, args: &IngestArgs) -> Result<()> {
     };
     if args.inputs.iter().any(|i| StreamUrl::is_url(i)) {
         let [url] = args.inputs.as_slice() else {
-            bail!("a live stream is ingested alone: give one URL per camera (or use watch)");
+            bail!("a live stream is ingested alone: give one URL, one ingest per camera");
         };
         let stream_options = StreamOptions {
             stream: StreamParams {
@@ -177,9 +185,9 @@ pub fn run(config: &StoreConfig, args: &IngestArgs) -> Result<()> {
         drop(bar);
         return print_stream(&summary, args.json);
     }
-    let timeline = plan_recordings(&args.inputs, &start_times(args)?)?;
+    let timeline = plan_recordings(&args.inputs, &start_times)?;
     let bar = Bar::new(INGEST_BAR);
-    if let ([one], StartTimes::Given(_)) = (timeline.recordings.as_slice(), start_times(args)?) {
+    if let ([one], StartTimes::Given(_)) = (timeline.recordings.as_slice(), &start_times) {
         let summary = ingest_camera(config, &one.path, camera, &options, &bar)?;
         drop(bar);
         return print_camera(&one.path, &summary, args.json);

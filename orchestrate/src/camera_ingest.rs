@@ -324,7 +324,11 @@ pub fn ingest_camera(
     // Open the video before anything is logged: an unreadable file (empty, not a
     // video) leaves no run behind.
     let mut stream = DecodedStream::spawn(video, &params.decode)?;
-    check_frame_size(&stream, video, &camera)?;
+    check_frame_size(
+        video.display(),
+        (stream.width_px(), stream.height_px()),
+        &camera,
+    )?;
     let mut store = config.open()?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
     let run_params = |calibration_id| VideoRunParams {
@@ -536,18 +540,18 @@ pub(crate) fn check_names(camera: &CameraFile) -> Result<()> {
     Ok(())
 }
 
-/// Refuses a video whose frames are not the size its camera file was calibrated for.
+/// Refuses a video (a file or a stream, `source`) whose frames are `size_px` (width,
+/// height) when its camera file was calibrated for another size.
 pub(crate) fn check_frame_size(
-    stream: &DecodedStream,
-    video: &Path,
+    source: impl std::fmt::Display,
+    size_px: (u32, u32),
     camera: &CameraFile,
 ) -> Result<()> {
-    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
+    if size_px != (camera.width_px, camera.height_px) {
         return invalid(format!(
-            "{}: frames are {}×{} px but {} says {}×{}",
-            video.display(),
-            stream.width_px(),
-            stream.height_px(),
+            "{source}: frames are {}×{} px but {} says {}×{}",
+            size_px.0,
+            size_px.1,
             camera.path.display(),
             camera.width_px,
             camera.height_px

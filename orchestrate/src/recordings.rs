@@ -231,7 +231,9 @@ pub fn ingest_recordings(
     progress: &dyn Progress,
 ) -> Result<RecordingsSummary> {
     let plan = &timeline.recordings;
+    let store = config.open()?;
     let mut files: Vec<RecordingSummary> = Vec::with_capacity(plan.len());
+    let mut spans = Vec::with_capacity(plan.len());
     for (i, recording) in plan.iter().enumerate() {
         progress.reset();
         let progress = &FileProgress {
@@ -251,7 +253,8 @@ pub fn ingest_recordings(
             progress,
         )
         .with_context(|| format!("{}", recording.path.display()))?;
-        let span = config.open()?.frame_span(ingest.run_id)?;
+        let span = store.frame_span(ingest.run_id)?;
+        spans.push(span);
         files.push(RecordingSummary {
             path: recording.path.clone(),
             start_unix_s: recording.start_unix_s,
@@ -259,11 +262,10 @@ pub fn ingest_recordings(
             ingest,
         });
     }
-    let store = config.open()?;
     let resolution_s = timeline.resolution_s;
     let (mut gaps, mut overlaps) = (Vec::new(), Vec::new());
-    for pair in files.windows(2) {
-        let Some(span) = store.frame_span(pair[0].ingest.run_id)? else {
+    for (pair, span) in files.windows(2).zip(&spans) {
+        let Some(span) = span else {
             continue;
         };
         let period_s = if span.frames > 1 {

@@ -147,7 +147,11 @@ pub fn ingest_site(
         let params = options.pipeline_params(cam.camera.fps_override)?;
         let stream = DecodedStream::spawn(&cam.video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
-        check_frame_size(&stream, &cam.video, &cam.camera)?;
+        check_frame_size(
+            cam.video.display(),
+            (stream.width_px(), stream.height_px()),
+            &cam.camera,
+        )?;
         streams.push((stream, params));
     }
     let first_fps = streams[0].0.source_fps();

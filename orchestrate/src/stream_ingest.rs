@@ -39,7 +39,7 @@ use crosswatch_store::{RunOutcome, RunState, Store};
 use serde::Serialize;
 
 use crate::camera_ingest::{
-    IngestOptions, add_frame, build_json, check_names, params_json,
+    IngestOptions, add_frame, build_json, check_frame_size, check_names, params_json,
     run_begun_under_an_earlier_calibration,
 };
 use crate::error::{OrchestrateError, Result, invalid};
@@ -142,9 +142,10 @@ struct OpenRun {
     next_index: u64,
     /// Receive time of its newest logged frame.
     last_frame_unix_s: Option<f64>,
-    /// The pipeline of the current segment and its track-id prefix; `None` between
-    /// segments (after a loss).
-    segment: Option<(Pipeline, String)>,
+    /// The pipeline of the current segment; `None` between segments (after a loss).
+    segment: Option<Pipeline>,
+    /// The current segment's track-id prefix (its first frame index and a dot).
+    track_prefix: String,
     batch: VideoBatch,
     frames: u64,
     track_points: u64,
@@ -188,16 +189,7 @@ pub fn ingest_stream(
 
     // Connect before anything is logged.
     let stream = LiveStream::connect(&url, &stream_params, &camera.id)?;
-    if (stream.width_px(), stream.height_px()) != (camera.width_px, camera.height_px) {
-        return invalid(format!(
-            "{url}: frames are {}×{} px but {} says {}×{}",
-            stream.width_px(),
-            stream.height_px(),
-            camera.path.display(),
-            camera.width_px,
-            camera.height_px
-        ));
-    }
+    check_frame_size(&url, (stream.width_px(), stream.height_px()), &camera)?;
     let mut store = config.open()?;
     let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
     let mut live = Live {
@@ -425,6 +417,7 @@ impl Live<'_> {
             next_index,
             last_frame_unix_s: last,
             segment: None,
+            track_prefix: String::new(),
             batch: VideoBatch::default(),
             frames: 0,
             track_points: 0,
@@ -443,13 +436,14 @@ impl Live<'_> {
         if run.segment.is_none() {
             let detector = self.options.detector.build(self.params)?;
             let pipeline = Pipeline::new(detector, self.params.clone())?;
-            run.segment = Some((pipeline, format!("{}.", run.next_index)));
+            run.segment = Some(pipeline);
+            run.track_prefix = format!("{}.", run.next_index);
         }
         let index = run.next_index;
         run.next_index += 1;
         run.last_frame_unix_s = Some(frame.received_unix_s);
         self.processed += 1;
-        let (pipeline, _) = run.segment.as_mut().expect("made above");
+        let pipeline = run.segment.as_mut().expect("made above");
         let outputs = pipeline.push(Frame {
             index,
             t_s: frame.received_unix_s - run.period_start_unix_s,
@@ -467,11 +461,6 @@ impl Live<'_> {
         stream: &LiveStream,
         flush: bool,
     ) -> Result<()> {
-        let prefix = run
-            .segment
-            .as_ref()
-            .map(|(_, p)| p.clone())
-            .unwrap_or_default();
         for out in outputs {
             add_frame(
                 &mut run.batch,
@@ -479,7 +468,7 @@ impl Live<'_> {
                 run.period_start_unix_s,
                 self.camera,
                 self.calibration_id,
-                &prefix,
+                &run.track_prefix,
             );
         }
         if run.batch.frames.len() >= self.options.batch_frames
@@ -504,7 +493,7 @@ impl Live<'_> {
         run: &mut OpenRun,
         stream: &LiveStream,
     ) -> Result<()> {
-        if let Some((pipeline, _)) = run.segment.as_mut() {
+        if let Some(pipeline) = run.segment.as_mut() {
             let outputs = pipeline.finish()?;
             self.take(store, run, outputs, stream, true)?;
         }
