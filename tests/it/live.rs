@@ -277,9 +277,11 @@ fn rtsp_periods_with_a_server_restart() {
         Duration::from_secs(60),
     );
     let period = sleep_into_period(length, 5.0);
-    let killed_at = now_s();
     drop(server);
     std::thread::sleep(Duration::from_secs(2));
+    // The old server is dead from here to the new one's start: the gap holds this instant
+    // (frames the ingest still had buffered may be received after the kill).
+    let down_at = now_s();
     let _server = rtsp_server(&video, port);
     let stdout = wait_ok(ingest, Duration::from_secs(150));
     let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
@@ -305,7 +307,7 @@ fn rtsp_periods_with_a_server_restart() {
     let gaps = check_live_store(&store);
     let restart: Vec<_> = gaps
         .iter()
-        .filter(|(from, to, _, _)| *from <= killed_at && *to >= killed_at + 2.0)
+        .filter(|(from, to, _, _)| *from < down_at && *to > down_at)
         .collect();
     assert_eq!(restart.len(), 1, "the restart is one gap: {gaps:?}");
     let (from, to, _, run_id) = restart[0];
