@@ -19,6 +19,7 @@ use crosswatch_orchestrate::site_ingest::{SiteIngestSummary, ingest_site};
 use crosswatch_orchestrate::stream_ingest::{
     DEFAULT_RUN_LENGTH_S, StreamOptions, StreamSummary, ingest_stream,
 };
+use crosswatch_orchestrate::watch::{WatchOptions, watch_site};
 use crosswatch_schema::layout::check_name_pattern;
 
 use crate::progress::Bar;
@@ -96,6 +97,99 @@ pub struct IngestArgs {
     /// Print a JSON summary at the end.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct WatchArgs {
+    /// The site file; every camera has a `stream` URL (rtsp://, http(s)://, udp://).
+    pub site: PathBuf,
+    /// The ONNX detector; without it (and with --motion-only) detection is by motion.
+    #[arg(long, env = "CROSSWATCH_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Detect by background subtraction only, even when a model is configured.
+    #[arg(long)]
+    pub motion_only: bool,
+    /// ONNX Runtime's shared library (libonnxruntime.so).
+    #[arg(long, env = "CROSSWATCH_ORT_LIB")]
+    pub ort_lib: Option<PathBuf>,
+    /// Detect every k frames, KLT tracking in between.
+    #[arg(long, default_value_t = DEFAULT_DETECT_EVERY)]
+    pub detect_every: u32,
+    /// Keep about this many frames per second of each stream.
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Stop after every camera completed this many runs (hours); without it, run until
+    /// stopped.
+    #[arg(long)]
+    pub runs: Option<u32>,
+    /// A folder for one JSON health file per camera (`<camera>.json`), rewritten about
+    /// once a second.
+    #[arg(long, value_name = "DIR")]
+    pub health_dir: Option<PathBuf>,
+    /// Longest wait to connect, and for a frame before a connection counts as lost,
+    /// seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub stream_timeout_s: f64,
+    /// The length of one run in seconds (runs are UTC hours: 3600). For tests.
+    #[arg(long, default_value_t = DEFAULT_RUN_LENGTH_S, hide = true)]
+    pub run_length_s: f64,
+    /// Frames per committed batch (a checkpoint).
+    #[arg(long, default_value_t = DEFAULT_BATCH_FRAMES)]
+    pub batch_frames: usize,
+    /// Print a JSON summary at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `crosswatch watch SITE.toml`.
+pub fn watch(config: &StoreConfig, args: &WatchArgs) -> Result<()> {
+    let options = IngestOptions {
+        detector: DetectorChoice::from_flags(
+            args.model.as_deref(),
+            args.ort_lib.as_deref(),
+            args.motion_only,
+        )?,
+        detect_every: args.detect_every,
+        fps: args.fps,
+        start_unix_s: 0.0,
+        batch_frames: args.batch_frames,
+        max_frames: None,
+        seal_every_batches: 0,
+    };
+    let watch = WatchOptions {
+        stream: StreamParams {
+            open_timeout_s: args.stream_timeout_s,
+            read_timeout_s: args.stream_timeout_s,
+            ..StreamParams::default()
+        },
+        run_length_s: args.run_length_s,
+        runs: args.runs,
+        health_dir: args.health_dir.clone(),
+    };
+    let bar = Bar::spinner();
+    let summary = watch_site(config, &args.site, &options, &watch, &bar)?;
+    drop(bar);
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
+    for camera in &summary.cameras {
+        print_stream(camera, false)?;
+    }
+    for f in &summary.fused {
+        println!(
+            "{}: fused run {} from {} ({}): cameras {}, {} world points, {} merged, {} dropped",
+            summary.site,
+            f.fused_run_id,
+            crosswatch_schema::layout::utc_rfc3339(f.period_start_unix_s),
+            if f.added { "added" } else { "already logged" },
+            f.cameras.join(", "),
+            f.fused_world_points,
+            f.merged_tracks,
+            f.dropped_tracks
+        );
+    }
+    Ok(())
 }
 
 #[derive(Subcommand, Debug)]

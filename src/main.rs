@@ -77,6 +77,9 @@ enum Command {
     /// Ingest one camera's video: detect, refine, track, map to the ground, log; or, with
     /// --site, every camera of a site in parallel, fused on the ground plane.
     Ingest(ingest_cmd::IngestArgs),
+    /// Watch every live camera of a site (each camera a `stream` URL): one run per camera
+    /// and UTC hour, and a fused run per hour, until stopped.
+    Watch(ingest_cmd::WatchArgs),
     /// Render a synthetic multi-camera scene with ground truth (videos, camera and
     /// site files, MOTChallenge and world ground truth).
     Synth(synth_cmd::SynthArgs),
@@ -300,6 +303,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Ingest(args) => ingest_cmd::run(&config, &args),
+        Command::Watch(args) => ingest_cmd::watch(&config, &args),
         Command::Calibrate(cmd) => calibrate_cmd::run(&config, &cmd),
         Command::Report(cmd) => report_cmd::run(&config, &cmd),
         Command::Render(args) => report_cmd::render(&config, &args),

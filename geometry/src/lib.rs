@@ -42,7 +42,7 @@ pub use opencv_xml::{
     read_opencv_intrinsics,
 };
 pub use site::{CountLine, SiteGeometry, Zone, ZoneKind};
-pub use site_cameras::{SiteCamera, SiteCameras};
+pub use site_cameras::{CameraSource, SiteCamera, SiteCameras};
 pub use tsai::{TsaiModel, TsaiParametersMm};
 pub use two_view::{
     epipolar_line, essential_matrix, fundamental_matrix, point_line_distance_px, relative_pose,

@@ -8,6 +8,7 @@
 //! [[cameras]]
 //! id = "south"                   # unique; equals the `id` of its calibration file
 //! video = "south.avi"            # relative paths: against the site file's folder
+//! # stream = "rtsp://10.0.0.5/s1" # instead of `video`: the live camera (`crosswatch watch`)
 //! calibration = "cameras/south.toml"   # a camera file with a full model ([pinhole] or tsai)
 //! time_offset_s = 0.0            # site time of the video's t = 0 (optional, default 0)
 //!
@@ -16,8 +17,8 @@
 //! ```
 //!
 //! Validation (errors name the site file and the camera): at least one camera; non-empty,
-//! unique ids; a reference camera that is listed; a finite time offset; a video file that
-//! exists; a calibration file that exists, loads, has the same id and site, and is a full
+//! unique ids; a reference camera that is listed; a finite time offset; exactly one of a
+//! video file that exists and a stream URL; a calibration file that exists, loads, has the same id and site, and is a full
 //! camera model (fusion triangulates and needs projection, not only a homography).
 
 use std::path::{Path, PathBuf};
@@ -48,18 +49,36 @@ struct SiteSpec {
 #[serde(deny_unknown_fields)]
 struct CameraSpec {
     id: String,
-    video: PathBuf,
+    video: Option<PathBuf>,
+    stream: Option<String>,
     calibration: PathBuf,
     #[serde(default)]
     time_offset_s: f64,
+}
+
+/// Where a site camera's frames come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CameraSource {
+    /// A recorded video, resolved against the site file's folder.
+    Video(PathBuf),
+    /// A live stream's URL, as written (checked when it is opened).
+    Stream(String),
+}
+
+impl std::fmt::Display for CameraSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CameraSource::Video(path) => write!(f, "video {}", path.display()),
+            CameraSource::Stream(url) => write!(f, "stream {url}"),
+        }
+    }
 }
 
 /// One camera of a site.
 #[derive(Debug, Clone)]
 pub struct SiteCamera {
     pub id: String,
-    /// The video, resolved against the site file's folder.
-    pub video: PathBuf,
+    pub source: CameraSource,
     /// The loaded calibration file.
     pub camera: CameraFile,
     /// Its full camera model (the calibration's `[pinhole]`, or its Tsai camera).
@@ -95,7 +114,7 @@ impl SiteCameras {
             .map_err(|e| bad(format!("invalid site file: {}", e.to_string().trim_end())))?;
         if spec.cameras.is_empty() {
             return Err(bad(
-                "lists no cameras (`[[cameras]]` with id, video, calibration)".into(),
+                "lists no cameras (`[[cameras]]` with id, video or stream, calibration)".into(),
             ));
         }
         let base = path.parent().unwrap_or_else(|| Path::new(""));
@@ -114,10 +133,27 @@ impl SiteCameras {
                     c.time_offset_s
                 )));
             }
-            let video = base.join(&c.video);
-            if !video.is_file() {
-                return Err(cam(format!("video {} does not exist", video.display())));
-            }
+            let source = match (c.video, c.stream) {
+                (Some(video), None) => {
+                    let video = base.join(video);
+                    if !video.is_file() {
+                        return Err(cam(format!("video {} does not exist", video.display())));
+                    }
+                    CameraSource::Video(video)
+                }
+                (None, Some(url)) if !url.trim().is_empty() => CameraSource::Stream(url),
+                (None, Some(_)) => return Err(cam("`stream` is empty".into())),
+                (Some(_), Some(_)) => {
+                    return Err(cam(
+                        "gives both `video` and `stream`; a camera has one source".into(),
+                    ));
+                }
+                (None, None) => {
+                    return Err(cam(
+                        "has no source: give `video` (a file) or `stream` (a live URL)".into(),
+                    ));
+                }
+            };
             let calibration = base.join(&c.calibration);
             if !calibration.is_file() {
                 return Err(cam(format!(
@@ -151,7 +187,7 @@ impl SiteCameras {
             };
             cameras.push(SiteCamera {
                 id: c.id,
-                video,
+                source,
                 camera,
                 model,
                 time_offset_s: c.time_offset_s,

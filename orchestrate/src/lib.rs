@@ -7,6 +7,7 @@
 //! - [`recordings`]: a camera's files (a folder, a glob) in time order, each its own run.
 //! - [`stream_ingest`]: a live camera, one run per UTC hour, through losses and restarts.
 //! - [`site_ingest`]: every camera of a site in parallel, fused on the ground plane.
+//! - [`watch`]: every live camera of a site, with a fused run per period (from the log).
 //! - [`import`]: a trajectory CSV into the log.
 //! - [`reproject`]: world points again after a calibration change (no video).
 //! - [`derive`]: re-projection, then every derived view of a formula set.
@@ -30,6 +31,7 @@ pub mod reproject;
 pub mod site_ingest;
 pub mod store_config;
 pub mod stream_ingest;
+pub mod watch;
 
 pub use error::{Context, OrchestrateError, Result};
 pub use progress::{NoProgress, Progress};

@@ -24,14 +24,14 @@
 //!   single-view points.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, sync_channel};
 
 use crosswatch_fusion::{
     FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker, Observation,
     TrackerParams, drop_unsupported_tracks, fuse_frame, merge_duplicate_tracks,
 };
-use crosswatch_geometry::{CameraFile, LoggedCalibration, SiteCameras};
+use crosswatch_geometry::{CameraFile, CameraSource, LoggedCalibration, SiteCameras};
 use crosswatch_ingest::decode::DecodedStream;
 use crosswatch_ingest::pipeline::{FrameOutput, Pipeline};
 use crosswatch_schema::{
@@ -139,16 +139,29 @@ pub fn ingest_site(
         return invalid("--batch-frames must be at least 1");
     }
     let model_sha256 = options.detector.model_sha256()?;
+    let videos = site
+        .cameras
+        .iter()
+        .map(|cam| match &cam.source {
+            CameraSource::Video(path) => Ok(path.clone()),
+            CameraSource::Stream(_) => invalid(format!(
+                "{}: camera {:?} is a live stream; `crosswatch watch {}` ingests live cameras",
+                site_path.display(),
+                cam.id,
+                site_path.display()
+            )),
+        })
+        .collect::<Result<Vec<PathBuf>>>()?;
 
     // Open every video before anything is logged, and check sizes and frame rates.
     let mut streams = Vec::new();
-    for cam in &site.cameras {
+    for (cam, video) in site.cameras.iter().zip(&videos) {
         check_names(&cam.camera)?;
         let params = options.pipeline_params(cam.camera.fps_override)?;
-        let stream = DecodedStream::spawn(&cam.video, &params.decode)
+        let stream = DecodedStream::spawn(video, &params.decode)
             .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?;
         check_frame_size(
-            cam.video.display(),
+            video.display(),
             (stream.width_px(), stream.height_px()),
             &cam.camera,
         )?;
@@ -163,9 +176,9 @@ pub fn ingest_site(
                      give --fps R to decimate every camera to about R fps and align by timestamp",
                     site_path.display(),
                     site.cameras[0].id,
-                    site.cameras[0].video.display(),
+                    videos[0].display(),
                     site.cameras[i].id,
-                    site.cameras[i].video.display(),
+                    videos[i].display(),
                     s.source_fps()
                 ));
             }
@@ -183,7 +196,7 @@ pub fn ingest_site(
             .sum::<u64>(),
     ));
     progress.message(&format!("{} cameras", site.cameras.len()));
-    for (cam, (stream, params)) in site.cameras.iter().zip(streams) {
+    for ((cam, video), (stream, params)) in site.cameras.iter().zip(&videos).zip(streams) {
         let calibration_json = LoggedCalibration::from_camera_file(&cam.camera)?.to_json();
         let (calibration, _) = store.append_calibration(&site.site, &cam.id, &calibration_json)?;
         let cam_start_unix_s = options.start_unix_s + cam.time_offset_s;
@@ -194,7 +207,7 @@ pub fn ingest_site(
             start_unix_s: cam_start_unix_s,
             max_frames: options.max_frames,
         };
-        let run = run_params(calibration.calibration_id).run(&site.site, &cam.id, &cam.video)?;
+        let run = run_params(calibration.calibration_id).run(&site.site, &cam.id, video)?;
         // As for one camera: after a calibration change, the run begun under the earlier
         // calibration continues instead of logging its frames again.
         let run = run_begun_under_an_earlier_calibration(
@@ -218,7 +231,7 @@ pub fn ingest_site(
         let detector = options.detector.build(&params)?;
         let (sender, receiver) = sync_channel::<Result<CameraFrame>>(4);
         let max_frames = options.max_frames;
-        let video = cam.video.clone();
+        let video = video.clone();
         let mut stream = stream;
         let thread = std::thread::Builder::new()
             .name(format!("camera:{}", cam.id))
@@ -391,27 +404,95 @@ pub fn ingest_site(
     }
     // The log is written after the last frame: every point can use later measurements.
     tracker.smooth(&mut fused);
+    let inputs: Vec<FusedInputRun<'_>> = cameras
+        .iter()
+        .map(|c| FusedInputRun {
+            camera: &c.id,
+            run_id: c.run_id,
+            time_offset_s: c.time_offset_s,
+        })
+        .collect();
+    let fused_run = log_fused_run(
+        &mut store,
+        &FusedRunSource {
+            site: &site.site,
+            source_path: &site_path.display().to_string(),
+            inputs: &inputs,
+            reference: site.reference,
+            cameras: &fusion_cameras,
+            fusion: &fusion_params,
+            tracker: &tracker_params,
+            start_unix_s: options.start_unix_s,
+        },
+        fused,
+        |_, track| track.to_string(),
+    )?;
+    store.seal()?;
+    summary(&store, &cameras, fused_run)
+}
+
+/// A camera run a fused run combines (in fusion camera order).
+pub(crate) struct FusedInputRun<'a> {
+    pub camera: &'a str,
+    pub run_id: i64,
+    pub time_offset_s: f64,
+}
+
+/// Where a fused run's points came from: its inputs and parameters.
+pub(crate) struct FusedRunSource<'a> {
+    pub site: &'a str,
+    pub source_path: &'a str,
+    pub inputs: &'a [FusedInputRun<'a>],
+    /// Index of the reference camera in `inputs`.
+    pub reference: usize,
+    pub cameras: &'a [FusionCamera],
+    pub fusion: &'a FusionParams,
+    pub tracker: &'a TrackerParams,
+    /// The fused points' times are seconds after this.
+    pub start_unix_s: f64,
+}
+
+/// What logging a fused run did.
+pub(crate) struct FusedRunOutcome {
+    pub run: AppendOutcome,
+    pub merged_tracks: usize,
+    pub dropped_tracks: usize,
+}
+
+/// Logs fused track points (already smoothed) as a fused run: duplicates merged,
+/// unsupported tracks dropped, in time order. `member_track_id(camera, track)` is the
+/// per-camera run's own id of a member track.
+pub(crate) fn log_fused_run(
+    store: &mut Store,
+    source: &FusedRunSource<'_>,
+    mut fused: Vec<FusedTrackPoint>,
+    member_track_id: impl Fn(usize, u64) -> String,
+) -> Result<FusedRunOutcome> {
     // One road user whose views per-frame fusion split in two is one object.
-    let merged_tracks = merge_duplicate_tracks(&mut fused, &tracker_params);
+    let merged_tracks = merge_duplicate_tracks(&mut fused, source.tracker);
     // A track the other cameras should have seen but almost never did is one camera's
     // false track.
-    let dropped_tracks = drop_unsupported_tracks(&mut fused, &fusion_cameras, &tracker_params);
+    let dropped_tracks = drop_unsupported_tracks(&mut fused, source.cameras, source.tracker);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let params = FusedRunParams {
-        camera_runs: cameras
+        camera_runs: source
+            .inputs
             .iter()
-            .map(|c| format!("{}:{}", c.id, c.run_id))
+            .map(|c| format!("{}:{}", c.camera, c.run_id))
             .collect(),
-        reference_camera: &site.cameras[site.reference].id,
-        time_offsets_s: cameras.iter().map(|c| c.time_offset_s).collect(),
-        fusion: &fusion_params,
-        tracker: &tracker_params,
-        start_unix_s: options.start_unix_s,
+        reference_camera: source.inputs[source.reference].camera,
+        time_offsets_s: source.inputs.iter().map(|c| c.time_offset_s).collect(),
+        fusion: source.fusion,
+        tracker: source.tracker,
+        start_unix_s: source.start_unix_s,
     };
-    let fused_run = append_fused(&mut store, &site, site_path, &cameras, &params, &fused)?;
-    store.seal()?;
-    summary(&store, &cameras, fused_run, merged_tracks, dropped_tracks)
+    let run = append_fused(store, source, &params, &fused, member_track_id)?;
+    Ok(FusedRunOutcome {
+        run,
+        merged_tracks,
+        dropped_tracks,
+    })
 }
 
 /// Receives the camera's next frame (None when its thread has ended).
@@ -451,12 +532,12 @@ fn log_camera_frame(store: &mut Store, c: &mut CameraRun, out: &FrameOutput) -> 
 
 fn append_fused(
     store: &mut Store,
-    site: &SiteCameras,
-    site_path: &Path,
-    cameras: &[CameraRun],
+    source: &FusedRunSource<'_>,
     params: &FusedRunParams<'_>,
     fused: &[FusedTrackPoint],
+    member_track_id: impl Fn(usize, u64) -> String,
 ) -> Result<AppendOutcome> {
+    let cameras = source.inputs;
     // Class of a fused object: the most frequent over its points (ties: the name
     // first in alphabetical order).
     let mut classes: BTreeMap<u64, BTreeMap<RoadUserClass, u64>> = BTreeMap::new();
@@ -485,7 +566,7 @@ fn append_fused(
         } else {
             p.members
                 .iter()
-                .map(|&(cam, _)| cameras[cam].id.as_str())
+                .map(|&(cam, _)| cameras[cam].camera)
                 .collect()
         };
         if !p.predicted {
@@ -527,7 +608,7 @@ fn append_fused(
             |((fused_id, cam, track), (first_t_s, last_t_s, n))| FusedMember {
                 fused_track_id: fused_id.to_string(),
                 camera_run_id: cameras[cam].run_id,
-                member_track_id: track.to_string(),
+                member_track_id: member_track_id(cam, track),
                 first_t_s,
                 last_t_s,
                 points: n,
@@ -539,9 +620,9 @@ fn append_fused(
         .enumerate()
         .map(|(i, c)| FusionInput {
             camera_run_id: c.run_id,
-            camera: c.id.clone(),
+            camera: c.camera.to_owned(),
             time_offset_s: c.time_offset_s,
-            is_reference: i == site.reference,
+            is_reference: i == source.reference,
         })
         .collect();
     let content: String = cameras
@@ -551,9 +632,9 @@ fn append_fused(
         .join(",");
     let run = NewRun {
         kind: RunKind::IngestVideo,
-        site: site.site.clone(),
+        site: source.site.to_owned(),
         camera: None,
-        source_path: site_path.display().to_string(),
+        source_path: source.source_path.to_owned(),
         content_sha256: crosswatch_schema::sha256_hex(content.as_bytes()),
         params_json: params_json(params)?,
         software_version: SOFTWARE_VERSION.to_owned(),
@@ -564,11 +645,14 @@ fn append_fused(
 fn summary(
     store: &Store,
     cameras: &[CameraRun],
-    fused: AppendOutcome,
-    merged_tracks: usize,
-    dropped_tracks: usize,
+    fused: FusedRunOutcome,
 ) -> Result<SiteIngestSummary> {
-    let (fused_run_id, added) = match fused {
+    let FusedRunOutcome {
+        run,
+        merged_tracks,
+        dropped_tracks,
+    } = fused;
+    let (fused_run_id, added) = match run {
         AppendOutcome::Added { run_id, .. } => (run_id, true),
         AppendOutcome::AlreadyPresent { run_id } => (run_id, false),
     };

@@ -49,8 +49,9 @@ use crate::store_config::StoreConfig;
 /// One hour: a live camera's runs are UTC hours unless told otherwise.
 pub const DEFAULT_RUN_LENGTH_S: f64 = 3600.0;
 
-/// Earlier periods looked at, on start, for a run a stop left incomplete.
-const LOOKBACK_PERIODS: i64 = 48;
+/// Earlier periods looked at, on start, for a run a stop left incomplete (and, by `watch`,
+/// for a period a stop left unfused).
+pub(crate) const LOOKBACK_PERIODS: i64 = 48;
 
 /// The reason of the gap a stopped (or killed) ingest leaves.
 const NOT_RUNNING: &str = "ingest was not running";
@@ -164,157 +165,356 @@ pub fn ingest_stream(
     progress: &dyn Progress,
 ) -> Result<StreamSummary> {
     let camera = CameraFile::load(camera_file)?;
-    check_names(&camera)?;
-    let run_length_s = stream_options.run_length_s;
-    if !(run_length_s.is_finite() && run_length_s >= 1.0) {
-        return invalid(format!(
-            "run length {run_length_s} s must be at least 1 second"
-        ));
-    }
-    if options.max_frames.is_some() {
-        return invalid("--max-frames is for files; a live stream stops after --runs runs");
-    }
-    if options.batch_frames == 0 {
-        return invalid("--batch-frames must be at least 1");
-    }
-    let url = StreamUrl::parse(url)?;
-    let params = options.pipeline_params(camera.fps_override)?;
-    let stream_params = StreamParams {
-        target_fps: options.fps,
-        ..stream_options.stream.clone()
-    };
-    let model_sha256 = options.detector.model_sha256()?;
-    let build = build_json(model_sha256.as_deref())?;
-    let calibration_json = LoggedCalibration::from_camera_file(&camera)?.to_json();
-
+    let checked = CheckedCamera::new(camera, url, options, stream_options)?;
     // Connect before anything is logged.
-    let stream = LiveStream::connect(&url, &stream_params, &camera.id)?;
-    check_frame_size(&url, (stream.width_px(), stream.height_px()), &camera)?;
+    let connected = checked.connect()?;
     let mut store = config.open()?;
-    let (calibration, _) = store.append_calibration(&camera.site, &camera.id, &calibration_json)?;
-    let mut live = Live {
-        camera: &camera,
-        url: &url,
+    let (mut live, _) = LiveCamera::start(
+        &mut store,
+        connected,
         options,
-        params: &params,
-        model_sha256: model_sha256.as_deref(),
-        build: &build,
-        calibration_id: calibration.calibration_id,
-        run_length_s,
-        grace_s: stream_params.read_timeout_s + 2.0,
-        summary_runs: Vec::new(),
-        gaps: 0,
-        processed: 0,
-        dropped_committed: 0,
-    };
-    // The newest frame an earlier period's run logged: the start of the gap a restart
-    // leaves (the current period's own run, when resumed, gives a later one); a run of an
-    // earlier period left incomplete is completed.
-    let mut pending_loss: Option<(f64, String)> = live
-        .close_stale_runs(&mut store, now_unix_s())?
-        .map(|t| (t, NOT_RUNNING.to_string()));
-
-    let mut current: Option<OpenRun> = None;
-    let mut completed = 0u32;
-    let mut health = HealthWriter::new(stream_options.health_file.clone());
+        stream_options.runs,
+        stream_options.health_file.clone(),
+    )?;
     progress.set_total(None);
     let result: Result<()> = (|| {
-        loop {
-            if stream_options.runs.is_some_and(|n| completed >= n) {
-                return Ok(());
+        while !live.done() {
+            let step = live.step(&mut store, Duration::from_millis(200))?;
+            if step.status_changed {
+                progress.message(live.status());
             }
-            let item = stream.recv_timeout(Duration::from_millis(200))?;
-            let now = now_unix_s();
-            health.maybe_write(&live, &stream, current.as_ref(), now, progress)?;
-            let frame = match item {
-                None => {
-                    // No frame: close a period that is over (a stalled stream).
-                    if let Some(run) = &current
-                        && now >= run.period_start_unix_s + run_length_s + live.grace_s
-                    {
-                        let run = current.take().expect("checked");
-                        live.close(&mut store, run, &stream, true)?;
-                        completed += 1;
-                    }
-                    continue;
-                }
-                Some(StreamItem::Lost { at_unix_s, reason }) => {
-                    let from = current
-                        .as_ref()
-                        .and_then(|r| r.last_frame_unix_s)
-                        .unwrap_or(at_unix_s);
-                    if let Some(run) = current.as_mut() {
-                        live.end_segment(&mut store, run, &stream)?;
-                    }
-                    if pending_loss.is_none() {
-                        pending_loss = Some((from, reason));
-                    }
-                    continue;
-                }
-                Some(StreamItem::Frame(frame)) => frame,
-            };
-            let period = (frame.received_unix_s / run_length_s).floor() * run_length_s;
-            if current
-                .as_ref()
-                .is_some_and(|r| r.period_start_unix_s != period)
-            {
-                let run = current.take().expect("checked");
-                live.close(&mut store, run, &stream, true)?;
-                completed += 1;
-                if stream_options.runs.is_some_and(|n| completed >= n) {
-                    return Ok(());
-                }
-            }
-            if current.is_none() {
-                current = live.open(&mut store, period)?;
-                if let Some(t) = current.as_ref().and_then(|r| r.last_frame_unix_s) {
-                    // This period's run resumed: the gap starts at its last frame.
-                    let reason = pending_loss
-                        .take()
-                        .map_or(NOT_RUNNING.to_string(), |(_, r)| r);
-                    pending_loss = Some((t, reason));
-                }
-            }
-            let Some(run) = current.as_mut() else {
-                continue; // a frame of a period already completed (the clock stepped back)
-            };
-            if let Some((from, reason)) = pending_loss.take() {
-                live.end_segment(&mut store, run, &stream)?;
-                run.batch.gaps.push(StreamGapEvent {
-                    from_t_s: from.min(frame.received_unix_s),
-                    to_t_s: frame.received_unix_s,
-                    reason,
-                });
-                live.gaps += 1;
-            }
-            live.push(&mut store, run, frame, &stream)?;
         }
+        Ok(())
     })();
     // Whatever was processed is committed; the run stays incomplete and resumable.
-    let ended = match current.take() {
-        Some(run) => live.close(&mut store, run, &stream, false).map(|_| ()),
-        None => Ok(()),
-    };
+    let ended = live.stop(&mut store);
     progress.finish();
     result?;
-    ended?;
-    health.write(&live, &stream, None, now_unix_s())?;
-    Ok(StreamSummary {
-        url: url.redacted().to_string(),
-        runs: live.summary_runs,
-        gaps: live.gaps,
-        health: stream.health(),
-    })
+    ended
 }
 
-/// What the loop of [`ingest_stream`] needs of a camera, kept together.
+/// A live camera's configuration, checked before anything is connected or logged.
+pub(crate) struct CheckedCamera {
+    camera: CameraFile,
+    url: StreamUrl,
+    params: PipelineParams,
+    stream_params: StreamParams,
+    run_length_s: f64,
+    model_sha256: Option<String>,
+    build: String,
+    /// The first segment's pipeline, built before connecting: a model that does not load
+    /// fails before a stream is opened, and no frame waits for a detector to load.
+    pipeline: Pipeline,
+}
+
+impl CheckedCamera {
+    /// Checks the camera's names, the URL and the options (errors name the flag or the
+    /// URL).
+    pub(crate) fn new(
+        camera: CameraFile,
+        url: &str,
+        options: &IngestOptions,
+        stream_options: &StreamOptions,
+    ) -> Result<CheckedCamera> {
+        check_names(&camera)?;
+        let run_length_s = stream_options.run_length_s;
+        if !(run_length_s.is_finite() && run_length_s >= 1.0) {
+            return invalid(format!(
+                "run length {run_length_s} s must be at least 1 second"
+            ));
+        }
+        if options.max_frames.is_some() {
+            return invalid("--max-frames is for files; a live stream stops after --runs runs");
+        }
+        if options.batch_frames == 0 {
+            return invalid("--batch-frames must be at least 1");
+        }
+        let url = StreamUrl::parse(url)?;
+        let params = options.pipeline_params(camera.fps_override)?;
+        let stream_params = StreamParams {
+            target_fps: options.fps,
+            ..stream_options.stream.clone()
+        };
+        stream_params.validate()?;
+        let model_sha256 = options.detector.model_sha256()?;
+        let build = build_json(model_sha256.as_deref())?;
+        let pipeline = Pipeline::new(options.detector.build(&params)?, params.clone())?;
+        Ok(CheckedCamera {
+            camera,
+            url,
+            params,
+            stream_params,
+            run_length_s,
+            model_sha256,
+            build,
+            pipeline,
+        })
+    }
+
+    /// Connects and reads the first frame (errors name the URL), and checks the frame size
+    /// against the calibration.
+    pub(crate) fn connect(self) -> Result<ConnectedCamera> {
+        let stream = LiveStream::connect(&self.url, &self.stream_params, &self.camera.id)?;
+        check_frame_size(
+            &self.url,
+            (stream.width_px(), stream.height_px()),
+            &self.camera,
+        )?;
+        Ok(ConnectedCamera {
+            checked: self,
+            stream,
+        })
+    }
+}
+
+/// A live camera connected (its first frame received), nothing logged yet.
+pub(crate) struct ConnectedCamera {
+    checked: CheckedCamera,
+    stream: LiveStream,
+}
+
+impl ConnectedCamera {
+    pub(crate) fn camera(&self) -> &CameraFile {
+        &self.checked.camera
+    }
+}
+
+/// A run of an earlier period found when a live camera starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct EarlierRun {
+    pub period_start_unix_s: f64,
+    pub run_id: i64,
+}
+
+/// What one [`LiveCamera::step`] did.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Step {
+    /// The stream delivered something (a frame or a loss).
+    pub received: bool,
+    /// The start of the period whose run this step completed.
+    pub completed_period: Option<f64>,
+    /// The status line was renewed.
+    pub status_changed: bool,
+}
+
+/// One live camera's runs, driven one stream item at a time: by [`ingest_stream`] for one
+/// camera, by `watch` for every camera of a site.
+pub(crate) struct LiveCamera<'a> {
+    live: Live<'a>,
+    stream: LiveStream,
+    current: Option<OpenRun>,
+    /// A loss (or a stop) not yet logged as a gap: since when, and why.
+    pending_loss: Option<(f64, String)>,
+    completed: u32,
+    runs: Option<u32>,
+    health: HealthWriter,
+}
+
+impl<'a> LiveCamera<'a> {
+    /// Logs the calibration and completes a run of an earlier period that a stop left
+    /// incomplete (returned, with the newest earlier run found).
+    pub(crate) fn start(
+        store: &mut Store,
+        connected: ConnectedCamera,
+        options: &'a IngestOptions,
+        runs: Option<u32>,
+        health_file: Option<PathBuf>,
+    ) -> Result<(LiveCamera<'a>, Option<EarlierRun>)> {
+        let ConnectedCamera { checked, stream } = connected;
+        let calibration_json = LoggedCalibration::from_camera_file(&checked.camera)?.to_json();
+        let (calibration, _) = store.append_calibration(
+            &checked.camera.site,
+            &checked.camera.id,
+            &calibration_json,
+        )?;
+        let mut live = Live {
+            grace_s: checked.stream_params.read_timeout_s + 2.0,
+            camera: checked.camera,
+            url: checked.url,
+            options,
+            params: checked.params,
+            model_sha256: checked.model_sha256,
+            build: checked.build,
+            spare: Some(checked.pipeline),
+            calibration_id: calibration.calibration_id,
+            run_length_s: checked.run_length_s,
+            summary_runs: Vec::new(),
+            gaps: 0,
+            processed: 0,
+            dropped_committed: 0,
+        };
+        // The newest frame an earlier period's run logged: the start of the gap a restart
+        // leaves (the current period's own run, when resumed, gives a later one); a run of
+        // an earlier period left incomplete is completed.
+        let earlier = live.close_stale_runs(store, now_unix_s())?;
+        let pending_loss = match earlier {
+            Some(run) => store
+                .frame_span(run.run_id)?
+                .map(|s| (s.last_t_s, NOT_RUNNING.to_string())),
+            None => None,
+        };
+        Ok((
+            LiveCamera {
+                live,
+                stream,
+                current: None,
+                pending_loss,
+                completed: 0,
+                runs,
+                health: HealthWriter::new(health_file),
+            },
+            earlier,
+        ))
+    }
+
+    /// The length of a run, seconds.
+    pub(crate) fn run_length_s(&self) -> f64 {
+        self.live.run_length_s
+    }
+
+    /// This process completed the runs it was asked for.
+    pub(crate) fn done(&self) -> bool {
+        self.runs.is_some_and(|n| self.completed >= n)
+    }
+
+    /// The start of the period whose run is open.
+    pub(crate) fn open_period(&self) -> Option<f64> {
+        self.current.as_ref().map(|r| r.period_start_unix_s)
+    }
+
+    /// The latest status line (connected, fps, lag, drops, run).
+    pub(crate) fn status(&self) -> &str {
+        &self.health.line
+    }
+
+    /// The camera's completed run of the period starting at `period_start_unix_s`.
+    pub(crate) fn completed_run_of(
+        &self,
+        store: &mut Store,
+        period_start_unix_s: f64,
+    ) -> Result<Option<i64>> {
+        let run = self.live.new_run(store, period_start_unix_s)?;
+        if !store.has_run_key(&run.run_key())? {
+            return Ok(None);
+        }
+        match store.begin_run(&run, &self.live.build) {
+            Ok(RunState::Completed { run_id }) => Ok(Some(run_id)),
+            Ok(_) | Err(crosswatch_store::StoreError::BuildChanged { .. }) => Ok(None),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// Takes what the stream delivers within `wait` (nothing once [`Self::done`]).
+    pub(crate) fn step(&mut self, store: &mut Store, wait: Duration) -> Result<Step> {
+        let mut step = Step::default();
+        if self.done() {
+            return Ok(step);
+        }
+        let item = self.stream.recv_timeout(wait)?;
+        let now = now_unix_s();
+        step.status_changed =
+            self.health
+                .maybe_write(&self.live, &self.stream, self.current.as_ref(), now)?;
+        let run_length_s = self.live.run_length_s;
+        let frame = match item {
+            None => {
+                // No frame: close a period that is over (a stalled stream).
+                if let Some(run) = &self.current
+                    && now >= run.period_start_unix_s + run_length_s + self.live.grace_s
+                {
+                    let run = self.current.take().expect("checked");
+                    step.completed_period = Some(run.period_start_unix_s);
+                    self.live.close(store, run, &self.stream, true)?;
+                    self.completed += 1;
+                }
+                return Ok(step);
+            }
+            Some(StreamItem::Lost { at_unix_s, reason }) => {
+                step.received = true;
+                let from = self
+                    .current
+                    .as_ref()
+                    .and_then(|r| r.last_frame_unix_s)
+                    .unwrap_or(at_unix_s);
+                if let Some(run) = self.current.as_mut() {
+                    self.live.end_segment(store, run, &self.stream)?;
+                }
+                if self.pending_loss.is_none() {
+                    self.pending_loss = Some((from, reason));
+                }
+                return Ok(step);
+            }
+            Some(StreamItem::Frame(frame)) => frame,
+        };
+        step.received = true;
+        let period = (frame.received_unix_s / run_length_s).floor() * run_length_s;
+        if self
+            .current
+            .as_ref()
+            .is_some_and(|r| r.period_start_unix_s != period)
+        {
+            let run = self.current.take().expect("checked");
+            step.completed_period = Some(run.period_start_unix_s);
+            self.live.close(store, run, &self.stream, true)?;
+            self.completed += 1;
+            if self.done() {
+                return Ok(step);
+            }
+        }
+        if self.current.is_none() {
+            self.current = self.live.open(store, period)?;
+            if let Some(t) = self.current.as_ref().and_then(|r| r.last_frame_unix_s) {
+                // This period's run resumed: the gap starts at its last frame.
+                let reason = self
+                    .pending_loss
+                    .take()
+                    .map_or(NOT_RUNNING.to_string(), |(_, r)| r);
+                self.pending_loss = Some((t, reason));
+            }
+        }
+        let Some(run) = self.current.as_mut() else {
+            return Ok(step); // a frame of a period already completed (the clock stepped back)
+        };
+        if let Some((from, reason)) = self.pending_loss.take() {
+            self.live.end_segment(store, run, &self.stream)?;
+            run.batch.gaps.push(StreamGapEvent {
+                from_t_s: from.min(frame.received_unix_s),
+                to_t_s: frame.received_unix_s,
+                reason,
+            });
+            self.live.gaps += 1;
+        }
+        self.live.push(store, run, frame, &self.stream)?;
+        Ok(step)
+    }
+
+    /// Stops: the open run's processed frames are committed and it stays incomplete and
+    /// resumable; the health file is written a last time.
+    pub(crate) fn stop(mut self, store: &mut Store) -> Result<StreamSummary> {
+        if let Some(run) = self.current.take() {
+            self.live.close(store, run, &self.stream, false)?;
+        }
+        self.health
+            .write(&self.live, &self.stream, None, now_unix_s())?;
+        Ok(StreamSummary {
+            url: self.live.url.redacted().to_string(),
+            runs: self.live.summary_runs,
+            gaps: self.live.gaps,
+            health: self.stream.health(),
+        })
+    }
+}
+
+/// What the runs of a live camera need, kept together.
 struct Live<'a> {
-    camera: &'a CameraFile,
-    url: &'a StreamUrl,
+    camera: CameraFile,
+    url: StreamUrl,
     options: &'a IngestOptions,
-    params: &'a PipelineParams,
-    model_sha256: Option<&'a str>,
-    build: &'a str,
+    params: PipelineParams,
+    model_sha256: Option<String>,
+    build: String,
+    /// A pipeline built ahead, taken by the next segment.
+    spare: Option<Pipeline>,
     calibration_id: i64,
     run_length_s: f64,
     /// How long after a period's end a run waits for a late frame before it is closed.
@@ -335,8 +535,8 @@ impl Live<'_> {
     fn new_run(&self, store: &Store, period_start_unix_s: f64) -> Result<NewRun> {
         use sha2::{Digest, Sha256};
         let run_params = |calibration_id| LiveRunParams {
-            pipeline: self.params,
-            model_sha256: self.model_sha256,
+            pipeline: &self.params,
+            model_sha256: self.model_sha256.as_deref(),
             calibration_id,
             period_start_unix_s,
             run_length_s: self.run_length_s,
@@ -365,15 +565,16 @@ impl Live<'_> {
     }
 
     /// Finds the newest run of an earlier period (within [`LOOKBACK_PERIODS`]); completes
-    /// and seals it when a stop left it incomplete. Returns the time of its last frame.
-    fn close_stale_runs(&mut self, store: &mut Store, now: f64) -> Result<Option<f64>> {
+    /// and seals it when a stop left it incomplete.
+    fn close_stale_runs(&mut self, store: &mut Store, now: f64) -> Result<Option<EarlierRun>> {
         let period = (now / self.run_length_s).floor() * self.run_length_s;
         for back in 1..=LOOKBACK_PERIODS {
-            let run = self.new_run(store, period - back as f64 * self.run_length_s)?;
+            let period_start_unix_s = period - back as f64 * self.run_length_s;
+            let run = self.new_run(store, period_start_unix_s)?;
             if !store.has_run_key(&run.run_key())? {
                 continue;
             }
-            let state = match store.begin_run(&run, self.build) {
+            let state = match store.begin_run(&run, &self.build) {
                 Ok(state) => state,
                 // Begun by another build (crosswatch was upgraded while it was stopped): it
                 // stays as that build left it, and this one starts afresh.
@@ -395,7 +596,10 @@ impl Live<'_> {
                 )?;
                 store.seal()?;
             }
-            return Ok(span.map(|s| s.last_t_s));
+            return Ok(Some(EarlierRun {
+                period_start_unix_s,
+                run_id,
+            }));
         }
         Ok(None)
     }
@@ -403,7 +607,7 @@ impl Live<'_> {
     /// Begins (or resumes) the run of a period; `None` when it is already completed.
     fn open(&self, store: &mut Store, period_start_unix_s: f64) -> Result<Option<OpenRun>> {
         let run = self.new_run(store, period_start_unix_s)?;
-        let (run_id, next_index, last) = match store.begin_run(&run, self.build)? {
+        let (run_id, next_index, last) = match store.begin_run(&run, &self.build)? {
             RunState::Completed { .. } => return Ok(None),
             RunState::New { run_id } => (run_id, 0, None),
             RunState::Incomplete { run_id, .. } => match store.frame_span(run_id)? {
@@ -434,8 +638,13 @@ impl Live<'_> {
         stream: &LiveStream,
     ) -> Result<()> {
         if run.segment.is_none() {
-            let detector = self.options.detector.build(self.params)?;
-            let pipeline = Pipeline::new(detector, self.params.clone())?;
+            let pipeline = match self.spare.take() {
+                Some(pipeline) => pipeline,
+                None => {
+                    let detector = self.options.detector.build(&self.params)?;
+                    Pipeline::new(detector, self.params.clone())?
+                }
+            };
             run.segment = Some(pipeline);
             run.track_prefix = format!("{}.", run.next_index);
         }
@@ -466,7 +675,7 @@ impl Live<'_> {
                 &mut run.batch,
                 &out,
                 run.period_start_unix_s,
-                self.camera,
+                &self.camera,
                 self.calibration_id,
                 &run.track_prefix,
             );
@@ -542,6 +751,8 @@ struct HealthWriter {
     path: Option<PathBuf>,
     last: Option<(Instant, u64, u64)>,
     fps: (f64, f64),
+    /// The status line of the last report.
+    line: String,
 }
 
 impl HealthWriter {
@@ -550,6 +761,7 @@ impl HealthWriter {
             path,
             last: None,
             fps: (0.0, 0.0),
+            line: String::new(),
         }
     }
 
@@ -559,14 +771,13 @@ impl HealthWriter {
         stream: &LiveStream,
         run: Option<&OpenRun>,
         now: f64,
-        progress: &dyn Progress,
-    ) -> Result<()> {
+    ) -> Result<bool> {
         let h = stream.health();
         let due = self
             .last
             .is_none_or(|(at, _, _)| at.elapsed() >= Duration::from_secs(1));
         if !due {
-            return Ok(());
+            return Ok(false);
         }
         if let Some((at, received, processed)) = self.last {
             let dt = at.elapsed().as_secs_f64().max(1e-9);
@@ -577,7 +788,7 @@ impl HealthWriter {
         }
         self.last = Some((Instant::now(), h.frames_received, live.processed));
         let lag = run.and_then(|r| r.last_frame_unix_s).map(|t| now - t);
-        progress.message(&format!(
+        self.line = format!(
             "{} {}: {:.1} fps in, {:.1} out, lag {}, {} dropped, {} reconnects{}",
             live.camera.id,
             if h.connected {
@@ -595,8 +806,9 @@ impl HealthWriter {
                 r.run_id,
                 layout::utc_rfc3339(r.period_start_unix_s)
             )),
-        ));
-        self.write(live, stream, run, now)
+        );
+        self.write(live, stream, run, now)?;
+        Ok(true)
     }
 
     fn write(

@@ -185,6 +185,17 @@ impl Store {
             .map_err(&sql)
     }
 
+    /// Whether the run is an input of some fused run.
+    pub fn is_fusion_input(&self, camera_run_id: i64) -> Result<bool> {
+        self.conn_ref()
+            .query_row(
+                "SELECT EXISTS (SELECT 1 FROM fusion_inputs WHERE camera_run_id = ?1)",
+                [camera_run_id],
+                |r| r.get(0),
+            )
+            .map_err(sql_error(self.log_path()))
+    }
+
     /// The fused run's inputs (empty for any other run).
     pub fn fusion_inputs(&self, fused_run_id: i64) -> Result<Vec<FusionInput>> {
         let sql = sql_error(self.log_path());

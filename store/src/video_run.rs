@@ -378,6 +378,8 @@ pub struct StreamGap {
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedTrackPoint {
     pub object_id: i64,
+    /// The tracker's own id of the object (`objects.source_track_id`).
+    pub track_id: String,
     pub class: String,
     pub frame_index: u64,
     pub t_s: f64,
@@ -416,6 +418,17 @@ impl Store {
     ) -> Result<Vec<LoggedTrackPoint>> {
         let frame = i64::try_from(frame_index).unwrap_or(i64::MAX);
         self.track_points_where(run_id, frame, frame)
+    }
+
+    /// Every logged frame of a run: (frame index, time), in frame order.
+    pub fn frame_times_of_run(&self, run_id: i64) -> Result<Vec<(u64, f64)>> {
+        let mut stmt = self
+            .conn_ref()
+            .prepare("SELECT frame_index, t_s FROM frames WHERE run_id = ?1 ORDER BY frame_index")
+            .map_err(|e| self.sql_err(e))?;
+        stmt.query_map([run_id], |r| Ok((r.get::<_, i64>(0)? as u64, r.get(1)?)))
+            .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())
+            .map_err(|e| self.sql_err(e))
     }
 
     /// A run's logged frames: the first and last (index, time) and how many, None for a
@@ -507,7 +520,7 @@ impl Store {
         let mut stmt = self
             .conn_ref()
             .prepare(
-                "SELECT p.object_id, o.class, p.frame_index, p.t_s, p.left_px, p.top_px, p.width_px, \
+                "SELECT p.object_id, o.source_track_id, o.class, p.frame_index, p.t_s, p.left_px, p.top_px, p.width_px, \
                  p.height_px, p.foot_u_px, p.foot_v_px, p.source FROM track_points p \
                  JOIN objects o ON o.object_id = p.object_id WHERE p.run_id = ?1 \
                  AND p.frame_index BETWEEN ?2 AND ?3 ORDER BY p.frame_index, p.object_id",
@@ -516,16 +529,17 @@ impl Store {
         stmt.query_map(params![run_id, first_frame, last_frame], |r| {
             Ok(LoggedTrackPoint {
                 object_id: r.get(0)?,
-                class: r.get(1)?,
-                frame_index: r.get::<_, i64>(2)? as u64,
-                t_s: r.get(3)?,
-                left_px: r.get(4)?,
-                top_px: r.get(5)?,
-                width_px: r.get(6)?,
-                height_px: r.get(7)?,
-                foot_u_px: r.get(8)?,
-                foot_v_px: r.get(9)?,
-                source: r.get(10)?,
+                track_id: r.get(1)?,
+                class: r.get(2)?,
+                frame_index: r.get::<_, i64>(3)? as u64,
+                t_s: r.get(4)?,
+                left_px: r.get(5)?,
+                top_px: r.get(6)?,
+                width_px: r.get(7)?,
+                height_px: r.get(8)?,
+                foot_u_px: r.get(9)?,
+                foot_v_px: r.get(10)?,
+                source: r.get(11)?,
             })
         })
         .and_then(|rows| rows.collect::<Result<Vec<_>, _>>())

@@ -53,7 +53,7 @@ fn looped_video(dir: &Path) -> PathBuf {
 
 /// The RTSP server on `port`, serving `video` at /cam; returns once it listens.
 fn rtsp_server(video: &Path, port: u16) -> Killed {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/it/rtsp_server.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/rtsp_server.py");
     let mut child = Command::new("/usr/bin/python3")
         .arg(script)
         .arg(video)
@@ -164,36 +164,39 @@ fn sleep_into_period(length_s: f64, into_s: f64) -> f64 {
     start
 }
 
-/// A completed live run: (run id, period start, period length).
-fn completed_runs(store: &Path) -> Vec<(i64, f64, f64)> {
+/// A camera's completed live runs: (run id, period start, period length).
+fn completed_runs(store: &Path, camera: &str) -> Vec<(i64, f64, f64)> {
     let log = log(store);
     let mut stmt = log
         .prepare(
-            "SELECT r.run_id, r.params_json FROM runs r WHERE r.camera = 'view001' AND EXISTS \
+            "SELECT r.run_id, r.params_json FROM runs r WHERE r.camera = ?1 AND EXISTS \
              (SELECT 1 FROM run_outcomes o WHERE o.run_id = r.run_id AND o.outcome = 'completed') \
              ORDER BY r.run_id",
         )
         .unwrap();
-    stmt.query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
-        .unwrap()
-        .map(|row| {
-            let (id, params) = row.unwrap();
-            let params: serde_json::Value = serde_json::from_str(&params).unwrap();
-            (
-                id,
-                params["period_start_unix_s"].as_f64().unwrap(),
-                params["run_length_s"].as_f64().unwrap(),
-            )
-        })
-        .collect()
+    stmt.query_map([camera], |r| {
+        Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?))
+    })
+    .unwrap()
+    .map(|row| {
+        let (id, params) = row.unwrap();
+        let params: serde_json::Value = serde_json::from_str(&params).unwrap();
+        (
+            id,
+            params["period_start_unix_s"].as_f64().unwrap(),
+            params["run_length_s"].as_f64().unwrap(),
+        )
+    })
+    .collect()
 }
 
-/// The checks every live store passes: each run's frames in its period, strictly
+/// The checks every live camera's runs pass: each run's frames in its period, strictly
 /// increasing in index and time (none logged twice); every completed run sealed; no
-/// object with points on both sides of a gap. Returns the gaps (from, to, reason, run).
-fn check_live_store(store: &Path) -> Vec<(f64, f64, String, i64)> {
+/// object of the camera with points on both sides of its gaps, and none of its frames
+/// inside one. Returns the camera's gaps (from, to, reason, run).
+fn check_live_store(store: &Path, camera: &str) -> Vec<(f64, f64, String, i64)> {
     let log = log(store);
-    for (run_id, start, length) in completed_runs(store) {
+    for (run_id, start, length) in completed_runs(store, camera) {
         let mut stmt = log
             .prepare("SELECT frame_index, t_s FROM frames WHERE run_id = ?1 ORDER BY frame_index")
             .unwrap();
@@ -228,27 +231,34 @@ fn check_live_store(store: &Path) -> Vec<(f64, f64, String, i64)> {
         assert_eq!(unsealed, 0, "run {run_id} is completed, so sealed");
     }
     let mut stmt = log
-        .prepare("SELECT from_t_s, to_t_s, reason, run_id FROM stream_gaps ORDER BY from_t_s")
+        .prepare(
+            "SELECT from_t_s, to_t_s, reason, run_id FROM stream_gaps WHERE camera = ?1 \
+             ORDER BY from_t_s",
+        )
         .unwrap();
     let gaps: Vec<(f64, f64, String, i64)> = stmt
-        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+        .query_map([camera], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+        })
         .unwrap()
         .map(Result::unwrap)
         .collect();
     for (from, to, _, _) in &gaps {
         let bridging: i64 = log
             .query_row(
-                "SELECT count(*) FROM (SELECT object_id FROM track_points GROUP BY object_id \
-                 HAVING min(t_s) <= ?1 AND max(t_s) >= ?2)",
-                [from, to],
+                "SELECT count(*) FROM (SELECT p.object_id FROM track_points p \
+                 JOIN runs r ON r.run_id = p.run_id WHERE r.camera = ?3 GROUP BY p.object_id \
+                 HAVING min(p.t_s) <= ?1 AND max(p.t_s) >= ?2)",
+                rusqlite::params![from, to, camera],
                 |r| r.get(0),
             )
             .unwrap();
         assert_eq!(bridging, 0, "no track bridges the gap [{from}, {to}]");
         let inside: i64 = log
             .query_row(
-                "SELECT count(*) FROM frames WHERE t_s > ?1 AND t_s < ?2",
-                [from, to],
+                "SELECT count(*) FROM frames f JOIN runs r ON r.run_id = f.run_id \
+                 WHERE r.camera = ?3 AND f.t_s > ?1 AND f.t_s < ?2",
+                rusqlite::params![from, to, camera],
                 |r| r.get(0),
             )
             .unwrap();
@@ -291,7 +301,7 @@ fn rtsp_periods_with_a_server_restart() {
         "{summary}"
     );
 
-    let runs = completed_runs(&store);
+    let runs = completed_runs(&store, "view001");
     assert_eq!(
         runs.len(),
         3,
@@ -304,7 +314,7 @@ fn rtsp_periods_with_a_server_restart() {
             "consecutive periods: {runs:?}"
         );
     }
-    let gaps = check_live_store(&store);
+    let gaps = check_live_store(&store, "view001");
     let restart: Vec<_> = gaps
         .iter()
         .filter(|(from, to, _, _)| *from < down_at && *to > down_at)
@@ -389,12 +399,12 @@ fn a_killed_live_ingest_resumes_its_period() {
         live_ingest(&store, &url, length as u32, &["--runs", "1"]),
         Duration::from_secs(90),
     );
-    let runs = completed_runs(&store);
+    let runs = completed_runs(&store, "view001");
     let run = runs
         .iter()
         .find(|r| r.1 == period)
         .unwrap_or_else(|| panic!("the killed period's run completed: {runs:?}"));
-    let gaps = check_live_store(&store);
+    let gaps = check_live_store(&store, "view001");
     let restart: Vec<_> = gaps
         .iter()
         .filter(|(from, to, _, _)| *from <= killed_at && *to >= killed_at)
@@ -461,9 +471,9 @@ fn an_http_mpeg_ts_stream_ingests_with_a_health_file() {
         ),
         Duration::from_secs(60),
     );
-    let runs = completed_runs(&store);
+    let runs = completed_runs(&store, "view001");
     assert_eq!(runs.len(), 2, "{runs:?}");
-    check_live_store(&store);
+    check_live_store(&store, "view001");
     let full: i64 = log(&store)
         .query_row(
             "SELECT count(*) FROM frames WHERE run_id = ?1",
@@ -558,4 +568,361 @@ fn bad_sources_fail_within_the_timeout_and_log_nothing() {
         runs, 0,
         "nothing is logged for a stream that never delivered a frame"
     );
+}
+
+/// A site of two Tsai cameras (PETS 2009 View 001 and View 002), both live from `url`
+/// (vtest.avi stands in for View 002's video, which the shared data does not have: the
+/// test checks the path, not the quality of the fusion).
+fn live_site(dir: &Path, urls: [&str; 2]) -> PathBuf {
+    for view in ["001", "002"] {
+        std::fs::write(
+            dir.join(format!("view{view}.toml")),
+            format!(
+                "id = \"view{view}\"\nsite = \"pets2009\"\nwidth_px = 768\nheight_px = 576\nfps = 7.0\ntsai = {:?}\n",
+                shared_data(&format!("pets2009/View_{view}.xml"))
+                    .display()
+                    .to_string()
+            ),
+        )
+        .unwrap();
+    }
+    let site = dir.join("live-site.toml");
+    std::fs::write(
+        &site,
+        format!(
+            "site = \"pets2009\"\nreference_camera = \"view001\"\n\
+             [[cameras]]\nid = \"view001\"\nstream = {:?}\ncalibration = \"view001.toml\"\n\
+             [[cameras]]\nid = \"view002\"\nstream = {:?}\ncalibration = \"view002.toml\"\n",
+            urls[0], urls[1]
+        ),
+    )
+    .unwrap();
+    site
+}
+
+/// `crosswatch watch` of a site, with short runs, as a child process.
+fn watch(store: &Path, site: &Path, run_length_s: u32, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+        .arg("--store")
+        .arg(store)
+        .arg("watch")
+        .arg(site)
+        .args([
+            "--motion-only",
+            "--batch-frames",
+            "20",
+            "--stream-timeout-s",
+            "3",
+        ])
+        .args(["--run-length-s", &run_length_s.to_string()])
+        .args(extra)
+        .env_remove("CROSSWATCH_STORE")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the crosswatch binary runs")
+}
+
+/// SIGKILL of `watch` mid-period, then a restart: each camera's run of the period resumes
+/// (nothing twice) and completes, and the period gets one fused run of both cameras' runs
+/// in which no fused track bridges the time the watch was down.
+#[test]
+fn a_killed_watch_resumes_and_fuses_its_period() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = looped_video(dir.path());
+    let port = free_port();
+    let url = format!("rtsp://127.0.0.1:{port}/cam");
+    let site = live_site(dir.path(), [&url, &url]);
+    let store = dir.path().join("store");
+    let health = dir.path().join("health");
+    let length = 30.0;
+    let _server = rtsp_server(&video, port);
+    let health_arg = ["--health-dir", health.to_str().unwrap()];
+    let mut first = Killed(watch(&store, &site, length as u32, &health_arg));
+    wait_for(
+        &store,
+        "SELECT count(DISTINCT run_id) FROM frames",
+        2,
+        Duration::from_secs(60),
+    );
+    let period = sleep_into_period(length, 10.0);
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let killed_at = now_s();
+    let frames_at_kill: i64 = log(&store)
+        .query_row(
+            "SELECT count(*) FROM frames WHERE t_s >= ?1",
+            [period],
+            |r| r.get(0),
+        )
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(
+        now_s() < period + length - 10.0,
+        "the restart is in the same period"
+    );
+    let mut extra = vec!["--runs", "1", "--json"];
+    extra.extend(health_arg);
+    let stdout = wait_ok(
+        watch(&store, &site, length as u32, &extra),
+        Duration::from_secs(120),
+    );
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+
+    // Each camera: the killed period's run completed, with the frames of before the kill
+    // and after the restart, and one gap spanning the kill.
+    let mut camera_runs = Vec::new();
+    let mut gaps_of_kill = Vec::new();
+    for camera in ["view001", "view002"] {
+        let runs = completed_runs(&store, camera);
+        let run = *runs
+            .iter()
+            .find(|r| r.1 == period)
+            .unwrap_or_else(|| panic!("{camera}: the killed period's run completed: {runs:?}"));
+        let gaps = check_live_store(&store, camera);
+        let restart: Vec<_> = gaps
+            .iter()
+            .filter(|(from, to, _, _)| *from <= killed_at && *to >= killed_at)
+            .collect();
+        assert_eq!(restart.len(), 1, "{camera}: {gaps:?}");
+        assert_eq!(restart[0].2, "ingest was not running");
+        assert_eq!(restart[0].3, run.0);
+        gaps_of_kill.push((restart[0].0, restart[0].1));
+        camera_runs.push(run.0);
+        let health: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(health.join(format!("{camera}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(health["camera"], camera, "{health}");
+        assert!(health["frames_received"].as_u64().unwrap() > 20, "{health}");
+    }
+    let frames: i64 = log(&store)
+        .query_row(
+            "SELECT count(*) FROM frames WHERE run_id IN (?1, ?2)",
+            [camera_runs[0], camera_runs[1]],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert!(
+        frames_at_kill > 40 && frames > frames_at_kill + 40,
+        "the resumed runs have the frames before the kill ({frames_at_kill}) and after ({frames} in all)"
+    );
+
+    // One fused run of the period, of exactly those two runs.
+    let log = log(&store);
+    let mut stmt = log
+        .prepare(
+            "SELECT fused_run_id, group_concat(camera_run_id) FROM \
+             (SELECT fused_run_id, camera_run_id FROM fusion_inputs ORDER BY camera_run_id) \
+             GROUP BY fused_run_id",
+        )
+        .unwrap();
+    let fused: Vec<(i64, String)> = stmt
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    let expected = format!("{},{}", camera_runs[0], camera_runs[1]);
+    let of_period: Vec<_> = fused
+        .iter()
+        .filter(|(_, inputs)| *inputs == expected)
+        .collect();
+    assert_eq!(of_period.len(), 1, "one fused run of the period: {fused:?}");
+    let fused_run = of_period[0].0;
+    let listed = summary["fused"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["period_start_unix_s"].as_f64() == Some(period))
+        .unwrap_or_else(|| panic!("the summary lists the period's fused run: {summary}"));
+    assert_eq!(
+        listed["fused_run_id"].as_i64(),
+        Some(fused_run),
+        "{summary}"
+    );
+    assert_eq!(listed["cameras"], serde_json::json!(["view001", "view002"]));
+    let (points, first, last): (i64, f64, f64) = log
+        .query_row(
+            "SELECT count(*), min(w.t_s), max(w.t_s) FROM world_points w \
+             JOIN objects o ON o.object_id = w.object_id WHERE o.run_id = ?1",
+            [fused_run],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+        )
+        .unwrap();
+    assert!(
+        points > 50,
+        "the fused run has the walkers: {points} points"
+    );
+    assert!(
+        first >= period && last < period + length,
+        "fused points [{first}, {last}] lie in the period"
+    );
+    // The time no camera logged a frame: no fused object is on both sides of it.
+    let down_from = gaps_of_kill.iter().map(|g| g.0).fold(f64::MIN, f64::max);
+    let down_to = gaps_of_kill.iter().map(|g| g.1).fold(f64::MAX, f64::min);
+    assert!(down_to - down_from > 1.0, "{gaps_of_kill:?}");
+    let bridging: i64 = log
+        .query_row(
+            "SELECT count(*) FROM (SELECT w.object_id FROM world_points w \
+             JOIN objects o ON o.object_id = w.object_id WHERE o.run_id = ?1 \
+             GROUP BY w.object_id HAVING min(w.t_s) <= ?2 AND max(w.t_s) >= ?3)",
+            rusqlite::params![fused_run, down_from, down_to],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(
+        bridging, 0,
+        "no fused track bridges [{down_from}, {down_to}]"
+    );
+    // The derived views take the fused run's points for its period.
+    let rows = query_json(
+        &store,
+        &format!(
+            "SELECT count(DISTINCT run_key) AS runs FROM positions WHERE t_s >= {period} AND t_s < {}",
+            period + length
+        ),
+    );
+    assert_eq!(rows[0]["runs"].as_i64(), Some(1), "{rows:?}");
+}
+
+/// `watch` refuses a site with a recorded camera, and a camera that never delivers a
+/// frame, naming the camera, before anything is logged.
+#[test]
+fn watch_refuses_recorded_cameras_and_unreachable_streams_before_logging() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let run = |site: &Path| {
+        let out = crosswatch(
+            &store,
+            &[
+                "watch",
+                site.to_str().unwrap(),
+                "--motion-only",
+                "--stream-timeout-s",
+                "2",
+            ],
+        );
+        assert!(!out.status.success(), "{} must fail", site.display());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let closed = format!("rtsp://127.0.0.1:{}/cam", free_port());
+    let site = live_site(dir.path(), [&closed, &closed]);
+    let err = run(&site);
+    assert!(
+        err.contains("view001") && err.contains(&closed),
+        "names the camera and URL: {err}"
+    );
+    let recorded = dir.path().join("recorded.toml");
+    std::fs::write(
+        &recorded,
+        std::fs::read_to_string(&site).unwrap().replacen(
+            &format!("stream = {closed:?}"),
+            &format!(
+                "video = {:?}",
+                shared_data("video/vtest.avi").display().to_string()
+            ),
+            1,
+        ),
+    )
+    .unwrap();
+    let err = run(&recorded);
+    assert!(
+        err.contains("view001") && err.contains("recorded video"),
+        "{err}"
+    );
+    let runs: i64 = if store.join("log.sqlite").exists() {
+        log(&store)
+            .query_row("SELECT count(*) FROM runs", [], |r| r.get(0))
+            .unwrap()
+    } else {
+        0
+    };
+    assert_eq!(runs, 0, "nothing is logged");
+}
+
+/// Camera runs of an earlier period that no fused run has as inputs (here: logged by two
+/// `ingest URL` processes, the same runs `watch` logs) are fused when `watch` starts.
+#[test]
+fn watch_fuses_earlier_unfused_periods_at_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = looped_video(dir.path());
+    let port = free_port();
+    let url = format!("rtsp://127.0.0.1:{port}/cam");
+    let site = live_site(dir.path(), [&url, &url]);
+    let store = dir.path().join("store");
+    let length = 12;
+    let _server = rtsp_server(&video, port);
+    // Both connect early in one period.
+    sleep_into_period(f64::from(length), 1.0);
+    let ingests: Vec<Child> = ["view001", "view002"]
+        .iter()
+        .map(|camera| {
+            Command::new(env!("CARGO_BIN_EXE_crosswatch"))
+                .arg("--store")
+                .arg(&store)
+                .args(["ingest", &url, "--camera"])
+                .arg(dir.path().join(format!("{camera}.toml")))
+                .args([
+                    "--motion-only",
+                    "--batch-frames",
+                    "20",
+                    "--stream-timeout-s",
+                    "3",
+                ])
+                .args(["--run-length-s", &length.to_string(), "--runs", "1"])
+                .env_remove("CROSSWATCH_STORE")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for ingest in ingests {
+        wait_ok(ingest, Duration::from_secs(60));
+    }
+    let runs: Vec<Vec<(i64, f64, f64)>> = ["view001", "view002"]
+        .iter()
+        .map(|camera| completed_runs(&store, camera))
+        .collect();
+    assert_eq!(runs[0].len(), 1, "{runs:?}");
+    assert_eq!(runs[1].len(), 1, "{runs:?}");
+    let period = runs[0][0].1;
+    assert_eq!(
+        runs[1][0].1, period,
+        "both ingests completed the same period"
+    );
+    let stdout = wait_ok(
+        watch(&store, &site, length, &["--runs", "1", "--json"]),
+        Duration::from_secs(60),
+    );
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let listed = summary["fused"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["period_start_unix_s"].as_f64() == Some(period))
+        .unwrap_or_else(|| panic!("the earlier period is fused at the start: {summary}"));
+    let inputs: String = log(&store)
+        .query_row(
+            "SELECT group_concat(camera_run_id) FROM (SELECT camera_run_id FROM fusion_inputs \
+             WHERE fused_run_id = ?1 ORDER BY camera_run_id)",
+            [listed["fused_run_id"].as_i64().unwrap()],
+            |r| r.get(0),
+        )
+        .unwrap();
+    let (a, b) = (runs[0][0].0, runs[1][0].0);
+    assert_eq!(
+        inputs,
+        format!("{},{}", a.min(b), a.max(b)),
+        "the fused run's inputs are the two ingests' runs: watch logs the same runs"
+    );
+    // The watch's own period is fused too, and nothing is fused twice.
+    let fused_runs: i64 = log(&store)
+        .query_row(
+            "SELECT count(DISTINCT fused_run_id) FROM fusion_inputs",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(fused_runs, 2, "{summary}");
 }

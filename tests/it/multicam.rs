@@ -319,6 +319,38 @@ fn bad_site_files_are_refused_by_name() {
         &["camera \"east\"", "cameras/east.toml", "does not exist"],
     );
 
+    // A camera with both a video and a stream.
+    let case = dir.path().join("two-sources");
+    copy_scene(&scene, &case);
+    let text = std::fs::read_to_string(case.join("site.toml")).unwrap();
+    std::fs::write(
+        case.join("site.toml"),
+        text.replacen(
+            "video = \"east.avi\"",
+            "video = \"east.avi\"\nstream = \"rtsp://127.0.0.1:1/east\"",
+            1,
+        ),
+    )
+    .unwrap();
+    ingest_fails(&case, &["camera \"east\"", "both `video` and `stream`"]);
+
+    // A live camera: `ingest --site` is for recorded videos, `watch` for live ones.
+    let case = dir.path().join("live");
+    copy_scene(&scene, &case);
+    std::fs::write(
+        case.join("site.toml"),
+        text.replacen(
+            "video = \"east.avi\"",
+            "stream = \"rtsp://127.0.0.1:1/east\"",
+            1,
+        ),
+    )
+    .unwrap();
+    ingest_fails(
+        &case,
+        &["camera \"east\"", "live stream", "crosswatch watch"],
+    );
+
     // A calibration that is only a homography: fusion needs a full camera model.
     let case = dir.path().join("homography");
     copy_scene(&scene, &case);

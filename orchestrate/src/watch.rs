@@ -1,0 +1,574 @@
+//! Every live camera of a site, continuously: per-camera runs per period, and one fused run
+//! per period.
+//!
+//! - **Cameras.** Each camera of the site file has a `stream` URL. Each is a
+//!   [`LiveCamera`], exactly as `ingest URL --camera F` runs it: the same run per period (a
+//!   UTC hour), the same gaps, resume after a kill, reconnection and health file
+//!   (`<health dir>/<camera>.json`). Every camera must deliver a first frame before
+//!   anything is logged (a wrong URL is a configuration error, named at once); after that a
+//!   lost camera is reconnected for as long as the watch runs, and the others go on.
+//! - **Threads.** The main thread takes, in turn, what each camera's stream thread has
+//!   received, runs that camera's pipeline and logs its batches. Fusion runs on a thread of
+//!   its own with its own connection to the store, so that an hour's fusion never holds up
+//!   the cameras (their queues would fill and drop frames meanwhile).
+//! - **Fusion per period, from the log.** When no camera has a period's run open any more
+//!   (every one of them completed it, or has none), the period's completed camera runs are
+//!   fused into one fused run (kind `ingest_video`, camera NULL), the same as a site ingest
+//!   of recorded video logs, with one difference: it is computed from the logged track
+//!   boxes, not from the pictures, so the epipolar search has no template (NCC) step. The
+//!   fused run is therefore a function of what the log holds: a kill anywhere, then a
+//!   restart, gives the fused run that an uninterrupted watch would have given for the same
+//!   logged frames, and a fused run is never half written (it is one transaction).
+//! - **Alignment.** A frame's site time is its receive time + the camera's `time_offset_s`;
+//!   frames are grouped as a site ingest groups them (the earliest pending frame and every
+//!   camera's frame within half a frame interval). A pause in which no camera logged a frame
+//!   for longer than [`PAUSE_FRAMES`] frame intervals (everything was down, or the watch was
+//!   not running) ends every fused track: no fused track bridges it.
+//! - **Cameras missing from a period** (never connected in it) are not inputs of its fused
+//!   run; the reference camera, when missing, is replaced by the first camera present.
+//! - **After a stop**, every earlier period (up to 48 back) with completed camera runs of
+//!   the site that no fused run has as inputs is fused at the start: a kill during a
+//!   fusion, or a stop right after an hour's end, loses no fused run.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::time::Duration;
+
+use crosswatch_fusion::{
+    FusedTrackPoint, FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams,
+    fuse_frame,
+};
+use crosswatch_geometry::{CameraSource, SiteCameras};
+use crosswatch_ingest::stream::StreamParams;
+use crosswatch_schema::{RoadUserClass, layout};
+use crosswatch_store::{AppendOutcome, LoggedTrackPoint, Store};
+use serde::Serialize;
+
+use crate::camera_ingest::IngestOptions;
+use crate::error::{Context, OrchestrateError, Result, invalid};
+use crate::progress::Progress;
+use crate::site_ingest::{FusedInputRun, FusedRunOutcome, FusedRunSource, log_fused_run};
+use crate::store_config::StoreConfig;
+use crate::stream_ingest::{
+    CheckedCamera, DEFAULT_RUN_LENGTH_S, LOOKBACK_PERIODS, LiveCamera, StreamOptions, StreamSummary,
+};
+
+/// A pause longer than this many frame intervals in which no camera logged a frame ends
+/// every fused track.
+pub const PAUSE_FRAMES: f64 = 5.0;
+
+/// How a site is watched, besides [`IngestOptions`].
+#[derive(Debug, Clone)]
+pub struct WatchOptions {
+    pub stream: StreamParams,
+    /// Length of one run, seconds (3600: UTC hours; tests shorten it).
+    pub run_length_s: f64,
+    /// Stop after every camera completed this many runs (`None`: run until stopped).
+    pub runs: Option<u32>,
+    /// A folder for one health file per camera (`<camera>.json`), rewritten about once a
+    /// second.
+    pub health_dir: Option<PathBuf>,
+}
+
+impl Default for WatchOptions {
+    fn default() -> Self {
+        WatchOptions {
+            stream: StreamParams::default(),
+            run_length_s: DEFAULT_RUN_LENGTH_S,
+            runs: None,
+            health_dir: None,
+        }
+    }
+}
+
+/// One period's fused run.
+#[derive(Debug, Clone, Serialize)]
+pub struct FusedPeriod {
+    pub period_start_unix_s: f64,
+    pub fused_run_id: i64,
+    /// false: the fused run was already in the log (nothing added).
+    pub added: bool,
+    /// The cameras whose runs it fused.
+    pub cameras: Vec<String>,
+    pub fused_world_points: u64,
+    pub merged_tracks: usize,
+    pub dropped_tracks: usize,
+}
+
+/// What a watch did.
+#[derive(Debug, Clone, Serialize)]
+pub struct WatchSummary {
+    pub site: String,
+    /// Each camera's runs, gaps and stream counters.
+    pub cameras: Vec<StreamSummary>,
+    pub fused: Vec<FusedPeriod>,
+}
+
+/// Watches every camera of the site file `site_path` until each completed `watch.runs`
+/// runs (or forever), fusing each period when its camera runs are complete.
+pub fn watch_site(
+    config: &StoreConfig,
+    site_path: &Path,
+    options: &IngestOptions,
+    watch: &WatchOptions,
+    progress: &dyn Progress,
+) -> Result<WatchSummary> {
+    let site = SiteCameras::load(site_path)?;
+    layout::validate_site_name(&site.site)
+        .with_context(|| format!("{}: site", site_path.display()))?;
+    let stream_options = StreamOptions {
+        stream: watch.stream.clone(),
+        run_length_s: watch.run_length_s,
+        runs: watch.runs,
+        health_file: None,
+    };
+    let mut checked = Vec::new();
+    for cam in &site.cameras {
+        let CameraSource::Stream(url) = &cam.source else {
+            return invalid(format!(
+                "{}: camera {:?} has a recorded video, not a stream; `crosswatch ingest --site {}` ingests recorded videos",
+                site_path.display(),
+                cam.id,
+                site_path.display()
+            ));
+        };
+        checked.push(
+            CheckedCamera::new(cam.camera.clone(), url, options, &stream_options)
+                .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?,
+        );
+    }
+    if let Some(dir) = &watch.health_dir {
+        std::fs::create_dir_all(dir).map_err(|source| OrchestrateError::Io {
+            path: dir.clone(),
+            what: "cannot create the health folder",
+            source,
+        })?;
+    }
+    // Every camera connected before anything is logged.
+    let mut connected = Vec::new();
+    for (cam, c) in site.cameras.iter().zip(checked) {
+        progress.message(&format!("connecting to camera {}", cam.id));
+        connected.push(
+            c.connect()
+                .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?,
+        );
+    }
+
+    let mut store = config.open()?;
+    let mut cameras: Vec<LiveCamera<'_>> = Vec::new();
+    for c in connected {
+        let health_file = watch
+            .health_dir
+            .as_ref()
+            .map(|dir| dir.join(format!("{}.json", c.camera().id)));
+        let (live, _) = LiveCamera::start(&mut store, c, options, watch.runs, health_file)?;
+        cameras.push(live);
+    }
+    let motion_only = options.detector.model_sha256()?.is_none();
+    let fusion = FusionThread::start(config, &site, site_path, motion_only)?;
+
+    // Earlier periods a stop left unfused.
+    let now_period = {
+        let length = cameras[0].run_length_s();
+        (crosswatch_ingest::stream::now_unix_s() / length).floor() * length
+    };
+    for back in (1..=LOOKBACK_PERIODS).rev() {
+        let p = now_period - back as f64 * cameras[0].run_length_s();
+        let runs = completed_runs_of(&mut store, &cameras, p)?;
+        let mut unfused = false;
+        for &(_, run_id) in &runs {
+            unfused |= !store.is_fusion_input(run_id)?;
+        }
+        if unfused {
+            fusion.send(p, runs)?;
+        }
+    }
+
+    progress.set_total(None);
+    let mut fused = Vec::new();
+    // Periods waiting for their fused run, in the order their runs were completed.
+    let mut to_fuse: Vec<f64> = Vec::new();
+    let result: Result<()> = (|| {
+        loop {
+            let mut received = false;
+            let mut status_changed = false;
+            for cam in &mut cameras {
+                let step = cam.step(&mut store, Duration::ZERO)?;
+                received |= step.received;
+                status_changed |= step.status_changed;
+                if let Some(p) = step.completed_period
+                    && !to_fuse.contains(&p)
+                {
+                    to_fuse.push(p);
+                }
+            }
+            // A period is fused when no camera still has it, or an earlier one, open.
+            let ready: Vec<f64> = to_fuse
+                .iter()
+                .copied()
+                .filter(|&p| {
+                    cameras
+                        .iter()
+                        .all(|c| c.open_period().is_none_or(|q| q > p))
+                })
+                .collect();
+            for p in ready {
+                to_fuse.retain(|&q| q != p);
+                let runs = completed_runs_of(&mut store, &cameras, p)?;
+                fusion.send(p, runs)?;
+            }
+            while let Some(period) = fusion.try_recv()? {
+                progress.advance(1);
+                fused.push(period);
+            }
+            if status_changed {
+                let line: Vec<&str> = cameras.iter().map(|c| c.status()).collect();
+                progress.message(&line.join(" | "));
+            }
+            if watch.runs.is_some() && to_fuse.is_empty() && cameras.iter().all(|c| c.done()) {
+                return Ok(());
+            }
+            if !received {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    })();
+    // Whatever was processed is committed; open runs stay incomplete and resumable.
+    let mut summaries = Vec::new();
+    let mut stopped: Result<()> = Ok(());
+    for cam in cameras {
+        match cam.stop(&mut store) {
+            Ok(s) => summaries.push(s),
+            Err(e) => stopped = stopped.and(Err(e)),
+        }
+    }
+    // The periods sent are fused before the watch ends.
+    let finished = fusion.finish();
+    progress.finish();
+    result?;
+    stopped?;
+    fused.extend(finished?);
+    Ok(WatchSummary {
+        site: site.site.clone(),
+        cameras: summaries,
+        fused,
+    })
+}
+
+/// Each camera's completed run of a period: (camera index, run id).
+fn completed_runs_of(
+    store: &mut Store,
+    cameras: &[LiveCamera<'_>],
+    period_start_unix_s: f64,
+) -> Result<Vec<(usize, i64)>> {
+    let mut runs = Vec::new();
+    for (i, cam) in cameras.iter().enumerate() {
+        if let Some(run_id) = cam.completed_run_of(store, period_start_unix_s)? {
+            runs.push((i, run_id));
+        }
+    }
+    Ok(runs)
+}
+
+/// Periods to fuse, in: (period start, its camera runs); fused periods, out.
+type FusionJob = (f64, Vec<(usize, i64)>);
+
+/// The thread that fuses periods, with its own connection to the store.
+struct FusionThread {
+    jobs: Option<SyncSender<FusionJob>>,
+    done: Receiver<Result<FusedPeriod>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl FusionThread {
+    fn start(
+        config: &StoreConfig,
+        site: &SiteCameras,
+        site_path: &Path,
+        motion_only: bool,
+    ) -> Result<FusionThread> {
+        let mut store = config.open()?;
+        let site = site.clone();
+        let site_path = site_path.to_path_buf();
+        // One job per period: a few at most wait (the bound is never reached in use).
+        let (jobs, incoming) = sync_channel::<FusionJob>(2 * LOOKBACK_PERIODS as usize);
+        let (results, done) = sync_channel::<Result<FusedPeriod>>(2 * LOOKBACK_PERIODS as usize);
+        let thread = std::thread::Builder::new()
+            .name("fusion".into())
+            .spawn(move || {
+                for (period, runs) in incoming {
+                    let fused =
+                        fuse_period(&mut store, &site, &site_path, &runs, period, motion_only);
+                    if results.send(fused).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(|e| OrchestrateError::Internal(format!("starting the fusion thread: {e}")))?;
+        Ok(FusionThread {
+            jobs: Some(jobs),
+            done,
+            thread: Some(thread),
+        })
+    }
+
+    fn send(&self, period_start_unix_s: f64, runs: Vec<(usize, i64)>) -> Result<()> {
+        if runs.is_empty() {
+            return Ok(());
+        }
+        let ended = || OrchestrateError::Internal("the fusion thread ended".into());
+        self.jobs
+            .as_ref()
+            .ok_or_else(ended)?
+            .send((period_start_unix_s, runs))
+            .map_err(|_| ended())
+    }
+
+    /// A fused period, when one is done.
+    fn try_recv(&self) -> Result<Option<FusedPeriod>> {
+        match self.done.try_recv() {
+            Ok(fused) => fused.map(Some),
+            Err(TryRecvError::Empty) => Ok(None),
+            Err(TryRecvError::Disconnected) => Err(OrchestrateError::Internal(
+                "the fusion thread stopped (a bug in crosswatch)".into(),
+            )),
+        }
+    }
+
+    /// Waits for the periods sent so far; returns those not yet received.
+    fn finish(mut self) -> Result<Vec<FusedPeriod>> {
+        self.jobs = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+        self.done.try_iter().collect()
+    }
+}
+
+/// Fuses the camera runs (`runs`: site camera index, run id) of the period starting at
+/// `period_start_unix_s`, and seals.
+fn fuse_period(
+    store: &mut Store,
+    site: &SiteCameras,
+    site_path: &Path,
+    runs: &[(usize, i64)],
+    period_start_unix_s: f64,
+    motion_only: bool,
+) -> Result<FusedPeriod> {
+    let outcome = fuse_logged_runs(
+        store,
+        site,
+        site_path,
+        runs,
+        period_start_unix_s,
+        motion_only,
+    )
+    .with_context(|| {
+        format!(
+            "fusing the period from {}",
+            layout::utc_rfc3339(period_start_unix_s)
+        )
+    })?;
+    store.seal()?;
+    let (fused_run_id, added) = match outcome.run {
+        AppendOutcome::Added { run_id, .. } => (run_id, true),
+        AppendOutcome::AlreadyPresent { run_id } => (run_id, false),
+    };
+    Ok(FusedPeriod {
+        period_start_unix_s,
+        fused_run_id,
+        added,
+        cameras: runs
+            .iter()
+            .map(|&(i, _)| site.cameras[i].id.clone())
+            .collect(),
+        fused_world_points: store.run_digest(fused_run_id)?.world_points,
+        merged_tracks: outcome.merged_tracks,
+        dropped_tracks: outcome.dropped_tracks,
+    })
+}
+
+/// One camera run's logged frames, each with its track boxes, for fusing from the log.
+struct LoggedFrames {
+    /// (site time − the period's start, the frame's track points), in frame order.
+    frames: Vec<(f64, Vec<LoggedTrackPoint>)>,
+    next: usize,
+}
+
+impl LoggedFrames {
+    fn load(store: &Store, run_id: i64, offset_s: f64) -> Result<LoggedFrames> {
+        let mut points = store.track_points_of_run(run_id)?.into_iter().peekable();
+        let mut frames = Vec::new();
+        for (index, t_s) in store.frame_times_of_run(run_id)? {
+            let mut of_frame = Vec::new();
+            while let Some(p) = points.next_if(|p| p.frame_index <= index) {
+                if p.frame_index == index {
+                    of_frame.push(p);
+                }
+            }
+            frames.push((t_s + offset_s, of_frame));
+        }
+        Ok(LoggedFrames { frames, next: 0 })
+    }
+
+    fn pending_t_s(&self) -> Option<f64> {
+        self.frames.get(self.next).map(|f| f.0)
+    }
+
+    /// The median interval between consecutive frames, seconds.
+    fn median_interval_s(&self) -> Option<f64> {
+        let mut d: Vec<f64> = self
+            .frames
+            .windows(2)
+            .map(|w| w[1].0 - w[0].0)
+            .filter(|d| *d > 0.0)
+            .collect();
+        if d.is_empty() {
+            return None;
+        }
+        d.sort_by(f64::total_cmp);
+        Some(d[d.len() / 2])
+    }
+}
+
+/// Fuses logged camera runs (`runs`: site camera index, run id) of one period from their
+/// track boxes, and logs the fused run.
+fn fuse_logged_runs(
+    store: &mut Store,
+    site: &SiteCameras,
+    site_path: &Path,
+    runs: &[(usize, i64)],
+    period_start_unix_s: f64,
+    motion_only: bool,
+) -> Result<FusedRunOutcome> {
+    let fusion_cameras: Vec<FusionCamera> = runs
+        .iter()
+        .map(|&(i, _)| {
+            let c = &site.cameras[i];
+            FusionCamera {
+                camera_id: c.id.clone(),
+                model: c.model.clone(),
+                image_size_px: [c.camera.width_px, c.camera.height_px],
+            }
+        })
+        .collect();
+    let reference = runs
+        .iter()
+        .position(|&(i, _)| i == site.reference)
+        .unwrap_or(0);
+    let fusion_params = FusionParams {
+        reference_camera: reference,
+        // Motion blobs are classed by pixel size; fusion knows each camera's scale.
+        classify_by_size: motion_only,
+        ..FusionParams::default()
+    };
+    let tracker_params = TrackerParams::default();
+    let mut logged = Vec::new();
+    for &(i, run_id) in runs {
+        let offset_s = site.cameras[i].time_offset_s - period_start_unix_s;
+        logged.push(LoggedFrames::load(store, run_id, offset_s)?);
+    }
+    let interval_s = logged
+        .iter()
+        .filter_map(LoggedFrames::median_interval_s)
+        .min_by(f64::total_cmp)
+        .unwrap_or(0.04);
+    let tolerance_s = 0.5 * interval_s;
+    let pause_s = PAUSE_FRAMES * interval_s;
+    // The member ids are the objects' log ids (unique over cameras and segments); the
+    // members are logged with the camera run's own track ids.
+    let mut track_ids: HashMap<(usize, u64), String> = HashMap::new();
+
+    let mut fused: Vec<FusedTrackPoint> = Vec::new();
+    let mut tracker = GroundTracker::new(tracker_params.clone());
+    let mut segment: Vec<FusedTrackPoint> = Vec::new();
+    let mut id_base = 0u64;
+    let mut last_t_s: Option<f64> = None;
+    let end_segment = |tracker: &GroundTracker,
+                       segment: &mut Vec<FusedTrackPoint>,
+                       fused: &mut Vec<FusedTrackPoint>,
+                       id_base: &mut u64| {
+        tracker.smooth(segment);
+        let base = *id_base;
+        for p in segment.iter_mut() {
+            p.fused_id += base;
+            *id_base = (*id_base).max(p.fused_id);
+        }
+        fused.append(segment);
+    };
+    while let Some(t_min) = logged
+        .iter()
+        .filter_map(LoggedFrames::pending_t_s)
+        .min_by(f64::total_cmp)
+    {
+        if last_t_s.is_some_and(|t| t_min - t > pause_s) {
+            end_segment(&tracker, &mut segment, &mut fused, &mut id_base);
+            tracker = GroundTracker::new(tracker_params.clone());
+        }
+        last_t_s = Some(t_min);
+        let mut observations = Vec::new();
+        for (cam, frames) in logged.iter_mut().enumerate() {
+            if !frames
+                .pending_t_s()
+                .is_some_and(|t| t - t_min <= tolerance_s)
+            {
+                continue;
+            }
+            let (_, points) = &frames.frames[frames.next];
+            frames.next += 1;
+            for p in points {
+                let class: RoadUserClass = p.class.parse().map_err(|e| {
+                    OrchestrateError::Internal(format!("a logged class {:?}: {e}", p.class))
+                })?;
+                let track_id = p.object_id as u64;
+                track_ids
+                    .entry((cam, track_id))
+                    .or_insert_with(|| p.track_id.clone());
+                observations.push(Observation {
+                    camera: cam,
+                    track_id,
+                    class,
+                    left_px: p.left_px,
+                    top_px: p.top_px,
+                    width_px: p.width_px,
+                    height_px: p.height_px,
+                    heading_rad: tracker.heading_of_member((cam, track_id)),
+                });
+            }
+        }
+        let points = fuse_frame(&fusion_cameras, &observations, None, &fusion_params)
+            .with_context(|| format!("fusing the frames at t = {t_min:.3} s"))?;
+        segment.extend(tracker.update(t_min, &points.points));
+    }
+    end_segment(&tracker, &mut segment, &mut fused, &mut id_base);
+
+    let inputs: Vec<FusedInputRun<'_>> = runs
+        .iter()
+        .map(|&(i, run_id)| FusedInputRun {
+            camera: &site.cameras[i].id,
+            run_id,
+            time_offset_s: site.cameras[i].time_offset_s,
+        })
+        .collect();
+    log_fused_run(
+        store,
+        &FusedRunSource {
+            site: &site.site,
+            source_path: &site_path.display().to_string(),
+            inputs: &inputs,
+            reference,
+            cameras: &fusion_cameras,
+            fusion: &fusion_params,
+            tracker: &tracker_params,
+            start_unix_s: period_start_unix_s,
+        },
+        fused,
+        |cam, track| {
+            track_ids
+                .get(&(cam, track))
+                .cloned()
+                .unwrap_or_else(|| track.to_string())
+        },
+    )
+}
