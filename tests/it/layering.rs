@@ -131,8 +131,8 @@ const RESTRICTED: &[(&str, &[&str], &str)] = &[
     ),
     (
         "indicatif",
-        &["crosswatch"],
-        "libraries report progress through a trait; the binary draws it",
+        &["crosswatch", "crosswatch-bench"],
+        "libraries report progress through a trait; binaries draw it",
     ),
     (
         "axum",
