@@ -5,8 +5,9 @@
 //!   [`LiveCamera`], exactly as `ingest URL --camera F` runs it: the same run per period (a
 //!   UTC hour), the same gaps, resume after a kill, reconnection and health file
 //!   (`<health dir>/<camera>.json`). Every camera must deliver a first frame before
-//!   anything is logged (a wrong URL is a configuration error, named at once); after that a
-//!   lost camera is reconnected for as long as the watch runs, and the others go on.
+//!   anything is logged (a wrong URL is a configuration error, named at once); the cameras
+//!   connect at the same time, so that none queues frames while another connects. After
+//!   that a lost camera is reconnected for as long as the watch runs, and the others go on.
 //! - **Threads.** The main thread takes, in turn, what each camera's stream thread has
 //!   received, runs that camera's pipeline and logs its batches. Fusion runs on a thread of
 //!   its own with its own connection to the store, so that an hour's fusion never holds up
@@ -51,7 +52,8 @@ use crate::progress::Progress;
 use crate::site_ingest::{FusedInputRun, FusedRunOutcome, FusedRunSource, log_fused_run};
 use crate::store_config::StoreConfig;
 use crate::stream_ingest::{
-    CheckedCamera, DEFAULT_RUN_LENGTH_S, LOOKBACK_PERIODS, LiveCamera, StreamOptions, StreamSummary,
+    CheckedCamera, ConnectedCamera, DEFAULT_RUN_LENGTH_S, LOOKBACK_PERIODS, LiveCamera,
+    StreamOptions, StreamSummary,
 };
 
 /// A pause longer than this many frame intervals in which no camera logged a frame ends
@@ -145,15 +147,35 @@ pub fn watch_site(
             source,
         })?;
     }
-    // Every camera connected before anything is logged.
-    let mut connected = Vec::new();
-    for (cam, c) in site.cameras.iter().zip(checked) {
-        progress.message(&format!("connecting to camera {}", cam.id));
-        connected.push(
-            c.connect()
-                .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))?,
-        );
-    }
+    // Every camera connected before anything is logged, all at once: a camera connected
+    // first would otherwise queue frames (and drop them, its queue full) while the others
+    // connect one after another.
+    progress.message(&format!("connecting to {} cameras", checked.len()));
+    let connected: Vec<ConnectedCamera> = std::thread::scope(|scope| {
+        let connecting: Vec<_> = site
+            .cameras
+            .iter()
+            .zip(checked)
+            .map(|(cam, c)| {
+                let connect = move || {
+                    c.connect()
+                        .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))
+                };
+                (cam, scope.spawn(connect))
+            })
+            .collect();
+        connecting
+            .into_iter()
+            .map(|(cam, handle)| {
+                handle.join().unwrap_or_else(|_| {
+                    Err(OrchestrateError::Internal(format!(
+                        "connecting to camera {:?} panicked",
+                        cam.id
+                    )))
+                })
+            })
+            .collect::<Result<_>>()
+    })?;
 
     let mut store = config.open()?;
     let mut cameras: Vec<LiveCamera<'_>> = Vec::new();
