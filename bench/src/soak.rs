@@ -8,9 +8,10 @@
 //! runs (`--run-length-s`, default 300 s) so that the soak crosses many run boundaries,
 //! seals and fused runs. Every `--sample-s` seconds the watch's RSS and open file
 //! descriptors (/proc) and its health files are read. The record gives the least-squares
-//! slopes of RSS (MiB/hour) and of open files (per hour) after a warm-up, the frames
-//! received, processed and dropped, and what the log holds at the end (`crosswatch check`
-//! must pass).
+//! slopes of RSS (MiB/hour) and of open files (per hour) after a warm-up (the first two
+//! run ends, at least a fifth of the soak, at most half), the slope of RSS over the whole
+//! soak, the frames received, processed and dropped, and what the log holds at the end
+//! (`crosswatch check` must pass).
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -265,20 +266,27 @@ pub fn run(b: &SoakBench<'_>) -> Result<()> {
     let peak_rss_mib = status_field(pid, "VmHWM:").map(|kb| kb / 1024.0);
     drop(watch);
 
-    // After a warm-up (the first fifth, at least two minutes' worth when the soak is long).
-    let warm_up_s = (0.2 * b.minutes * 60.0).min(120.0);
+    // After a warm-up: the first two run ends (the first complete run's seal and fused
+    // run allocate what every later one reuses), at least a fifth of the soak, at most
+    // half of it.
+    let soak_s = b.minutes * 60.0;
+    let warm_up_s = (2.0 * f64::from(b.run_length_s))
+        .max(0.2 * soak_s)
+        .min(0.5 * soak_s);
     let steady: Vec<&Sample> = samples.iter().filter(|s| s.t_s >= warm_up_s).collect();
-    let per_hour = |f: fn(&Sample) -> f64| {
+    let per_hour = |samples: &[&Sample], f: fn(&Sample) -> f64| {
         slope(
-            &steady
+            &samples
                 .iter()
                 .map(|s| (s.t_s / 3600.0, f(s)))
                 .collect::<Vec<_>>(),
         )
     };
-    let rss_slope = per_hour(|s| s.rss_mib);
-    let files_slope = per_hour(|s| s.open_files);
-    let threads_slope = per_hour(|s| s.threads);
+    let all: Vec<&Sample> = samples.iter().collect();
+    let rss_slope = per_hour(&steady, |s| s.rss_mib);
+    let rss_slope_whole = per_hour(&all, |s| s.rss_mib);
+    let files_slope = per_hour(&steady, |s| s.open_files);
+    let threads_slope = per_hour(&steady, |s| s.threads);
     let last = samples.last().copied();
     let check = Command::new(&crosswatch)
         .arg("--store")
@@ -303,6 +311,7 @@ pub fn run(b: &SoakBench<'_>) -> Result<()> {
         "warm_up_s": warm_up_s,
         "rss_mib_first_last": [steady.first().map(|s| s.rss_mib), last.map(|s| s.rss_mib)],
         "rss_slope_mib_per_hour": rss_slope,
+        "rss_slope_whole_soak_mib_per_hour": rss_slope_whole,
         "open_files_first_last": [steady.first().map(|s| s.open_files), last.map(|s| s.open_files)],
         "open_files_slope_per_hour": files_slope,
         "threads_slope_per_hour": threads_slope,
@@ -334,8 +343,9 @@ pub fn run(b: &SoakBench<'_>) -> Result<()> {
             warm_up_s
         );
         println!(
-            "RSS slope {} MiB/hour (last {:.0} MiB, peak {:.0} MiB = {:.0} MiB per camera)",
+            "RSS slope {} MiB/hour after the warm-up, {} over the whole soak (last {:.0} MiB, peak {:.0} MiB = {:.0} MiB per camera)",
             fmt(rss_slope),
+            fmt(rss_slope_whole),
             last.map_or(f64::NAN, |s| s.rss_mib),
             peak_rss_mib.unwrap_or(f64::NAN),
             peak_rss_mib.unwrap_or(f64::NAN) / b.cameras as f64

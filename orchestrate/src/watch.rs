@@ -5,9 +5,13 @@
 //!   [`LiveCamera`], exactly as `ingest URL --camera F` runs it: the same run per period (a
 //!   UTC hour), the same gaps, resume after a kill, reconnection and health file
 //!   (`<health dir>/<camera>.json`). Every camera must deliver a first frame before
-//!   anything is logged (a wrong URL is a configuration error, named at once); the cameras
-//!   connect at the same time, so that none queues frames while another connects. After
-//!   that a lost camera is reconnected for as long as the watch runs, and the others go on.
+//!   anything is logged for it, and all must connect at the start (a wrong URL is a
+//!   configuration error, named at once). They connect at the same time, and each starts
+//!   as soon as it has its first frame: OpenCV's FFmpeg backend opens one stream at a time
+//!   (a process-wide lock), and a camera waiting for the others would fill its queue. A
+//!   camera that does not connect ends the watch; the others keep what they logged
+//!   meanwhile. After the start a lost camera is reconnected for as long as the watch
+//!   runs, and the others go on.
 //! - **Threads.** The main thread takes, in turn, what each camera's stream thread has
 //!   received, runs that camera's pipeline and logs its batches. Fusion runs on a thread of
 //!   its own with its own connection to the store, so that an hour's fusion never holds up
@@ -33,7 +37,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, sync_channel};
 use std::time::Duration;
 
 use crosswatch_fusion::{
@@ -52,8 +56,7 @@ use crate::progress::Progress;
 use crate::site_ingest::{FusedInputRun, FusedRunOutcome, FusedRunSource, log_fused_run};
 use crate::store_config::StoreConfig;
 use crate::stream_ingest::{
-    CheckedCamera, ConnectedCamera, DEFAULT_RUN_LENGTH_S, LOOKBACK_PERIODS, LiveCamera,
-    StreamOptions, StreamSummary,
+    CheckedCamera, DEFAULT_RUN_LENGTH_S, LOOKBACK_PERIODS, LiveCamera, StreamOptions, StreamSummary,
 };
 
 /// A pause longer than this many frame intervals in which no camera logged a frame ends
@@ -147,46 +150,10 @@ pub fn watch_site(
             source,
         })?;
     }
-    // Every camera connected before anything is logged, all at once: a camera connected
-    // first would otherwise queue frames (and drop them, its queue full) while the others
-    // connect one after another.
-    progress.message(&format!("connecting to {} cameras", checked.len()));
-    let connected: Vec<ConnectedCamera> = std::thread::scope(|scope| {
-        let connecting: Vec<_> = site
-            .cameras
-            .iter()
-            .zip(checked)
-            .map(|(cam, c)| {
-                let connect = move || {
-                    c.connect()
-                        .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id))
-                };
-                (cam, scope.spawn(connect))
-            })
-            .collect();
-        connecting
-            .into_iter()
-            .map(|(cam, handle)| {
-                handle.join().unwrap_or_else(|_| {
-                    Err(OrchestrateError::Internal(format!(
-                        "connecting to camera {:?} panicked",
-                        cam.id
-                    )))
-                })
-            })
-            .collect::<Result<_>>()
-    })?;
-
     let mut store = config.open()?;
-    let mut cameras: Vec<LiveCamera<'_>> = Vec::new();
-    for c in connected {
-        let health_file = watch
-            .health_dir
-            .as_ref()
-            .map(|dir| dir.join(format!("{}.json", c.camera().id)));
-        let (live, _) = LiveCamera::start(&mut store, c, options, watch.runs, health_file)?;
-        cameras.push(live);
-    }
+    let (mut cameras, started_periods) = start_cameras(
+        &mut store, &site, site_path, checked, options, watch, progress,
+    )?;
     let motion_only = options.detector.model_sha256()?.is_none();
     let fusion = FusionThread::start(config, &site, site_path, motion_only)?;
 
@@ -210,7 +177,7 @@ pub fn watch_site(
     progress.set_total(None);
     let mut fused = Vec::new();
     // Periods waiting for their fused run, in the order their runs were completed.
-    let mut to_fuse: Vec<f64> = Vec::new();
+    let mut to_fuse: Vec<f64> = started_periods;
     let result: Result<()> = (|| {
         loop {
             let mut received = false;
@@ -276,6 +243,97 @@ pub fn watch_site(
         cameras: summaries,
         fused,
     })
+}
+
+/// Connects every camera at once and starts each as soon as it delivered its first frame,
+/// taking its frames while the others connect: OpenCV's FFmpeg backend opens one stream at
+/// a time (a process-wide lock), so a camera that waited for all the others would fill its
+/// queue and drop frames. A camera that does not connect ends the watch with its error
+/// (the first in the site file's order when several fail); the cameras started before
+/// that keep what they logged, their runs resumable. Returns the cameras in the site
+/// file's order and the periods whose runs were completed meanwhile.
+fn start_cameras<'a>(
+    store: &mut Store,
+    site: &SiteCameras,
+    site_path: &Path,
+    checked: Vec<CheckedCamera>,
+    options: &'a IngestOptions,
+    watch: &WatchOptions,
+    progress: &dyn Progress,
+) -> Result<(Vec<LiveCamera<'a>>, Vec<f64>)> {
+    let n = checked.len();
+    let mut started: Vec<Option<LiveCamera<'a>>> = (0..n).map(|_| None).collect();
+    let mut completed_periods = Vec::new();
+    let mut failures: Vec<(usize, OrchestrateError)> = Vec::new();
+    progress.message(&format!("connecting to {n} cameras"));
+    let outcome = std::thread::scope(|scope| -> Result<()> {
+        let (sender, connected) = std::sync::mpsc::channel();
+        for (i, (cam, c)) in site.cameras.iter().zip(checked).enumerate() {
+            let sender = sender.clone();
+            scope.spawn(move || {
+                let result = c
+                    .connect()
+                    .with_context(|| format!("{}: camera {:?}", site_path.display(), cam.id));
+                let _ = sender.send((i, result));
+            });
+        }
+        drop(sender);
+        let mut waiting = n;
+        while waiting > 0 {
+            match connected.recv_timeout(Duration::from_millis(10)) {
+                Ok((i, Ok(c))) => {
+                    waiting -= 1;
+                    if failures.is_empty() {
+                        let health_file = watch
+                            .health_dir
+                            .as_ref()
+                            .map(|dir| dir.join(format!("{}.json", c.camera().id)));
+                        let (live, _) =
+                            LiveCamera::start(store, c, options, watch.runs, health_file)?;
+                        started[i] = Some(live);
+                        progress.message(&format!("{} of {n} cameras connected", n - waiting));
+                    }
+                }
+                Ok((i, Err(e))) => {
+                    waiting -= 1;
+                    failures.push((i, e));
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err(OrchestrateError::Internal(
+                        "a camera's connecting thread ended without a result".to_string(),
+                    ));
+                }
+            }
+            for cam in started.iter_mut().flatten() {
+                if let Some(p) = cam.step(store, Duration::ZERO)?.completed_period
+                    && !completed_periods.contains(&p)
+                {
+                    completed_periods.push(p);
+                }
+            }
+        }
+        Ok(())
+    });
+    failures.sort_by_key(|(i, _)| *i);
+    let failed = match outcome {
+        Err(e) => Some(e),
+        Ok(()) => failures.into_iter().next().map(|(_, e)| e),
+    };
+    if let Some(e) = failed {
+        // What the started cameras processed is committed; their runs stay resumable.
+        for cam in started.into_iter().flatten() {
+            let _ = cam.stop(store);
+        }
+        return Err(e);
+    }
+    let cameras = started
+        .into_iter()
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| {
+            OrchestrateError::Internal("a camera connected without starting".to_string())
+        })?;
+    Ok((cameras, completed_periods))
 }
 
 /// Each camera's completed run of a period: (camera index, run id).

@@ -786,7 +786,7 @@ fn a_killed_watch_resumes_and_fuses_its_period() {
 }
 
 /// `watch` refuses a site with a recorded camera, and a camera that never delivers a
-/// frame, naming the camera, before anything is logged.
+/// frame, naming the camera, before anything is logged for it.
 #[test]
 fn watch_refuses_recorded_cameras_and_unreachable_streams_before_logging() {
     let dir = tempfile::tempdir().unwrap();
@@ -838,6 +838,33 @@ fn watch_refuses_recorded_cameras_and_unreachable_streams_before_logging() {
         0
     };
     assert_eq!(runs, 0, "nothing is logged");
+
+    // A reachable camera beside an unreachable one: the error names the unreachable one,
+    // and nothing is ever logged for it (the reachable one may have started meanwhile).
+    let port = free_port();
+    let url = format!("rtsp://127.0.0.1:{port}/cam");
+    let _server = rtsp_server(&shared_data("video/vtest.avi"), port);
+    let mixed_dir = dir.path().join("mixed");
+    std::fs::create_dir_all(&mixed_dir).unwrap();
+    let mixed = live_site(&mixed_dir, [&url, &closed]);
+    let err = run(&mixed);
+    assert!(
+        err.contains("view002") && err.contains(&closed) && !err.contains("\"view001\""),
+        "names the unreachable camera only: {err}"
+    );
+    if store.join("log.sqlite").exists() {
+        let logged: i64 = log(&store)
+            .query_row(
+                "SELECT count(*) FROM runs WHERE camera = 'view002'",
+                [],
+                |r| r.get(0),
+            )
+            .unwrap();
+        assert_eq!(
+            logged, 0,
+            "nothing is logged for the camera that never connected"
+        );
+    }
 }
 
 /// Camera runs of an earlier period that no fused run has as inputs (here: logged by two
