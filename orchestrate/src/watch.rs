@@ -50,7 +50,7 @@ use crosswatch_schema::{RoadUserClass, layout};
 use crosswatch_store::{AppendOutcome, LoggedTrackPoint, Store};
 use serde::Serialize;
 
-use crate::camera_ingest::IngestOptions;
+use crate::camera_ingest::{IngestOptions, error_chain};
 use crate::error::{Context, OrchestrateError, Result, invalid};
 use crate::progress::Progress;
 use crate::site_ingest::{FusedInputRun, FusedRunOutcome, FusedRunSource, log_fused_run};
@@ -249,8 +249,8 @@ pub fn watch_site(
 /// taking its frames while the others connect: OpenCV's FFmpeg backend opens one stream at
 /// a time (a process-wide lock), so a camera that waited for all the others would fill its
 /// queue and drop frames. A camera that does not connect ends the watch with its error
-/// (the first in the site file's order when several fail); the cameras started before
-/// that keep what they logged, their runs resumable. Returns the cameras in the site
+/// (with every camera's, in the site file's order, when several fail); the cameras started
+/// before that keep what they logged, their runs resumable. Returns the cameras in the site
 /// file's order and the periods whose runs were completed meanwhile.
 fn start_cameras<'a>(
     store: &mut Store,
@@ -318,7 +318,16 @@ fn start_cameras<'a>(
     failures.sort_by_key(|(i, _)| *i);
     let failed = match outcome {
         Err(e) => Some(e),
-        Ok(()) => failures.into_iter().next().map(|(_, e)| e),
+        Ok(()) if failures.len() > 1 => Some(OrchestrateError::Invalid(format!(
+            "{} cameras did not connect:\n{}",
+            failures.len(),
+            failures
+                .iter()
+                .map(|(_, e)| format!("  {}", error_chain(e)))
+                .collect::<Vec<_>>()
+                .join("\n")
+        ))),
+        Ok(()) => failures.pop().map(|(_, e)| e),
     };
     if let Some(e) = failed {
         // What the started cameras processed is committed; their runs stay resumable.

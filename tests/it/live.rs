@@ -847,7 +847,9 @@ fn watch_refuses_recorded_cameras_and_unreachable_streams_before_logging() {
     let mixed_dir = dir.path().join("mixed");
     std::fs::create_dir_all(&mixed_dir).unwrap();
     let mixed = live_site(&mixed_dir, [&url, &closed]);
-    let err = run(&mixed);
+    let out = crosswatch(&store, &["watch", mixed.to_str().unwrap(), "--motion-only"]);
+    assert!(!out.status.success(), "{} must fail", mixed.display());
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("view002") && err.contains(&closed) && !err.contains("\"view001\""),
         "names the unreachable camera only: {err}"
