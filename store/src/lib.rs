@@ -53,6 +53,24 @@ pub use video_run::{
 /// milliseconds, so a longer wait means a stuck or very slow writer).
 pub const DEFAULT_LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 
+/// `PRAGMA journal_mode = WAL`, retried for up to `lock_wait` while the database is busy.
+/// Switching a new database to WAL takes an exclusive lock, and SQLite gives up on it at
+/// once, without the busy handler, when another process switches the same new file at that
+/// moment (two processes creating one store: 3 of 40 such pairs failed before).
+fn switch_to_wal(conn: &Connection, lock_wait: std::time::Duration) -> rusqlite::Result<String> {
+    let started = std::time::Instant::now();
+    loop {
+        match conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0)) {
+            Err(rusqlite::Error::SqliteFailure(e, _))
+                if e.code == rusqlite::ErrorCode::DatabaseBusy && started.elapsed() < lock_wait =>
+            {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            other => return other,
+        }
+    }
+}
+
 /// SQL fragment for "now" in the log's timestamp format (RFC 3339, UTC, ms).
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
@@ -187,9 +205,7 @@ impl Store {
         let sql = |source| sqlite_error(&log_path, source);
         let mut conn = Connection::open(&log_path).map_err(&sql)?;
         conn.busy_timeout(lock_wait).map_err(&sql)?;
-        let mode: String = conn
-            .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
-            .map_err(&sql)?;
+        let mode = switch_to_wal(&conn, lock_wait).map_err(&sql)?;
         if !mode.eq_ignore_ascii_case("wal") {
             return Err(StoreError::Corrupt {
                 path: log_path,

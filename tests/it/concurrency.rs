@@ -380,11 +380,14 @@ fn derives_at_once_after_a_calibration_change_re_project_once() {
     ok(&crosswatch(&store, &["check"]));
 }
 
-/// Several processes opening one store that does not exist yet all succeed: the
-/// migrations re-read the schema version under the write lock.
+/// Several processes opening one store that does not exist yet all succeed: the switch to
+/// WAL is retried while another process holds the new file, and the migrations re-read the
+/// schema version under the write lock. The race is short: many rounds, every eighth and
+/// the last also imported into and checked.
 #[test]
 fn processes_creating_one_new_store_at_once_all_succeed() {
-    for round in 0..3 {
+    const ROUNDS: usize = 25;
+    for round in 0..ROUNDS {
         let dir = tempfile::tempdir().unwrap();
         let store = dir.path().join(format!("new-{round}"));
         let children: Vec<_> = (0..6)
@@ -414,8 +417,10 @@ fn processes_creating_one_new_store_at_once_all_succeed() {
             .unwrap();
         assert_eq!(ids, 1, "one store identity");
         drop(conn);
-        import_pets(&store, "2009-03-31T12:00:00Z");
-        ok(&crosswatch(&store, &["check"]));
+        if round % 8 == 0 || round + 1 == ROUNDS {
+            import_pets(&store, "2009-03-31T12:00:00Z");
+            ok(&crosswatch(&store, &["check"]));
+        }
     }
 }
 
