@@ -891,13 +891,9 @@ fn watch_fuses_earlier_unfused_periods_at_start() {
                 .arg(&store)
                 .args(["ingest", &url, "--camera"])
                 .arg(dir.path().join(format!("{camera}.toml")))
-                .args([
-                    "--motion-only",
-                    "--batch-frames",
-                    "20",
-                    "--stream-timeout-s",
-                    "3",
-                ])
+                // The default timeout: two clients connecting at once to the server's
+                // first media can wait more than 3 s for a first frame under load.
+                .args(["--motion-only", "--batch-frames", "20"])
                 .args(["--run-length-s", &length.to_string(), "--runs", "1"])
                 .env_remove("CROSSWATCH_STORE")
                 .stdout(Stdio::piped())
