@@ -276,6 +276,17 @@ fn prepare(refiner: &mut Refiner, needs: Needs, seq: u64, image: &Mat) -> Result
     })
 }
 
+/// The background model's parameters: with a detector and box replacement off, nothing
+/// asks for foreground regions, so it need not prepare the grey frames of their flow
+/// pruning.
+fn refine_params(params: &PipelineParams, has_detector: bool) -> RefineParams {
+    let mut refine = params.refine.clone();
+    if has_detector && !refine.enabled {
+        refine.min_flow_px = 0.0;
+    }
+    refine
+}
+
 /// A named thread that turns requests into replies, in order, through bounded channels.
 struct Worker<Q, R> {
     requests: Option<SyncSender<Q>>,
@@ -364,12 +375,6 @@ impl Pipeline {
         params: PipelineParams,
     ) -> Result<Pipeline> {
         params.validate()?;
-        // With a detector and box replacement off, nothing asks for foreground regions, so
-        // the background model need not prepare the grey frames of their flow pruning.
-        let mut refine = params.refine.clone();
-        if detector.is_some() && !refine.enabled {
-            refine.min_flow_px = 0.0;
-        }
         let needs = Needs {
             detect_every: u64::from(params.detect_every),
             mask_between: params.track.use_foreground_mask,
@@ -378,7 +383,7 @@ impl Pipeline {
             regions: detector.is_none() || params.refine.enabled,
         };
         Ok(Pipeline {
-            refiner: Some(Refiner::new(refine)?),
+            refiner: Some(Refiner::new(refine_params(&params, detector.is_some()))?),
             needs,
             tracker: Tracker::new(params.track.clone())?,
             detector,
@@ -390,6 +395,28 @@ impl Pipeline {
             frames_pushed: 0,
             times: StageTimes::default(),
         })
+    }
+
+    /// Starts afresh with the same detector: a new background model and tracker, no
+    /// frames, no stage times; the outputs from here on are those of a new pipeline. The
+    /// detector (an ONNX Runtime session) and its worker thread are kept, so a live camera
+    /// does not load its network again for every run or after every reconnection. Every
+    /// pushed frame must have been taken out ([`Pipeline::finish`]) first.
+    pub fn restart(&mut self) -> Result<()> {
+        if self.pending > 0 {
+            return Err(IngestError::Internal(format!(
+                "Pipeline::restart with {} frames not finished",
+                self.pending
+            )));
+        }
+        let has_detector = self.detector.is_some() || self.worker.is_some();
+        self.mog2_worker = None;
+        self.refiner = Some(Refiner::new(refine_params(&self.params, has_detector))?);
+        self.tracker = Tracker::new(self.params.track.clone())?;
+        self.frames_processed = 0;
+        self.frames_pushed = 0;
+        self.times = StageTimes::default();
+        Ok(())
     }
 
     /// Where the time went so far.
@@ -411,7 +438,9 @@ impl Pipeline {
     /// detector and the background model on this thread. Not to be mixed with
     /// [`Pipeline::push`].
     pub fn process(&mut self, frame: &Frame) -> Result<FrameOutput> {
-        let Some(refiner) = self.refiner.as_mut().filter(|_| self.frames_pushed == 0) else {
+        // The detector is on the worker once frames were pushed, even after a restart.
+        let pushed = self.frames_pushed > 0 || self.worker.is_some();
+        let Some(refiner) = self.refiner.as_mut().filter(|_| !pushed) else {
             return Err(IngestError::Internal(
                 "Pipeline::process after Pipeline::push".to_string(),
             ));
@@ -695,6 +724,54 @@ mod tests {
             let times = overlapped.stage_times();
             assert_eq!(times.frames, frames.len() as u64);
             assert!(overlapped.process(&frames[0]).is_err(), "no mixing");
+        }
+    }
+
+    /// A restarted pipeline keeps its detector and gives the outputs of a new one: the
+    /// same frames pushed again give the same outputs, for the CNN and for the motion
+    /// detector; a restart with frames in flight is refused.
+    #[test]
+    fn a_restarted_pipeline_gives_the_outputs_of_a_new_one() {
+        let ort_lib = std::env::var_os("CROSSWATCH_ORT_LIB")
+            .map(PathBuf::from)
+            .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)");
+        let model = shared("models/yolox_nano_416.onnx");
+        let frames = frames(30);
+        for cnn in [true, false] {
+            let params = PipelineParams::default();
+            let detector = cnn.then(|| {
+                Box::new(
+                    params
+                        .yolox_detector(&ort_lib, &model)
+                        .expect("YOLOX loads"),
+                ) as Box<dyn Detector + Send>
+            });
+            let mut pipeline = Pipeline::new(detector, params).expect("pipeline");
+            let first = pushed(&mut pipeline, &frames);
+            let points: usize = first.iter().map(|o| o.track_points.len()).sum();
+            assert!(points > 20, "cnn {cnn}: only {points} track points");
+            pipeline.restart().expect("restart");
+            assert_eq!(pipeline.frames_processed(), 0);
+            let second = pushed(&mut pipeline, &frames);
+            assert_eq!(first, second, "cnn {cnn}: a restart changed the outputs");
+            assert_eq!(pipeline.stage_times().frames, frames.len() as u64);
+
+            let copy = |f: &Frame| Frame {
+                index: f.index,
+                t_s: f.t_s,
+                image: f.image.try_clone().expect("clone"),
+            };
+            pipeline.restart().expect("restart");
+            pipeline.push(copy(&frames[0])).expect("push");
+            assert!(pipeline.restart().is_err(), "a frame is in flight");
+            pipeline.finish().expect("finish");
+            pipeline.restart().expect("restart");
+            if cnn {
+                assert!(
+                    pipeline.process(&frames[0]).is_err(),
+                    "the detector is on the worker: process would run without it"
+                );
+            }
         }
     }
 }

@@ -7,9 +7,11 @@
 //!   the period has been over for a grace time without one, the run is completed and sealed,
 //!   so a query always sees the last complete period. A road user present at the turn of a
 //!   period is two objects, one per run.
-//! - **Gaps.** A lost connection ends the pipeline (its tracks end); the next frame, after the
-//!   reconnection, starts a new pipeline whose track ids carry the segment's first frame
-//!   (`<first frame>.<track>`), so no track bridges the gap. The gap is logged
+//! - **Gaps.** A lost connection ends the pipeline's segment (its tracks end); the next
+//!   frame, after the reconnection, starts a new segment, the pipeline restarted (a new
+//!   background model and tracker, the same loaded detector), whose track ids carry the
+//!   segment's first frame (`<first frame>.<track>`), so no track bridges the gap. A new
+//!   period's run is a new segment too. The gap is logged
 //!   (`stream_gaps`: camera, from the last frame before it to the first after it, reason) in
 //!   the transaction of the first batch after it: a kill before that batch leaves no gap
 //!   row, and the restart logs one gap from the same last frame.
@@ -513,7 +515,8 @@ struct Live<'a> {
     params: PipelineParams,
     model_sha256: Option<String>,
     build: String,
-    /// A pipeline built ahead, taken by the next segment.
+    /// The pipeline the next segment takes: built before connecting, then the previous
+    /// segment's, restarted (its detector kept).
     spare: Option<Pipeline>,
     calibration_id: i64,
     run_length_s: f64,
@@ -702,11 +705,13 @@ impl Live<'_> {
         run: &mut OpenRun,
         stream: &LiveStream,
     ) -> Result<()> {
-        if let Some(pipeline) = run.segment.as_mut() {
+        if let Some(mut pipeline) = run.segment.take() {
             let outputs = pipeline.finish()?;
             self.take(store, run, outputs, stream, true)?;
+            // The next segment starts afresh with this detector (no network loaded again).
+            pipeline.restart()?;
+            self.spare = Some(pipeline);
         }
-        run.segment = None;
         Ok(())
     }
 
@@ -734,6 +739,9 @@ impl Live<'_> {
             )?;
         }
         store.seal()?;
+        // A run's end frees what its last batches and its seal used; without this the
+        // freed memory stays resident and RSS steps up at run ends.
+        crosswatch_store::memory::return_freed_memory();
         self.summary_runs.push(LiveRunSummary {
             run_id: run.run_id,
             period_start_unix_s: run.period_start_unix_s,

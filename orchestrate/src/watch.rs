@@ -389,6 +389,8 @@ impl FusionThread {
                 for (period, runs) in incoming {
                     let fused =
                         fuse_period(&mut store, &site, &site_path, &runs, period, motion_only);
+                    // A fused period's reads, fusion and seal free their memory here.
+                    crosswatch_store::memory::return_freed_memory();
                     if results.send(fused).is_err() {
                         return;
                     }
@@ -478,31 +480,75 @@ fn fuse_period(
     })
 }
 
-/// One camera run's logged frames, each with its track boxes, for fusing from the log.
+/// Frames of a camera run whose track points [`LoggedFrames`] reads at a time: a minute at
+/// 25 fps, so a fused hour holds a few thousand track points per camera, not the hour's.
+const FRAMES_PER_READ: usize = 1500;
+
+/// One camera run's logged frames, read in order, each with its track boxes, for fusing
+/// from the log: every frame's time is read at once, the track points a chunk of
+/// [`FRAMES_PER_READ`] frames at a time.
 struct LoggedFrames {
-    /// (site time − the period's start, the frame's track points), in frame order.
-    frames: Vec<(f64, Vec<LoggedTrackPoint>)>,
+    run_id: i64,
+    /// (frame index, site time − the period's start), in frame order.
+    frames: Vec<(u64, f64)>,
+    /// The next frame's position in `frames`.
     next: usize,
+    /// The track points of `frames[next..chunk_end]`, by frame, the next frame's first.
+    points: std::collections::VecDeque<LoggedTrackPoint>,
+    chunk_end: usize,
+    frames_per_read: usize,
 }
 
 impl LoggedFrames {
-    fn load(store: &Store, run_id: i64, offset_s: f64) -> Result<LoggedFrames> {
-        let mut points = store.track_points_of_run(run_id)?.into_iter().peekable();
-        let mut frames = Vec::new();
-        for (index, t_s) in store.frame_times_of_run(run_id)? {
-            let mut of_frame = Vec::new();
-            while let Some(p) = points.next_if(|p| p.frame_index <= index) {
-                if p.frame_index == index {
-                    of_frame.push(p);
-                }
-            }
-            frames.push((t_s + offset_s, of_frame));
+    fn load(
+        store: &Store,
+        run_id: i64,
+        offset_s: f64,
+        frames_per_read: usize,
+    ) -> Result<LoggedFrames> {
+        let frames = store
+            .frame_times_of_run(run_id)?
+            .into_iter()
+            .map(|(index, t_s)| (index, t_s + offset_s))
+            .collect();
+        Ok(LoggedFrames {
+            run_id,
+            frames,
+            next: 0,
+            points: std::collections::VecDeque::new(),
+            chunk_end: 0,
+            frames_per_read: frames_per_read.max(1),
+        })
+    }
+
+    /// The next frame's track points; `None` after the last frame.
+    fn take_next(&mut self, store: &Store) -> Result<Option<Vec<LoggedTrackPoint>>> {
+        let Some(&(index, _)) = self.frames.get(self.next) else {
+            return Ok(None);
+        };
+        if self.next >= self.chunk_end {
+            self.chunk_end = (self.next + self.frames_per_read).min(self.frames.len());
+            let last = self.frames[self.chunk_end - 1].0;
+            self.points = store
+                .track_points_of_frames(self.run_id, index, last)?
+                .into();
         }
-        Ok(LoggedFrames { frames, next: 0 })
+        self.next += 1;
+        let mut of_frame = Vec::new();
+        while let Some(p) = self.points.front() {
+            if p.frame_index > index {
+                break;
+            }
+            let p = self.points.pop_front().expect("a front");
+            if p.frame_index == index {
+                of_frame.push(p);
+            }
+        }
+        Ok(Some(of_frame))
     }
 
     fn pending_t_s(&self) -> Option<f64> {
-        self.frames.get(self.next).map(|f| f.0)
+        self.frames.get(self.next).map(|f| f.1)
     }
 
     /// The median interval between consecutive frames, seconds.
@@ -510,7 +556,7 @@ impl LoggedFrames {
         let mut d: Vec<f64> = self
             .frames
             .windows(2)
-            .map(|w| w[1].0 - w[0].0)
+            .map(|w| w[1].1 - w[0].1)
             .filter(|d| *d > 0.0)
             .collect();
         if d.is_empty() {
@@ -556,7 +602,12 @@ fn fuse_logged_runs(
     let mut logged = Vec::new();
     for &(i, run_id) in runs {
         let offset_s = site.cameras[i].time_offset_s - period_start_unix_s;
-        logged.push(LoggedFrames::load(store, run_id, offset_s)?);
+        logged.push(LoggedFrames::load(
+            store,
+            run_id,
+            offset_s,
+            FRAMES_PER_READ,
+        )?);
     }
     let interval_s = logged
         .iter()
@@ -604,9 +655,8 @@ fn fuse_logged_runs(
             {
                 continue;
             }
-            let (_, points) = &frames.frames[frames.next];
-            frames.next += 1;
-            for p in points {
+            let points = frames.take_next(store)?.unwrap_or_default();
+            for p in &points {
                 let class: RoadUserClass = p.class.parse().map_err(|e| {
                     OrchestrateError::Internal(format!("a logged class {:?}: {e}", p.class))
                 })?;
@@ -660,4 +710,94 @@ fn fuse_logged_runs(
                 .unwrap_or_else(|| track.to_string())
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crosswatch_schema::{
+        FrameEvent, NewRun, PixelBox, PointSource, RunKind, TrackPointEvent, VideoBatch,
+    };
+    use crosswatch_store::RunState;
+
+    /// Read a chunk at a time, a run's frames give exactly the track points the log holds
+    /// for each frame, in order, whatever the chunk (frames without points included).
+    #[test]
+    fn logged_frames_read_in_chunks_give_every_frames_points() {
+        let dir = std::env::temp_dir().join(format!("crosswatch-logged-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut store = Store::open(&dir).expect("a store");
+        let run = NewRun {
+            kind: RunKind::IngestVideo,
+            site: "s".into(),
+            camera: Some("cam1".into()),
+            source_path: "rtsp://camera".into(),
+            content_sha256: "abc".into(),
+            params_json: "{}".into(),
+            software_version: "test".into(),
+        };
+        let RunState::New { run_id } = store.begin_run(&run, "{}").expect("begin") else {
+            panic!("a new run")
+        };
+        let mut batch = VideoBatch::default();
+        // Frame f has f % 4 points (tracks 0..f % 4); frames 10..14 are not logged.
+        for f in (0..40u64).filter(|f| !(10..14).contains(f)) {
+            batch.frames.push(FrameEvent {
+                frame_index: f,
+                t_s: f as f64 / 25.0,
+            });
+            for track in 0..f % 4 {
+                batch.track_points.push(TrackPointEvent {
+                    track_id: format!("0.{track}"),
+                    class: RoadUserClass::Pedestrian,
+                    frame_index: f,
+                    t_s: f as f64 / 25.0,
+                    bbox: PixelBox {
+                        left_px: 10.0 * track as f64,
+                        top_px: f as f64,
+                        width_px: 5.0,
+                        height_px: 15.0,
+                    },
+                    foot_u_px: 12.5,
+                    foot_v_px: f as f64 + 15.0,
+                    source: PointSource::Cnn,
+                });
+            }
+        }
+        store.append_video_batch(run_id, &batch).expect("append");
+        let expected: Vec<Vec<(String, u64, f64)>> = store
+            .frame_times_of_run(run_id)
+            .expect("frames")
+            .into_iter()
+            .map(|(index, _)| {
+                store
+                    .track_points_of_frame(run_id, index)
+                    .expect("points")
+                    .into_iter()
+                    .map(|p| (p.track_id, p.frame_index, p.left_px))
+                    .collect()
+            })
+            .collect();
+        assert_eq!(expected.len(), 36);
+        assert_eq!(expected.iter().map(Vec::len).sum::<usize>(), 54);
+        for frames_per_read in [1, 3, 7, 36, 1500] {
+            let mut frames = LoggedFrames::load(&store, run_id, 100.0, frames_per_read)
+                .expect("the run's frames");
+            let mut got = Vec::new();
+            while let Some(t_s) = frames.pending_t_s() {
+                assert!(t_s >= 100.0, "the offset is applied");
+                let points = frames.take_next(&store).expect("a read").expect("a frame");
+                got.push(
+                    points
+                        .into_iter()
+                        .map(|p| (p.track_id, p.frame_index, p.left_px))
+                        .collect::<Vec<_>>(),
+                );
+            }
+            assert!(frames.take_next(&store).expect("a read").is_none());
+            assert_eq!(got, expected, "{frames_per_read} frames per read");
+        }
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

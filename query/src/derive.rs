@@ -364,18 +364,6 @@ pub async fn derive_partitions(
     Ok(report)
 }
 
-/// Hands the memory a finished partition freed back to the system. glibc's malloc
-/// keeps freed memory in per-thread arenas: without this, each partition's peak would
-/// start from the previous one's leftovers and peak RSS would creep up with the number
-/// of partitions, not follow the largest one.
-fn return_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only releases free memory; it has no preconditions.
-    unsafe {
-        libc::malloc_trim(0);
-    }
-}
-
 /// What every partition task of one derivation shares.
 struct TaskContext<'a> {
     dir: &'a Path,
@@ -837,7 +825,8 @@ async fn derive_partition(cx: &TaskContext<'_>, task: &PartitionTask) -> Result<
     crosswatch_store::publish_derived_partition(cx.dir, &partition)?;
     remove_superseded(cx.dir, task.previous.as_ref(), &partition)?;
     drop((speeds, trajectories, pet_events, conflict_samples));
-    return_freed_memory();
+    // Each partition's peak starts from the working set, not the previous one's leftovers.
+    crosswatch_store::memory::return_freed_memory();
     Ok(PartitionOutcome {
         input_rows,
         views: timings,

@@ -16,6 +16,7 @@ pub mod derived;
 pub mod error;
 pub mod failpoint;
 mod fusion;
+pub mod memory;
 mod migrations;
 pub mod parquet_file;
 mod seal;

@@ -420,6 +420,17 @@ impl Store {
         self.track_points_where(run_id, frame, frame)
     }
 
+    /// The track points of a run's frames `first_frame..=last_frame`, by frame and object.
+    pub fn track_points_of_frames(
+        &self,
+        run_id: i64,
+        first_frame: u64,
+        last_frame: u64,
+    ) -> Result<Vec<LoggedTrackPoint>> {
+        let index = |i: u64| i64::try_from(i).unwrap_or(i64::MAX);
+        self.track_points_where(run_id, index(first_frame), index(last_frame))
+    }
+
     /// Every logged frame of a run: (frame index, time), in frame order.
     pub fn frame_times_of_run(&self, run_id: i64) -> Result<Vec<(u64, f64)>> {
         let mut stmt = self
