@@ -659,15 +659,24 @@ mod tests {
             .expect("vtest.avi decodes")
     }
 
+    fn ort_lib() -> PathBuf {
+        std::env::var_os("CROSSWATCH_ORT_LIB")
+            .map(PathBuf::from)
+            .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)")
+    }
+
+    fn copy(f: &Frame) -> Frame {
+        Frame {
+            index: f.index,
+            t_s: f.t_s,
+            image: f.image.try_clone().expect("clone"),
+        }
+    }
+
     fn pushed(pipeline: &mut Pipeline, frames: &[Frame]) -> Vec<FrameOutput> {
         let mut out = Vec::new();
         for f in frames {
-            let copy = Frame {
-                index: f.index,
-                t_s: f.t_s,
-                image: f.image.try_clone().expect("clone"),
-            };
-            out.extend(pipeline.push(copy).expect("push"));
+            out.extend(pipeline.push(copy(f)).expect("push"));
         }
         out.extend(pipeline.finish().expect("finish"));
         out
@@ -678,9 +687,7 @@ mod tests {
     /// without box replacement (regions on the `mog2` thread), and for the motion detector.
     #[test]
     fn pushed_frames_give_the_outputs_of_process() {
-        let ort_lib = std::env::var_os("CROSSWATCH_ORT_LIB")
-            .map(PathBuf::from)
-            .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)");
+        let ort_lib = ort_lib();
         let model = shared("models/yolox_nano_416.onnx");
         let frames = frames(45);
         for (k, cnn, replace) in [
@@ -732,9 +739,7 @@ mod tests {
     /// detector; a restart with frames in flight is refused.
     #[test]
     fn a_restarted_pipeline_gives_the_outputs_of_a_new_one() {
-        let ort_lib = std::env::var_os("CROSSWATCH_ORT_LIB")
-            .map(PathBuf::from)
-            .expect("CROSSWATCH_ORT_LIB names libonnxruntime.so (scripts/setup.sh sets it)");
+        let ort_lib = ort_lib();
         let model = shared("models/yolox_nano_416.onnx");
         let frames = frames(30);
         for cnn in [true, false] {
@@ -756,11 +761,6 @@ mod tests {
             assert_eq!(first, second, "cnn {cnn}: a restart changed the outputs");
             assert_eq!(pipeline.stage_times().frames, frames.len() as u64);
 
-            let copy = |f: &Frame| Frame {
-                index: f.index,
-                t_s: f.t_s,
-                image: f.image.try_clone().expect("clone"),
-            };
             pipeline.restart().expect("restart");
             pipeline.push(copy(&frames[0])).expect("push");
             assert!(pipeline.restart().is_err(), "a frame is in flight");
