@@ -13,8 +13,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use crosswatch_eval::multiview::{MultiviewReport, ProjectedCase, TruthPoint, run_projected};
+use crosswatch_eval::multiview::{
+    MultiviewReport, ProjectedCase, TrueViews, TruthPoint, run_projected, wildtrack_case,
+};
 use crosswatch_eval::noise::BoxNoise;
+use crosswatch_eval::wildtrack::{
+    load_wildtrack_annotations, wildtrack_fusion_cameras, wildtrack_params,
+};
 use crosswatch_eval::{MotBox, read_mot};
 use crosswatch_fusion::{FusionCamera, FusionParams, TrackerParams};
 use crosswatch_geometry::TsaiModel;
@@ -27,6 +32,25 @@ use crate::record;
 
 /// Frames per second of PETS 2009 S2.L1 (its ground truth's frame grid).
 const PETS_FPS: f64 = 7.0;
+
+/// Frames per second of Wildtrack's annotations (every 5th frame of its 10 fps videos).
+const WILDTRACK_ANNOTATED_FPS: f64 = 2.0;
+
+/// A case of the bench (`--cases`).
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MultiviewCase {
+    Pets,
+    Wildtrack,
+}
+
+impl MultiviewCase {
+    fn record_name(self) -> &'static str {
+        match self {
+            MultiviewCase::Pets => "pets2009-s2l1-projected",
+            MultiviewCase::Wildtrack => "wildtrack-annotated",
+        }
+    }
+}
 
 #[derive(Args, Debug)]
 pub struct MultiviewBenchArgs {
@@ -42,10 +66,22 @@ pub struct MultiviewBenchArgs {
     /// issue's case: Wildtrack's measured box-to-calibration disagreement, 3–15 px).
     #[arg(long, value_delimiter = ',', default_values_t = [3.0, 15.0])]
     calibration_error_px: Vec<f64>,
-    /// The fused tracker's `min_multiview_support` (default: the product's): drop fused
-    /// tracks that two cameras saw at fewer than this share of the frames two could.
+    /// The fused tracker's `max_contradicted_share` (default: the product's): drop fused
+    /// tracks more than this share of whose points other cameras contradict (1: none).
     #[arg(long)]
-    min_multiview_support: Option<f64>,
+    max_contradicted_share: Option<f64>,
+    /// The fused tracker's `min_contradicting_cameras` (default: the product's).
+    #[arg(long)]
+    min_contradicting_cameras: Option<u32>,
+    /// The fusion's `calibration_std_px` (default: the product's): how far, in pixels, it
+    /// takes a calibration to be from its image.
+    #[arg(long)]
+    calibration_std_px: Option<f64>,
+    /// The cases: `pets` (PETS 2009 S2.L1's eight placements, trajectories drawn as
+    /// cylinders, a drawn calibration error) and `wildtrack` (Wildtrack's seven
+    /// calibrations and annotated boxes, 2 fps).
+    #[arg(long, value_delimiter = ',', default_value = "pets,wildtrack")]
+    cases: Vec<MultiviewCase>,
     /// Seeds of the noise and calibration errors: one run per seed.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
     seeds: Vec<u64>,
@@ -138,72 +174,138 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
     let noise = BoxNoise::measure(&truth_boxes, &reported, [768.0, 576.0]);
     let pipeline_s = started.elapsed().as_secs_f64();
 
-    // 2. The eight views.
-    let cameras: Vec<FusionCamera> = (1..=8)
-        .map(|view| {
-            let path = pets.join(format!("View_{view:03}.xml"));
-            let tsai = TsaiModel::from_xml_file(&path)?;
-            Ok(FusionCamera {
-                camera_id: format!("view{view:03}"),
-                model: tsai.camera_model().clone(),
-                image_size_px: [tsai.width_px, tsai.height_px],
-            })
-        })
-        .collect::<Result<_>>()?;
-    let truth = pets_truth(&pets.join("s2l1_world_gt.csv"))?;
     let defaults = TrackerParams::default();
     let tracker = TrackerParams {
-        min_multiview_support: args
-            .min_multiview_support
-            .unwrap_or(defaults.min_multiview_support),
+        max_contradicted_share: args
+            .max_contradicted_share
+            .unwrap_or(defaults.max_contradicted_share),
+        min_contradicting_cameras: args
+            .min_contradicting_cameras
+            .unwrap_or(defaults.min_contradicting_cameras),
         ..defaults
     };
-    let mut runs = Vec::new();
-    for &seed in &args.seeds {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let &[min_px, max_px] = args.calibration_error_px.as_slice() else {
-            bail!("--calibration-error-px: expected MIN,MAX");
-        };
-        if !(0.0 <= min_px && min_px <= max_px) {
-            bail!("--calibration-error-px {min_px},{max_px}: expected 0 ≤ MIN ≤ MAX");
-        }
-        let errors: Vec<f64> = cameras
-            .iter()
-            .map(|_| min_px + (max_px - min_px) * rng.random::<f64>())
-            .collect();
-        let report = run_projected(&ProjectedCase {
-            cameras: &cameras,
-            calibration_error_px: &errors,
-            truth: &truth,
-            fps: PETS_FPS,
-            noise: &noise,
-            seed,
-            fusion: FusionParams::default(),
-            tracker: tracker.clone(),
-        })?;
-        runs.push((seed, report));
+    let fusion_defaults = FusionParams::default();
+    let fusion = FusionParams {
+        calibration_std_px: args
+            .calibration_std_px
+            .unwrap_or(fusion_defaults.calibration_std_px),
+        ..fusion_defaults
+    };
+    let &[min_px, max_px] = args.calibration_error_px.as_slice() else {
+        bail!("--calibration-error-px: expected MIN,MAX");
+    };
+    if !(0.0 <= min_px && min_px <= max_px) {
+        bail!("--calibration-error-px {min_px},{max_px}: expected 0 ≤ MIN ≤ MAX");
     }
-    let record = serde_json::json!({
-        "bench": "multiview",
-        "unix_time_s": record::unix_time_s()?,
-        "build": record::BUILD_PROFILE,
-        "case": "pets2009-s2l1-projected",
-        "calibration_error_px": args.calibration_error_px,
-        "min_multiview_support": tracker.min_multiview_support,
-        "noise": noise,
-        "pipeline_s": pipeline_s,
-        "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
-        "peak_rss_mib": record::peak_rss_mib(),
-    });
-    let path = record::write(&args.results, "bench-multiview", &record)?;
-    if args.json {
-        println!("{}", serde_json::to_string(&record)?);
-    } else {
+    if !args.json {
         print_noise(&noise);
-        for (seed, report) in &runs {
-            print_report(*seed, report);
+    }
+    for case in &args.cases {
+        // The case's cameras, truth, views, frame rate and calibration error range.
+        let wildtrack_views;
+        let (cameras, truth, views, fps, error_range_px) = match case {
+            MultiviewCase::Pets => {
+                // The eight views, the world trajectories drawn as cylinders.
+                let cameras: Vec<FusionCamera> = (1..=8)
+                    .map(|view| {
+                        let path = pets.join(format!("View_{view:03}.xml"));
+                        let tsai = TsaiModel::from_xml_file(&path)?;
+                        Ok(FusionCamera {
+                            camera_id: format!("view{view:03}"),
+                            model: tsai.camera_model().clone(),
+                            image_size_px: [tsai.width_px, tsai.height_px],
+                        })
+                    })
+                    .collect::<Result<_>>()?;
+                let truth = pets_truth(&pets.join("s2l1_world_gt.csv"))?;
+                (
+                    cameras,
+                    truth,
+                    TrueViews::Cylinders,
+                    PETS_FPS,
+                    [min_px, max_px],
+                )
+            }
+            MultiviewCase::Wildtrack => {
+                // The seven real calibrations and the annotated boxes, which carry the
+                // calibrations' real disagreement: no error is added.
+                let wildtrack = data.join("wildtrack");
+                let cameras = wildtrack_fusion_cameras(&wildtrack.join("calibrations"))?;
+                let frames = load_wildtrack_annotations(&wildtrack.join("annotations_positions"))?;
+                let (truth, boxes) = wildtrack_case(&frames, &cameras);
+                wildtrack_views = boxes;
+                (
+                    cameras,
+                    truth,
+                    TrueViews::Annotated(&wildtrack_views),
+                    WILDTRACK_ANNOTATED_FPS,
+                    [0.0, 0.0],
+                )
+            }
+        };
+        let case_noise = noise.at_frame_rate(PETS_FPS, fps);
+        // Wildtrack's boxes are drawn around the annotated position: their bottom centre is
+        // the position, not a near edge (`wildtrack_params`).
+        let case_fusion = match case {
+            MultiviewCase::Pets => fusion.clone(),
+            MultiviewCase::Wildtrack => FusionParams {
+                footprint_half_depth_m: wildtrack_params().footprint_half_depth_m,
+                footprint_half_depth_std_m: wildtrack_params().footprint_half_depth_std_m,
+                ..fusion.clone()
+            },
+        };
+        let mut runs = Vec::new();
+        for &seed in &args.seeds {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            let [min_px, max_px] = error_range_px;
+            let errors: Vec<f64> = cameras
+                .iter()
+                .map(|_| min_px + (max_px - min_px) * rng.random::<f64>())
+                .collect();
+            let report = run_projected(&ProjectedCase {
+                cameras: &cameras,
+                views,
+                calibration_error_px: &errors,
+                truth: &truth,
+                fps,
+                noise: &case_noise,
+                seed,
+                fusion: case_fusion.clone(),
+                tracker: tracker.clone(),
+            })?;
+            runs.push((seed, report));
         }
-        println!("record: {}", path.display());
+        let record = serde_json::json!({
+            "bench": "multiview",
+            "unix_time_s": record::unix_time_s()?,
+            "build": record::BUILD_PROFILE,
+            "case": case.record_name(),
+            "fps": fps,
+            "calibration_error_px": error_range_px,
+            "max_contradicted_share": tracker.max_contradicted_share,
+            "min_contradicting_cameras": tracker.min_contradicting_cameras,
+            "calibration_std_px": fusion.calibration_std_px,
+            "noise": case_noise,
+            "pipeline_s": pipeline_s,
+            "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
+            "peak_rss_mib": record::peak_rss_mib(),
+        });
+        let path = record::write(&args.results, "bench-multiview", &record)?;
+        if args.json {
+            println!("{}", serde_json::to_string(&record)?);
+        } else {
+            println!(
+                "case {} ({} cameras, {fps} fps, calibration error {}–{} px):",
+                case.record_name(),
+                cameras.len(),
+                error_range_px[0],
+                error_range_px[1]
+            );
+            for (seed, report) in &runs {
+                print_report(*seed, report);
+            }
+            println!("record: {}", path.display());
+        }
     }
     Ok(())
 }
@@ -264,18 +366,30 @@ fn print_report(seed: u64, r: &MultiviewReport) {
         line(&c.camera_id, Some(c.calibration_error_px), &c.metrics);
     }
     line("fused", None, &r.fused);
-    let best = r
-        .cameras
-        .iter()
-        .find(|c| c.camera_id == r.best_camera)
-        .map_or(f64::NAN, |c| c.metrics.mot.mota);
+    let Some(best) = r.cameras.iter().find(|c| c.camera_id == r.best_camera) else {
+        return;
+    };
+    let (mota, precision) = (
+        r.fused.mot.mota - best.metrics.mot.mota,
+        r.fused.mot.precision - best.metrics.mot.precision,
+    );
     println!(
-        "  fused − best ({}): MOTA {:+.3}; {} fused ids for {} people, {} tracks merged, {} dropped",
+        "  fused − best ({}): MOTA {mota:+.3} (target ≥ +0.05), precision {precision:+.3} (≥ −0.02), \
+         fused median {:.3} m (≤ 0.25): {}",
         r.best_camera,
-        r.fused.mot.mota - best,
+        r.fused.median_error_m,
+        if mota >= 0.05 && precision >= -0.02 && r.fused.median_error_m <= 0.25 {
+            "met"
+        } else {
+            "NOT met"
+        }
+    );
+    println!(
+        "  {} fused ids for {} people; {} tracks merged, {} dropped, {} shadowed predictions dropped",
         r.fused.mot.num_pred_ids,
         r.fused.mot.num_gt_ids,
         r.merged_tracks,
-        r.dropped_tracks
+        r.dropped_tracks,
+        r.shadowed_points
     );
 }

@@ -9,10 +9,10 @@
 //! tracker. What a camera's run then logs is what `crosswatch ingest` logs: each box's
 //! bottom centre mapped to the ground, through the camera's *erroneous* model. The fused
 //! run is what `crosswatch ingest --site` does with the same boxes and erroneous models:
-//! [`fuse_frame`] by geometry (no images), the [`GroundTracker`], its smoothing, the merge
-//! of split tracks ([`merge_duplicate_tracks`]), the drop of tracks the other cameras do
-//! not support ([`drop_unsupported_tracks`]), and no predicted tail after an object's
-//! last observation. Both are scored on the ground against
+//! [`fuse_frame`] by geometry (no images), the [`GroundTracker`], its smoothing, the passes
+//! after the last frame ([`finish_tracks`]: split tracks merged, contradicted tracks and
+//! shadowed predictions dropped), and no predicted tail after an object's last
+//! observation. Both are scored on the ground against
 //! the trajectories ([`evaluate_ground_samples`], 1 m).
 //!
 //! The calibration error of a view is a rotation of its camera about its centre that moves
@@ -22,8 +22,8 @@
 use std::collections::BTreeMap;
 
 use crosswatch_fusion::{
-    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, drop_unsupported_tracks,
-    fuse_frame, merge_duplicate_tracks,
+    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, finish_tracks,
+    fuse_frame,
 };
 use crosswatch_geometry::{CameraModel, bottom_centre_px};
 use crosswatch_schema::RoadUserClass;
@@ -34,6 +34,7 @@ use serde::Serialize;
 use crate::error::{EvalError, Result};
 use crate::ground::{GroundMetrics, GroundSample, evaluate_ground_samples};
 use crate::noise::{BoxNoise, CameraNoiseState, TrueBox};
+use crate::wildtrack::WildtrackFrame;
 
 /// Radius of the standing cylinder a road user is drawn as, metres.
 const PERSON_RADIUS_M: f64 = 0.25;
@@ -76,8 +77,10 @@ pub struct MultiviewReport {
     pub unfused_boxes: u64,
     /// Fused tracks merged into others as one road user split in two.
     pub merged_tracks: usize,
-    /// Fused tracks dropped as unsupported by the other cameras.
+    /// Fused tracks dropped as contradicted by the other cameras.
     pub dropped_tracks: usize,
+    /// Predicted fused points dropped where another track observed the road user.
+    pub shadowed_points: usize,
     /// The camera with the highest MOTA alone.
     pub best_camera: String,
 }
@@ -91,11 +94,28 @@ fn metrics_json<S: serde::Serializer>(
     value.serialize(serializer)
 }
 
+/// Annotated boxes by frame: (camera index, box).
+pub type AnnotatedBoxes = BTreeMap<u32, Vec<(usize, TrueBox)>>;
+
+/// What the cameras see of the road users.
+#[derive(Debug, Clone, Copy)]
+pub enum TrueViews<'a> {
+    /// Each road user is a standing cylinder (0.5 × 1.75 m) projected through each camera's
+    /// true model (case (b) of issue #17: real placements, a drawn calibration error).
+    Cylinders,
+    /// The boxes annotated in each camera's images, by frame: (camera, box). Real boxes
+    /// disagree with their calibrations as real detections do (Wildtrack's: 3–15 px), so
+    /// the calibration error is already in them.
+    Annotated(&'a AnnotatedBoxes),
+}
+
 /// Parameters of one bench case.
 #[derive(Debug, Clone)]
 pub struct ProjectedCase<'a> {
     /// The cameras' true models (what projects the road users).
     pub cameras: &'a [FusionCamera],
+    /// What the cameras see of the truth.
+    pub views: TrueViews<'a>,
     /// Calibration error per camera, pixels (same order).
     pub calibration_error_px: &'a [f64],
     pub truth: &'a [TruthPoint],
@@ -204,17 +224,26 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
                 f64::from(camera.image_size_px[0]),
                 f64::from(camera.image_size_px[1]),
             ];
-            let true_boxes: Vec<TrueBox> = truth
-                .iter()
-                .filter_map(|p| {
-                    let (ltwh_px, depth_m) = person_box(&camera.model, p.ground_m)?;
-                    Some(TrueBox {
-                        id: p.id,
-                        ltwh_px,
-                        depth_m,
+            let true_boxes: Vec<TrueBox> = match case.views {
+                TrueViews::Cylinders => truth
+                    .iter()
+                    .filter_map(|p| {
+                        let (ltwh_px, depth_m) = person_box(&camera.model, p.ground_m)?;
+                        Some(TrueBox {
+                            id: p.id,
+                            ltwh_px,
+                            depth_m,
+                        })
                     })
-                })
-                .collect();
+                    .collect(),
+                TrueViews::Annotated(boxes) => boxes
+                    .get(&frame)
+                    .into_iter()
+                    .flatten()
+                    .filter(|(view, _)| *view == c)
+                    .map(|(_, b)| *b)
+                    .collect(),
+            };
             let reported = case.noise.observe(&true_boxes, size, &mut rng);
             let model = &camera.model;
             let noise = case.noise;
@@ -264,8 +293,7 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
         fused.extend(tracker.update(t_s, &frame_fused.points));
     }
     tracker.smooth(&mut fused);
-    let merged_tracks = merge_duplicate_tracks(&mut fused, &case.tracker);
-    let dropped_tracks = drop_unsupported_tracks(&mut fused, &erroneous, &case.tracker);
+    let finished = finish_tracks(&mut fused, &case.tracker);
     // As the fused run logs them: no predicted tail after an object's last observation.
     let mut last_seen: BTreeMap<u64, f64> = BTreeMap::new();
     for p in fused.iter().filter(|p| !p.predicted) {
@@ -315,8 +343,49 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
         cameras,
         fused: score(&fused_samples)?,
         unfused_boxes,
-        merged_tracks,
-        dropped_tracks,
+        merged_tracks: finished.merged_tracks,
+        dropped_tracks: finished.dropped_tracks,
+        shadowed_points: finished.shadowed_points,
         best_camera,
     })
+}
+
+/// Wildtrack's annotated frames as a bench case's truth and views: frame k is the k-th
+/// annotated frame (every 5th video frame: 2 fps), the truth is each person's annotated
+/// ground position, and each view's box is the annotated one, with its depth from that
+/// camera.
+pub fn wildtrack_case(
+    frames: &[WildtrackFrame],
+    cameras: &[FusionCamera],
+) -> (Vec<TruthPoint>, AnnotatedBoxes) {
+    let mut truth = Vec::new();
+    let mut boxes = AnnotatedBoxes::new();
+    for (k, frame) in frames.iter().enumerate() {
+        let index = k as u32;
+        for person in &frame.persons {
+            truth.push(TruthPoint {
+                frame: index,
+                id: person.person_id as i64,
+                ground_m: person.ground_m,
+            });
+            for &(view, ltwh_px) in &person.boxes_px {
+                let Some(camera) = cameras.get(view) else {
+                    continue;
+                };
+                let [cx, cy, cz] = camera.model.centre_in_world();
+                let depth_m = (person.ground_m[0] - cx)
+                    .hypot(person.ground_m[1] - cy)
+                    .hypot(cz);
+                boxes.entry(index).or_default().push((
+                    view,
+                    TrueBox {
+                        id: person.person_id as i64,
+                        ltwh_px,
+                        depth_m,
+                    },
+                ));
+            }
+        }
+    }
+    (truth, boxes)
 }

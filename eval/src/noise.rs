@@ -83,6 +83,20 @@ pub struct ReportedBox {
 }
 
 impl BoxNoise {
+    /// The same noise for a camera run at `fps` instead of the `measured_fps` it was
+    /// measured at: the per-frame rates of events in time (false-track starts, identity
+    /// changes) scale by `measured_fps / fps` and a false track's length in frames by the
+    /// inverse; per-box quantities (misses, box error, merges) stay.
+    pub fn at_frame_rate(&self, measured_fps: f64, fps: f64) -> BoxNoise {
+        let ratio = measured_fps / fps;
+        BoxNoise {
+            false_tracks_per_frame: self.false_tracks_per_frame * ratio,
+            false_track_frames: (self.false_track_frames / ratio).max(1.0),
+            id_change_rate: (self.id_change_rate * ratio).min(1.0),
+            ..self.clone()
+        }
+    }
+
     /// Measures the noise of reported boxes `reported` (track ids as `id`) against true
     /// boxes `truth` in images of `image_size_px`. Frames are MOT frame numbers; a true
     /// box's depth order is its bottom edge (lower is nearer, as for a camera above the

@@ -19,10 +19,9 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use crate::correspondence::cameras_seeing_ground;
 use crate::params::class_index;
 use crate::tracker::TrackerParams;
-use crate::{FusedTrackPoint, FusionCamera, camera_bits};
+use crate::{FusedTrackPoint, camera_bits};
 
 /// Share of shared frames at which one camera may see both tracks of a pair that is still
 /// one road user: a camera's box given to the wrong fused point (a neighbour's) now and
@@ -38,7 +37,7 @@ fn time_key(t_s: f64) -> i64 {
 /// One track's points by time: (index in the slice, cameras, observed).
 type TrackTimes = BTreeMap<i64, (usize, u128, bool)>;
 
-/// Evidence that two tracks are one road user, over the times both exist.
+/// Evidence that two tracks are one road user, over the times both were observed.
 struct PairEvidence {
     mean_distance_m: f64,
     max_distance_m: f64,
@@ -207,7 +206,8 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
             .collect();
         members_all.sort_unstable();
         members_all.dedup();
-        let cameras = camera_bits(&members_all).count_ones();
+        let member_cameras = camera_bits(&members_all);
+        let cameras = member_cameras.count_ones();
         out.push(FusedTrackPoint {
             fused_id: group,
             t_s: first.t_s,
@@ -223,43 +223,134 @@ pub fn merge_duplicate_tracks(points: &mut Vec<FusedTrackPoint>, params: &Tracke
             class: points[tracks[&group].values().next().map_or(used[0], |v| v.0)].class,
             members: members_all,
             predicted: observed.is_empty(),
+            // A camera contradicts the merged road user when it contradicts every part.
+            contradicted_by: observed
+                .iter()
+                .map(|&i| points[i].contradicted_by)
+                .reduce(|a, b| a & b)
+                .unwrap_or(0)
+                & !member_cameras,
         });
     }
     *points = out;
     merged
 }
 
-/// Drops the fused tracks of `points` that the other cameras should have seen but almost
-/// never did: of a track's observed points where two or more of `cameras` see the ground
-/// ([`crate::cameras_seeing_ground`]), fewer than
-/// [`TrackerParams::min_multiview_support`] were seen by two cameras or more, and there
-/// are at least [`TrackerParams::support_min_frames`] such points. One camera's false
-/// track (a shadow, a reflection, two people boxed as one) is such a track; a road user
-/// hidden from every other camera for most of its track is too, and is lost. Returns how
-/// many tracks were dropped (none, and nothing is computed, at the default share 0).
-pub fn drop_unsupported_tracks(
+/// What [`finish_tracks`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FinishedTracks {
+    /// Tracks merged into others ([`merge_duplicate_tracks`]).
+    pub merged_tracks: usize,
+    /// Tracks dropped as contradicted ([`drop_contradicted_tracks`]).
+    pub dropped_tracks: usize,
+    /// Predicted points dropped as shadowed ([`drop_shadowed_predictions`]).
+    pub shadowed_points: usize,
+}
+
+/// The passes over a run's fused tracks after its last frame (smoothed or not), in their
+/// order: one road user split in two becomes one ([`merge_duplicate_tracks`]), false tracks
+/// go ([`drop_contradicted_tracks`]), and so do predictions where another track observes the
+/// road user ([`drop_shadowed_predictions`]). What `crosswatch ingest --site`, `watch` and
+/// the multi-view bench log.
+pub fn finish_tracks(points: &mut Vec<FusedTrackPoint>, params: &TrackerParams) -> FinishedTracks {
+    let merged_tracks = merge_duplicate_tracks(points, params);
+    let dropped_tracks = drop_contradicted_tracks(points, params);
+    let shadowed_points = drop_shadowed_predictions(points, params);
+    FinishedTracks {
+        merged_tracks,
+        dropped_tracks,
+        shadowed_points,
+    }
+}
+
+/// Drops the predicted points (a track coasting through a miss) that lie within
+/// [`TrackerParams::shadow_gate_m`] of another track's observed point at the same time: the
+/// cameras see a road user there, and it is the other track's. Returns how many points were
+/// dropped.
+pub fn drop_shadowed_predictions(
     points: &mut Vec<FusedTrackPoint>,
-    cameras: &[FusionCamera],
     params: &TrackerParams,
 ) -> usize {
-    if params.min_multiview_support <= 0.0 {
-        return 0;
-    }
-    let mut support: BTreeMap<u64, (u32, u32)> = BTreeMap::new();
+    let mut observed: HashMap<i64, Vec<(u64, f64, f64)>> = HashMap::new();
     for p in points.iter().filter(|p| !p.predicted) {
-        let entry = support.entry(p.fused_id).or_default();
-        if cameras_seeing_ground(cameras, [p.x_m, p.y_m], 0.0).len() >= 2 {
-            entry.0 += 1;
-            if camera_bits(&p.members).count_ones() >= 2 {
-                entry.1 += 1;
+        observed
+            .entry(time_key(p.t_s))
+            .or_default()
+            .push((p.fused_id, p.x_m, p.y_m));
+    }
+    let before = points.len();
+    points.retain(|p| {
+        if !p.predicted {
+            return true;
+        }
+        let gate_m = params.shadow_gate_m[class_index(p.class)];
+        !observed.get(&time_key(p.t_s)).is_some_and(|others| {
+            others
+                .iter()
+                .any(|&(id, x, y)| id != p.fused_id && (x - p.x_m).hypot(y - p.y_m) <= gate_m)
+        })
+    });
+    before - points.len()
+}
+
+/// Drops the fused tracks of `points` that reliable cameras contradict: more than
+/// [`TrackerParams::max_contradicted_share`] of a track's observed points, and at least
+/// [`TrackerParams::contradicted_min_frames`], are each contradicted by at least
+/// [`TrackerParams::min_contradicting_cameras`] reliable cameras and by at least as many as
+/// saw it ([`crate::FusedPoint::contradicted_by`]). One camera's false track (a shadow, a
+/// reflection, a box of two people's parts) is such a track: the other cameras that see its
+/// place were working and reported nothing near it.
+///
+/// A camera is reliable when it detects what the others detect
+/// ([`TrackerParams::min_camera_detection_rate`], measured on these points): its silence is
+/// then evidence. A camera whose video is wrong or dark, or whose calibration is far off,
+/// contradicts nothing, so one broken camera never drops the others' road users. A road
+/// user that reliable cameras fail to detect at most frames although nothing they report
+/// hides it is lost (a static occluder no camera reports is such a case). Returns how many
+/// tracks were dropped.
+pub fn drop_contradicted_tracks(
+    points: &mut Vec<FusedTrackPoint>,
+    params: &TrackerParams,
+) -> usize {
+    let observed = || points.iter().filter(|p| !p.predicted);
+    // Each camera's detections and silences on the points other cameras saw.
+    let mut seen = [0u32; 128];
+    let mut silent = [0u32; 128];
+    for p in observed() {
+        let members = camera_bits(&p.members);
+        for j in 0..128 {
+            let bit = 1u128 << j;
+            if members & bit != 0 && members & !bit != 0 {
+                seen[j] += 1;
+            } else if p.contradicted_by & bit != 0 {
+                silent[j] += 1;
             }
         }
     }
-    let dropped: std::collections::BTreeSet<u64> = support
+    let mut reliable = 0u128;
+    for j in 0..128 {
+        let total = seen[j] + silent[j];
+        if total >= params.reliability_min_points
+            && f64::from(seen[j]) >= params.min_camera_detection_rate * f64::from(total)
+        {
+            reliable |= 1u128 << j;
+        }
+    }
+    let mut counts: BTreeMap<u64, (u32, u32)> = BTreeMap::new();
+    for p in observed() {
+        let entry = counts.entry(p.fused_id).or_default();
+        entry.0 += 1;
+        let seen_by = camera_bits(&p.members).count_ones();
+        let against = (p.contradicted_by & reliable).count_ones();
+        if against >= params.min_contradicting_cameras && against >= seen_by {
+            entry.1 += 1;
+        }
+    }
+    let dropped: std::collections::BTreeSet<u64> = counts
         .iter()
-        .filter(|(_, (checkable, multi))| {
-            *checkable >= params.support_min_frames
-                && f64::from(*multi) < params.min_multiview_support * f64::from(*checkable)
+        .filter(|(_, (observed, contradicted))| {
+            *contradicted >= params.contradicted_min_frames
+                && f64::from(*contradicted) > params.max_contradicted_share * f64::from(*observed)
         })
         .map(|(id, _)| *id)
         .collect();
@@ -284,6 +375,7 @@ mod tests {
             class: RoadUserClass::Pedestrian,
             members: members.to_vec(),
             predicted: members.is_empty(),
+            contradicted_by: 0,
         }
     }
 

@@ -13,8 +13,10 @@ use crate::correspondence::{
 };
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
-use crate::params::class_index;
-use crate::{FusedFrame, FusedPoint, FusionCamera, FusionParams, GrayImage, Observation};
+use crate::params::{TYPICAL_HEIGHT_M, class_index};
+use crate::{
+    FusedFrame, FusedPoint, FusionCamera, FusionParams, GrayImage, Observation, camera_bits,
+};
 
 /// What fusion knows about one observation.
 struct View {
@@ -236,6 +238,7 @@ pub fn fuse_frame(
                     let undistorted_px = undistorted_of_ground(&camera_ref.model, ground_m);
                     let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)
                         .ok()?
+                        + calibration_covariance(camera_ref, camera, peak_px, params).ok()?
                         + depth_covariance_m2
                         + floor_covariance(params);
                     Some(Member {
@@ -259,10 +262,13 @@ pub fn fuse_frame(
         }
     }
 
-    let points = clusters
+    let mut points = clusters
         .into_iter()
         .map(|cluster| fused_point(cameras, observations, &views, cluster, &has_baseline))
         .collect::<Result<Vec<_>>>()?;
+    for point in &mut points {
+        point.contradicted_by = contradicting_cameras(cameras, observations, point, params);
+    }
     Ok(FusedFrame { points, unmapped })
 }
 
@@ -336,25 +342,48 @@ fn match_cost(
     let seed_view = &views[cluster.members[0].view];
     let gate_m = params.ground_gate_m[class_index(view.class)]
         .max(params.ground_gate_m[class_index(seed_view.class)]);
+    // Within the metric gate, or within `ground_gate_sigma` under both covariances (which
+    // hold the calibrations' errors: far views disagree by metres).
+    let sigma2 = params.ground_gate_sigma.powi(2);
     let ground_m = distance(view.ground_m, cluster.fused_m);
-    if ground_m > gate_m {
+    let metric = (ground_m / gate_m).powi(2);
+    let statistical = mahalanobis2(
+        view.ground_m,
+        &view.covariance_m2,
+        cluster.fused_m,
+        &cluster.covariance_m2,
+    ) / sigma2;
+    if metric > 1.0 && statistical > 1.0 {
         return None;
     }
-    let mut cost = (ground_m / gate_m).powi(2);
+    let mut cost = metric.min(statistical);
     // The d·θ circle is centred on the seed's warped point x̂; both that point and the
-    // candidate's are moved to their footprint centres, so compare those.
+    // candidate's are moved to their footprint centres, so compare those. A candidate
+    // within the seed's own uncertainty passes too.
+    let seed_member = &cluster.members[0];
     if let Some(segment) = &search.segment
         && distance(view.ground_m, seed_view.ground_m) > segment.radius_m
+        && mahalanobis2(
+            view.ground_m,
+            &view.covariance_m2,
+            seed_member.ground_m,
+            &seed_member.covariance_m2,
+        ) > sigma2
     {
         return None;
     }
-    let epipolar_gate_px =
+    let base_gate_px =
         params.epipolar_gate_px + params.epipolar_gate_height_fraction * view.height_px;
     let (mut epipolar_sum, mut epipolar_count) = (0.0, 0usize);
     for member in &cluster.members {
         if !has_baseline[member.camera * n + view.camera] {
             continue;
         }
+        let epipolar_gate_px = base_gate_px
+            + params.ground_gate_sigma
+                * params
+                    .calibration_std(member.camera)
+                    .hypot(params.calibration_std(view.camera));
         let f = fundamental[member.camera * n + view.camera];
         let member_undistorted = member.undistorted_px;
         let line = f * Vector3::new(member_undistorted[0], member_undistorted[1], 1.0);
@@ -404,6 +433,61 @@ fn member_of(index: usize, view: &View) -> Member {
 fn undistorted_of_ground(model: &CameraModel, ground_m: [f64; 2]) -> [f64; 2] {
     let p = image_from_ground(model) * Vector3::new(ground_m[0], ground_m[1], 1.0);
     [p[0] / p[2], p[1] / p[2]]
+}
+
+/// The ground covariance (m²) that camera `index`'s calibration error adds at `pixel_px`
+/// ([`FusionParams::calibration_std_px`]).
+fn calibration_covariance(
+    camera: &FusionCamera,
+    index: usize,
+    pixel_px: [f64; 2],
+    params: &FusionParams,
+) -> Result<Matrix2<f64>> {
+    let std_px = params.calibration_std(index);
+    if std_px > 0.0 {
+        ground_covariance(camera, pixel_px, std_px)
+    } else {
+        Ok(Matrix2::zeros())
+    }
+}
+
+/// The covariance (px²) of the image of a ground point whose ground covariance is
+/// `covariance_m2`, in a camera (through its ground → image Jacobian, by central
+/// differences); `None` when the point does not project.
+fn pixel_covariance_of_ground(
+    model: &CameraModel,
+    ground_m: [f64; 2],
+    covariance_m2: &[[f64; 2]; 2],
+) -> Option<Matrix2<f64>> {
+    const STEP_M: f64 = 0.05;
+    let [x, y] = ground_m;
+    let at = |gx: f64, gy: f64| model.project([gx, gy, 0.0]);
+    let (xp, xm) = (at(x + STEP_M, y)?, at(x - STEP_M, y)?);
+    let (yp, ym) = (at(x, y + STEP_M)?, at(x, y - STEP_M)?);
+    let j = Matrix2::new(
+        (xp[0] - xm[0]) / (2.0 * STEP_M),
+        (yp[0] - ym[0]) / (2.0 * STEP_M),
+        (xp[1] - xm[1]) / (2.0 * STEP_M),
+        (yp[1] - ym[1]) / (2.0 * STEP_M),
+    );
+    let c = Matrix2::new(
+        covariance_m2[0][0],
+        covariance_m2[0][1],
+        covariance_m2[1][0],
+        covariance_m2[1][1],
+    );
+    Some(j * c * j.transpose())
+}
+
+/// The squared Mahalanobis distance between two ground points under the sum of their
+/// covariances (infinite when that sum is singular).
+fn mahalanobis2(a_m: [f64; 2], a_m2: &Matrix2<f64>, b_m: [f64; 2], b_m2: &Matrix2<f64>) -> f64 {
+    let d = Vector2::from(a_m) - Vector2::from(b_m);
+    (a_m2 + b_m2)
+        .try_inverse()
+        .map_or(f64::INFINITY, |inverse| {
+            (d.transpose() * inverse * d)[(0, 0)]
+        })
 }
 
 fn floor_covariance(params: &FusionParams) -> Matrix2<f64> {
@@ -498,6 +582,7 @@ fn view_of(
         pixel_std_px *= params.clipped_box_std_factor;
     }
     let covariance_m2 = ground_covariance(camera, decision_px, pixel_std_px)?
+        + calibration_covariance(camera, observation.camera, decision_px, params)?
         + depth_covariance_m2
         + floor_covariance(params);
     Ok(View {
@@ -660,7 +745,73 @@ fn fused_point(
         observations: observation_indices,
         covariance_m2: [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]],
         triangulated_m,
+        contradicted_by: 0,
     })
+}
+
+/// [`FusedPoint::contradicted_by`]: the cameras outside the point's members that
+/// reported at least one box this frame and see the point's ground position inside their
+/// image, but have neither
+/// - a box whose decision point lies within `contradiction_gate_sigma` of the point's image
+///   (under the point's ground covariance seen through that camera, that camera's
+///   calibration error and a decision point's own deviation): the road user, detected; nor
+/// - a box that may hide it: one that covers the point's image and stands no further away
+///   (its bottom edge not clearly above the point's).
+fn contradicting_cameras(
+    cameras: &[FusionCamera],
+    observations: &[Observation],
+    point: &FusedPoint,
+    params: &FusionParams,
+) -> u128 {
+    let members = camera_bits(&point.members);
+    let k = class_index(point.class);
+    let [x, y] = point.ground_m;
+    let sigma2 = params.contradiction_gate_sigma.powi(2);
+    let mut contradicting = 0u128;
+    for (j, camera) in cameras.iter().enumerate() {
+        if members & (1u128 << j.min(127)) != 0 {
+            continue;
+        }
+        let mut boxes = observations.iter().filter(|o| o.camera == j).peekable();
+        if boxes.peek().is_none() || !sees_ground(camera, point.ground_m, 0.0) {
+            continue;
+        }
+        let model = &camera.model;
+        let (Some(foot_px), Some(head_px)) = (
+            model.project([x, y, 0.0]),
+            model.project([x, y, TYPICAL_HEIGHT_M[k]]),
+        ) else {
+            continue;
+        };
+        let Some(ground_px2) =
+            pixel_covariance_of_ground(model, point.ground_m, &point.covariance_m2)
+        else {
+            continue;
+        };
+        let height_px = (foot_px[1] - head_px[1]).abs();
+        let own_std_px =
+            params.decision_point_std_px + params.decision_point_std_height_fraction * height_px;
+        let covariance_px2 = ground_px2
+            + Matrix2::identity() * (params.calibration_std(j).powi(2) + own_std_px.powi(2));
+        let Some(information) = covariance_px2.try_inverse() else {
+            continue;
+        };
+        let [std_x_px, std_y_px] = [covariance_px2[(0, 0)].sqrt(), covariance_px2[(1, 1)].sqrt()];
+        let explained = boxes.any(|o| {
+            let [bx, by] = bottom_centre_px(o.left_px, o.top_px, o.width_px, o.height_px);
+            let d = Vector2::new(bx - foot_px[0], by - foot_px[1]);
+            let detected = (d.transpose() * information * d)[(0, 0)] <= sigma2;
+            let hides = o.left_px - std_x_px <= foot_px[0]
+                && foot_px[0] <= o.left_px + o.width_px + std_x_px
+                && o.top_px <= foot_px[1]
+                && by >= foot_px[1] - params.contradiction_gate_sigma * std_y_px;
+            detected || hides
+        });
+        if !explained {
+            contradicting |= 1u128 << j.min(127);
+        }
+    }
+    contradicting
 }
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {

@@ -13,8 +13,10 @@
 //!   misses.
 //! - [`merge_duplicate_tracks`]: after the last frame, the fused tracks that are one road
 //!   user split by per-frame fusion (close all along, never seen at once by one camera)
-//!   become one; [`drop_unsupported_tracks`] drops the tracks that other cameras should
-//!   have seen but almost never did (one camera's false track).
+//!   become one; [`drop_contradicted_tracks`] drops the tracks that other working cameras
+//!   should have seen where nothing hid them, but did not (one camera's false track), and
+//!   [`drop_shadowed_predictions`] the predictions where another track observes the road
+//!   user; [`finish_tracks`] runs the three in order.
 //!
 //! Frames and units: the world frame is metric with the ground at z = 0 (as in
 //! `crosswatch-geometry`); pixels are those of the recorded (distorted) image unless a name
@@ -35,11 +37,16 @@ pub use correspondence::{
     SearchSegment, cameras_seeing_ground, epipolar_search_segment, ground_covariance,
     image_from_ground, sees_ground,
 };
-pub use duplicates::{drop_unsupported_tracks, merge_duplicate_tracks};
+pub use duplicates::{
+    FinishedTracks, drop_contradicted_tracks, drop_shadowed_predictions, finish_tracks,
+    merge_duplicate_tracks,
+};
 pub use error::{FusionError, Result};
 pub use fuse::fuse_frame;
 pub use ncc::{Template, best_ncc_along};
-pub use params::{DEFAULT_THETA_BY_CLASS, FusionParams, TYPICAL_FOOTPRINT_M, class_index};
+pub use params::{
+    DEFAULT_THETA_BY_CLASS, FusionParams, TYPICAL_FOOTPRINT_M, TYPICAL_HEIGHT_M, class_index,
+};
 pub use tracker::{FusedTrackPoint, GroundTracker, TrackerParams};
 
 /// One calibrated camera of a site.
@@ -120,4 +127,10 @@ pub struct FusedPoint {
     /// The DLT triangulation of the members' correspondences (metres; a foot point
     /// triangulates near z = 0), when two members have a baseline and it succeeds.
     pub triangulated_m: Option<[f64; 3]>,
+    /// The cameras that contradict the point, as a bit set (bit i: camera i, as in
+    /// `members`): they were working at this frame (they reported boxes), the point lies in
+    /// their image, and none of their boxes is near where the road user would appear (so
+    /// it is not hidden behind one either). One camera's false detection is contradicted
+    /// by every other camera that sees its place.
+    pub contradicted_by: u128,
 }

@@ -24,6 +24,10 @@ pub const DEFAULT_THETA_BY_CLASS: [f64; 4] = [5.0, 10.0, 20.0, 30.0];
 /// 1.8 × 0.6, vehicle 4.5 × 1.8, heavy vehicle 10 × 2.5.
 pub const TYPICAL_FOOTPRINT_M: [[f64; 2]; 4] = [[0.5, 0.5], [1.8, 0.6], [4.5, 1.8], [10.0, 2.5]];
 
+/// Typical height (m) per class: pedestrian 1.75, cyclist (rider on the bike) 1.7,
+/// vehicle 1.5, heavy vehicle 3.2 — the top of a road user's box above its footprint.
+pub const TYPICAL_HEIGHT_M: [f64; 4] = [1.75, 1.7, 1.5, 3.2];
+
 /// Parameters of [`crate::fuse_frame`]. Per-class arrays are in [`RoadUserClass::ALL`] order
 /// (see [`class_index`]).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -102,6 +106,26 @@ pub struct FusionParams {
     /// [`crate::class_by_size`]): for detectors whose classes come from pixel sizes (the
     /// motion detector), whose thresholds cannot suit every distance and camera.
     pub classify_by_size: bool,
+    /// Standard deviation (px) of a camera's calibration against its image, for every camera
+    /// without an entry in `calibration_std_by_camera_px`: where the calibration puts a
+    /// ground point's image, against where the camera images it. Real calibrations disagree
+    /// with their images by a few pixels (Wildtrack's boxes against its calibrations: 3–15
+    /// px), which is metres on the ground at the far side of a site. Propagated, like the
+    /// decision point's, through each camera's pixel → ground map into that view's ground
+    /// covariance, and added to the epipolar gate. 0 trusts the calibrations exactly.
+    pub calibration_std_px: f64,
+    /// Per camera (index = camera) override of `calibration_std_px`, e.g. once the camera's
+    /// calibration has been aligned to the others ([`crate::Fuser`]); may be shorter than
+    /// the camera list or empty.
+    pub calibration_std_by_camera_px: Vec<Option<f64>>,
+    /// Ground gate in standard deviations: a candidate whose ground point lies within this
+    /// Mahalanobis distance of a fused point (under the sum of both covariances) passes even
+    /// beyond `ground_gate_m` (3 ≈ 99 % for two degrees of freedom).
+    pub ground_gate_sigma: f64,
+    /// A camera contradicts a fused point ([`crate::FusedPoint::contradicted_by`]) when
+    /// none of its boxes comes within this many standard deviations of where the road user
+    /// would appear in its image.
+    pub contradiction_gate_sigma: f64,
 }
 
 impl Default for FusionParams {
@@ -129,6 +153,10 @@ impl Default for FusionParams {
             footprint_half_depth_std_m: [0.05, 0.25, 0.5, 1.2],
             footprint_m: TYPICAL_FOOTPRINT_M,
             classify_by_size: false,
+            calibration_std_px: 10.0,
+            calibration_std_by_camera_px: Vec::new(),
+            ground_gate_sigma: 3.0,
+            contradiction_gate_sigma: 2.0,
         }
     }
 }
@@ -143,6 +171,16 @@ impl FusionParams {
             .flatten()
             .unwrap_or(self.theta_by_class);
         by_class[class_index(class)]
+    }
+
+    /// The calibration standard deviation (px) of a camera (see
+    /// [`FusionParams::calibration_std_px`]).
+    pub fn calibration_std(&self, camera: usize) -> f64 {
+        self.calibration_std_by_camera_px
+            .get(camera)
+            .copied()
+            .flatten()
+            .unwrap_or(self.calibration_std_px)
     }
 
     /// Checks every value against its domain and the reference camera against the number
@@ -237,6 +275,14 @@ impl FusionParams {
             self.decision_point_std_height_fraction,
         )?;
         non_negative("ground_std_floor_m", self.ground_std_floor_m)?;
+        non_negative("calibration_std_px", self.calibration_std_px)?;
+        for (camera, std_px) in self.calibration_std_by_camera_px.iter().enumerate() {
+            if let Some(std_px) = std_px {
+                non_negative(&format!("calibration_std_by_camera_px[{camera}]"), *std_px)?;
+            }
+        }
+        positive("ground_gate_sigma", self.ground_gate_sigma)?;
+        positive("contradiction_gate_sigma", self.contradiction_gate_sigma)?;
         if !(self.clipped_box_std_factor.is_finite() && self.clipped_box_std_factor >= 1.0) {
             return Err(FusionError::invalid_parameter(
                 "clipped_box_std_factor",

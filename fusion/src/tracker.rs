@@ -56,18 +56,31 @@ pub struct TrackerParams {
     pub duplicate_gate_m: [f64; 4],
     /// ... and when both were observed at this many frames or more.
     pub duplicate_min_frames: u32,
-    /// A fused track is one camera's false track, and dropped, when at least
-    /// `support_min_frames` of its observed points lie where two or more cameras see the
-    /// ground but fewer than this share of those points were seen by two cameras or more
-    /// ([`crate::drop_unsupported_tracks`]). Where only one camera sees, a track stands
-    /// on that camera alone, as in a single-camera run. 0 (the default) drops nothing:
-    /// the rule also drops true road users that the other views rarely detect (a poor
-    /// detector, an occluder the rule cannot know: the synthetic crossing scene's fused
-    /// recall fell from 0.63 to 0.35 at 0.5), and everything in the overlap when one
-    /// camera's calibration or video is wrong. docs/bench.md (`multiview`) measures it.
-    pub min_multiview_support: f64,
-    /// See `min_multiview_support`.
-    pub support_min_frames: u32,
+    /// A predicted point of a track (coasting through a miss) within this distance (m, per
+    /// class) of another track's observed point at the same time is not reported
+    /// ([`crate::drop_shadowed_predictions`]): the road user the cameras see there is the
+    /// other track's.
+    pub shadow_gate_m: [f64; 4],
+    /// A fused track is a false track, and dropped, when more than this share of its
+    /// observed points are contradicted, and at least `contradicted_min_frames` are
+    /// ([`crate::drop_contradicted_tracks`]). A point is contradicted when at least
+    /// `min_contradicting_cameras` reliable cameras contradict it, and at least as many as
+    /// saw it ([`crate::FusedPoint::contradicted_by`]: working cameras that see its place
+    /// and have no box near it, so nothing they report hides it). 1 drops nothing.
+    pub max_contradicted_share: f64,
+    /// See `max_contradicted_share`.
+    pub min_contradicting_cameras: u32,
+    /// See `max_contradicted_share`.
+    pub contradicted_min_frames: u32,
+    /// A camera's silence counts against a point only when the camera is reliable: of the
+    /// run's observed points that another camera saw where this one sees the ground, it saw
+    /// at least this share itself (its detection rate on what the others detect), over at
+    /// least `reliability_min_points` of them. A camera whose video is wrong, frozen or
+    /// dark, or whose calibration is far off, detects almost nothing the others do, and
+    /// then contradicts nothing; two cameras that disagree about everything drop nothing.
+    pub min_camera_detection_rate: f64,
+    /// See `min_camera_detection_rate`.
+    pub reliability_min_points: u32,
 }
 
 impl Default for TrackerParams {
@@ -86,8 +99,12 @@ impl Default for TrackerParams {
             heading_min_speed_mps: 1.0,
             duplicate_gate_m: [2.0, 2.5, 4.0, 6.0],
             duplicate_min_frames: 5,
-            min_multiview_support: 0.0,
-            support_min_frames: 5,
+            shadow_gate_m: [1.0, 1.5, 3.0, 5.0],
+            max_contradicted_share: 0.5,
+            min_contradicting_cameras: 1,
+            contradicted_min_frames: 5,
+            min_camera_detection_rate: 0.5,
+            reliability_min_points: 50,
         }
     }
 }
@@ -128,10 +145,22 @@ impl TrackerParams {
                 format!("must be finite and ≥ 0, got {}", self.max_miss_s),
             ));
         }
-        if !(0.0..=1.0).contains(&self.min_multiview_support) {
+        if !(0.0..=1.0).contains(&self.min_camera_detection_rate) {
             return Err(FusionError::invalid_parameter(
-                "min_multiview_support",
-                format!("must be in [0, 1], got {}", self.min_multiview_support),
+                "min_camera_detection_rate",
+                format!("must be in [0, 1], got {}", self.min_camera_detection_rate),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.max_contradicted_share) {
+            return Err(FusionError::invalid_parameter(
+                "max_contradicted_share",
+                format!("must be in [0, 1], got {}", self.max_contradicted_share),
+            ));
+        }
+        if self.min_contradicting_cameras < 1 {
+            return Err(FusionError::invalid_parameter(
+                "min_contradicting_cameras",
+                format!("must be ≥ 1, got {}", self.min_contradicting_cameras),
             ));
         }
         if self.confirm_hits == 0 {
@@ -174,6 +203,9 @@ pub struct FusedTrackPoint {
     pub members: Vec<(usize, u64)>,
     /// No fused point was associated at `t_s`: the position is the filter's prediction.
     pub predicted: bool,
+    /// The cameras that contradicted the point at `t_s`, as a bit set
+    /// ([`crate::FusedPoint::contradicted_by`]; none when predicted).
+    pub contradicted_by: u128,
 }
 
 struct Track {
@@ -529,6 +561,7 @@ fn track_point(
         class: track.class(),
         members: point.map_or_else(Vec::new, |p| p.members.clone()),
         predicted: point.is_none(),
+        contradicted_by: point.map_or(0, |p| p.contradicted_by),
     }
 }
 

@@ -11,13 +11,16 @@
 //! # stream = "rtsp://10.0.0.5/s1" # instead of `video`: the live camera (`crosswatch watch`)
 //! calibration = "cameras/south.toml"   # a camera file with a full model ([pinhole] or tsai)
 //! time_offset_s = 0.0            # site time of the video's t = 0 (optional, default 0)
+//! calibration_std_px = 3.0       # how far (px) the calibration may be from the image
+//!                                # (optional; default: the fusion's, 10 px)
 //!
 //! # [[zones]] and [[count_lines]] may follow: they belong to the site geometry
 //! # (`crate::SiteGeometry`, the same file's other sections) and are ignored here.
 //! ```
 //!
 //! Validation (errors name the site file and the camera): at least one camera; non-empty,
-//! unique ids; a reference camera that is listed; a finite time offset; exactly one of a
+//! unique ids; a reference camera that is listed; a finite time offset; a finite,
+//! non-negative calibration deviation; exactly one of a
 //! video file that exists and a stream URL; a calibration file that exists, loads, has the same id and site, and is a full
 //! camera model (fusion triangulates and needs projection, not only a homography).
 
@@ -54,6 +57,7 @@ struct CameraSpec {
     calibration: PathBuf,
     #[serde(default)]
     time_offset_s: f64,
+    calibration_std_px: Option<f64>,
 }
 
 /// Where a site camera's frames come from.
@@ -85,6 +89,9 @@ pub struct SiteCamera {
     pub model: CameraModel,
     /// Site time = video time + this, seconds.
     pub time_offset_s: f64,
+    /// How far (px, one standard deviation) the calibration may be from what the camera
+    /// images, when the site file says (fusion's `calibration_std_px` otherwise).
+    pub calibration_std_px: Option<f64>,
 }
 
 /// The validated camera section of a site file.
@@ -131,6 +138,13 @@ impl SiteCameras {
                 return Err(cam(format!(
                     "`time_offset_s` must be finite, got {}",
                     c.time_offset_s
+                )));
+            }
+            if let Some(std_px) = c.calibration_std_px
+                && !(std_px.is_finite() && std_px >= 0.0)
+            {
+                return Err(cam(format!(
+                    "`calibration_std_px` must be finite and ≥ 0, got {std_px}"
                 )));
             }
             let source = match (c.video, c.stream) {
@@ -191,6 +205,7 @@ impl SiteCameras {
                 camera,
                 model,
                 time_offset_s: c.time_offset_s,
+                calibration_std_px: c.calibration_std_px,
             });
         }
         let reference_id = spec

@@ -28,8 +28,8 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, sync_channel};
 
 use crosswatch_fusion::{
-    FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker, Observation,
-    TrackerParams, drop_unsupported_tracks, fuse_frame, merge_duplicate_tracks,
+    FinishedTracks, FusedTrackPoint, FusionCamera, FusionParams, GrayImage, GroundTracker,
+    Observation, TrackerParams, finish_tracks, fuse_frame,
 };
 use crosswatch_geometry::{CameraFile, CameraSource, LoggedCalibration, SiteCameras};
 use crosswatch_ingest::decode::DecodedStream;
@@ -77,8 +77,8 @@ pub struct SiteIngestSummary {
     /// Fused tracks merged into others: one road user whose views per-frame fusion had
     /// split in two ([`crosswatch_fusion::merge_duplicate_tracks`]).
     pub merged_tracks: usize,
-    /// Fused tracks dropped: other cameras should have seen them but almost never did
-    /// ([`crosswatch_fusion::drop_unsupported_tracks`]).
+    /// Fused tracks dropped: working cameras that should have seen them, with nothing
+    /// to hide them, did not ([`crosswatch_fusion::drop_contradicted_tracks`]).
     pub dropped_tracks: usize,
     pub cameras: Vec<CameraSummary>,
 }
@@ -300,6 +300,7 @@ pub fn ingest_site(
         reference_camera: site.reference,
         // Motion blobs are classed by pixel size; fusion knows each camera's scale.
         classify_by_size: model_sha256.is_none(),
+        calibration_std_by_camera_px: site.cameras.iter().map(|c| c.calibration_std_px).collect(),
         ..FusionParams::default()
     };
     let tracker_params = TrackerParams::default();
@@ -419,7 +420,6 @@ pub fn ingest_site(
             source_path: &site_path.display().to_string(),
             inputs: &inputs,
             reference: site.reference,
-            cameras: &fusion_cameras,
             fusion: &fusion_params,
             tracker: &tracker_params,
             start_unix_s: options.start_unix_s,
@@ -445,7 +445,6 @@ pub(crate) struct FusedRunSource<'a> {
     pub inputs: &'a [FusedInputRun<'a>],
     /// Index of the reference camera in `inputs`.
     pub reference: usize,
-    pub cameras: &'a [FusionCamera],
     pub fusion: &'a FusionParams,
     pub tracker: &'a TrackerParams,
     /// The fused points' times are seconds after this.
@@ -459,8 +458,8 @@ pub(crate) struct FusedRunOutcome {
     pub dropped_tracks: usize,
 }
 
-/// Logs fused track points (already smoothed) as a fused run: duplicates merged,
-/// unsupported tracks dropped, in time order. `member_track_id(camera, track)` is the
+/// Logs fused track points (already smoothed) as a fused run, finished
+/// ([`crosswatch_fusion::finish_tracks`]), in time order. `member_track_id(camera, track)` is the
 /// per-camera run's own id of a member track.
 pub(crate) fn log_fused_run(
     store: &mut Store,
@@ -468,11 +467,13 @@ pub(crate) fn log_fused_run(
     mut fused: Vec<FusedTrackPoint>,
     member_track_id: impl Fn(usize, u64) -> String,
 ) -> Result<FusedRunOutcome> {
-    // One road user whose views per-frame fusion split in two is one object.
-    let merged_tracks = merge_duplicate_tracks(&mut fused, source.tracker);
-    // A track the other cameras should have seen but almost never did is one camera's
-    // false track.
-    let dropped_tracks = drop_unsupported_tracks(&mut fused, source.cameras, source.tracker);
+    // One road user split in two is one object; false tracks and predictions where another
+    // track observes the road user go.
+    let FinishedTracks {
+        merged_tracks,
+        dropped_tracks,
+        ..
+    } = finish_tracks(&mut fused, source.tracker);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let params = FusedRunParams {

@@ -596,6 +596,10 @@ fn fuse_logged_runs(
         reference_camera: reference,
         // Motion blobs are classed by pixel size; fusion knows each camera's scale.
         classify_by_size: motion_only,
+        calibration_std_by_camera_px: runs
+            .iter()
+            .map(|&(i, _)| site.cameras[i].calibration_std_px)
+            .collect(),
         ..FusionParams::default()
     };
     let tracker_params = TrackerParams::default();
@@ -697,7 +701,6 @@ fn fuse_logged_runs(
             source_path: &site_path.display().to_string(),
             inputs: &inputs,
             reference,
-            cameras: &fusion_cameras,
             fusion: &fusion_params,
             tracker: &tracker_params,
             start_unix_s: period_start_unix_s,

@@ -117,7 +117,7 @@ pub fn site_toml(scene: &Scene) -> String {
     for c in &scene.cameras {
         let _ = write!(
             s,
-            "\n[[cameras]]\nid = {:?}\nvideo = \"{}.avi\"\ncalibration = \"cameras/{}.toml\"\ntime_offset_s = 0.0\n",
+            "\n[[cameras]]\nid = {:?}\nvideo = \"{}.avi\"\ncalibration = \"cameras/{}.toml\"\ntime_offset_s = 0.0\n# The scene is rendered through this calibration: it is exact to the pixel grid.\ncalibration_std_px = 1.0\n",
             c.id, c.id, c.id
         );
     }

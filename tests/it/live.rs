@@ -722,7 +722,13 @@ fn a_killed_watch_resumes_and_fuses_its_period() {
         .unwrap()
         .map(Result::unwrap)
         .collect();
-    let expected = format!("{},{}", camera_runs[0], camera_runs[1]);
+    // The cameras connect on their own threads, so either may have the lower run id;
+    // `group_concat` lists the inputs in run id order.
+    let expected = format!(
+        "{},{}",
+        camera_runs[0].min(camera_runs[1]),
+        camera_runs[0].max(camera_runs[1])
+    );
     let of_period: Vec<_> = fused
         .iter()
         .filter(|(_, inputs)| *inputs == expected)

@@ -163,8 +163,8 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         median_m: best_median,
         report,
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 7, 14 s): fused MOTA 0.371, recall 0.630, precision 0.717, median
-    // 0.171 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
+    // Measured (seed 7, 14 s): fused MOTA 0.446, recall 0.607, precision 0.804, median
+    // 0.164 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
         mota > best_mota + 0.1,
@@ -333,6 +333,25 @@ fn bad_site_files_are_refused_by_name() {
     )
     .unwrap();
     ingest_fails(&case, &["camera \"east\"", "both `video` and `stream`"]);
+
+    // A calibration deviation that is not a length in pixels.
+    let case = dir.path().join("calibration-std");
+    copy_scene(&scene, &case);
+    let east = text.find("id = \"east\"").unwrap();
+    let at = east + text[east..].find("calibration_std_px = 1.0").unwrap();
+    let mut bad = text.clone();
+    bad.replace_range(
+        at..at + "calibration_std_px = 1.0".len(),
+        "calibration_std_px = -2.0",
+    );
+    std::fs::write(case.join("site.toml"), bad).unwrap();
+    ingest_fails(
+        &case,
+        &[
+            "camera \"east\"",
+            "`calibration_std_px` must be finite and ≥ 0, got -2",
+        ],
+    );
 
     // A live camera: `ingest --site` is for recorded videos, `watch` for live ones.
     let case = dir.path().join("live");

@@ -1,9 +1,10 @@
-//! The multi-view bench's PETS case without noise or calibration error: the eight real
+//! The multi-view bench's PETS case: without noise or calibration error the eight real
 //! placements see the S2.L1 trajectories as perfect boxes, so fusion must do at least as
 //! well as the best camera, place road users within a quarter metre, and make one fused
-//! object of each person (the path the bench measures under noise).
+//! object of each person; with a detector's noise and calibrations off by 3–15 px, fusion
+//! must still beat the best camera (the bench's target, on one seed).
 
-use crosswatch_eval::multiview::{ProjectedCase, TruthPoint, person_box, run_projected};
+use crosswatch_eval::multiview::{ProjectedCase, TrueViews, TruthPoint, person_box, run_projected};
 use crosswatch_eval::noise::BoxNoise;
 use crosswatch_fusion::{FusionCamera, FusionParams, TrackerParams};
 use crosswatch_geometry::TsaiModel;
@@ -85,6 +86,7 @@ fn eight_pets_views_without_noise_fuse_at_least_as_well_as_the_best() {
     let noise = perfect();
     let report = run_projected(&ProjectedCase {
         cameras: &cameras,
+        views: TrueViews::Cylinders,
         calibration_error_px: &[0.0; 8],
         truth: &truth,
         fps: 7.0,
@@ -129,4 +131,78 @@ fn eight_pets_views_without_noise_fuse_at_least_as_well_as_the_best() {
         "{} ids",
         f.mot.num_pred_ids
     );
+}
+
+/// A detector-like noise (about what the bench measures on PETS View 001 with YOLOX).
+fn detector_like() -> BoxNoise {
+    BoxNoise {
+        miss_rate_by_visibility: [0.5, 0.3, 0.19, 0.09],
+        boxes_by_visibility: [0; 4],
+        centre_offset: [0.0, 0.044],
+        bottom_offset: [0.0, 0.046],
+        log_height_ratio: [0.0, 0.056],
+        log_width_ratio: [0.1, 0.157],
+        merge_rate: 0.45,
+        false_tracks_per_frame: 0.029,
+        false_track_frames: 16.0,
+        false_box_height_ratio: 0.8,
+        id_change_rate: 0.007,
+        frames: 0,
+    }
+}
+
+/// Calibrations off by 3–15 px and a detector's misses, merges, box error, false tracks and
+/// identity changes: the fused run beats the best camera by 0.05 MOTA at no more than 0.02
+/// less precision, and places road users within a quarter metre (median).
+#[test]
+fn eight_noisy_pets_views_with_calibration_error_fuse_better_than_the_best() {
+    let cameras = cameras();
+    let truth = truth(400);
+    let noise = detector_like();
+    let errors_px = [14.7, 11.3, 8.1, 5.1, 6.1, 14.6, 7.7, 11.5];
+    let report = run_projected(&ProjectedCase {
+        cameras: &cameras,
+        views: TrueViews::Cylinders,
+        calibration_error_px: &errors_px,
+        truth: &truth,
+        fps: 7.0,
+        noise: &noise,
+        seed: 1,
+        fusion: FusionParams::default(),
+        tracker: TrackerParams::default(),
+    })
+    .unwrap();
+    let best = report
+        .cameras
+        .iter()
+        .max_by(|a, b| a.metrics.mot.mota.total_cmp(&b.metrics.mot.mota))
+        .unwrap();
+    let f = &report.fused;
+    println!(
+        "best {}: MOTA {:.3} precision {:.3}; fused MOTA {:.3} precision {:.3} recall {:.3} median {:.3} m; {} merged, {} dropped, {} shadowed",
+        best.camera_id,
+        best.metrics.mot.mota,
+        best.metrics.mot.precision,
+        f.mot.mota,
+        f.mot.precision,
+        f.mot.recall,
+        f.median_error_m,
+        report.merged_tracks,
+        report.dropped_tracks,
+        report.shadowed_points
+    );
+    assert!(
+        f.mot.mota >= best.metrics.mot.mota + 0.05,
+        "fused MOTA {} vs best {}",
+        f.mot.mota,
+        best.metrics.mot.mota
+    );
+    assert!(
+        f.mot.precision >= best.metrics.mot.precision - 0.02,
+        "fused precision {} vs best {}",
+        f.mot.precision,
+        best.metrics.mot.precision
+    );
+    assert!(f.median_error_m <= 0.25, "{}", f.median_error_m);
+    assert!(report.dropped_tracks > 0 && report.shadowed_points > 0);
 }

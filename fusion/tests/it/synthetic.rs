@@ -415,3 +415,68 @@ fn classify_by_size_tells_pedestrians_vehicles_and_buses_apart() {
         }
     }
 }
+
+/// A person only C1 reports, at a place C2 and C3 both see: a camera that reported boxes
+/// elsewhere contradicts it; one with a nearer box covering the place (which may hide the
+/// person), or with no box at all this frame (not working), does not.
+#[test]
+fn cameras_that_see_the_place_and_report_nothing_there_contradict_a_point() {
+    let cameras = three_cameras();
+    let params = point_targets();
+    let person = [0.0, 0.0];
+    let elsewhere = [4.0, 4.0];
+    let c1 = box_of(&cameras[0], 0, 1, person, 1.7).unwrap();
+    let contradicted = |observations: &[Observation]| {
+        let fused = fuse_frame(&cameras, observations, None, &params).unwrap();
+        let point = fused
+            .points
+            .iter()
+            .find(|p| p.members == vec![(0, 1)])
+            .unwrap_or_else(|| panic!("C1's point stays alone: {fused:?}"));
+        point.contradicted_by
+    };
+    let away = |camera: usize| box_of(&cameras[camera], camera, 50, elsewhere, 1.7).unwrap();
+    assert_eq!(contradicted(&[c1.clone(), away(1), away(2)]), 0b110);
+    // C3 reports nothing this frame: it is not working, so it says nothing.
+    assert_eq!(contradicted(&[c1.clone(), away(1)]), 0b010);
+    // A nearer person stands in front of the place in C3 and may hide it.
+    let [cx, cy, _] = cameras[2].model.centre_in_world();
+    let towards = [cx - person[0], cy - person[1]];
+    let norm = towards[0].hypot(towards[1]);
+    let in_front = [2.0 * towards[0] / norm, 2.0 * towards[1] / norm];
+    let hider = box_of(&cameras[2], 2, 60, in_front, 1.7).unwrap();
+    let foot_px = cameras[2].model.project([0.0, 0.0, 0.0]).unwrap();
+    assert!(
+        hider.top_px <= foot_px[1] && hider.top_px + hider.height_px > foot_px[1],
+        "the nearer box covers the place: {hider:?}, {foot_px:?}"
+    );
+    assert_eq!(contradicted(&[c1, away(1), hider]), 0b010);
+}
+
+/// Views 0.8 m apart on the ground that a calibration error put there: with no calibration
+/// uncertainty they are two points; with the default (10 px) the gate holds them as one.
+#[test]
+fn the_calibration_uncertainty_widens_the_ground_gate_with_distance() {
+    let cameras = three_cameras();
+    let far = [8.0, 8.0];
+    let off = [far[0] + 0.8, far[1] - 0.8];
+    let observations = vec![
+        box_of(&cameras[0], 0, 1, far, 1.7).unwrap(),
+        box_of(&cameras[1], 1, 2, off, 1.7).unwrap(),
+    ];
+    let exact = FusionParams {
+        calibration_std_px: 0.0,
+        ground_gate_m: [0.5; 4],
+        ..point_targets()
+    };
+    let fused = fuse_frame(&cameras, &observations, None, &exact).unwrap();
+    assert_eq!(fused.points.len(), 2, "{fused:?}");
+    let uncertain = FusionParams {
+        ground_gate_m: [0.5; 4],
+        ..point_targets()
+    };
+    assert_eq!(uncertain.calibration_std_px, 10.0);
+    let fused = fuse_frame(&cameras, &observations, None, &uncertain).unwrap();
+    assert_eq!(fused.points.len(), 1, "{fused:?}");
+    assert_eq!(fused.points[0].members, vec![(0, 1), (1, 2)]);
+}

@@ -1,12 +1,10 @@
 //! The ground tracker on synthetic constant-velocity road users.
 
 use crosswatch_fusion::{
-    FusedPoint, FusedTrackPoint, GroundTracker, TrackerParams, cameras_seeing_ground,
-    drop_unsupported_tracks,
+    FusedPoint, FusedTrackPoint, GroundTracker, TrackerParams, drop_contradicted_tracks,
+    drop_shadowed_predictions,
 };
 use crosswatch_schema::RoadUserClass;
-
-use crate::common::three_cameras;
 
 fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
     FusedPoint {
@@ -18,6 +16,7 @@ fn point(ground_m: [f64; 2], members: Vec<(usize, u64)>) -> FusedPoint {
         members,
         covariance_m2: [[0.01, 0.0], [0.0, 0.01]],
         triangulated_m: None,
+        contradicted_by: 0,
     }
 }
 
@@ -208,50 +207,86 @@ fn track_point(id: u64, t_s: f64, ground_m: [f64; 2], members: &[(usize, u64)]) 
         class: RoadUserClass::Pedestrian,
         members: members.to_vec(),
         predicted: members.is_empty(),
+        contradicted_by: 0,
     }
 }
 
-/// Where all three cameras see the ground, a track two cameras saw every other frame is
-/// supported and a track only one camera ever saw is its false track; where one camera
-/// alone sees the ground, its track stands on it. The rule is off by default.
+fn contradicted(mut point: FusedTrackPoint, by: u128) -> FusedTrackPoint {
+    point.contradicted_by = by;
+    point
+}
+
+/// Cameras 0 and 1 see what the others see; camera 2 detects almost nothing the others do
+/// (its video is wrong), so its silence is no evidence. A track camera 1 contradicts at
+/// every frame goes; one only camera 2 contradicts stays; one contradicted at under half
+/// its frames stays; and with `max_contradicted_share` 1 nothing goes.
 #[test]
-fn a_track_the_other_cameras_never_confirm_is_dropped_when_asked() {
-    let cameras = three_cameras();
-    let everyone = [6.0, 6.0];
+fn a_track_reliable_cameras_contradict_is_dropped_and_a_broken_camera_drops_nothing() {
+    let mut points = Vec::new();
+    for f in 0..60 {
+        let t = f64::from(f) * 0.1;
+        // Two road users cameras 0 and 1 both see; camera 2 sees their places, silent.
+        points.push(contradicted(
+            track_point(1, t, [0.0, 0.0], &[(0, 1), (1, 1)]),
+            0b100,
+        ));
+        points.push(contradicted(
+            track_point(2, t, [5.0, 0.0], &[(0, 2), (1, 2)]),
+            0b100,
+        ));
+    }
+    for f in 0..10 {
+        let t = f64::from(f) * 0.1;
+        // Camera 0's false track: camera 1 sees the place and reports nothing there.
+        points.push(contradicted(
+            track_point(3, t, [10.0, 0.0], &[(0, 3)]),
+            0b010,
+        ));
+        // Camera 0's track that only the broken camera 2 speaks against.
+        points.push(contradicted(
+            track_point(4, t, [15.0, 0.0], &[(0, 4)]),
+            0b100,
+        ));
+        // Camera 1's track that camera 0 misses at 4 frames of 10.
+        let by = if f < 4 { 0b001 } else { 0 };
+        points.push(contradicted(track_point(5, t, [20.0, 0.0], &[(1, 5)]), by));
+    }
+    let keep_all = TrackerParams {
+        max_contradicted_share: 1.0,
+        ..TrackerParams::default()
+    };
+    assert_eq!(drop_contradicted_tracks(&mut points.clone(), &keep_all), 0);
     assert_eq!(
-        cameras_seeing_ground(&cameras, everyone, 0.0),
-        vec![0, 1, 2]
+        drop_contradicted_tracks(&mut points, &TrackerParams::default()),
+        1
     );
-    let also_everyone = [8.0, 4.0];
-    assert_eq!(
-        cameras_seeing_ground(&cameras, also_everyone, 0.0),
-        vec![0, 1, 2]
-    );
-    let lone = (-40..=40)
-        .flat_map(|x| (-40..=40).map(move |y| [f64::from(x), f64::from(y)]))
-        .find(|&g| cameras_seeing_ground(&cameras, g, 0.0) == vec![1])
-        .expect("a ground point only C2 sees");
+    let ids: std::collections::BTreeSet<u64> = points.iter().map(|p| p.fused_id).collect();
+    assert_eq!(ids, [1, 2, 4, 5].into());
+}
+
+/// Track 2 coasts through a miss next to track 1's observed road user (0.4 m off) and then
+/// 4 m away: only the prediction next to the observed road user goes.
+#[test]
+fn a_prediction_where_another_track_observes_the_road_user_is_dropped() {
     let mut points = Vec::new();
     for f in 0..10 {
         let t = f64::from(f) * 0.1;
-        let both: &[(usize, u64)] = if f % 2 == 0 {
-            &[(0, 1), (1, 2)]
-        } else {
-            &[(0, 1)]
+        points.push(track_point(1, t, [t, 0.0], &[(0, 1)]));
+        let (x, members): (f64, &[(usize, u64)]) = match f {
+            4 | 5 => (t + 0.4, &[]),
+            6 | 7 => (t + 4.0, &[]),
+            _ => (t + 4.0, &[(1, 2)]),
         };
-        points.push(track_point(1, t, everyone, both));
-        points.push(track_point(2, t, also_everyone, &[(2, 7)]));
-        points.push(track_point(3, t, lone, &[(1, 8)]));
+        points.push(track_point(2, t, [x, 0.0], members));
     }
     assert_eq!(
-        drop_unsupported_tracks(&mut points.clone(), &cameras, &TrackerParams::default()),
-        0
+        drop_shadowed_predictions(&mut points, &TrackerParams::default()),
+        2
     );
-    let params = TrackerParams {
-        min_multiview_support: 0.5,
-        ..TrackerParams::default()
-    };
-    assert_eq!(drop_unsupported_tracks(&mut points, &cameras, &params), 1);
-    let ids: std::collections::BTreeSet<u64> = points.iter().map(|p| p.fused_id).collect();
-    assert_eq!(ids, [1, 3].into());
+    assert_eq!(points.len(), 18);
+    assert!(
+        points
+            .iter()
+            .all(|p| !(p.fused_id == 2 && (p.t_s - 0.45).abs() < 0.1))
+    );
 }
