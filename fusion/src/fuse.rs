@@ -752,11 +752,13 @@ fn fused_point(
 /// [`FusedPoint::contradicted_by`]: the cameras outside the point's members that
 /// reported at least one box this frame and see the point's ground position inside their
 /// image, but have neither
-/// - a box whose decision point lies within `contradiction_gate_sigma` of the point's image
-///   (under the point's ground covariance seen through that camera, that camera's
-///   calibration error and a decision point's own deviation): the road user, detected; nor
-/// - a box that may hide it: one that covers the point's image and stands no further away
-///   (its bottom edge not clearly above the point's).
+/// - a box whose decision point lies within `contradiction_gate_sigma` of where the road
+///   user's would be (its near edge as that camera sees it: `footprint_half_depth_m` back
+///   from the point along the view), under the point's ground covariance seen through that
+///   camera, that camera's calibration error and a decision point's own deviation: the
+///   road user, detected; nor
+/// - a box that may hide it: one that covers that place in the image and stands no further
+///   away (its bottom edge not clearly above it).
 fn contradicting_cameras(
     cameras: &[FusionCamera],
     observations: &[Observation],
@@ -777,9 +779,15 @@ fn contradicting_cameras(
             continue;
         }
         let model = &camera.model;
+        // A box's decision point is the road user's near edge as this camera sees it: the
+        // footprint centre moved back along the view by the class's half depth.
+        let [nx, ny] = viewing_direction_on_ground(model, point.ground_m).map_or([x, y], |u| {
+            let depth_m = params.footprint_half_depth_m[k];
+            [x - depth_m * u[0], y - depth_m * u[1]]
+        });
         let (Some(foot_px), Some(head_px)) = (
-            model.project([x, y, 0.0]),
-            model.project([x, y, TYPICAL_HEIGHT_M[k]]),
+            model.project([nx, ny, 0.0]),
+            model.project([nx, ny, TYPICAL_HEIGHT_M[k]]),
         ) else {
             continue;
         };
