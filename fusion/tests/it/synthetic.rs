@@ -453,7 +453,7 @@ fn cameras_that_see_the_place_and_report_nothing_there_contradict_a_point() {
     assert_eq!(contradicted(&[c1, away(1), hider]), 0b010);
 }
 
-/// Views 0.8 m apart on the ground that a calibration error put there: with no calibration
+/// Views 1.1 m apart on the ground that a calibration error put there: with no calibration
 /// uncertainty they are two points; with the default (10 px) the gate holds them as one.
 #[test]
 fn the_calibration_uncertainty_widens_the_ground_gate_with_distance() {
