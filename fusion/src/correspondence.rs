@@ -242,6 +242,34 @@ pub fn ground_covariance(
     Ok(j * j.transpose() * (pixel_std_px * pixel_std_px))
 }
 
+/// The covariance (px²) of the image of a ground point whose ground covariance is
+/// `covariance_m2`, in a camera (through its ground → image Jacobian, by central
+/// differences); `None` when the point does not project.
+pub(crate) fn pixel_covariance_of_ground(
+    model: &CameraModel,
+    ground_m: [f64; 2],
+    covariance_m2: &[[f64; 2]; 2],
+) -> Option<Matrix2<f64>> {
+    const STEP_M: f64 = 0.05;
+    let [x, y] = ground_m;
+    let at = |gx: f64, gy: f64| model.project([gx, gy, 0.0]);
+    let (xp, xm) = (at(x + STEP_M, y)?, at(x - STEP_M, y)?);
+    let (yp, ym) = (at(x, y + STEP_M)?, at(x, y - STEP_M)?);
+    let j = Matrix2::new(
+        (xp[0] - xm[0]) / (2.0 * STEP_M),
+        (yp[0] - ym[0]) / (2.0 * STEP_M),
+        (xp[1] - xm[1]) / (2.0 * STEP_M),
+        (yp[1] - ym[1]) / (2.0 * STEP_M),
+    );
+    let c = Matrix2::new(
+        covariance_m2[0][0],
+        covariance_m2[0][1],
+        covariance_m2[1][0],
+        covariance_m2[1][1],
+    );
+    Some(j * c * j.transpose())
+}
+
 /// The unit vector on the ground from a camera's foot point (its centre dropped to z = 0)
 /// towards a ground point: the direction in which that camera sees the point. `None` for a
 /// point at the camera's foot (a camera looking straight down sees no depth there).

@@ -318,8 +318,11 @@ pub fn drop_contradicted_tracks(
     let mut silent = [0u32; 128];
     for p in observed() {
         let members = camera_bits(&p.members);
-        for j in 0..128 {
+        let mut cameras = members | p.contradicted_by;
+        while cameras != 0 {
+            let j = cameras.trailing_zeros() as usize;
             let bit = 1u128 << j;
+            cameras &= !bit;
             if members & bit != 0 && members & !bit != 0 {
                 seen[j] += 1;
             } else if p.contradicted_by & bit != 0 {

@@ -9,7 +9,8 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::correspondence::{
     SearchSegment, box_size_m, class_by_size, epipolar_search_segment, footprint_centre,
-    ground_covariance, image_from_ground, sees_ground, viewing_direction_on_ground,
+    ground_covariance, image_from_ground, pixel_covariance_of_ground, sees_ground,
+    viewing_direction_on_ground,
 };
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
@@ -31,6 +32,8 @@ struct View {
     /// The footprint centre on the ground ([`footprint_centre`] of the decision point).
     ground_m: [f64; 2],
     covariance_m2: Matrix2<f64>,
+    /// Standard deviation (px) of the decision point's image: the box's own and the
+    /// camera's calibration error together.
     pixel_std_px: f64,
     heading_rad: Option<f64>,
 }
@@ -238,7 +241,6 @@ pub fn fuse_frame(
                     let undistorted_px = undistorted_of_ground(&camera_ref.model, ground_m);
                     let covariance_m2 = ground_covariance(camera_ref, peak_px, view.pixel_std_px)
                         .ok()?
-                        + calibration_covariance(camera_ref, camera, peak_px, params).ok()?
                         + depth_covariance_m2
                         + floor_covariance(params);
                     Some(Member {
@@ -266,8 +268,14 @@ pub fn fuse_frame(
         .into_iter()
         .map(|cluster| fused_point(cameras, observations, &views, cluster, &has_baseline))
         .collect::<Result<Vec<_>>>()?;
+    let mut boxes_of_camera: Vec<Vec<&Observation>> = vec![Vec::new(); n];
+    for o in observations {
+        if let Some(boxes) = boxes_of_camera.get_mut(o.camera) {
+            boxes.push(o);
+        }
+    }
     for point in &mut points {
-        point.contradicted_by = contradicting_cameras(cameras, observations, point, params);
+        point.contradicted_by = contradicting_cameras(cameras, &boxes_of_camera, point, params);
     }
     Ok(FusedFrame { points, unmapped })
 }
@@ -435,50 +443,6 @@ fn undistorted_of_ground(model: &CameraModel, ground_m: [f64; 2]) -> [f64; 2] {
     [p[0] / p[2], p[1] / p[2]]
 }
 
-/// The ground covariance (m²) that camera `index`'s calibration error adds at `pixel_px`
-/// ([`FusionParams::calibration_std_px`]).
-fn calibration_covariance(
-    camera: &FusionCamera,
-    index: usize,
-    pixel_px: [f64; 2],
-    params: &FusionParams,
-) -> Result<Matrix2<f64>> {
-    let std_px = params.calibration_std(index);
-    if std_px > 0.0 {
-        ground_covariance(camera, pixel_px, std_px)
-    } else {
-        Ok(Matrix2::zeros())
-    }
-}
-
-/// The covariance (px²) of the image of a ground point whose ground covariance is
-/// `covariance_m2`, in a camera (through its ground → image Jacobian, by central
-/// differences); `None` when the point does not project.
-fn pixel_covariance_of_ground(
-    model: &CameraModel,
-    ground_m: [f64; 2],
-    covariance_m2: &[[f64; 2]; 2],
-) -> Option<Matrix2<f64>> {
-    const STEP_M: f64 = 0.05;
-    let [x, y] = ground_m;
-    let at = |gx: f64, gy: f64| model.project([gx, gy, 0.0]);
-    let (xp, xm) = (at(x + STEP_M, y)?, at(x - STEP_M, y)?);
-    let (yp, ym) = (at(x, y + STEP_M)?, at(x, y - STEP_M)?);
-    let j = Matrix2::new(
-        (xp[0] - xm[0]) / (2.0 * STEP_M),
-        (yp[0] - ym[0]) / (2.0 * STEP_M),
-        (xp[1] - xm[1]) / (2.0 * STEP_M),
-        (yp[1] - ym[1]) / (2.0 * STEP_M),
-    );
-    let c = Matrix2::new(
-        covariance_m2[0][0],
-        covariance_m2[0][1],
-        covariance_m2[1][0],
-        covariance_m2[1][1],
-    );
-    Some(j * c * j.transpose())
-}
-
 /// The squared Mahalanobis distance between two ground points under the sum of their
 /// covariances (infinite when that sum is singular).
 fn mahalanobis2(a_m: [f64; 2], a_m2: &Matrix2<f64>, b_m: [f64; 2], b_m2: &Matrix2<f64>) -> f64 {
@@ -581,8 +545,9 @@ fn view_of(
     if clipped {
         pixel_std_px *= params.clipped_box_std_factor;
     }
+    // The camera's calibration error moves the decision point's image independently.
+    let pixel_std_px = pixel_std_px.hypot(params.calibration_std(observation.camera));
     let covariance_m2 = ground_covariance(camera, decision_px, pixel_std_px)?
-        + calibration_covariance(camera, observation.camera, decision_px, params)?
         + depth_covariance_m2
         + floor_covariance(params);
     Ok(View {
@@ -761,7 +726,7 @@ fn fused_point(
 ///   away (its bottom edge not clearly above it).
 fn contradicting_cameras(
     cameras: &[FusionCamera],
-    observations: &[Observation],
+    boxes_of_camera: &[Vec<&Observation>],
     point: &FusedPoint,
     params: &FusionParams,
 ) -> u128 {
@@ -774,8 +739,8 @@ fn contradicting_cameras(
         if members & (1u128 << j.min(127)) != 0 {
             continue;
         }
-        let mut boxes = observations.iter().filter(|o| o.camera == j).peekable();
-        if boxes.peek().is_none() || !sees_ground(camera, point.ground_m, 0.0) {
+        let boxes = &boxes_of_camera[j];
+        if boxes.is_empty() || !sees_ground(camera, point.ground_m, 0.0) {
             continue;
         }
         let model = &camera.model;
@@ -805,7 +770,7 @@ fn contradicting_cameras(
             continue;
         };
         let [std_x_px, std_y_px] = [covariance_px2[(0, 0)].sqrt(), covariance_px2[(1, 1)].sqrt()];
-        let explained = boxes.any(|o| {
+        let explained = boxes.iter().any(|o| {
             let [bx, by] = bottom_centre_px(o.left_px, o.top_px, o.width_px, o.height_px);
             let d = Vector2::new(bx - foot_px[0], by - foot_px[1]);
             let detected = (d.transpose() * information * d)[(0, 0)] <= sigma2;
