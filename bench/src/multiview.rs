@@ -41,6 +41,9 @@ const WILDTRACK_ANNOTATED_FPS: f64 = 2.0;
 pub enum MultiviewCase {
     Pets,
     Wildtrack,
+    /// The whole image path: `crosswatch synth --scene plaza` with real people's crops,
+    /// `ingest --site` with YOLOX, `eval world`.
+    Plaza,
 }
 
 impl MultiviewCase {
@@ -48,6 +51,7 @@ impl MultiviewCase {
         match self {
             MultiviewCase::Pets => "pets2009-s2l1-projected",
             MultiviewCase::Wildtrack => "wildtrack-annotated",
+            MultiviewCase::Plaza => "synthetic-plaza-yolox",
         }
     }
 }
@@ -78,9 +82,11 @@ pub struct MultiviewBenchArgs {
     #[arg(long)]
     calibration_std_px: Option<f64>,
     /// The cases: `pets` (PETS 2009 S2.L1's eight placements, trajectories drawn as
-    /// cylinders, a drawn calibration error) and `wildtrack` (Wildtrack's seven
-    /// calibrations and annotated boxes, 2 fps).
-    #[arg(long, value_delimiter = ',', default_value = "pets,wildtrack")]
+    /// cylinders, a drawn calibration error), `wildtrack` (Wildtrack's seven
+    /// calibrations and annotated boxes, 2 fps) and `plaza` (the synthetic plaza, its
+    /// people real people's crops from vtest.avi, rendered to video and ingested with
+    /// YOLOX: the detector and image tracker run, not a noise model).
+    #[arg(long, value_delimiter = ',', default_value = "pets,wildtrack,plaza")]
     cases: Vec<MultiviewCase>,
     /// Seeds of the noise and calibration errors: one run per seed.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
@@ -201,6 +207,10 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
         print_noise(&noise);
     }
     for case in &args.cases {
+        if *case == MultiviewCase::Plaza {
+            run_plaza(args, &data, &model, ort_lib, &fusion, &tracker)?;
+            continue;
+        }
         // The case's cameras, truth, views, frame rate and calibration error range.
         let wildtrack_views;
         let (cameras, truth, views, fps, error_range_px) = match case {
@@ -226,6 +236,7 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
                     [min_px, max_px],
                 )
             }
+            MultiviewCase::Plaza => unreachable!("run above"),
             MultiviewCase::Wildtrack => {
                 // The seven real calibrations and the annotated boxes, which carry the
                 // calibrations' real disagreement: no error is added.
@@ -247,7 +258,7 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
         // Wildtrack's boxes are drawn around the annotated position: their bottom centre is
         // the position, not a near edge (`wildtrack_params`).
         let case_fusion = match case {
-            MultiviewCase::Pets => fusion.clone(),
+            MultiviewCase::Pets | MultiviewCase::Plaza => fusion.clone(),
             MultiviewCase::Wildtrack => FusionParams {
                 footprint_half_depth_m: wildtrack_params().footprint_half_depth_m,
                 footprint_half_depth_std_m: wildtrack_params().footprint_half_depth_std_m,
@@ -392,4 +403,140 @@ fn print_report(seed: u64, r: &MultiviewReport) {
         r.dropped_tracks,
         r.shadowed_points
     );
+}
+
+/// Case (c): for each seed, the synthetic plaza (fourteen pedestrians, four cameras) with
+/// real people's walking crops cut from vtest.avi by its ground truth, rendered to MJPG
+/// video, ingested as a site with YOLOX (`crosswatch ingest --site`'s code and defaults),
+/// each camera's run and the fused run scored by `crosswatch eval world`'s code against
+/// the scene's world trajectories. The calibrations are exact (the scene is rendered
+/// through them); detector, image tracker and fusion are the product's.
+fn run_plaza(
+    args: &MultiviewBenchArgs,
+    data: &Path,
+    model: &Path,
+    ort_lib: &Path,
+    fusion: &FusionParams,
+    tracker: &TrackerParams,
+) -> Result<()> {
+    use crosswatch_orchestrate::StoreConfig;
+    use crosswatch_orchestrate::camera_ingest::{
+        DEFAULT_BATCH_FRAMES, DEFAULT_DETECT_EVERY, DetectorChoice, IngestOptions,
+    };
+    use crosswatch_orchestrate::eval_world::{WorldEvaluation, evaluate_world};
+    use crosswatch_orchestrate::progress::NoProgress;
+    use crosswatch_orchestrate::site_ingest::ingest_site;
+
+    if *fusion != FusionParams::default() || *tracker != TrackerParams::default() {
+        bail!(
+            "the plaza case runs `ingest --site`, which takes the product's fusion settings; \
+             run it without --calibration-std-px, --max-contradicted-share, --min-contradicting-cameras"
+        );
+    }
+    let started = std::time::Instant::now();
+    let pets = data.join("pets2009");
+    let crops = crosswatch_synth::PersonCrops::cut(
+        &data.join("video/vtest.avi"),
+        &pets.join("gt.txt"),
+        PETS_FPS,
+        crosswatch_synth::CropOptions::default(),
+    )?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let mut runs = Vec::new();
+    let mut fps = 0.0;
+    let mut camera_count = 0;
+    for &seed in &args.seeds {
+        let scene = crosswatch_synth::scene("plaza", seed, None)?;
+        fps = scene.fps;
+        camera_count = scene.cameras.len();
+        let dir = tempfile::tempdir()?;
+        let files = crosswatch_synth::write_scene(
+            &scene,
+            &dir.path().join("scene"),
+            Some(&crops),
+            |_, _| {},
+        )?;
+        let config = StoreConfig::local(dir.path().join("store"));
+        let options = IngestOptions {
+            detector: DetectorChoice::Yolox {
+                model: model.to_owned(),
+                ort_lib: ort_lib.to_owned(),
+            },
+            detect_every: DEFAULT_DETECT_EVERY,
+            fps: None,
+            start_unix_s: 0.0,
+            batch_frames: DEFAULT_BATCH_FRAMES,
+            max_frames: None,
+            seal_every_batches: 0,
+        };
+        let summary = ingest_site(&config, &files.site_file, &options, &NoProgress)?;
+        let score = |run_id: i64| {
+            runtime.block_on(evaluate_world(
+                &config,
+                &WorldEvaluation {
+                    gt: &files.world_csv,
+                    run_id,
+                    max_distance_m: 1.0,
+                    start_unix_s: 0.0,
+                },
+            ))
+        };
+        let mut cameras = Vec::new();
+        for c in &summary.cameras {
+            cameras.push(crosswatch_eval::multiview::CameraScore {
+                camera_id: c.camera.clone(),
+                calibration_error_px: 0.0,
+                boxes: c.track_points,
+                metrics: score(c.run_id)?,
+            });
+        }
+        let fused = score(summary.fused_run_id)?;
+        let best_camera = cameras
+            .iter()
+            .max_by(|a, b| a.metrics.mot.mota.total_cmp(&b.metrics.mot.mota))
+            .map(|c| c.camera_id.clone())
+            .unwrap_or_default();
+        let report = MultiviewReport {
+            frames: files.frames_per_camera as u32,
+            truth_points: files.world_rows as usize,
+            cameras,
+            fused,
+            unfused_boxes: summary.cameras.iter().map(|c| c.unfused_boxes).sum(),
+            merged_tracks: summary.merged_tracks,
+            dropped_tracks: summary.dropped_tracks,
+            shadowed_points: 0,
+            best_camera,
+        };
+        runs.push((seed, report));
+    }
+    let record = serde_json::json!({
+        "bench": "multiview",
+        "unix_time_s": record::unix_time_s()?,
+        "build": record::BUILD_PROFILE,
+        "case": MultiviewCase::Plaza.record_name(),
+        "fps": fps,
+        "calibration_error_px": [0.0, 0.0],
+        "crop_sequences": crops.sequences.len(),
+        "detector": model.file_name().and_then(|n| n.to_str()),
+        "seconds": started.elapsed().as_secs_f64(),
+        "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
+        "peak_rss_mib": record::peak_rss_mib(),
+    });
+    let path = record::write(&args.results, "bench-multiview", &record)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&record)?);
+    } else {
+        println!(
+            "case {} ({camera_count} cameras, {fps} fps, {} people's walking sequences, YOLOX, exact calibrations):",
+            MultiviewCase::Plaza.record_name(),
+            crops.sequences.len(),
+        );
+        for (seed, report) in &runs {
+            print_report(*seed, report);
+        }
+        println!("record: {}", path.display());
+    }
+    Ok(())
 }

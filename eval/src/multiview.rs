@@ -7,7 +7,8 @@
 //! go through the measured [`BoxNoise`] (visibility, misses, merged neighbours, box error,
 //! false tracks, identity changes), which stands for that camera's detector and image
 //! tracker. What a camera's run then logs is what `crosswatch ingest` logs: each box's
-//! bottom centre mapped to the ground, through the camera's *erroneous* model. The fused
+//! footprint centre on the ground ([`GroundMapper::footprint_centre_m`], with the case's
+//! pedestrian half depth), through the camera's *erroneous* model. The fused
 //! run is what `crosswatch ingest --site` does with the same boxes and erroneous models:
 //! [`fuse_frame`] by geometry (no images), the [`GroundTracker`], its smoothing, the passes
 //! after the last frame ([`finish_tracks`]: split tracks merged, contradicted tracks and
@@ -22,10 +23,10 @@
 use std::collections::BTreeMap;
 
 use crosswatch_fusion::{
-    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, finish_tracks,
-    fuse_frame,
+    FusionCamera, FusionParams, GroundTracker, Observation, TrackerParams, class_index,
+    finish_tracks, fuse_frame,
 };
-use crosswatch_geometry::{CameraModel, bottom_centre_px};
+use crosswatch_geometry::{CameraModel, GroundMapper, bottom_centre_px};
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Rotation3, Unit, Vector3};
 use rand::{Rng, SeedableRng};
@@ -194,6 +195,11 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
             })
         })
         .collect::<Result<_>>()?;
+    let mappers: Vec<GroundMapper> = erroneous
+        .iter()
+        .map(|c| GroundMapper::Camera(c.model.clone()))
+        .collect();
+    let half_depth_m = case.fusion.footprint_half_depth_m[class_index(RoadUserClass::Pedestrian)];
     let mut by_frame: BTreeMap<u32, Vec<TruthPoint>> = BTreeMap::new();
     for p in case.truth {
         by_frame.entry(p.frame).or_default().push(*p);
@@ -262,7 +268,7 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
             for (track_id, [left_px, top_px, width_px, height_px]) in tracked {
                 boxes[c] += 1;
                 let foot = bottom_centre_px(left_px, top_px, width_px, height_px);
-                if let Ok([x_m, y_m]) = erroneous[c].model.pixel_to_ground(foot) {
+                if let Ok([x_m, y_m]) = mappers[c].footprint_centre_m(foot, half_depth_m) {
                     single[c].push(GroundSample {
                         id: track_id as i64,
                         t_s,

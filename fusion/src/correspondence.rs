@@ -2,7 +2,9 @@
 //! epipolar search segment restricted by the circle of radius d·θ on the top-down plane, and
 //! each view's ground-position uncertainty.
 
-use crosswatch_geometry::{CameraModel, epipolar_line, fundamental_matrix};
+use crosswatch_geometry::{
+    CameraModel, epipolar_line, fundamental_matrix, viewing_direction_on_ground,
+};
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
@@ -268,16 +270,6 @@ pub(crate) fn pixel_covariance_of_ground(
         covariance_m2[1][1],
     );
     Some(j * c * j.transpose())
-}
-
-/// The unit vector on the ground from a camera's foot point (its centre dropped to z = 0)
-/// towards a ground point: the direction in which that camera sees the point. `None` for a
-/// point at the camera's foot (a camera looking straight down sees no depth there).
-pub fn viewing_direction_on_ground(camera: &CameraModel, ground_m: [f64; 2]) -> Option<[f64; 2]> {
-    let [cx, cy, _] = camera.centre_in_world();
-    let (dx, dy) = (ground_m[0] - cx, ground_m[1] - cy);
-    let length_m = dx.hypot(dy);
-    (length_m > 1e-9).then(|| [dx / length_m, dy / length_m])
 }
 
 /// The footprint centre of a road user whose near edge, seen from `camera`, is the ground

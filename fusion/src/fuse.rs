@@ -3,6 +3,7 @@
 use crosswatch_assign::min_cost_assignment;
 use crosswatch_geometry::{
     CameraModel, bottom_centre_px, fundamental_matrix, triangulate_dlt_views,
+    viewing_direction_on_ground,
 };
 use crosswatch_schema::RoadUserClass;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
@@ -10,7 +11,6 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use crate::correspondence::{
     SearchSegment, box_size_m, class_by_size, epipolar_search_segment, footprint_centre,
     ground_covariance, image_from_ground, pixel_covariance_of_ground, sees_ground,
-    viewing_direction_on_ground,
 };
 use crate::error::{FusionError, Result};
 use crate::ncc::{Template, best_ncc_along};
@@ -268,14 +268,21 @@ pub fn fuse_frame(
         .into_iter()
         .map(|cluster| fused_point(cameras, observations, &views, cluster, &has_baseline))
         .collect::<Result<Vec<_>>>()?;
-    let mut boxes_of_camera: Vec<Vec<&Observation>> = vec![Vec::new(); n];
-    for o in observations {
-        if let Some(boxes) = boxes_of_camera.get_mut(o.camera) {
-            boxes.push(o);
+    // Each box with the point it is a member of (one box, one road user).
+    let mut owner = vec![usize::MAX; observations.len()];
+    for (k, point) in points.iter().enumerate() {
+        for &i in &point.observations {
+            owner[i] = k;
         }
     }
-    for point in &mut points {
-        point.contradicted_by = contradicting_cameras(cameras, &boxes_of_camera, point, params);
+    let mut boxes_of_camera: Vec<Vec<(&Observation, usize)>> = vec![Vec::new(); n];
+    for (o, &k) in observations.iter().zip(&owner) {
+        if let Some(boxes) = boxes_of_camera.get_mut(o.camera) {
+            boxes.push((o, k));
+        }
+    }
+    for (k, point) in points.iter_mut().enumerate() {
+        point.contradicted_by = contradicting_cameras(cameras, &boxes_of_camera, k, point, params);
     }
     Ok(FusedFrame { points, unmapped })
 }
@@ -717,16 +724,19 @@ fn fused_point(
 /// [`FusedPoint::contradicted_by`]: the cameras outside the point's members that
 /// reported at least one box this frame and see the point's ground position inside their
 /// image, but have neither
-/// - a box whose decision point lies within `contradiction_gate_sigma` of where the road
+/// - a box, not a member of another point of the frame (one box is one road user's),
+///   whose decision point lies within `contradiction_gate_sigma` of where the road
 ///   user's would be (its near edge as that camera sees it: `footprint_half_depth_m` back
 ///   from the point along the view), under the point's ground covariance seen through that
 ///   camera, that camera's calibration error and a decision point's own deviation: the
 ///   road user, detected; nor
 /// - a box that may hide it: one that covers that place in the image and stands no further
-///   away (its bottom edge not clearly above it).
+///   away (its bottom edge not above that place: a box whose road user stands behind
+///   cannot hide it).
 fn contradicting_cameras(
     cameras: &[FusionCamera],
-    boxes_of_camera: &[Vec<&Observation>],
+    boxes_of_camera: &[Vec<(&Observation, usize)>],
+    point_index: usize,
     point: &FusedPoint,
     params: &FusionParams,
 ) -> u128 {
@@ -769,15 +779,17 @@ fn contradicting_cameras(
         let Some(information) = covariance_px2.try_inverse() else {
             continue;
         };
-        let [std_x_px, std_y_px] = [covariance_px2[(0, 0)].sqrt(), covariance_px2[(1, 1)].sqrt()];
-        let explained = boxes.iter().any(|o| {
+        let std_x_px = covariance_px2[(0, 0)].sqrt();
+        let explained = boxes.iter().any(|&(o, owner)| {
             let [bx, by] = bottom_centre_px(o.left_px, o.top_px, o.width_px, o.height_px);
             let d = Vector2::new(bx - foot_px[0], by - foot_px[1]);
-            let detected = (d.transpose() * information * d)[(0, 0)] <= sigma2;
+            // A box another point holds is that road user's: it detects this one no more.
+            let free = owner == usize::MAX || owner == point_index;
+            let detected = free && (d.transpose() * information * d)[(0, 0)] <= sigma2;
             let hides = o.left_px - std_x_px <= foot_px[0]
                 && foot_px[0] <= o.left_px + o.width_px + std_x_px
                 && o.top_px <= foot_px[1]
-                && by >= foot_px[1] - params.contradiction_gate_sigma * std_y_px;
+                && by >= foot_px[1];
             detected || hides
         });
         if !explained {

@@ -89,10 +89,9 @@ pub struct FusionParams {
     /// the near edge of the footprint as seen from that camera, so two cameras on opposite
     /// sides of a bus see ground points 10 m apart; moving each view's ground point by half
     /// the footprint's depth makes every view estimate the same point, the footprint centre
-    /// (what a road user's position means in the log). Defaults: the heading-averaged half
-    /// depth (L + W)/π of a typical L × W footprint (pedestrian a 0.5 m disc: 0.25; cyclist
-    /// 1.8 × 0.6: 0.76; vehicle 4.5 × 1.8: 2.0; heavy vehicle 10 × 2.5: 4.0). Zeros give the
-    /// thesis's plain decision point.
+    /// (what a road user's position means in the log, single-camera runs included).
+    /// Defaults: [`RoadUserClass::footprint_half_depth_m`], the one home of the values.
+    /// Zeros give the thesis's plain decision point.
     pub footprint_half_depth_m: [f64; 4],
     /// Standard deviation (m) of `footprint_half_depth_m` per class (over headings and
     /// sizes), added to each view's ground covariance along its viewing direction.
@@ -149,7 +148,7 @@ impl Default for FusionParams {
             decision_point_std_height_fraction: 0.02,
             ground_std_floor_m: 0.05,
             clipped_box_std_factor: 10.0,
-            footprint_half_depth_m: [0.15, 0.76, 2.0, 4.0],
+            footprint_half_depth_m: RoadUserClass::ALL.map(RoadUserClass::footprint_half_depth_m),
             footprint_half_depth_std_m: [0.05, 0.25, 0.5, 1.2],
             footprint_m: TYPICAL_FOOTPRINT_M,
             classify_by_size: false,

@@ -8,7 +8,9 @@
 //! - [`Homography`] (`world_from_image`, pixels → ground metres): normalised DLT, RANSAC,
 //!   residuals, and the ground homography of a pinhole camera.
 //! - [`TsaiModel`]: the PETS 2009 Tsai calibrations (a [`CameraModel`] with a Tsai lens).
-//! - [`GroundMapper`]: one pixel ↔ ground interface over all three calibration kinds.
+//! - [`GroundMapper`]: one pixel ↔ ground interface over all three calibration kinds, and
+//!   the one meaning of a road user's position: its footprint centre
+//!   ([`GroundMapper::footprint_centre_m`]).
 //! - Readers: PETS Tsai XML ([`TsaiModel::from_xml_file`]), OpenCV XML / Wildtrack
 //!   ([`read_opencv_intrinsics`], [`load_wildtrack_cameras`]) and the camera TOML file
 //!   ([`CameraFile`]).
@@ -36,7 +38,7 @@ pub use camera_file::{CameraFile, CameraFileSpec, PinholeSpec};
 pub use error::{GeometryError, Result};
 pub use homography::{Homography, HomographyFit, RansacOptions, Residual};
 pub use logged::LoggedCalibration;
-pub use mapper::{GroundMapper, bottom_centre_px};
+pub use mapper::{GroundMapper, bottom_centre_px, viewing_direction_on_ground};
 pub use opencv_xml::{
     parse_opencv_extrinsics, parse_opencv_intrinsics, read_opencv_extrinsics,
     read_opencv_intrinsics,

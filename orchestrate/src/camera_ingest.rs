@@ -625,7 +625,10 @@ pub(crate) fn add_frame(
         };
         let track_id = format!("{track_prefix}{}", p.track_id);
         let (foot_u_px, foot_v_px) = (f64::from(p.foot_u_px), f64::from(p.foot_v_px));
-        let Ok([x_m, y_m]) = camera.mapper.pixel_to_ground([foot_u_px, foot_v_px]) else {
+        let Ok([x_m, y_m]) = camera
+            .mapper
+            .footprint_centre_m([foot_u_px, foot_v_px], p.class.footprint_half_depth_m())
+        else {
             unmappable += 1;
             continue;
         };

@@ -1,12 +1,13 @@
 //! Calibration changes: logging a new calibration, and re-deriving world positions
 //! after one. Image-space track points are facts; when a camera has a newer
 //! calibration than a run's world points were mapped with, the run's decision points
-//! are re-projected and appended as world points of that calibration (the old ones
-//! stay). No video is touched.
+//! are re-projected (to footprint centres, as ingest places them) and appended as world
+//! points of that calibration (the old ones stay). No video is touched.
 
 use std::path::Path;
 
 use crosswatch_geometry::{CameraFile, LoggedCalibration};
+use crosswatch_schema::RoadUserClass;
 use crosswatch_store::{CalibrationRecord, Store};
 
 use crate::camera_ingest::check_names;
@@ -61,7 +62,15 @@ pub fn refresh(store: &mut Store) -> Result<Vec<Reprojected>> {
         let points: Vec<_> = track_points
             .iter()
             .filter_map(|p| {
-                let [x_m, y_m] = mapper.pixel_to_ground([p.foot_u_px, p.foot_v_px]).ok()?;
+                // The log holds only known class names; an unknown one maps as its box's
+                // decision point (no depth) rather than failing the re-projection.
+                let half_depth_m = p
+                    .class
+                    .parse::<RoadUserClass>()
+                    .map_or(0.0, RoadUserClass::footprint_half_depth_m);
+                let [x_m, y_m] = mapper
+                    .footprint_centre_m([p.foot_u_px, p.foot_v_px], half_depth_m)
+                    .ok()?;
                 Some((p.object_id, p.t_s, x_m, y_m))
             })
             .collect();

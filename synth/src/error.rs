@@ -11,6 +11,9 @@ pub enum SynthError {
     /// A parameter out of range (duration, frame rate).
     #[error("{name}: {problem}")]
     InvalidParameter { name: String, problem: String },
+    /// An input file (the crops' video or ground truth) is missing, unreadable or unusable.
+    #[error("{path}: {problem}")]
+    InvalidInput { path: PathBuf, problem: String },
     /// Writing an output file failed.
     #[error("{path}: {source}")]
     Io {

@@ -5,12 +5,14 @@
 
 use crosswatch_geometry::CameraModel;
 use opencv::core::{
-    CV_8UC1, CV_8UC3, Mat, MatTraitConstManual, MatTraitManual, Point, Scalar, Vector,
+    self, CV_8UC1, CV_8UC3, Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Point,
+    Point2f, Rect, Scalar, Size, Vector,
 };
 use opencv::imgproc;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use crate::crops::Crop;
 use crate::error::{Result, SynthError};
 use crate::scene::{Actor, Pose, Road, Scene, Shape};
 
@@ -241,15 +243,206 @@ fn faces(actor: &Actor, pose: &Pose) -> Vec<Face> {
     out
 }
 
-/// A road user as drawn in one camera: its faces' image polygons and colours.
+/// A road user as drawn in one camera: its faces' image polygons and colours, or a
+/// billboard of a real person's image.
 pub struct Projected {
     /// Index of the actor in the scene.
     pub actor: usize,
     /// Distance of the camera centre to the footprint centre, metres (painter's order).
     pub depth_m: f64,
     polygons: Vec<(Vector<Point>, Scalar)>,
+    billboard: Option<Billboard>,
     /// Bounding box of all projected vertices, `[left, top, right, bottom]` px.
     pub bounds_px: [f64; 4],
+}
+
+/// A person's crop warped into the frame: the part of the frame it covers, with its colour
+/// and opacity there.
+struct Billboard {
+    roi: Rect,
+    bgr: Mat,
+    alpha: Mat,
+}
+
+/// Opacity above which a billboard's pixel belongs to the person (labels, visibility).
+const BILLBOARD_SOLID: u8 = 128;
+
+/// A real person's image as one camera shows it.
+pub struct PersonImage<'a> {
+    pub crop: &'a Crop,
+    /// The person's height, metres.
+    pub height_m: f64,
+    /// Flipped left to right (a person walking the other way across the image).
+    pub mirrored: bool,
+}
+
+/// Projects a person standing at `pose` as a billboard: an upright rectangle through the
+/// footprint centre, facing the camera, `person.height_m` tall and as wide as the crop's
+/// aspect makes it, the crop's bottom on the ground. `None` when a corner is behind the
+/// camera or the billboard misses the frame.
+pub fn project_billboard(
+    model: &CameraModel,
+    index: usize,
+    pose: &Pose,
+    person: &PersonImage<'_>,
+    frame_px: [u32; 2],
+    path: &std::path::Path,
+) -> Result<Option<Projected>> {
+    let cv = cv(path);
+    let PersonImage {
+        crop,
+        height_m,
+        mirrored,
+    } = *person;
+    let centre = model.centre_in_world();
+    let (dx, dy) = (pose.x_m - centre[0], pose.y_m - centre[1]);
+    let depth_m = dx.hypot(dy);
+    if depth_m < 1e-6 {
+        return Ok(None);
+    }
+    let (crop_w, crop_h) = (crop.bgr.cols(), crop.bgr.rows());
+    let half_width_m = 0.5 * height_m * f64::from(crop_w) / f64::from(crop_h);
+    // Image right when looking along the view: view × up.
+    let right = [dy / depth_m, -dx / depth_m];
+    let corner = |side: f64, z: f64| {
+        model.project([
+            pose.x_m + side * half_width_m * right[0],
+            pose.y_m + side * half_width_m * right[1],
+            z,
+        ])
+    };
+    let (Some(tl), Some(tr), Some(bl), Some(br)) = (
+        corner(-1.0, height_m),
+        corner(1.0, height_m),
+        corner(-1.0, 0.0),
+        corner(1.0, 0.0),
+    ) else {
+        return Ok(None);
+    };
+    let xs = [tl[0], tr[0], bl[0], br[0]];
+    let ys = [tl[1], tr[1], bl[1], br[1]];
+    let bounds = [
+        xs.iter().copied().fold(f64::INFINITY, f64::min),
+        ys.iter().copied().fold(f64::INFINITY, f64::min),
+        xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ys.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    ];
+    let left = bounds[0].floor().max(0.0) as i32;
+    let top = bounds[1].floor().max(0.0) as i32;
+    let right_px = bounds[2].ceil().min(f64::from(frame_px[0])) as i32;
+    let bottom_px = bounds[3].ceil().min(f64::from(frame_px[1])) as i32;
+    if right_px - left < 1 || bottom_px - top < 1 {
+        return Ok(None);
+    }
+    let roi = Rect::new(left, top, right_px - left, bottom_px - top);
+    let (w, h) = (f64::from(crop_w) as f32, f64::from(crop_h) as f32);
+    let source: [(f32, f32); 3] = if mirrored {
+        [(w, 0.0), (0.0, 0.0), (w, h)]
+    } else {
+        [(0.0, 0.0), (w, 0.0), (0.0, h)]
+    };
+    let at = |p: [f64; 2]| {
+        Point2f::new(
+            (p[0] - f64::from(left)) as f32,
+            (p[1] - f64::from(top)) as f32,
+        )
+    };
+    let src = Vector::<Point2f>::from_iter(source.iter().map(|&(x, y)| Point2f::new(x, y)));
+    let dst = Vector::<Point2f>::from_iter([at(tl), at(tr), at(bl)]);
+    let affine = imgproc::get_affine_transform(&src, &dst).map_err(&cv)?;
+    let warp = |image: &Mat, interpolation: i32| -> Result<Mat> {
+        let mut out = Mat::default();
+        imgproc::warp_affine(
+            image,
+            &mut out,
+            &affine,
+            Size::new(roi.width, roi.height),
+            interpolation,
+            core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(&cv)?;
+        Ok(out)
+    };
+    let bgr = warp(&crop.bgr, imgproc::INTER_AREA)?;
+    let alpha = warp(&crop.alpha, imgproc::INTER_LINEAR)?;
+    // The person's box is that of its solid pixels, not of the crop's rectangle.
+    let mut solid = [i32::MAX, i32::MAX, i32::MIN, i32::MIN];
+    let opacity = alpha.data_bytes().map_err(&cv)?;
+    for r in 0..roi.height {
+        for c in 0..roi.width {
+            if opacity[(r * roi.width + c) as usize] >= BILLBOARD_SOLID {
+                solid = [
+                    solid[0].min(c),
+                    solid[1].min(r),
+                    solid[2].max(c),
+                    solid[3].max(r),
+                ];
+            }
+        }
+    }
+    if solid[0] > solid[2] {
+        return Ok(None);
+    }
+    let bounds_px = [
+        f64::from(left + solid[0]),
+        f64::from(top + solid[1]),
+        f64::from(left + solid[2] + 1),
+        f64::from(top + solid[3] + 1),
+    ];
+    Ok(Some(Projected {
+        actor: index,
+        depth_m,
+        polygons: Vec::new(),
+        billboard: Some(Billboard { roi, bgr, alpha }),
+        bounds_px,
+    }))
+}
+
+/// Blends a billboard into `image` (by its opacity) and writes `label` where it is solid.
+fn draw_billboard(
+    b: &Billboard,
+    image: &mut Mat,
+    labels: &mut Mat,
+    label: u8,
+    path: &std::path::Path,
+) -> Result<()> {
+    let cv = cv(path);
+    let width = image.cols() as usize;
+    let (bgr, alpha) = (
+        b.bgr.data_bytes().map_err(&cv)?,
+        b.alpha.data_bytes().map_err(&cv)?,
+    );
+    let (rw, rh) = (b.roi.width as usize, b.roi.height as usize);
+    let (x0, y0) = (b.roi.x as usize, b.roi.y as usize);
+    {
+        let pixels = image.data_bytes_mut().map_err(&cv)?;
+        for r in 0..rh {
+            for c in 0..rw {
+                let a = u32::from(alpha[r * rw + c]);
+                if a == 0 {
+                    continue;
+                }
+                let i = ((y0 + r) * width + x0 + c) * 3;
+                let j = (r * rw + c) * 3;
+                for k in 0..3 {
+                    let v =
+                        (u32::from(bgr[j + k]) * a + u32::from(pixels[i + k]) * (255 - a) + 127)
+                            / 255;
+                    pixels[i + k] = v as u8;
+                }
+            }
+        }
+    }
+    let marks = labels.data_bytes_mut().map_err(&cv)?;
+    for r in 0..rh {
+        for c in 0..rw {
+            if alpha[r * rw + c] >= BILLBOARD_SOLID {
+                marks[(y0 + r) * width + x0 + c] = label;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Projects `actor` at `pose` into `model`; `None` when any part is behind the camera.
@@ -321,6 +514,7 @@ pub fn project_actor(
         actor: index,
         depth_m,
         polygons,
+        billboard: None,
         bounds_px: bounds,
     })
 }
@@ -335,6 +529,10 @@ pub fn draw(
 ) -> Result<()> {
     items.sort_by(|a, b| b.depth_m.total_cmp(&a.depth_m));
     for (i, item) in items.iter().enumerate() {
+        if let Some(b) = &item.billboard {
+            draw_billboard(b, image, labels, (i + 1) as u8, path)?;
+            continue;
+        }
         let label = Scalar::all((i + 1) as f64);
         for (outline, colour) in &item.polygons {
             let mut polys = Vector::<Vector<Point>>::new();
@@ -351,6 +549,10 @@ pub fn draw(
 /// Pixels of `item` when drawn alone (clipped to the frame), counted on `scratch`
 /// (CV_8UC1 of the frame size; left zeroed).
 pub fn silhouette_px(item: &Projected, scratch: &mut Mat, path: &std::path::Path) -> Result<u64> {
+    if let Some(b) = &item.billboard {
+        let alpha = b.alpha.data_bytes().map_err(cv(path))?;
+        return Ok(alpha.iter().filter(|&&a| a >= BILLBOARD_SOLID).count() as u64);
+    }
     for (outline, _) in &item.polygons {
         let mut polys = Vector::<Vector<Point>>::new();
         polys.push(outline.clone());

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use crate::error::{Result, SynthError};
 
 /// The scenes [`scene`] knows.
-pub const SCENES: [&str; 2] = ["crossing", "intersection"];
+pub const SCENES: [&str; 3] = ["crossing", "intersection", "plaza"];
 
 /// Frame size of every synthetic camera, pixels.
 pub const FRAME_SIZE_PX: [u32; 2] = [640, 480];
@@ -317,6 +317,7 @@ pub fn scene(name: &str, seed: u64, seconds: Option<f64>) -> Result<Scene> {
     let mut scene = match name {
         "crossing" => crossing(&mut rng)?,
         "intersection" => intersection(&mut rng)?,
+        "plaza" => plaza(&mut rng)?,
         _ => {
             return Err(SynthError::UnknownScene {
                 name: name.to_owned(),
@@ -590,6 +591,61 @@ fn intersection(rng: &mut StdRng) -> Result<Scene> {
             SynthCamera::look_at("se", [16.0, -16.0, 8.0], [0.0, 0.0, 0.0])?,
             SynthCamera::look_at("ne", [16.0, 16.0, 8.0], [0.0, 0.0, 0.0])?,
             SynthCamera::look_at("nw", [-16.0, 16.0, 8.0], [0.0, 0.0, 0.0])?,
+        ],
+        reference_camera: 0,
+        actors,
+    })
+}
+
+/// Pedestrians only, on a paved square of 20 × 14 m seen by four cameras 7.5–9 m up on
+/// its sides (PETS 2009 and Wildtrack are such scenes): fourteen people on straight and
+/// turning paths that cross near the centre, and two pairs walking side by side 0.6 m
+/// apart (merged neighbours in the farther views). People are 1.6–1.9 m tall, by the seed.
+/// With person crops ([`crate::PersonCrops`]) the people are real people's images, which a
+/// detector trained on photographs detects.
+fn plaza(rng: &mut StdRng) -> Result<Scene> {
+    use RoadUserClass::Pedestrian;
+    let colours = palette(rng, 14);
+    let paths = [
+        GroundPath::line([-9.0, -6.0], [9.0, 6.0], 1.3, 0.5),
+        GroundPath::line([9.0, -6.0], [-9.0, 6.0], 1.2, 1.0),
+        GroundPath::line([-10.0, 0.0], [10.0, 0.0], 1.4, 2.0),
+        GroundPath::line([10.0, 1.0], [-10.0, 1.0], 1.1, 0.0),
+        GroundPath::line([-8.0, -7.0], [-8.0, 7.0], 1.2, 3.0),
+        GroundPath::line([-7.4, -7.0], [-7.4, 7.0], 1.2, 3.0),
+        GroundPath::line([0.0, -7.0], [0.0, 7.0], 1.3, 4.0),
+        GroundPath::line([6.0, 7.0], [6.0, -7.0], 1.0, 1.5),
+        GroundPath::line([-10.0, 4.0], [10.0, -4.0], 1.3, 6.0),
+        GroundPath::line([3.0, -7.0], [-3.0, 7.0], 1.25, 8.0),
+        GroundPath::new(vec![[-9.0, 5.0], [0.0, 5.0], [0.0, -6.0]], 1.2, 5.0),
+        GroundPath::line([9.0, -3.0], [-9.0, -3.0], 1.5, 9.0),
+        GroundPath::line([10.0, 5.0], [-10.0, 5.0], 1.1, 7.0),
+        GroundPath::line([10.0, 5.6], [-10.0, 5.6], 1.1, 7.0),
+    ];
+    let actors = paths
+        .into_iter()
+        .zip(colours)
+        .enumerate()
+        .map(|(i, (path, colour))| {
+            let mut a = actor(i as u64 + 1, Pedestrian, colour, path);
+            a.body.height_m = rng.random_range(1.6..1.9);
+            a
+        })
+        .collect();
+    Ok(Scene {
+        name: "plaza".into(),
+        site: "synth-plaza".into(),
+        seed: 0,
+        fps: 10.0,
+        duration_s: 20.0,
+        roads: Vec::new(),
+        crosswalks: Vec::new(),
+        zones: Vec::new(),
+        cameras: vec![
+            SynthCamera::look_at("south", [0.0, -20.0, 8.0], [0.0, 0.0, 0.0])?,
+            SynthCamera::look_at("east", [22.0, -2.0, 9.0], [0.0, 0.0, 0.0])?,
+            SynthCamera::look_at("north", [-3.0, 19.0, 7.5], [0.0, 1.0, 0.0])?,
+            SynthCamera::look_at("west", [-21.0, 4.0, 8.5], [0.0, 0.0, 0.0])?,
         ],
         reference_camera: 0,
         actors,

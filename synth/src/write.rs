@@ -24,6 +24,7 @@ use opencv::core::Size;
 use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
 
+use crate::crops::PersonCrops;
 use crate::error::{Result, SynthError};
 use crate::render::{self, GroundTexture, Projected, opencv_error};
 use crate::scene::{FRAME_SIZE_PX, Scene};
@@ -136,11 +137,14 @@ pub fn site_toml(scene: &Scene) -> String {
     s
 }
 
-/// Renders and writes every file of `scene` into `out` (created if needed).
+/// Renders and writes every file of `scene` into `out` (created if needed). With
+/// `crops`, pedestrian `i` is a billboard of walking sequence `(i + seed) mod n` (see
+/// [`render::project_billboard`]); without, a shaded cylinder.
 /// `progress(done, total)` is called after each rendered frame of each camera.
 pub fn write_scene(
     scene: &Scene,
     out: &Path,
+    crops: Option<&PersonCrops>,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<SceneFiles> {
     for dir in [out.to_path_buf(), out.join("cameras"), out.join("gt")] {
@@ -189,11 +193,46 @@ pub fn write_scene(
                 .actors
                 .iter()
                 .enumerate()
-                .filter_map(|(i, a)| {
-                    a.path
-                        .pose(t_s)
-                        .and_then(|p| render::project_actor(&cam.model, i, a, &p))
+                .map(|(i, a)| {
+                    let Some(pose) = a.path.pose(t_s) else {
+                        return Ok(None);
+                    };
+                    match crops {
+                        Some(crops) if a.class == RoadUserClass::Pedestrian => {
+                            let n = crops.sequences.len();
+                            let sequence = &crops.sequences[(i + scene.seed as usize) % n];
+                            let ahead = [
+                                pose.x_m + 0.3 * pose.heading_rad.cos(),
+                                pose.y_m + 0.3 * pose.heading_rad.sin(),
+                                0.0,
+                            ];
+                            let moves_right = match (
+                                cam.model.project([pose.x_m, pose.y_m, 0.0]),
+                                cam.model.project(ahead),
+                            ) {
+                                (Some(p), Some(q)) => q[0] >= p[0],
+                                _ => sequence.walks_right,
+                            };
+                            let person = render::PersonImage {
+                                crop: sequence.at(t_s - a.path.start_s, crops.source_fps),
+                                height_m: a.body.height_m,
+                                mirrored: moves_right != sequence.walks_right,
+                            };
+                            render::project_billboard(
+                                &cam.model,
+                                i,
+                                &pose,
+                                &person,
+                                FRAME_SIZE_PX,
+                                &video,
+                            )
+                        }
+                        _ => Ok(render::project_actor(&cam.model, i, a, &pose)),
+                    }
                 })
+                .filter_map(Result::transpose)
+                .collect::<Result<Vec<Projected>>>()?
+                .into_iter()
                 .filter(|p| {
                     p.bounds_px[2] >= 0.0
                         && p.bounds_px[3] >= 0.0
@@ -288,7 +327,7 @@ mod tests {
     fn a_scene_is_written_decodable_deterministic_and_self_consistent() {
         let dir = tempfile::tempdir().unwrap();
         let scene = crate::scene("crossing", 3, Some(3.0)).unwrap();
-        let files = write_scene(&scene, dir.path(), |_, _| {}).unwrap();
+        let files = write_scene(&scene, dir.path(), None, |_, _| {}).unwrap();
         assert_eq!(files.frames_per_camera, 30);
         for c in &files.cameras {
             let mut cap = VideoCapture::from_file(c.video.to_str().unwrap(), CAP_ANY).unwrap();
@@ -334,7 +373,7 @@ mod tests {
         assert_eq!(geometry.zones.len(), 3);
         // Same seed, same ground truth and the same first frame; another seed, another texture.
         let again = tempfile::tempdir().unwrap();
-        let files2 = write_scene(&scene, again.path(), |_, _| {}).unwrap();
+        let files2 = write_scene(&scene, again.path(), None, |_, _| {}).unwrap();
         assert_eq!(gt, std::fs::read_to_string(&files2.cameras[0].gt).unwrap());
         assert_eq!(
             std::fs::read(&files.world_csv).unwrap(),
@@ -351,5 +390,58 @@ mod tests {
         };
         assert_eq!(texture(3), texture(3));
         assert_ne!(texture(3), texture(4));
+    }
+
+    /// With person crops, the plaza's people are billboards of real people: upright boxes
+    /// (taller than wide, as tall as 1.6–1.9 m people at their distance), the same for the
+    /// same seed, other pixels than the solids'.
+    #[test]
+    fn plaza_people_are_real_people_s_crops() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+        let crops = crate::PersonCrops::cut(
+            &data.join("video/vtest.avi"),
+            &data.join("pets2009/gt.txt"),
+            7.0,
+            crate::CropOptions::default(),
+        )
+        .expect("the shared data folder beside the repository");
+        let scene = crate::scene("plaza", 2, Some(2.0)).unwrap();
+        let (a, b, solids) = (
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+        );
+        let files = write_scene(&scene, a.path(), Some(&crops), |_, _| {}).unwrap();
+        write_scene(&scene, b.path(), Some(&crops), |_, _| {}).unwrap();
+        write_scene(&scene, solids.path(), None, |_, _| {}).unwrap();
+        let gt = std::fs::read_to_string(&files.cameras[0].gt).unwrap();
+        assert_eq!(
+            gt,
+            std::fs::read_to_string(b.path().join("gt/south/gt.txt")).unwrap()
+        );
+        let mut upright = 0;
+        let mut boxes = 0;
+        for line in gt.lines() {
+            let f: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+            boxes += 1;
+            if f[5] > 1.5 * f[4] && f[5] > 15.0 {
+                upright += 1;
+            }
+        }
+        assert!(
+            boxes >= 30 && upright * 10 >= boxes * 9,
+            "{upright} of {boxes} upright"
+        );
+        let first_frame = |dir: &std::path::Path| {
+            let mut cap = opencv::videoio::VideoCapture::from_file(
+                dir.join("south.avi").to_str().unwrap(),
+                opencv::videoio::CAP_ANY,
+            )
+            .unwrap();
+            let mut frame = Mat::default();
+            assert!(cap.read(&mut frame).unwrap());
+            frame.data_bytes().unwrap().to_vec()
+        };
+        assert_ne!(first_frame(a.path()), first_frame(solids.path()));
     }
 }

@@ -87,6 +87,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "crosswatch-query",
             "crosswatch-fusion",
             "crosswatch-eval",
+            "crosswatch-synth",
+            "crosswatch-orchestrate",
         ],
     ),
     (

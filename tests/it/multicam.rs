@@ -163,8 +163,9 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         median_m: best_median,
         report,
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 7, 14 s): fused MOTA 0.446, recall 0.607, precision 0.804, median
-    // 0.164 m; the cameras' MOTA −0.018–0.204, recall 0.320–0.340, median 0.413–0.537 m.
+    // Measured (seed 7, 14 s): fused MOTA 0.405, recall 0.564, precision 0.793, median
+    // 0.158 m; the cameras' MOTA −0.005–0.264, recall 0.340–0.358, median 0.276–0.393 m
+    // (their points footprint centres too).
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
         mota > best_mota + 0.1,
@@ -448,10 +449,11 @@ fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
     eprintln!("east alone: {m}");
     let gt_rows = std::fs::read_to_string(&world).unwrap().lines().count() as i64 - 1;
     assert_eq!(m["num_gt"].as_i64(), Some(gt_rows));
-    // Measured (seed 8, motion detector, east camera alone): recall 0.258, precision
-    // 0.447, MOTA −0.06, median error 0.51 m. The motion detector merges and splits
-    // road users on this scene, and the box's bottom centre is the footprint's near
-    // edge, not the centre that world.csv gives. Floors sit just below the measurement.
+    // Measured (seed 8, motion detector, east camera alone): recall 0.262, precision
+    // 0.452, MOTA −0.055, median error 0.357 m (0.51 m when single-camera points were
+    // boxes' bottom centres, the footprint's near edge, and not its centre, which
+    // world.csv gives). The motion detector merges and splits road users on this scene.
+    // Floors sit just below the measurement.
     let recall = m["recall"].as_f64().unwrap();
     let precision = m["precision"].as_f64().unwrap();
     let median = m["median_error_m"].as_f64().unwrap();
@@ -460,7 +462,10 @@ fn a_synthetic_camera_ingested_alone_is_scored_on_the_ground() {
         precision >= 0.40,
         "single-camera ground precision {precision}"
     );
-    assert!(median < 0.6, "single-camera median ground error {median} m");
+    assert!(
+        median < 0.45,
+        "single-camera median ground error {median} m"
+    );
     // A tighter match radius can only lose matches.
     let strict = json_line(&ok(&crosswatch(
         &store,
@@ -542,8 +547,8 @@ fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
         report,
         ..
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 7): fused MOTA 0.260, median 0.167 m; the cameras' MOTA −0.073–0.002,
-    // median 0.490–0.662 m.
+    // Measured (seed 7): fused MOTA 0.482, median 0.169 m; the cameras' MOTA 0.021–0.097,
+    // median 0.380–0.573 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
         mota > best_mota + 0.1,
@@ -753,4 +758,80 @@ fn a_site_of_tsai_cameras_ingests_and_fuses() {
         "SELECT count(*) AS n FROM runs WHERE kind = 'ingest_video' AND camera IS NOT NULL",
     );
     assert_eq!(cameras[0]["n"].as_i64(), Some(2), "{out}");
+}
+
+/// The whole image path on people a CNN detects: `crosswatch synth --scene plaza` draws
+/// its fourteen pedestrians as real people (walking crops cut from PETS 2009's vtest.avi by
+/// its ground truth), `ingest --site` runs YOLOX, the image tracker and fusion over the
+/// four videos, and the fused run beats every camera alone on the ground.
+#[test]
+fn real_people_on_a_synthetic_plaza_fused_with_yolox_beat_every_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("plaza");
+    let (video, gt) = (
+        crate::shared_data("video/vtest.avi"),
+        crate::shared_data("pets2009/gt.txt"),
+    );
+    let out = ok(&crosswatch(
+        &dir.path().join("unused-store"),
+        &[
+            "synth",
+            "--scene",
+            "plaza",
+            "--out",
+            scene.to_str().unwrap(),
+            "--seed",
+            "1",
+            "--person-crops",
+            video.to_str().unwrap(),
+            "--person-crops-gt",
+            gt.to_str().unwrap(),
+        ],
+    ));
+    assert!(out.contains("walking sequences of real people"), "{out}");
+    let store = dir.path().join("store");
+    let model = crate::shared_data("models/yolox_nano_416.onnx");
+    let summary = json_line(&ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            "--site",
+            scene.join("site.toml").to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+            "--json",
+        ],
+    )));
+    assert_eq!(summary["cameras"].as_array().unwrap().len(), 4);
+    let world = scene.join("world.csv");
+    let fused = eval_world(&store, &world, summary["fused_run_id"].as_i64().unwrap());
+    let CameraBests {
+        mota: best_mota,
+        recall: best_recall,
+        median_m: best_median,
+        report,
+    } = camera_bests(&store, &world, &summary, &fused);
+    // Measured (seed 1, 20 s): fused MOTA 0.881, recall 0.942, precision 0.955, median
+    // 0.111 m; the cameras' MOTA 0.735–0.764, recall 0.770–0.803, precision 0.963–0.978,
+    // median 0.187–0.230 m. YOLOX detects the crops: every camera's recall is above 0.7.
+    let (mota, recall, median) = (
+        fused["mota"].as_f64().unwrap(),
+        fused["recall"].as_f64().unwrap(),
+        fused["median_error_m"].as_f64().unwrap(),
+    );
+    assert!(best_recall > 0.7, "YOLOX detects the people\n{report}");
+    assert!(
+        mota >= best_mota + 0.05,
+        "fused MOTA {mota} vs best camera {best_mota}\n{report}"
+    );
+    assert!(
+        recall > best_recall + 0.1,
+        "fused recall {recall} vs best camera {best_recall}\n{report}"
+    );
+    assert!(
+        median <= 0.2 && median < best_median,
+        "fused median {median} m vs best camera {best_median} m\n{report}"
+    );
+    let precision = fused["precision"].as_f64().unwrap();
+    assert!(precision >= 0.93, "fused precision {precision}\n{report}");
 }

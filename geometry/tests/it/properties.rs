@@ -1,7 +1,7 @@
 //! Seeded property tests over many random cameras and point sets.
 
 use crosswatch_geometry::{
-    Distortion, Homography, RansacOptions, epipolar_line, fundamental_matrix,
+    Distortion, GroundMapper, Homography, RansacOptions, epipolar_line, fundamental_matrix,
     point_line_distance_px, triangulate_dlt, triangulate_dlt_views,
 };
 use nalgebra::Vector3;
@@ -406,4 +406,70 @@ fn camera_homography_matches_the_camera_on_undistorted_pixels() {
     }
     println!("camera homography vs ray casting: max relative error {worst_m:.3e}");
     assert!(worst_m < 1e-9);
+}
+
+/// A road user's position is its footprint centre: the decision point's ground image moved
+/// the half depth along the camera's view. With a camera model the move is exactly away
+/// from the camera's foot; a homography (the same camera's ground homography) only knows
+/// the image's upward column, which points nearly the same way.
+#[test]
+fn footprint_centres_lie_half_a_depth_beyond_the_decision_point_along_the_view() {
+    let mut rng = StdRng::seed_from_u64(41);
+    let half_depth_m = 2.0;
+    let mut angles_deg = Vec::new();
+    for _ in 0..CAMERAS {
+        let (camera, _) = random_camera(&mut rng, 400.0, Distortion::NONE);
+        let h = Homography::from_camera_ground(&camera).expect("camera homography");
+        let [fx, fy, _] = camera.centre_in_world();
+        // Below a steep camera's foot in its image, the image's upward column runs towards
+        // the camera: a homography cannot tell, such a camera needs a full model.
+        let foot_in_image = camera.project([fx, fy, 0.0]).is_some_and(|p| in_image(p));
+        let (by_model, by_homography) = (
+            GroundMapper::Camera(camera.clone()),
+            GroundMapper::Homography(h),
+        );
+        for _ in 0..POINTS_PER_CAMERA {
+            let pixel = [
+                rng.random_range(0.0..WIDTH_PX),
+                rng.random_range(0.0..HEIGHT_PX),
+            ];
+            let Ok(near) = camera.pixel_to_ground(pixel) else {
+                continue;
+            };
+            let centre = by_model
+                .footprint_centre_m(pixel, half_depth_m)
+                .expect("maps");
+            let (from_foot_near, from_foot_centre) =
+                (distance2(near, [fx, fy]), distance2(centre, [fx, fy]));
+            assert!(
+                (distance2(centre, near) - half_depth_m).abs() < 1e-9
+                    && (from_foot_centre - from_foot_near - half_depth_m).abs() < 1e-9,
+                "{centre:?} is not {half_depth_m} m beyond {near:?} seen from ({fx}, {fy})"
+            );
+            if foot_in_image {
+                continue;
+            }
+            let Ok(centre_h) = by_homography.footprint_centre_m(pixel, half_depth_m) else {
+                continue;
+            };
+            let u = [centre[0] - near[0], centre[1] - near[1]];
+            let v = [centre_h[0] - near[0], centre_h[1] - near[1]];
+            let cos = (u[0] * v[0] + u[1] * v[1]) / (half_depth_m * v[0].hypot(v[1]));
+            angles_deg.push(cos.clamp(-1.0, 1.0).acos().to_degrees());
+        }
+    }
+    angles_deg.sort_by(f64::total_cmp);
+    let (median, p90, worst) = (
+        angles_deg[angles_deg.len() / 2],
+        angles_deg[angles_deg.len() * 9 / 10],
+        angles_deg[angles_deg.len() - 1],
+    );
+    println!(
+        "homography view direction vs the camera's, {} points: median {median:.1}°, p90 {p90:.1}°, max {worst:.1}°",
+        angles_deg.len()
+    );
+    assert!(
+        median < 10.0 && worst < 90.0,
+        "median {median}°, max {worst}°"
+    );
 }
