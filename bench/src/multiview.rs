@@ -81,6 +81,10 @@ pub struct MultiviewBenchArgs {
     /// takes a calibration to be from its image.
     #[arg(long)]
     calibration_std_px: Option<f64>,
+    /// The fusion's `hidden_bottom_std_factor` (default: the product's): how much less a
+    /// box whose feet a nearer box hides is trusted (1: as much as any).
+    #[arg(long)]
+    hidden_bottom_std_factor: Option<f64>,
     /// The cases: `pets` (PETS 2009 S2.L1's eight placements, trajectories drawn as
     /// cylinders, a drawn calibration error), `wildtrack` (Wildtrack's seven
     /// calibrations and annotated boxes, 2 fps) and `plaza` (the synthetic plaza, its
@@ -195,6 +199,9 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
         calibration_std_px: args
             .calibration_std_px
             .unwrap_or(fusion_defaults.calibration_std_px),
+        hidden_bottom_std_factor: args
+            .hidden_bottom_std_factor
+            .unwrap_or(fusion_defaults.hidden_bottom_std_factor),
         ..fusion_defaults
     };
     let &[min_px, max_px] = args.calibration_error_px.as_slice() else {
@@ -296,6 +303,7 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
             "max_contradicted_share": tracker.max_contradicted_share,
             "min_contradicting_cameras": tracker.min_contradicting_cameras,
             "calibration_std_px": fusion.calibration_std_px,
+            "hidden_bottom_std_factor": fusion.hidden_bottom_std_factor,
             "noise": case_noise,
             "pipeline_s": pipeline_s,
             "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
@@ -430,7 +438,7 @@ fn run_plaza(
     if *fusion != FusionParams::default() || *tracker != TrackerParams::default() {
         bail!(
             "the plaza case runs `ingest --site`, which takes the product's fusion settings; \
-             run it without --calibration-std-px, --max-contradicted-share, --min-contradicting-cameras"
+             run it without --calibration-std-px, --hidden-bottom-std-factor, --max-contradicted-share, --min-contradicting-cameras"
         );
     }
     let started = std::time::Instant::now();

@@ -140,7 +140,8 @@ pub fn fuse_frame(
     let mut views = Vec::with_capacity(observations.len());
     let mut unmapped = Vec::new();
     for (i, o) in observations.iter().enumerate() {
-        match view_of(cameras, i, o, params) {
+        let hidden = bottom_hidden(o, observations);
+        match view_of(cameras, i, o, hidden, params) {
             Ok(view) => views.push(view),
             Err(FusionError::Geometry { .. }) => unmapped.push(i),
             Err(e) => return Err(e),
@@ -465,10 +466,26 @@ fn floor_covariance(params: &FusionParams) -> Matrix2<f64> {
     Matrix2::identity() * params.ground_std_floor_m.powi(2)
 }
 
+/// Whether the bottom of `o`'s box may be another road user's: it lies inside a box of
+/// the same camera whose bottom is lower (a road user nearer that camera, standing in front
+/// of `o`'s feet), so `o`'s decision point is as unreliable as a box cut off by the image.
+fn bottom_hidden(o: &Observation, observations: &[Observation]) -> bool {
+    let [bx, by] = bottom_centre_px(o.left_px, o.top_px, o.width_px, o.height_px);
+    observations.iter().any(|q| {
+        q.camera == o.camera
+            && !std::ptr::eq(q, o)
+            && q.left_px <= bx
+            && bx <= q.left_px + q.width_px
+            && q.top_px < by
+            && by < q.top_px + q.height_px
+    })
+}
+
 fn view_of(
     cameras: &[FusionCamera],
     index: usize,
     observation: &Observation,
+    bottom_hidden: bool,
     params: &FusionParams,
 ) -> Result<View> {
     let what = || {
@@ -546,11 +563,16 @@ fn view_of(
         .model
         .undistort_pixel(decision_px)
         .map_err(geometry("undistorting the decision point"))?;
+    // The feet are cut off: by the image's lower edge, or by a nearer road user standing
+    // in front of them (the box ends inside that one's box and is shorter than its class
+    // would stand there).
     let clipped = decision_px[1] >= f64::from(camera.image_size_px[1]) - 2.0;
     let mut pixel_std_px = params.decision_point_std_px
         + params.decision_point_std_height_fraction * observation.height_px;
     if clipped {
         pixel_std_px *= params.clipped_box_std_factor;
+    } else if bottom_hidden {
+        pixel_std_px *= params.hidden_bottom_std_factor;
     }
     // The camera's calibration error moves the decision point's image independently.
     let pixel_std_px = pixel_std_px.hypot(params.calibration_std(observation.camera));

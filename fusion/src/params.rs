@@ -84,6 +84,12 @@ pub struct FusionParams {
     /// Decision-point standard deviation multiplier for a box whose bottom touches the
     /// image's lower edge (the feet are cut off, the decision point is too high).
     pub clipped_box_std_factor: f64,
+    /// Decision-point standard deviation multiplier for a box whose bottom lies inside a box
+    /// of the same camera whose bottom is lower: a nearer road user stands in front of the
+    /// feet, and a detector trained on boxes of what is visible (COCO) ends the box a little
+    /// above them, or between the two. Default 2, chosen on the `multiview` bench (1, 2, 3
+    /// and 10 tried on seeds 1–8 of its three cases; docs/bench.md).
+    pub hidden_bottom_std_factor: f64,
     /// How far (m) a road user's footprint centre lies beyond its decision point, along the
     /// camera's viewing direction on the ground, per class. The bottom centre of a box is
     /// the near edge of the footprint as seen from that camera, so two cameras on opposite
@@ -148,6 +154,7 @@ impl Default for FusionParams {
             decision_point_std_height_fraction: 0.02,
             ground_std_floor_m: 0.05,
             clipped_box_std_factor: 10.0,
+            hidden_bottom_std_factor: 2.0,
             footprint_half_depth_m: RoadUserClass::ALL.map(RoadUserClass::footprint_half_depth_m),
             footprint_half_depth_std_m: [0.05, 0.25, 0.5, 1.2],
             footprint_m: TYPICAL_FOOTPRINT_M,
@@ -286,6 +293,12 @@ impl FusionParams {
             return Err(FusionError::invalid_parameter(
                 "clipped_box_std_factor",
                 format!("must be ≥ 1, got {}", self.clipped_box_std_factor),
+            ));
+        }
+        if !(self.hidden_bottom_std_factor.is_finite() && self.hidden_bottom_std_factor >= 1.0) {
+            return Err(FusionError::invalid_parameter(
+                "hidden_bottom_std_factor",
+                format!("must be ≥ 1, got {}", self.hidden_bottom_std_factor),
             ));
         }
         Ok(())

@@ -164,7 +164,7 @@ impl PersonCrops {
             });
         }
         let boxes = parse_gt(gt)?;
-        let cv = crate::render::opencv_error(video);
+        let cv = crate::error::opencv_error(video);
         let name = video.to_str().ok_or_else(|| SynthError::InvalidInput {
             path: video.to_owned(),
             problem: "not valid UTF-8".into(),
@@ -313,7 +313,7 @@ impl PersonCrops {
 
 /// The per-pixel, per-channel median of `frames` (all of one size, CV_8UC3).
 fn median_frame(frames: &[Mat], path: &Path) -> Result<Mat> {
-    let cv = crate::render::opencv_error(path);
+    let cv = crate::error::opencv_error(path);
     let data: Vec<&[u8]> = frames
         .iter()
         .map(|f| f.data_bytes().map_err(&cv))
@@ -334,7 +334,7 @@ fn median_frame(frames: &[Mat], path: &Path) -> Result<Mat> {
 /// 255 where some channel of `crop` differs from `background` by more than `threshold`,
 /// closed and opened (small holes filled, specks removed).
 fn opacity(crop: &Mat, background: &Mat, threshold: f64, path: &Path) -> Result<Mat> {
-    let cv = crate::render::opencv_error(path);
+    let cv = crate::error::opencv_error(path);
     let mut diff = Mat::default();
     core::absdiff(crop, background, &mut diff).map_err(&cv)?;
     let mut channels = core::Vector::<Mat>::new();
@@ -386,7 +386,7 @@ fn opacity(crop: &Mat, background: &Mat, threshold: f64, path: &Path) -> Result<
 fn soften(alpha: &Mat, path: &Path) -> Result<Mat> {
     let mut out = Mat::default();
     imgproc::gaussian_blur_def(alpha, &mut out, Size::new(3, 3), 0.0)
-        .map_err(crate::render::opencv_error(path))?;
+        .map_err(crate::error::opencv_error(path))?;
     Ok(out)
 }
 

@@ -1,6 +1,6 @@
 //! The synthetic-scene error type.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// What can go wrong while building or writing a scene.
 #[derive(Debug, thiserror::Error)]
@@ -39,3 +39,11 @@ pub enum SynthError {
 
 /// Result with [`SynthError`].
 pub type Result<T, E = SynthError> = std::result::Result<T, E>;
+
+/// The error of an OpenCV call on the file `path` (a video read or written, a frame drawn).
+pub(crate) fn opencv_error(path: &Path) -> impl Fn(opencv::Error) -> SynthError + '_ {
+    move |source| SynthError::OpenCv {
+        path: path.to_owned(),
+        source,
+    }
+}

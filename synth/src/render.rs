@@ -13,7 +13,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use crate::crops::Crop;
-use crate::error::{Result, SynthError};
+use crate::error::{Result, opencv_error as cv};
 use crate::scene::{Actor, Pose, Road, Scene, Shape};
 
 /// Ground texture resolution, metres per texel.
@@ -25,13 +25,6 @@ const TEXTURE_HALF_M: f64 = 40.0;
 const EDGE_PIECES: usize = 6;
 /// Sides of the prism that stands for a cylinder.
 const CYLINDER_SIDES: usize = 10;
-
-fn cv(path: &std::path::Path) -> impl Fn(opencv::Error) -> SynthError + '_ {
-    move |source| SynthError::OpenCv {
-        path: path.to_owned(),
-        source,
-    }
-}
 
 /// The top-down ground texture: asphalt with noise on the roads, lane and edge lines,
 /// zebra stripes, textured pavement elsewhere. BGR, row-major, y up.
@@ -585,8 +578,4 @@ pub fn label_counts(labels: &Mat, path: &std::path::Path) -> Result<[u64; 256]> 
 pub fn zero_mask(width_px: u32, height_px: u32, path: &std::path::Path) -> Result<Mat> {
     Mat::new_rows_cols_with_default(height_px as i32, width_px as i32, CV_8UC1, Scalar::all(0.0))
         .map_err(cv(path))
-}
-
-pub(crate) fn opencv_error(path: &std::path::Path) -> impl Fn(opencv::Error) -> SynthError + '_ {
-    cv(path)
 }

@@ -25,8 +25,9 @@ use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
 
 use crate::crops::PersonCrops;
+use crate::error::opencv_error;
 use crate::error::{Result, SynthError};
-use crate::render::{self, GroundTexture, Projected, opencv_error};
+use crate::render::{self, GroundTexture, Projected};
 use crate::scene::{FRAME_SIZE_PX, Scene};
 
 /// What [`write_scene`] wrote.

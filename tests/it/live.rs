@@ -371,13 +371,22 @@ fn a_killed_live_ingest_resumes_its_period() {
         Duration::from_secs(60),
     );
     let period = sleep_into_period(length, 10.0);
-    let committed_before: i64 = log(&store)
-        .query_row(
-            "SELECT count(*) FROM frames WHERE t_s >= ?1",
-            [period],
-            |r| r.get(0),
-        )
-        .unwrap();
+    // On a loaded machine the first 10 s may commit fewer frames than the check below
+    // needs: wait for more (at most until 16 s into the period, which leaves the restart
+    // inside it), so that the kill comes mid-period with frames on both sides of it.
+    let committed = || -> i64 {
+        log(&store)
+            .query_row(
+                "SELECT count(*) FROM frames WHERE t_s >= ?1",
+                [period],
+                |r| r.get(0),
+            )
+            .unwrap()
+    };
+    while committed() <= 20 && now_s() < period + 16.0 {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let committed_before = committed();
     first.0.kill().unwrap();
     first.0.wait().unwrap();
     let killed_at = now_s();

@@ -163,8 +163,8 @@ fn fused_cameras_see_more_and_better_than_any_single_camera_and_cover_an_occlusi
         median_m: best_median,
         report,
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 7, 14 s): fused MOTA 0.405, recall 0.564, precision 0.793, median
-    // 0.158 m; the cameras' MOTA −0.005–0.264, recall 0.340–0.358, median 0.276–0.393 m
+    // Measured (seed 7, 14 s): fused MOTA 0.403, recall 0.564, precision 0.794, median
+    // 0.165 m; the cameras' MOTA −0.005–0.264, recall 0.340–0.358, median 0.276–0.393 m
     // (their points footprint centres too).
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
@@ -547,7 +547,7 @@ fn the_intersection_scene_fuses_four_cameras_better_than_any_one() {
         report,
         ..
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 7): fused MOTA 0.482, median 0.169 m; the cameras' MOTA 0.021–0.097,
+    // Measured (seed 7): fused MOTA 0.507, median 0.157 m; the cameras' MOTA 0.021–0.097,
     // median 0.380–0.573 m.
     let mota = fused["mota"].as_f64().unwrap();
     assert!(
@@ -811,7 +811,7 @@ fn real_people_on_a_synthetic_plaza_fused_with_yolox_beat_every_camera() {
         median_m: best_median,
         report,
     } = camera_bests(&store, &world, &summary, &fused);
-    // Measured (seed 1, 20 s): fused MOTA 0.881, recall 0.942, precision 0.955, median
+    // Measured (seed 1, 20 s): fused MOTA 0.903, recall 0.943, precision 0.974, median
     // 0.111 m; the cameras' MOTA 0.735–0.764, recall 0.770–0.803, precision 0.963–0.978,
     // median 0.187–0.230 m. YOLOX detects the crops: every camera's recall is above 0.7.
     let (mota, recall, median) = (

@@ -480,3 +480,55 @@ fn the_calibration_uncertainty_widens_the_ground_gate_with_distance() {
     assert_eq!(fused.points.len(), 1, "{fused:?}");
     assert_eq!(fused.points[0].members, vec![(0, 1), (1, 2)]);
 }
+
+/// A box whose bottom ends inside a nearer road user's box (its feet hidden) gets the
+/// wider decision-point deviation of `hidden_bottom_std_factor`: same place, larger spread.
+#[test]
+fn a_box_whose_feet_a_nearer_box_hides_is_trusted_less() {
+    let cameras = three_cameras();
+    // Exact calibrations, so that the decision point's deviation is what shows.
+    let exact = FusionParams {
+        calibration_std_px: 0.0,
+        ..point_targets()
+    };
+    let lonely = box_of(&cameras[1], 1, 999, [6.0, 6.0], 1.7).expect("C2 sees it");
+    let alone = fuse_frame(&cameras, std::slice::from_ref(&lonely), None, &exact)
+        .unwrap()
+        .points;
+    // A nearer road user's box over the lower half of it, reaching lower in the image.
+    let nearer = Observation {
+        track_id: 998,
+        left_px: lonely.left_px - 10.0,
+        top_px: lonely.top_px + 0.5 * lonely.height_px,
+        width_px: lonely.width_px + 20.0,
+        ..lonely.clone()
+    };
+    let behind = fuse_frame(&cameras, &[lonely, nearer.clone()], None, &exact)
+        .unwrap()
+        .points;
+    let of_lonely = |points: &[crosswatch_fusion::FusedPoint]| {
+        points
+            .iter()
+            .find(|p| p.members == vec![(1, 999)])
+            .cloned()
+            .expect("the lonely box's point")
+    };
+    let (a, b) = (of_lonely(&alone), of_lonely(&behind));
+    assert!(distance(a.ground_m, b.ground_m) < 1e-9, "{a:?} vs {b:?}");
+    let factor = FusionParams::default().hidden_bottom_std_factor;
+    assert!(
+        b.std_m > 1.5 * a.std_m && factor >= 1.5,
+        "hidden feet: std {} m against {} m alone",
+        b.std_m,
+        a.std_m
+    );
+    // The nearer box's own feet are visible: its point is as certain as a lone box's.
+    let n = behind
+        .iter()
+        .find(|p| p.members == vec![(1, 998)])
+        .expect("the nearer box's point");
+    let n_alone = fuse_frame(&cameras, &[nearer], None, &exact)
+        .unwrap()
+        .points;
+    assert!((n.std_m - n_alone[0].std_m).abs() < 1e-12);
+}
