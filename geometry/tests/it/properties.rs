@@ -423,7 +423,7 @@ fn footprint_centres_lie_half_a_depth_beyond_the_decision_point_along_the_view()
         let [fx, fy, _] = camera.centre_in_world();
         // Below a steep camera's foot in its image, the image's upward column runs towards
         // the camera: a homography cannot tell, such a camera needs a full model.
-        let foot_in_image = camera.project([fx, fy, 0.0]).is_some_and(|p| in_image(p));
+        let foot_in_image = camera.project([fx, fy, 0.0]).is_some_and(in_image);
         let (by_model, by_homography) = (
             GroundMapper::Camera(camera.clone()),
             GroundMapper::Homography(h),
