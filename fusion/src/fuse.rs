@@ -563,9 +563,8 @@ fn view_of(
         .model
         .undistort_pixel(decision_px)
         .map_err(geometry("undistorting the decision point"))?;
-    // The feet are cut off: by the image's lower edge, or by a nearer road user standing
-    // in front of them (the box ends inside that one's box and is shorter than its class
-    // would stand there).
+    // The feet are cut off by the image's lower edge, or may be hidden by a nearer road
+    // user standing in front of them (the box ends inside that one's box).
     let clipped = decision_px[1] >= f64::from(camera.image_size_px[1]) - 2.0;
     let mut pixel_std_px = params.decision_point_std_px
         + params.decision_point_std_height_fraction * observation.height_px;
