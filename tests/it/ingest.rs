@@ -544,6 +544,104 @@ fn a_corrected_calibration_moves_positions_without_reingest() {
     assert!(same.contains("nothing added"), "{same}");
 }
 
+/// Every logged world point means the road user's footprint centre: its track point's
+/// decision point mapped through the calibration and moved the class's half depth along the
+/// view, when ingested and again when a calibration of another scale re-projects it.
+#[test]
+fn world_points_are_footprint_centres_at_ingest_and_after_re_projection() {
+    use crosswatch_geometry::CameraFile;
+    use crosswatch_schema::RoadUserClass;
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let write_camera = |name: &str, scale: f64| {
+        let path = dir.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "id = \"view001\"\nsite = \"pets-f\"\nwidth_px = 768\nheight_px = 576\nfps = 7.0\n\
+                 homography = [[{scale:?}, 0.0, 0.0], [0.0, {:?}, 28.8], [0.0, 0.0, 1.0]]\n",
+                -scale
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let (first, second) = (write_camera("f1.toml", 0.05), write_camera("f2.toml", 0.04));
+    let video = shared_data("video/vtest.avi");
+    ok(&crosswatch(
+        &store,
+        &[
+            "ingest",
+            video.to_str().unwrap(),
+            "--camera",
+            first.to_str().unwrap(),
+            "--motion-only",
+            "--max-frames",
+            "30",
+        ],
+    ));
+    ok(&crosswatch(
+        &store,
+        &["calibrate", "add", "--camera", second.to_str().unwrap()],
+    ));
+    ok(&crosswatch(&store, &["derive"]));
+    let log = rusqlite::Connection::open_with_flags(
+        store.join("log.sqlite"),
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
+    )
+    .unwrap();
+    let mut rows = log
+        .prepare(
+            "SELECT w.calibration_id, o.class, p.foot_u_px, p.foot_v_px, w.x_m, w.y_m \
+             FROM world_points w JOIN objects o ON o.object_id = w.object_id \
+             JOIN track_points p ON p.object_id = w.object_id AND p.t_s = w.t_s \
+             ORDER BY w.calibration_id",
+        )
+        .unwrap();
+    let points: Vec<(i64, String, [f64; 2], [f64; 2])> = rows
+        .query_map([], |r| {
+            Ok((
+                r.get(0)?,
+                r.get(1)?,
+                [r.get(2)?, r.get(3)?],
+                [r.get(4)?, r.get(5)?],
+            ))
+        })
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    let calibrations: Vec<i64> = {
+        let mut ids: Vec<i64> = points.iter().map(|p| p.0).collect();
+        ids.dedup();
+        ids
+    };
+    assert_eq!(calibrations.len(), 2, "ingested and re-projected points");
+    let mappers = [first, second].map(|f| CameraFile::load(&f).unwrap().mapper);
+    let mut moved = 0;
+    for (calibration, class, foot_px, logged_m) in &points {
+        let mapper = &mappers[usize::from(*calibration != calibrations[0])];
+        let half_depth_m = class
+            .parse::<RoadUserClass>()
+            .unwrap()
+            .footprint_half_depth_m();
+        let expected = mapper.footprint_centre_m(*foot_px, half_depth_m).unwrap();
+        let near = mapper.pixel_to_ground(*foot_px).unwrap();
+        let error = (expected[0] - logged_m[0]).hypot(expected[1] - logged_m[1]);
+        assert!(
+            error < 1e-9,
+            "{class} at {foot_px:?}: logged {logged_m:?}, expected {expected:?}"
+        );
+        let beyond = (near[0] - logged_m[0]).hypot(near[1] - logged_m[1]);
+        assert!(
+            (beyond - half_depth_m).abs() < 1e-9,
+            "{beyond} m beyond the decision point"
+        );
+        moved += 1;
+    }
+    assert!(moved > 20, "{moved} points checked");
+}
+
 /// A new calibration under which some decision points lie above the horizon: those are
 /// left out and counted, the rest re-projected, and the next derive does not re-project
 /// the run again.
