@@ -309,22 +309,35 @@ pub fn run(args: &MultiviewBenchArgs) -> Result<()> {
             "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
             "peak_rss_mib": record::peak_rss_mib(),
         });
-        let path = record::write(&args.results, "bench-multiview", &record)?;
-        if args.json {
-            println!("{}", serde_json::to_string(&record)?);
-        } else {
-            println!(
-                "case {} ({} cameras, {fps} fps, calibration error {}–{} px):",
-                case.record_name(),
-                cameras.len(),
-                error_range_px[0],
-                error_range_px[1]
-            );
-            for (seed, report) in &runs {
-                print_report(*seed, report);
-            }
-            println!("record: {}", path.display());
+        let header = format!(
+            "case {} ({} cameras, {fps} fps, calibration error {}–{} px):",
+            case.record_name(),
+            cameras.len(),
+            error_range_px[0],
+            error_range_px[1]
+        );
+        write_and_print(args, &record, &header, &runs)?;
+    }
+    Ok(())
+}
+
+/// Writes a case's record and prints it: the JSON line with `--json`, else `header` and
+/// each seed's report.
+fn write_and_print(
+    args: &MultiviewBenchArgs,
+    record: &serde_json::Value,
+    header: &str,
+    runs: &[(u64, MultiviewReport)],
+) -> Result<()> {
+    let path = record::write(&args.results, "bench-multiview", record)?;
+    if args.json {
+        println!("{}", serde_json::to_string(record)?);
+    } else {
+        println!("{header}");
+        for (seed, report) in runs {
+            print_report(*seed, report);
         }
+        println!("record: {}", path.display());
     }
     Ok(())
 }
@@ -501,11 +514,7 @@ fn run_plaza(
             });
         }
         let fused = score(summary.fused_run_id)?;
-        let best_camera = cameras
-            .iter()
-            .max_by(|a, b| a.metrics.mot.mota.total_cmp(&b.metrics.mot.mota))
-            .map(|c| c.camera_id.clone())
-            .unwrap_or_default();
+        let best_camera = crosswatch_eval::multiview::best_camera(&cameras);
         let report = MultiviewReport {
             frames: files.frames_per_camera as u32,
             truth_points: files.world_rows as usize,
@@ -514,7 +523,7 @@ fn run_plaza(
             unfused_boxes: summary.cameras.iter().map(|c| c.unfused_boxes).sum(),
             merged_tracks: summary.merged_tracks,
             dropped_tracks: summary.dropped_tracks,
-            shadowed_points: 0,
+            shadowed_points: summary.shadowed_points,
             best_camera,
         };
         runs.push((seed, report));
@@ -532,19 +541,10 @@ fn run_plaza(
         "runs": runs.iter().map(|(seed, r)| serde_json::json!({"seed": seed, "report": r})).collect::<Vec<_>>(),
         "peak_rss_mib": record::peak_rss_mib(),
     });
-    let path = record::write(&args.results, "bench-multiview", &record)?;
-    if args.json {
-        println!("{}", serde_json::to_string(&record)?);
-    } else {
-        println!(
-            "case {} ({camera_count} cameras, {fps} fps, {} people's walking sequences, YOLOX, exact calibrations):",
-            MultiviewCase::Plaza.record_name(),
-            crops.sequences.len(),
-        );
-        for (seed, report) in &runs {
-            print_report(*seed, report);
-        }
-        println!("record: {}", path.display());
-    }
-    Ok(())
+    let header = format!(
+        "case {} ({camera_count} cameras, {fps} fps, {} people's walking sequences, YOLOX, exact calibrations):",
+        MultiviewCase::Plaza.record_name(),
+        crops.sequences.len(),
+    );
+    write_and_print(args, &record, &header, &runs)
 }

@@ -338,11 +338,7 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
             metrics: score(&single[c])?,
         });
     }
-    let best_camera = cameras
-        .iter()
-        .max_by(|a, b| a.metrics.mot.mota.total_cmp(&b.metrics.mot.mota))
-        .map(|c| c.camera_id.clone())
-        .unwrap_or_default();
+    let best_camera = best_camera(&cameras);
     Ok(MultiviewReport {
         frames: last - first + 1,
         truth_points: case.truth.len(),
@@ -354,6 +350,15 @@ pub fn run_projected(case: &ProjectedCase<'_>) -> Result<MultiviewReport> {
         shadowed_points: finished.shadowed_points,
         best_camera,
     })
+}
+
+/// The id of the camera with the highest MOTA alone (empty without cameras).
+pub fn best_camera(cameras: &[CameraScore]) -> String {
+    cameras
+        .iter()
+        .max_by(|a, b| a.metrics.mot.mota.total_cmp(&b.metrics.mot.mota))
+        .map(|c| c.camera_id.clone())
+        .unwrap_or_default()
 }
 
 /// Wildtrack's annotated frames as a bench case's truth and views: frame k is the k-th

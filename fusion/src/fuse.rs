@@ -137,10 +137,19 @@ pub fn fuse_frame(
     if let Some(images) = images {
         validate_images(cameras, images)?;
     }
+    let n = cameras.len();
+    // Each camera's boxes, grouped once (the hidden-feet and contradiction tests).
+    let mut boxes_of_camera: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (i, o) in observations.iter().enumerate() {
+        if let Some(boxes) = boxes_of_camera.get_mut(o.camera) {
+            boxes.push(i);
+        }
+    }
     let mut views = Vec::with_capacity(observations.len());
     let mut unmapped = Vec::new();
     for (i, o) in observations.iter().enumerate() {
-        let hidden = bottom_hidden(o, observations);
+        let same_camera = boxes_of_camera.get(o.camera).map_or(&[][..], Vec::as_slice);
+        let hidden = bottom_hidden(i, same_camera, observations);
         match view_of(cameras, i, o, hidden, params) {
             Ok(view) => views.push(view),
             Err(FusionError::Geometry { .. }) => unmapped.push(i),
@@ -148,7 +157,6 @@ pub fn fuse_frame(
         }
     }
 
-    let n = cameras.len();
     let mut fundamental = vec![Matrix3::zeros(); n * n];
     let mut has_baseline = vec![false; n * n];
     for a in 0..n {
@@ -276,12 +284,15 @@ pub fn fuse_frame(
             owner[i] = k;
         }
     }
-    let mut boxes_of_camera: Vec<Vec<(&Observation, usize)>> = vec![Vec::new(); n];
-    for (o, &k) in observations.iter().zip(&owner) {
-        if let Some(boxes) = boxes_of_camera.get_mut(o.camera) {
-            boxes.push((o, k));
-        }
-    }
+    let boxes_of_camera: Vec<Vec<(&Observation, usize)>> = boxes_of_camera
+        .iter()
+        .map(|boxes| {
+            boxes
+                .iter()
+                .map(|&i| (&observations[i], owner[i]))
+                .collect()
+        })
+        .collect();
     for (k, point) in points.iter_mut().enumerate() {
         point.contradicted_by = contradicting_cameras(cameras, &boxes_of_camera, k, point, params);
     }
@@ -466,15 +477,15 @@ fn floor_covariance(params: &FusionParams) -> Matrix2<f64> {
     Matrix2::identity() * params.ground_std_floor_m.powi(2)
 }
 
-/// Whether the bottom of `o`'s box may be another road user's: it lies inside a box of
-/// the same camera whose bottom is lower (a road user nearer that camera, standing in front
-/// of `o`'s feet), so `o`'s decision point is as unreliable as a box cut off by the image.
-fn bottom_hidden(o: &Observation, observations: &[Observation]) -> bool {
+/// Whether the bottom of box `index` may be another road user's: it lies inside another
+/// box of the same camera (`same_camera`: indices into `observations`) whose bottom is
+/// lower (a road user nearer that camera, standing in front of its feet).
+fn bottom_hidden(index: usize, same_camera: &[usize], observations: &[Observation]) -> bool {
+    let o = &observations[index];
     let [bx, by] = bottom_centre_px(o.left_px, o.top_px, o.width_px, o.height_px);
-    observations.iter().any(|q| {
-        q.camera == o.camera
-            && !std::ptr::eq(q, o)
-            && q.left_px <= bx
+    same_camera.iter().filter(|&&j| j != index).any(|&j| {
+        let q = &observations[j];
+        q.left_px <= bx
             && bx <= q.left_px + q.width_px
             && q.top_px < by
             && by < q.top_px + q.height_px

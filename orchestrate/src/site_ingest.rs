@@ -80,6 +80,9 @@ pub struct SiteIngestSummary {
     /// Fused tracks dropped: working cameras that should have seen them, with nothing
     /// to hide them, did not ([`crosswatch_fusion::drop_contradicted_tracks`]).
     pub dropped_tracks: usize,
+    /// Predicted fused points not logged: another track observed the road user there
+    /// ([`crosswatch_fusion::drop_shadowed_predictions`]).
+    pub shadowed_points: usize,
     pub cameras: Vec<CameraSummary>,
 }
 
@@ -454,8 +457,8 @@ pub(crate) struct FusedRunSource<'a> {
 /// What logging a fused run did.
 pub(crate) struct FusedRunOutcome {
     pub run: AppendOutcome,
-    pub merged_tracks: usize,
-    pub dropped_tracks: usize,
+    /// What the passes after the last frame did.
+    pub finished: FinishedTracks,
 }
 
 /// Logs fused track points (already smoothed) as a fused run, finished
@@ -469,11 +472,7 @@ pub(crate) fn log_fused_run(
 ) -> Result<FusedRunOutcome> {
     // One road user split in two is one object; false tracks and predictions where another
     // track observes the road user go.
-    let FinishedTracks {
-        merged_tracks,
-        dropped_tracks,
-        ..
-    } = finish_tracks(&mut fused, source.tracker);
+    let finished = finish_tracks(&mut fused, source.tracker);
     // A track confirmed late reports its earlier points then: log in time order.
     fused.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then(a.fused_id.cmp(&b.fused_id)));
     let params = FusedRunParams {
@@ -489,11 +488,7 @@ pub(crate) fn log_fused_run(
         start_unix_s: source.start_unix_s,
     };
     let run = append_fused(store, source, &params, &fused, member_track_id)?;
-    Ok(FusedRunOutcome {
-        run,
-        merged_tracks,
-        dropped_tracks,
-    })
+    Ok(FusedRunOutcome { run, finished })
 }
 
 /// Receives the camera's next frame (None when its thread has ended).
@@ -648,11 +643,7 @@ fn summary(
     cameras: &[CameraRun],
     fused: FusedRunOutcome,
 ) -> Result<SiteIngestSummary> {
-    let FusedRunOutcome {
-        run,
-        merged_tracks,
-        dropped_tracks,
-    } = fused;
+    let FusedRunOutcome { run, finished } = fused;
     let (fused_run_id, added) = match run {
         AppendOutcome::Added { run_id, .. } => (run_id, true),
         AppendOutcome::AlreadyPresent { run_id } => (run_id, false),
@@ -682,8 +673,9 @@ fn summary(
         added,
         fused_objects,
         fused_world_points: fused_digest.world_points,
-        merged_tracks,
-        dropped_tracks,
+        merged_tracks: finished.merged_tracks,
+        dropped_tracks: finished.dropped_tracks,
+        shadowed_points: finished.shadowed_points,
         cameras: per_camera,
     })
 }

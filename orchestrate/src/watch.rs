@@ -475,8 +475,8 @@ fn fuse_period(
             .map(|&(i, _)| site.cameras[i].id.clone())
             .collect(),
         fused_world_points: store.run_digest(fused_run_id)?.world_points,
-        merged_tracks: outcome.merged_tracks,
-        dropped_tracks: outcome.dropped_tracks,
+        merged_tracks: outcome.finished.merged_tracks,
+        dropped_tracks: outcome.finished.dropped_tracks,
     })
 }
 

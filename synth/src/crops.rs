@@ -242,9 +242,17 @@ impl PersonCrops {
             });
         }
         let background = median_frame(&samples, video)?;
-        // Masks, quality, and runs of consecutive qualifying frames per id.
-        let mut runs: BTreeMap<u64, Vec<(u64, Crop, f64)>> = BTreeMap::new();
+        // Masks and quality; per id, the longest run of consecutive qualifying frames. `cut`
+        // is ordered by id, then frame, so one run is open at a time.
         let mut best: BTreeMap<u64, Vec<(u64, Crop, f64)>> = BTreeMap::new();
+        let keep_longer = |best: &mut BTreeMap<u64, Vec<(u64, Crop, f64)>>,
+                           (id, run): (u64, Vec<(u64, Crop, f64)>)| {
+            let kept = best.entry(id).or_default();
+            if run.len() > kept.len() {
+                *kept = run;
+            }
+        };
+        let mut open: (u64, Vec<(u64, Crop, f64)>) = (0, Vec::new());
         for ((id, frame_no), (bgr, rect)) in cut {
             let bg = Mat::roi(&background, rect)
                 .map_err(&cv)?
@@ -253,29 +261,19 @@ impl PersonCrops {
             let alpha = opacity(&bgr, &bg, options.foreground_threshold, video)?;
             let total = f64::from(rect.width * rect.height);
             let fill = f64::from(core::count_non_zero(&alpha).map_err(&cv)?) / total;
-            let run = runs.entry(id).or_default();
-            let continues = run.last().is_some_and(|(f, _, _)| *f + 1 == frame_no);
-            if !continues || !(0.2..=0.85).contains(&fill) {
-                let done = std::mem::take(run);
-                let kept = best.entry(id).or_default();
-                if done.len() > kept.len() {
-                    *kept = done;
-                }
+            let qualifies = (0.2..=0.85).contains(&fill);
+            let continues =
+                open.0 == id && open.1.last().is_some_and(|(f, _, _)| *f + 1 == frame_no);
+            if !continues || !qualifies {
+                keep_longer(&mut best, std::mem::replace(&mut open, (id, Vec::new())));
             }
-            if (0.2..=0.85).contains(&fill) {
+            if qualifies {
                 let centre_px = f64::from(rect.x) + 0.5 * f64::from(rect.width);
                 let alpha = soften(&alpha, video)?;
-                runs.entry(id)
-                    .or_default()
-                    .push((frame_no, Crop { bgr, alpha }, centre_px));
+                open.1.push((frame_no, Crop { bgr, alpha }, centre_px));
             }
         }
-        for (id, run) in runs {
-            let kept = best.entry(id).or_default();
-            if run.len() > kept.len() {
-                *kept = run;
-            }
-        }
+        keep_longer(&mut best, open);
         let mut sequences: Vec<CropSequence> = best
             .into_iter()
             .filter(|(_, run)| run.len() >= options.min_frames)
@@ -325,8 +323,8 @@ fn median_frame(frames: &[Mat], path: &Path) -> Result<Mat> {
         for (c, d) in column.iter_mut().zip(&data) {
             *c = d[i];
         }
-        column.sort_unstable();
-        *b = column[column.len() / 2];
+        let middle = column.len() / 2;
+        *b = *column.select_nth_unstable(middle).1;
     }
     Ok(out)
 }
@@ -354,30 +352,26 @@ fn opacity(crop: &Mat, background: &Mat, threshold: f64, path: &Path) -> Result<
             core::Point::new(-1, -1),
         )
     };
-    let mut closed = Mat::default();
-    imgproc::morphology_ex(
-        &mask,
-        &mut closed,
-        imgproc::MORPH_CLOSE,
-        &kernel(5).map_err(&cv)?,
-        core::Point::new(-1, -1),
-        1,
-        core::BORDER_CONSTANT,
-        Scalar::all(0.0),
-    )
-    .map_err(&cv)?;
-    let mut opened = Mat::default();
-    imgproc::morphology_ex(
-        &closed,
-        &mut opened,
+    let morph = |src: &Mat, operation: i32, side: i32| -> Result<Mat> {
+        let mut out = Mat::default();
+        imgproc::morphology_ex(
+            src,
+            &mut out,
+            operation,
+            &kernel(side).map_err(&cv)?,
+            core::Point::new(-1, -1),
+            1,
+            core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(&cv)?;
+        Ok(out)
+    };
+    let opened = morph(
+        &morph(&mask, imgproc::MORPH_CLOSE, 5)?,
         imgproc::MORPH_OPEN,
-        &kernel(3).map_err(&cv)?,
-        core::Point::new(-1, -1),
-        1,
-        core::BORDER_CONSTANT,
-        Scalar::all(0.0),
-    )
-    .map_err(&cv)?;
+        3,
+    )?;
     debug_assert_eq!(opened.typ(), CV_8UC1);
     Ok(opened)
 }
